@@ -1,0 +1,384 @@
+//! The observation of one UAV, eq. (11) of the paper, in a fixed-size layout.
+//!
+//! `o_j = [own state, K_NEIGHBOURS nearest neighbours, K_FAULTS nearest
+//! uninspected faults, K_ZONES nearest restricted zones]`, every slot with a
+//! presence mask and every value normalised to `[−1, 1]`. The capacities are
+//! compile-time constants, so the actor's input size does not depend on the
+//! size of the swarm: a policy trained on 5 UAVs runs on 20.
+//!
+//! | offset | length | content |
+//! |---|---|---|
+//! | 0 | 5 | own `x`, `y` (`2·p/L − 1`), own `vx`, `vy` (`v / v_max`), remaining energy (`2·E_rem/E_max − 1`) |
+//! | 5 | 4 × 5 | per neighbour, nearest first: mask, `Δx`, `Δy` (`/ comm_range`), `Δvx`, `Δvy` (`/ 2·v_max`) |
+//! | 25 | 5 × 3 | per uninspected fault, nearest first: mask, `Δx`, `Δy` (`/ obs_radius`) |
+//! | 40 | 2 × 3 | per restricted zone, nearest first: mask, offset to the zone's nearest point (`/ obs_radius`) |
+//!
+//! Neighbours are the other UAVs within communication range (they are the
+//! nodes of the actor's ego graph); faults and zones are those within the
+//! observation radius. Absent slots are all zeros. Ties in distance are broken
+//! by the order in which candidates are given, so the encoding is a pure
+//! function of its inputs. Non-finite inputs never produce non-finite
+//! outputs: a candidate with a NaN position is skipped, and every output is
+//! clamped to `[−1, 1]` with NaN mapped to 0.
+
+use crate::geom::{Rect, Vec2};
+
+/// Neighbour slots: the nearest other UAVs within communication range.
+pub const K_NEIGHBOURS: usize = 4;
+/// Fault slots: the nearest uninspected faults within the observation radius.
+pub const K_FAULTS: usize = 5;
+/// Zone slots: the nearest restricted zones within the observation radius.
+pub const K_ZONES: usize = 2;
+
+/// Values describing the UAV itself.
+pub const SELF_DIM: usize = 5;
+/// Values per neighbour slot: mask, Δx, Δy, Δvx, Δvy.
+pub const NEIGHBOUR_SLOT: usize = 5;
+/// Values per fault slot: mask, Δx, Δy.
+pub const FAULT_SLOT: usize = 3;
+/// Values per zone slot: mask, Δx, Δy to the zone's nearest point.
+pub const ZONE_SLOT: usize = 3;
+
+/// Offset of the first neighbour slot.
+pub const NEIGHBOURS_AT: usize = SELF_DIM;
+/// Offset of the first fault slot.
+pub const FAULTS_AT: usize = NEIGHBOURS_AT + K_NEIGHBOURS * NEIGHBOUR_SLOT;
+/// Offset of the first zone slot.
+pub const ZONES_AT: usize = FAULTS_AT + K_FAULTS * FAULT_SLOT;
+/// Length of one observation vector.
+pub const OBS_DIM: usize = ZONES_AT + K_ZONES * ZONE_SLOT;
+
+/// The physical scales that normalise an observation. They come from the
+/// scenario (simulator, trainer) or from the mission (bridge).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObsScale {
+    /// Side `L` of the square inspection area (m).
+    pub area_m: f32,
+    /// Maximum speed `v_max` (m/s).
+    pub v_max_mps: f32,
+    /// Radius within which faults and zones are observed (m).
+    pub obs_radius_m: f32,
+    /// Radius within which other UAVs are neighbours (m).
+    pub comm_range_m: f32,
+}
+
+/// The UAV's own state.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Ego {
+    /// Position (m).
+    pub pos: Vec2,
+    /// Velocity (m/s).
+    pub vel: Vec2,
+    /// Remaining energy as a fraction of `E_max`, in `[0, 1]`.
+    pub energy_frac: f32,
+}
+
+/// Another UAV as this one sees it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Neighbour {
+    /// Position (m).
+    pub pos: Vec2,
+    /// Velocity (m/s).
+    pub vel: Vec2,
+}
+
+/// The `K` nearest candidates within a radius, kept sorted, no allocation.
+struct Nearest<T: Copy, const K: usize> {
+    d2: [f32; K],
+    item: [T; K],
+    len: usize,
+}
+
+impl<T: Copy, const K: usize> Nearest<T, K> {
+    fn new(fill: T) -> Self {
+        Nearest {
+            d2: [0.0; K],
+            item: [fill; K],
+            len: 0,
+        }
+    }
+
+    /// Offers a candidate at squared distance `d2`; keeps it if it is within
+    /// `r2` and among the `K` nearest. Equal distances keep the earlier one.
+    #[inline]
+    fn offer(&mut self, d2: f32, r2: f32, item: T) {
+        // `!(d2 <= r2)` also rejects NaN.
+        if !(d2 <= r2) || K == 0 {
+            return;
+        }
+        if self.len == K && d2 >= self.d2[K - 1] {
+            return;
+        }
+        let mut i = if self.len < K { self.len } else { K - 1 };
+        while i > 0 && self.d2[i - 1] > d2 {
+            self.d2[i] = self.d2[i - 1];
+            self.item[i] = self.item[i - 1];
+            i -= 1;
+        }
+        self.d2[i] = d2;
+        self.item[i] = item;
+        if self.len < K {
+            self.len += 1;
+        }
+    }
+
+    fn as_slice(&self) -> &[T] {
+        &self.item[..self.len]
+    }
+}
+
+/// Clamps to `[−1, 1]` and maps NaN to 0.
+#[inline]
+fn unit(v: f32) -> f32 {
+    if v.is_nan() {
+        0.0
+    } else {
+        v.clamp(-1.0, 1.0)
+    }
+}
+
+/// Writes observations in the layout of this module.
+#[derive(Clone, Copy, Debug)]
+pub struct ObsEncoder {
+    scale: ObsScale,
+    inv_area: f32,
+    inv_vmax: f32,
+    inv_obs: f32,
+    inv_comm: f32,
+}
+
+impl ObsEncoder {
+    /// An encoder for the given scales. Non-positive scales are replaced by
+    /// 1 m (or 1 m/s) so that the encoder stays total.
+    pub fn new(scale: ObsScale) -> Self {
+        let pos = |v: f32| if v > 0.0 && v.is_finite() { v } else { 1.0 };
+        ObsEncoder {
+            scale,
+            inv_area: 1.0 / pos(scale.area_m),
+            inv_vmax: 1.0 / pos(scale.v_max_mps),
+            inv_obs: 1.0 / pos(scale.obs_radius_m),
+            inv_comm: 1.0 / pos(scale.comm_range_m),
+        }
+    }
+
+    /// The scales this encoder normalises with.
+    pub fn scale(&self) -> ObsScale {
+        self.scale
+    }
+
+    /// Encodes one UAV's observation into `out`.
+    ///
+    /// `neighbours` are the other UAVs (any number; those beyond
+    /// communication range are ignored), `faults` the positions of the
+    /// uninspected faults, `zones` the restricted zones. Candidates are
+    /// ranked by distance; equal distances keep the order given.
+    pub fn encode<N, F, Z>(
+        &self,
+        ego: &Ego,
+        neighbours: N,
+        faults: F,
+        zones: Z,
+        out: &mut [f32; OBS_DIM],
+    ) where
+        N: IntoIterator<Item = Neighbour>,
+        F: IntoIterator<Item = Vec2>,
+        Z: IntoIterator<Item = Rect>,
+    {
+        let p = ego.pos;
+        out[0] = unit(2.0 * p[0] * self.inv_area - 1.0);
+        out[1] = unit(2.0 * p[1] * self.inv_area - 1.0);
+        out[2] = unit(ego.vel[0] * self.inv_vmax);
+        out[3] = unit(ego.vel[1] * self.inv_vmax);
+        out[4] = unit(2.0 * ego.energy_frac - 1.0);
+
+        let rc2 = self.scale.comm_range_m * self.scale.comm_range_m;
+        let mut nb: Nearest<Neighbour, K_NEIGHBOURS> = Nearest::new(Neighbour::default());
+        for n in neighbours {
+            let dx = n.pos[0] - p[0];
+            let dy = n.pos[1] - p[1];
+            nb.offer(dx * dx + dy * dy, rc2, n);
+        }
+        let slots = &mut out[NEIGHBOURS_AT..FAULTS_AT];
+        slots.fill(0.0);
+        let half_inv_vmax = 0.5 * self.inv_vmax;
+        for (slot, n) in slots.chunks_exact_mut(NEIGHBOUR_SLOT).zip(nb.as_slice()) {
+            slot[0] = 1.0;
+            slot[1] = unit((n.pos[0] - p[0]) * self.inv_comm);
+            slot[2] = unit((n.pos[1] - p[1]) * self.inv_comm);
+            slot[3] = unit((n.vel[0] - ego.vel[0]) * half_inv_vmax);
+            slot[4] = unit((n.vel[1] - ego.vel[1]) * half_inv_vmax);
+        }
+
+        let ro2 = self.scale.obs_radius_m * self.scale.obs_radius_m;
+        let mut fa: Nearest<Vec2, K_FAULTS> = Nearest::new([0.0; 2]);
+        for f in faults {
+            let d = [f[0] - p[0], f[1] - p[1]];
+            fa.offer(d[0] * d[0] + d[1] * d[1], ro2, d);
+        }
+        let slots = &mut out[FAULTS_AT..ZONES_AT];
+        slots.fill(0.0);
+        for (slot, d) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.as_slice()) {
+            slot[0] = 1.0;
+            slot[1] = unit(d[0] * self.inv_obs);
+            slot[2] = unit(d[1] * self.inv_obs);
+        }
+
+        let mut zo: Nearest<Vec2, K_ZONES> = Nearest::new([0.0; 2]);
+        for z in zones {
+            let q = z.nearest_point(p);
+            let d = [q[0] - p[0], q[1] - p[1]];
+            zo.offer(d[0] * d[0] + d[1] * d[1], ro2, d);
+        }
+        let slots = &mut out[ZONES_AT..OBS_DIM];
+        slots.fill(0.0);
+        for (slot, d) in slots.chunks_exact_mut(ZONE_SLOT).zip(zo.as_slice()) {
+            slot[0] = 1.0;
+            slot[1] = unit(d[0] * self.inv_obs);
+            slot[2] = unit(d[1] * self.inv_obs);
+        }
+    }
+
+    /// The offset (m) of neighbour slot `k` from the UAV, if the slot is
+    /// present: the inverse of the encoding, used to build the ego graph.
+    pub fn neighbour_offset_m(&self, obs: &[f32; OBS_DIM], k: usize) -> Option<Vec2> {
+        if k >= K_NEIGHBOURS {
+            return None;
+        }
+        let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
+        if obs[s] <= 0.5 {
+            return None;
+        }
+        let r = self.scale.comm_range_m;
+        Some([obs[s + 1] * r, obs[s + 2] * r])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const SCALE: ObsScale = ObsScale {
+        area_m: 100.0,
+        v_max_mps: 10.0,
+        obs_radius_m: 30.0,
+        comm_range_m: 50.0,
+    };
+
+    fn encode(ego: Ego, nb: &[Neighbour], faults: &[Vec2], zones: &[Rect]) -> [f32; OBS_DIM] {
+        let mut out = [f32::NAN; OBS_DIM];
+        ObsEncoder::new(SCALE).encode(
+            &ego,
+            nb.iter().copied(),
+            faults.iter().copied(),
+            zones.iter().copied(),
+            &mut out,
+        );
+        out
+    }
+
+    #[test]
+    fn layout_is_documented_size() {
+        assert_eq!(OBS_DIM, 46);
+        assert_eq!(FAULTS_AT, 25);
+        assert_eq!(ZONES_AT, 40);
+    }
+
+    #[test]
+    fn own_state_is_normalised() {
+        let ego = Ego {
+            pos: [25.0, 100.0],
+            vel: [5.0, -10.0],
+            energy_frac: 0.25,
+        };
+        let o = encode(ego, &[], &[], &[]);
+        assert_eq!(&o[..5], &[-0.5, 1.0, 0.5, -1.0, -0.5]);
+        assert!(o[5..].iter().all(|&v| v == 0.0), "empty slots are zero");
+    }
+
+    #[test]
+    fn slots_are_nearest_first_and_ranged() {
+        let ego = Ego {
+            pos: [50.0, 50.0],
+            ..Default::default()
+        };
+        let faults = [
+            [50.0, 75.0], // 25 m
+            [60.0, 50.0], // 10 m
+            [90.0, 90.0], // out of range
+            [50.0, 30.0], // 20 m
+        ];
+        let o = encode(ego, &[], &faults, &[]);
+        let f = &o[FAULTS_AT..ZONES_AT];
+        let want = [
+            1.0,
+            10.0 / 30.0,
+            0.0,
+            1.0,
+            0.0,
+            -20.0 / 30.0,
+            1.0,
+            0.0,
+            25.0 / 30.0,
+        ];
+        for (got, want) in f[..9].iter().zip(want) {
+            assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        }
+        assert!(f[9..].iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn only_k_nearest_neighbours_are_kept() {
+        let ego = Ego {
+            pos: [0.0, 0.0],
+            vel: [1.0, 0.0],
+            energy_frac: 1.0,
+        };
+        let nb: [Neighbour; 6] = core::array::from_fn(|i| Neighbour {
+            pos: [0.0, 45.0 - 5.0 * i as f32],
+            vel: [1.0, 2.0],
+        });
+        let o = encode(ego, &nb, &[], &[]);
+        let enc = ObsEncoder::new(SCALE);
+        for k in 0..K_NEIGHBOURS {
+            let off = enc.neighbour_offset_m(&o, k).unwrap();
+            assert!((off[1] - (20.0 + 5.0 * k as f32)).abs() < 1e-4);
+            let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
+            assert_eq!(o[s + 3], 0.0);
+            assert_eq!(o[s + 4], 2.0 / 20.0);
+        }
+    }
+
+    #[test]
+    fn zones_use_their_nearest_point() {
+        let ego = Ego {
+            pos: [10.0, 10.0],
+            ..Default::default()
+        };
+        let zones = [
+            Rect::from_corners([20.0, 0.0], [30.0, 40.0]),
+            Rect::from_corners([80.0, 80.0], [90.0, 90.0]),
+        ];
+        let o = encode(ego, &[], &[], &zones);
+        assert_eq!(&o[ZONES_AT..], &[1.0, 10.0 / 30.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    proptest! {
+        #[test]
+        fn outputs_are_finite_and_in_range(
+            px in proptest::num::f32::ANY, py in proptest::num::f32::ANY,
+            vx in -100.0f32..100.0, e in proptest::num::f32::ANY,
+            nb in proptest::collection::vec((-200.0f32..200.0, -200.0f32..200.0), 0..10),
+            faults in proptest::collection::vec((proptest::num::f32::ANY, -200.0f32..200.0), 0..10),
+        ) {
+            let ego = Ego { pos: [px, py], vel: [vx, -vx], energy_frac: e };
+            let nb: std::vec::Vec<Neighbour> = nb.iter().map(|&(x, y)| Neighbour { pos: [x, y], vel: [x, y] }).collect();
+            let faults: std::vec::Vec<Vec2> = faults.iter().map(|&(x, y)| [x, y]).collect();
+            let zones = [Rect::from_corners([10.0, 10.0], [20.0, 20.0])];
+            let o = encode(ego, &nb, &faults, &zones);
+            for v in o {
+                prop_assert!(v.is_finite() && (-1.0..=1.0).contains(&v));
+            }
+        }
+    }
+}

@@ -1,0 +1,565 @@
+//! Policies that are not learned, the evaluation loop they share with the
+//! learned ones, and the lower bound on inspection delay.
+//!
+//! - [`RandomPolicy`]: uniform actions.
+//! - [`GreedyPolicy`]: full information; each UAV flies (around zones) to
+//!   the nearest fault no other UAV has claimed.
+//! - [`OptimalPolicy`]: for up to [`OPTIMAL_MAX_UAVS`] UAVs ×
+//!   [`OPTIMAL_MAX_FAULTS`] faults, the exact minimum of total inspection delay
+//!   over all assignments and visiting orders of a relaxed model
+//!   ([`delay_lower_bound`]), then flies that plan.
+
+use crate::env::{EnvView, EpisodeMetrics, VecEnv, ACTION_DIM};
+use crate::scenario::Scenario;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use swarmpilot_runtime::geom::dist;
+use swarmpilot_runtime::{Rect, Vec2};
+
+/// A policy for every agent of one env at a time, with full access to the
+/// env's state (learned policies only read the observations).
+pub trait Policy {
+    /// Short name, as on the command line.
+    fn name(&self) -> &str;
+    /// Called when env `e` starts an episode, before its first action.
+    fn begin_episode(&mut self, _e: usize, _view: &EnvView<'_>, _obs: &[f32]) {}
+    /// Writes the actions of env `e`'s agents, `[N_u, 2]`, into `out`; `obs`
+    /// holds the env's observations `[N_u, OBS_DIM]`.
+    fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]);
+}
+
+/// Uniform random actions: `σ¹ ~ U[−1, 1]`, `σ² ~ U[0, 1]`.
+#[derive(Debug)]
+pub struct RandomPolicy {
+    rng: ChaCha8Rng,
+}
+
+impl RandomPolicy {
+    /// A random policy drawing from ChaCha8 seeded with `seed`.
+    pub fn new(seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(u64::MAX); // distinct from the env streams
+        RandomPolicy { rng }
+    }
+}
+
+impl Policy for RandomPolicy {
+    fn name(&self) -> &str {
+        "random"
+    }
+    fn act(&mut self, _e: usize, _view: &EnvView<'_>, _obs: &[f32], out: &mut [f32]) {
+        for a in out.chunks_exact_mut(ACTION_DIM) {
+            a[0] = self.rng.gen_range(-1.0..=1.0);
+            a[1] = self.rng.gen_range(0.0..=1.0);
+        }
+    }
+}
+
+/// Clearance kept from zone corners when routing around them (m).
+pub const ROUTE_CLEARANCE_M: f32 = 1.5;
+
+/// Shortest paths around the restricted zones on the visibility graph of the
+/// zones' corners (inflated by [`ROUTE_CLEARANCE_M`]).
+#[derive(Clone, Debug)]
+pub struct Navigator {
+    zones: Vec<Rect>,
+    nodes: Vec<Vec2>,
+    /// Node-to-node distance where the segment is free, else infinity.
+    edges: Vec<f32>,
+}
+
+impl Navigator {
+    /// The navigator of a scenario's zones.
+    pub fn new(zones: &[Rect], size: f32) -> Self {
+        let mut nodes = Vec::new();
+        for z in zones {
+            for c in z.inflate(ROUTE_CLEARANCE_M).corners() {
+                let inside_area = (0.0..=size).contains(&c[0]) && (0.0..=size).contains(&c[1]);
+                if inside_area && zones.iter().all(|o| !o.contains(c)) {
+                    nodes.push(c);
+                }
+            }
+        }
+        let n = nodes.len();
+        let mut edges = vec![f32::INFINITY; n * n];
+        for a in 0..n {
+            for b in 0..n {
+                if a != b && segment_free(zones, nodes[a], nodes[b]) {
+                    edges[a * n + b] = dist(nodes[a], nodes[b]);
+                }
+            }
+        }
+        Navigator {
+            zones: zones.to_vec(),
+            nodes,
+            edges,
+        }
+    }
+
+    /// Length of the shortest zone-free path `from → to` and its first
+    /// waypoint (`to` itself when the straight line is free). Falls back to
+    /// the straight line when no path exists.
+    pub fn route(&self, from: Vec2, to: Vec2) -> (f32, Vec2) {
+        if segment_free(&self.zones, from, to) {
+            return (dist(from, to), to);
+        }
+        // Dijkstra over [nodes..., to], source `from`; n ≤ 4·zones, dense.
+        let n = self.nodes.len();
+        let goal = n;
+        let mut d = vec![f32::INFINITY; n + 1];
+        let mut first = vec![to; n + 1];
+        let mut done = vec![false; n + 1];
+        for v in 0..n {
+            if segment_free(&self.zones, from, self.nodes[v]) {
+                d[v] = dist(from, self.nodes[v]);
+                first[v] = self.nodes[v];
+            }
+        }
+        loop {
+            let mut u = usize::MAX;
+            let mut best = f32::INFINITY;
+            for (v, &dv) in d.iter().enumerate() {
+                if !done[v] && dv < best {
+                    best = dv;
+                    u = v;
+                }
+            }
+            if u == usize::MAX || u == goal {
+                break;
+            }
+            done[u] = true;
+            for v in 0..n {
+                let w = self.edges[u * n + v];
+                if d[u] + w < d[v] {
+                    d[v] = d[u] + w;
+                    first[v] = first[u];
+                }
+            }
+            if !done[goal] && segment_free(&self.zones, self.nodes[u], to) {
+                let w = dist(self.nodes[u], to);
+                if d[u] + w < d[goal] {
+                    d[goal] = d[u] + w;
+                    first[goal] = first[u];
+                }
+            }
+        }
+        if d[goal].is_finite() {
+            (d[goal], first[goal])
+        } else {
+            (dist(from, to), to)
+        }
+    }
+}
+
+fn segment_free(zones: &[Rect], a: Vec2, b: Vec2) -> bool {
+    zones.iter().all(|z| !z.hits_segment(a, b))
+}
+
+/// The action that flies from `from` towards `waypoint` at up to `v_max`,
+/// without overshooting it within one step.
+pub fn fly_towards(from: Vec2, waypoint: Vec2, v_max: f32, dt: f32) -> [f32; 2] {
+    let dx = waypoint[0] - from[0];
+    let dy = waypoint[1] - from[1];
+    let d = (dx * dx + dy * dy).sqrt();
+    if d < 1e-6 {
+        return [0.0, 0.0];
+    }
+    let mut theta = dy.atan2(dx);
+    if theta < 0.0 {
+        theta += 2.0 * core::f32::consts::PI;
+    }
+    let sigma1 = (theta / core::f32::consts::PI - 1.0).clamp(-1.0, 1.0);
+    let sigma2 = (d / (v_max * dt)).min(1.0);
+    [sigma1, sigma2]
+}
+
+/// Greedy full-information planner: at every step, the (UAV, fault) pair
+/// with the shortest path around zones is matched, then the next shortest
+/// among the rest, and so on (so no two UAVs chase the same fault); each
+/// UAV flies towards its fault at `v_max`. Unmatched UAVs hover.
+#[derive(Debug, Default)]
+pub struct GreedyPolicy {
+    nav: Option<Navigator>,
+    pairs: Vec<(f32, usize, usize, Vec2)>,
+}
+
+impl GreedyPolicy {
+    /// A greedy planner.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl Policy for GreedyPolicy {
+    fn name(&self) -> &str {
+        "greedy"
+    }
+
+    fn act(&mut self, _e: usize, view: &EnvView<'_>, _obs: &[f32], out: &mut [f32]) {
+        let sc = view.scenario;
+        let nav = self
+            .nav
+            .get_or_insert_with(|| Navigator::new(view.zones, sc.world.size_m));
+        self.pairs.clear();
+        for j in 0..sc.n_uavs {
+            if !view.uav_active(j) {
+                continue;
+            }
+            for i in 0..sc.n_faults {
+                if !view.fault_done(i) {
+                    let (len, wp) = nav.route(view.uav_pos(j), view.fault_pos(i));
+                    self.pairs.push((len, j, i, wp));
+                }
+            }
+        }
+        self.pairs
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        out.fill(0.0);
+        let mut uav_taken = [false; crate::scenario::MAX_UAVS];
+        let mut fault_taken = vec![false; sc.n_faults];
+        for &(_, j, i, wp) in &self.pairs {
+            if uav_taken[j] || fault_taken[i] {
+                continue;
+            }
+            uav_taken[j] = true;
+            fault_taken[i] = true;
+            let a = fly_towards(view.uav_pos(j), wp, sc.uav.v_max_mps, sc.world.dt_s);
+            out[2 * j..2 * j + 2].copy_from_slice(&a);
+        }
+    }
+}
+
+/// Largest swarm [`delay_lower_bound`] accepts.
+pub const OPTIMAL_MAX_UAVS: usize = 3;
+/// Largest fault count [`delay_lower_bound`] accepts.
+pub const OPTIMAL_MAX_FAULTS: usize = 8;
+
+/// The optimum of the relaxed problem: the lower bound and the plan that
+/// attains it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DelayBound {
+    /// Lower bound on the mean inspection delay any policy can reach in this
+    /// episode (s).
+    pub mean_delay_s: f32,
+    /// Per UAV, the faults in the order the optimum visits them.
+    pub routes: Vec<Vec<usize>>,
+}
+
+/// Exact minimum of the total inspection delay over all assignments of
+/// faults to UAVs and all visiting orders, in a relaxation of the simulator
+/// that makes it a lower bound on what any policy achieves from this initial
+/// state:
+///
+/// - UAVs fly straight at `v_max`, through zones (the documented
+///   approximation for zones) and ignoring energy and the workload cap;
+/// - a fault counts as reached once the UAV is within the sensing range: the
+///   first leg is `max(0, |p₀ − f| − r_s)`, later legs `max(0, |f − g| − 2·r_s)`;
+/// - inspections complete at step ends (`t ≥ Δt`, multiples of `Δt`), plus
+///   the upload time at the best possible rate (LoS, straight above), queued
+///   when one UAV finishes several faults in one step;
+/// - a fault not reached before `T·Δt` counts `T·Δt`, as in the metric.
+///
+/// Visiting orders are enumerated per UAV and subset (branch and bound over
+/// at most 8! orders), then faults are split among UAVs by dynamic
+/// programming over fault subsets. `None` when the instance exceeds
+/// [`OPTIMAL_MAX_UAVS`] × [`OPTIMAL_MAX_FAULTS`].
+pub fn delay_lower_bound(view: &EnvView<'_>) -> Option<DelayBound> {
+    let sc = view.scenario;
+    let (nu, nf) = (sc.n_uavs, sc.n_faults);
+    if nu > OPTIMAL_MAX_UAVS || nf > OPTIMAL_MAX_FAULTS {
+        return None;
+    }
+    let horizon = sc.episode_s();
+    let dt = sc.world.dt_s;
+    let vmax = sc.uav.v_max_mps;
+    let rs = sc.uav.sensing_range_m;
+    let best_rate =
+        crate::physics::link_rate_bps([0.0, 0.0], [0.0, 0.0], sc.world.altitude_m, &[], &sc.radio);
+    let tau = crate::physics::inspection_time_s(sc.inspection.data_bits, best_rate);
+    let faults: Vec<Vec2> = (0..nf).map(|i| view.fault_pos(i)).collect();
+    let full = (1usize << nf) - 1;
+    // Faults already inspected keep their completion time.
+    let mut fixed = 0.0f32;
+    let mut open = 0usize;
+    for i in 0..nf {
+        match view.fault_done_time_s(i) {
+            Some(t) => fixed += t.min(horizon),
+            None => open |= 1 << i,
+        }
+    }
+    let step_ceil = |t: f32| ((t / dt - 1e-4).ceil().max(1.0)) * dt;
+    // best[u][S]: minimal Σ completion of visiting exactly S with UAV u,
+    // every completion before the horizon; route[u][S] its order.
+    let mut best = vec![vec![f32::INFINITY; full + 1]; nu];
+    let mut route: Vec<Vec<Vec<u8>>> = vec![vec![Vec::new(); full + 1]; nu];
+    for u in 0..nu {
+        best[u][0] = 0.0;
+        if !view.uav_active(u) {
+            continue;
+        }
+        let p0 = view.uav_pos(u);
+        let t0 = view.t as f32 * dt;
+        let mut stack: Vec<u8> = Vec::with_capacity(nf);
+        #[allow(clippy::too_many_arguments)]
+        fn dfs(
+            mask: usize,
+            at: Option<usize>,
+            t: f32,
+            queue: f32,
+            cost: f32,
+            ctx: &Dfs<'_>,
+            best: &mut [f32],
+            route: &mut [Vec<u8>],
+            stack: &mut Vec<u8>,
+        ) {
+            for f in 0..ctx.faults.len() {
+                if mask & (1 << f) != 0 || ctx.open & (1 << f) == 0 {
+                    continue;
+                }
+                let (from, slack) = match at {
+                    None => (ctx.p0, ctx.rs),
+                    Some(l) => (ctx.faults[l], 2.0 * ctx.rs),
+                };
+                let leg = (dist(from, ctx.faults[f]) - slack).max(0.0) / ctx.vmax;
+                let t_new = (ctx.step_ceil)(t + leg);
+                let q = if at.is_some() && t_new <= t {
+                    queue + ctx.tau
+                } else {
+                    ctx.tau
+                };
+                let c = t_new + q;
+                if c >= ctx.horizon {
+                    continue;
+                }
+                let m = mask | (1 << f);
+                let total = cost + c;
+                stack.push(f as u8);
+                if total < best[m] {
+                    best[m] = total;
+                    route[m] = stack.clone();
+                }
+                dfs(m, Some(f), t_new, q, total, ctx, best, route, stack);
+                stack.pop();
+            }
+        }
+        struct Dfs<'a> {
+            faults: &'a [Vec2],
+            open: usize,
+            p0: Vec2,
+            rs: f32,
+            vmax: f32,
+            tau: f32,
+            horizon: f32,
+            step_ceil: &'a dyn Fn(f32) -> f32,
+        }
+        let ctx = Dfs {
+            faults: &faults,
+            open,
+            p0,
+            rs,
+            vmax,
+            tau,
+            horizon,
+            step_ceil: &step_ceil,
+        };
+        dfs(
+            0,
+            None,
+            t0,
+            0.0,
+            0.0,
+            &ctx,
+            &mut best[u],
+            &mut route[u],
+            &mut stack,
+        );
+    }
+    // h[S]: the best way to serve the open faults in S with UAVs 0..u; the
+    // rest of S counts the horizon.
+    let mut h: Vec<f32> = (0..=full)
+        .map(|s| (s as u32).count_ones() as f32 * horizon)
+        .collect();
+    let mut choice = vec![vec![0usize; full + 1]; nu];
+    for u in 0..nu {
+        let mut next = h.clone();
+        for s in 0..=full {
+            if s & !open != 0 {
+                continue;
+            }
+            // Enumerate the subsets a of s.
+            let mut a = s;
+            loop {
+                let v = best[u][a] + h[s & !a];
+                if v < next[s] {
+                    next[s] = v;
+                    choice[u][s] = a;
+                }
+                if a == 0 {
+                    break;
+                }
+                a = (a - 1) & s;
+            }
+        }
+        h = next;
+    }
+    let mut routes = vec![Vec::new(); nu];
+    let mut s = open;
+    for u in (0..nu).rev() {
+        let a = choice[u][s];
+        routes[u] = route[u][a].iter().map(|&f| f as usize).collect();
+        s &= !a;
+    }
+    Some(DelayBound {
+        mean_delay_s: (fixed + h[open]) / nf as f32,
+        routes,
+    })
+}
+
+/// Flies the plan of [`delay_lower_bound`] computed at the start of each
+/// episode: each UAV visits its faults in the planned order, around zones,
+/// skipping those already inspected, then hovers.
+#[derive(Debug, Default)]
+pub struct OptimalPolicy {
+    nav: Option<Navigator>,
+    plans: std::collections::HashMap<usize, DelayBound>,
+}
+
+/// Why a policy cannot run on a scenario.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct PolicyError(pub String);
+
+impl OptimalPolicy {
+    /// An optimal planner; errors if the scenario is too large for it.
+    pub fn new(sc: &Scenario) -> Result<Self, PolicyError> {
+        if sc.n_uavs > OPTIMAL_MAX_UAVS || sc.n_faults > OPTIMAL_MAX_FAULTS {
+            return Err(PolicyError(format!(
+                "policy `optimal` supports at most {OPTIMAL_MAX_UAVS} UAVs × {OPTIMAL_MAX_FAULTS} faults; scenario `{}` has {} × {}",
+                sc.name, sc.n_uavs, sc.n_faults
+            )));
+        }
+        Ok(Self::default())
+    }
+
+    /// The plan (and lower bound) of env `e`'s current episode.
+    pub fn plan(&self, e: usize) -> Option<&DelayBound> {
+        self.plans.get(&e)
+    }
+}
+
+impl Policy for OptimalPolicy {
+    fn name(&self) -> &str {
+        "optimal"
+    }
+
+    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, _obs: &[f32]) {
+        if let Some(b) = delay_lower_bound(view) {
+            self.plans.insert(e, b);
+        }
+    }
+
+    fn act(&mut self, e: usize, view: &EnvView<'_>, _obs: &[f32], out: &mut [f32]) {
+        let sc = view.scenario;
+        let nav = self
+            .nav
+            .get_or_insert_with(|| Navigator::new(view.zones, sc.world.size_m));
+        out.fill(0.0);
+        let Some(plan) = self.plans.get(&e) else {
+            return;
+        };
+        for (j, r) in plan.routes.iter().enumerate() {
+            if let Some(&f) = r.iter().find(|&&f| !view.fault_done(f)) {
+                let (_, wp) = nav.route(view.uav_pos(j), view.fault_pos(f));
+                let a = fly_towards(view.uav_pos(j), wp, sc.uav.v_max_mps, sc.world.dt_s);
+                out[2 * j..2 * j + 2].copy_from_slice(&a);
+            }
+        }
+    }
+}
+
+/// One record of an evaluation trace.
+#[derive(Debug)]
+pub enum TraceEvent<'a> {
+    /// Env `e` started its episode (before the first step).
+    Start {
+        /// Episode index.
+        episode: usize,
+        /// Its state.
+        view: EnvView<'a>,
+    },
+    /// Env `e` completed step `view.t`.
+    Step {
+        /// Episode index.
+        episode: usize,
+        /// Its state after the step.
+        view: EnvView<'a>,
+    },
+}
+
+/// The result of [`evaluate`]: one metrics record per episode, in episode
+/// order.
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    /// Per-episode metrics.
+    pub episodes: Vec<EpisodeMetrics>,
+}
+
+/// Runs `episodes` episodes of `scenario` under `policy`; episode `k` is the
+/// env drawn from `seed`, stream `k` (so it does not depend on how many
+/// episodes run). `trace` sees every episode's start and every step.
+pub fn evaluate(
+    scenario: &Scenario,
+    policy: &mut dyn Policy,
+    episodes: usize,
+    seed: u64,
+    mut trace: Option<&mut dyn FnMut(TraceEvent<'_>)>,
+) -> Result<Evaluation, crate::env::EnvError> {
+    let mut env = VecEnv::new(scenario, episodes, 1)?;
+    env.set_autoreset(false);
+    env.reset(seed);
+    let nu = scenario.n_uavs;
+    let row = nu * swarmpilot_runtime::OBS_DIM;
+    for e in 0..episodes {
+        let view = env.view(e);
+        policy.begin_episode(e, &view, &env.observations()[e * row..(e + 1) * row]);
+        if let Some(t) = trace.as_mut() {
+            t(TraceEvent::Start { episode: e, view });
+        }
+    }
+    let mut actions = vec![0.0f32; episodes * nu * ACTION_DIM];
+    let mut results: Vec<Option<EpisodeMetrics>> = vec![None; episodes];
+    let mut left = episodes;
+    while left > 0 {
+        for e in 0..episodes {
+            if results[e].is_none() {
+                let view = env.view(e);
+                let obs = &env.observations()[e * row..(e + 1) * row];
+                policy.act(e, &view, obs, &mut actions[e * nu * 2..(e + 1) * nu * 2]);
+            }
+        }
+        let step = env.step(&actions)?;
+        let finished: Vec<(usize, EpisodeMetrics)> = step
+            .finished
+            .iter()
+            .enumerate()
+            .filter_map(|(e, m)| m.map(|m| (e, m)))
+            .collect();
+        for e in 0..episodes {
+            if results[e].is_none() {
+                if let Some(t) = trace.as_mut() {
+                    t(TraceEvent::Step {
+                        episode: e,
+                        view: env.view(e),
+                    });
+                }
+            }
+        }
+        for (e, m) in finished {
+            results[e] = Some(m);
+            left -= 1;
+        }
+    }
+    Ok(Evaluation {
+        episodes: results.into_iter().map(|m| m.unwrap_or_default()).collect(),
+    })
+}

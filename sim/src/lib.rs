@@ -1,0 +1,24 @@
+//! # swarmpilot-sim
+//!
+//! The factory-inspection world of the MAPPO-LLM paper (§III): UAV motion,
+//! rotary-wing energy, LoS/NLoS radio with walls, restricted zones,
+//! inspection with the constraints (9b)–(9g), the team reward (10) and the
+//! paper's metrics. Fast, deterministic (ChaCha8 streams, `libm`
+//! transcendental functions) and batched ([`VecEnv`]).
+//!
+//! - [`scenario`]: scenario files and their validation;
+//! - [`physics`]: one function per equation of the system model;
+//! - [`env`]: the batched environment;
+//! - [`baselines`]: the planners that are not learned (random, greedy,
+//!   optimal) and the lower bound on inspection delay;
+//! - [`stats`]: means and confidence intervals of episode metrics.
+#![warn(missing_docs)]
+
+pub mod baselines;
+pub mod env;
+pub mod physics;
+pub mod scenario;
+pub mod stats;
+
+pub use env::{EnvView, EpisodeMetrics, Step, VecEnv, ACTION_DIM};
+pub use scenario::{Scenario, ScenarioError};

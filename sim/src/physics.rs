@@ -1,0 +1,318 @@
+//! The system model of the paper's §III, one function per equation.
+//!
+//! Transcendental functions come from the `libm` crate (pure Rust), not from
+//! the platform's C library, so the same seed gives the same bits on every
+//! machine.
+
+use crate::scenario::{Energy, Radio, Wall};
+use swarmpilot_runtime::geom::segment_crossing;
+use swarmpilot_runtime::{Rect, Vec2};
+
+/// Speed of light (m/s), for the free-space loss.
+pub const SPEED_OF_LIGHT_MPS: f64 = 299_792_458.0;
+
+/// Heading and speed of an action `a = (σ¹, σ²)`: `θ = (σ¹ + 1)·π` and
+/// `v = σ²·v_max` (§III-A, the mapping before eq. 1). Out-of-range values are
+/// clamped to `σ¹ ∈ [−1, 1]`, `σ² ∈ [0, 1]` and NaN reads as 0, so no action
+/// can exceed the per-step displacement bound (9d).
+#[inline]
+pub fn heading_and_speed(sigma1: f32, sigma2: f32, v_max: f32) -> (f32, f32) {
+    let s1 = if sigma1.is_nan() {
+        0.0
+    } else {
+        sigma1.clamp(-1.0, 1.0)
+    };
+    let s2 = if sigma2.is_nan() {
+        0.0
+    } else {
+        sigma2.clamp(0.0, 1.0)
+    };
+    ((s1 + 1.0) * core::f32::consts::PI, s2 * v_max)
+}
+
+/// Position update, eq. (1)–(2): `x' = x + v·cos θ·Δt`, `y' = y + v·sin θ·Δt`,
+/// clamped to the area `[0, L]²` (constraints 9e, 9f).
+#[inline]
+pub fn motion_step(pos: Vec2, theta: f32, v: f32, dt: f32, size: f32) -> Vec2 {
+    let x = pos[0] + v * libm::cosf(theta) * dt;
+    let y = pos[1] + v * libm::sinf(theta) * dt;
+    [x.clamp(0.0, size), y.clamp(0.0, size)]
+}
+
+/// Enforces the restricted zones on a move `from → to`: a move whose segment
+/// touches a zone is blocked. The UAV then slides along the blocking edge
+/// (keeps the longer of the move's x-only and y-only parts that touches no
+/// zone) or, if both do, stays put. Returns the position reached and whether
+/// an entry was blocked (penalised in eq. 10, counted as a zone violation).
+///
+/// A UAV that starts outside every zone therefore never touches one.
+pub fn resolve_zone_entry(from: Vec2, to: Vec2, zones: &[Rect]) -> (Vec2, bool) {
+    let free = |a: Vec2, b: Vec2| zones.iter().all(|z| !z.hits_segment(a, b));
+    if free(from, to) {
+        return (to, false);
+    }
+    let x_only = [to[0], from[1]];
+    let y_only = [from[0], to[1]];
+    let dx = (to[0] - from[0]).abs();
+    let dy = (to[1] - from[1]).abs();
+    let (first, second) = if dx >= dy {
+        (x_only, y_only)
+    } else {
+        (y_only, x_only)
+    };
+    for cand in [first, second] {
+        if cand != from && free(from, cand) {
+            return (cand, true);
+        }
+    }
+    (from, true)
+}
+
+/// Rotary-wing propulsion power at horizontal speed `V`, eq. (3) (ref. 23):
+///
+/// `P(V) = P0·(1 + 3V²/U_tip²) + Pi·(√(1 + V⁴/(4v0⁴)) − V²/(2v0²))^½ + ½·d0·ρ·s·A·V³`.
+///
+/// `P(0) = P0 + Pi`; with Table I's values that is 168.49 W, and
+/// `P(10 m/s) = 126.03 W`.
+#[inline]
+pub fn propulsion_power(v: f32, e: &Energy) -> f32 {
+    let v2 = v * v;
+    let v0_2 = e.v0_mps * e.v0_mps;
+    let blade = e.p0_w * (1.0 + 3.0 * v2 / (e.u_tip_mps * e.u_tip_mps));
+    let inner = libm::sqrtf(1.0 + v2 * v2 / (4.0 * v0_2 * v0_2)) - v2 / (2.0 * v0_2);
+    // `inner` is positive in exact arithmetic; guard the rounding at high V.
+    let induced = e.pi_w * libm::sqrtf(inner.max(0.0));
+    let parasite = 0.5 * e.d0 * e.rho_kg_m3 * e.solidity * e.rotor_area_m2 * v2 * v;
+    blade + induced + parasite
+}
+
+/// Energy of one step, the summand of eq. (4): `E_j = Σ_t P(V_t)·Δt`.
+#[inline]
+pub fn step_energy_j(power_w: f32, dt: f32) -> f32 {
+    power_w * dt
+}
+
+/// 3-D distance between a UAV at altitude `H` and a device on the ground,
+/// eq. (8): `d = √((x_j − x_i)² + (y_j − y_i)² + H²)`.
+#[inline]
+pub fn link_distance_m(uav: Vec2, device: Vec2, altitude: f32) -> f64 {
+    let dx = (uav[0] - device[0]) as f64;
+    let dy = (uav[1] - device[1]) as f64;
+    let h = altitude as f64;
+    libm::sqrt(dx * dx + dy * dy + h * h)
+}
+
+/// Whether any wall cuts the straight line from the device (on the ground)
+/// to the UAV (at altitude `H`): the line crosses a wall's footprint at a
+/// fraction `s` of the way up and is then at height `s·H`; it is cut when
+/// that is below the wall's top.
+pub fn wall_blocks_link(uav: Vec2, device: Vec2, altitude: f32, walls: &[Wall]) -> bool {
+    walls.iter().any(|w| {
+        segment_crossing(device, uav, [w.x0, w.y0], [w.x1, w.y1])
+            .is_some_and(|s| s * altitude < w.height_m)
+    })
+}
+
+/// LoS probability of a link: the scenario's `Pr_LoS` where no wall cuts it,
+/// 0 where one does (the term `Pr_LoS` of eq. 7).
+pub fn los_probability(uav: Vec2, device: Vec2, altitude: f32, walls: &[Wall], pr_los: f64) -> f64 {
+    if wall_blocks_link(uav, device, altitude, walls) {
+        0.0
+    } else {
+        pr_los
+    }
+}
+
+/// Linear power ratio of a loss in dB.
+#[inline]
+fn db_to_linear(db: f64) -> f64 {
+    libm::pow(10.0, db / 10.0)
+}
+
+/// Free-space path loss `(4π·d·f/c)²` (linear), the base of `L_LoS` and
+/// `L_NLoS`.
+#[inline]
+pub fn free_space_loss(d: f64, carrier_hz: f64) -> f64 {
+    let k = 4.0 * core::f64::consts::PI * d * carrier_hz / SPEED_OF_LIGHT_MPS;
+    k * k
+}
+
+/// Mean path loss, eq. (7): `L = Pr_LoS·L_LoS(d) + (1 − Pr_LoS)·L_NLoS(d)`,
+/// with `L_LoS = FSPL·η_LoS` and `L_NLoS = FSPL·η_NLoS` (linear).
+pub fn path_loss(d: f64, pr_los: f64, r: &Radio) -> f64 {
+    let fspl = free_space_loss(d, r.carrier_hz);
+    fspl * (pr_los * db_to_linear(r.eta_los_db) + (1.0 - pr_los) * db_to_linear(r.eta_nlos_db))
+}
+
+/// Signal-to-noise ratio, eq. (6): `Γ = P_t / (L·σ²)`.
+#[inline]
+pub fn snr(path_loss: f64, r: &Radio) -> f64 {
+    r.tx_power_w / (path_loss * r.noise_w)
+}
+
+/// Achievable rate, eq. (5): `R = B·log2(1 + Γ)` (bit/s).
+#[inline]
+pub fn rate_bps(snr: f64, r: &Radio) -> f64 {
+    r.bandwidth_hz * libm::log2(1.0 + snr)
+}
+
+/// Rate of the link between a UAV and a device, eq. (5)–(8) together.
+pub fn link_rate_bps(uav: Vec2, device: Vec2, altitude: f32, walls: &[Wall], r: &Radio) -> f64 {
+    let d = link_distance_m(uav, device, altitude);
+    let pr = los_probability(uav, device, altitude, walls, r.pr_los);
+    rate_bps(snr(path_loss(d, pr, r), r), r)
+}
+
+/// Time to upload one fault's inspection data, `M0 / R` (s).
+#[inline]
+pub fn inspection_time_s(data_bits: f64, rate_bps: f64) -> f32 {
+    (data_bits / rate_bps) as f32
+}
+
+/// Team reward of one step, eq. (10): `r_t = −w1·T_t + w2·ΔC_t − w3·CP_t`.
+///
+/// `T_t = (faults still uninspected)·Δt / N_f` is the step's share of the
+/// mean inspection delay (summed over an episode it is that metric, to the
+/// step); `ΔC_t` the number of faults inspected this step; `CP_t` the
+/// collisions plus blocked zone entries of this step.
+#[inline]
+pub fn step_reward(
+    w: &crate::scenario::Reward,
+    uninspected: usize,
+    n_faults: usize,
+    dt: f32,
+    newly_inspected: usize,
+    penalties: u32,
+) -> f32 {
+    let delay = uninspected as f32 * dt / n_faults as f32;
+    -w.w_delay * delay + w.w_coverage * newly_inspected as f32 - w.w_penalty * penalties as f32
+}
+
+/// Coverage rate, from the indicators of (9g): `Σ_i C_i / N_f` with
+/// `C_i = min(1, Σ_j x_ji)` (a fault counts once however many UAVs saw it).
+#[inline]
+pub fn coverage_rate(inspected: usize, n_faults: usize) -> f32 {
+    inspected.min(n_faults) as f32 / n_faults as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{Radio, Reward};
+
+    #[test]
+    fn hover_power_is_p0_plus_pi() {
+        let e = Energy::default();
+        assert!((propulsion_power(0.0, &e) - 168.49).abs() < 1e-3);
+    }
+
+    #[test]
+    fn power_at_ten_mps() {
+        // Hand computation with Table I: blade 79.86·(1 + 300/14400) = 81.524,
+        // induced 88.63·(√10.47807 − 3.07865)^½ = 35.267, parasite
+        // ½·0.6·1.225·0.05·0.503·1000 = 9.243 → 126.034 W.
+        let p = propulsion_power(10.0, &Energy::default());
+        assert!((p - 126.034).abs() < 0.01, "{p}");
+        assert_eq!(step_energy_j(p, 1.0), p);
+    }
+
+    #[test]
+    fn motion_step_and_clamping() {
+        // θ = (σ¹ + 1)π: σ¹ = −1 → east, σ¹ = −0.5 → north.
+        let (th, v) = heading_and_speed(-1.0, 0.5, 10.0);
+        assert_eq!((th, v), (0.0, 5.0));
+        let p = motion_step([10.0, 10.0], th, v, 1.0, 100.0);
+        assert!((p[0] - 15.0).abs() < 1e-6 && (p[1] - 10.0).abs() < 1e-6);
+        let (th, v) = heading_and_speed(-0.5, 1.0, 10.0);
+        let p = motion_step([10.0, 10.0], th, v, 1.0, 100.0);
+        assert!((p[0] - 10.0).abs() < 1e-5 && (p[1] - 20.0).abs() < 1e-5);
+        // σ¹ = 0 → west, clamped at x = 0.
+        let (th, v) = heading_and_speed(0.0, 1.0, 10.0);
+        let p = motion_step([3.0, 50.0], th, v, 1.0, 100.0);
+        assert_eq!(p[0], 0.0);
+        // Out-of-range and NaN actions are clamped.
+        assert_eq!(
+            heading_and_speed(f32::NAN, 7.0, 10.0),
+            (core::f32::consts::PI, 10.0)
+        );
+    }
+
+    #[test]
+    fn zones_block_and_slide() {
+        let z = [Rect::from_corners([10.0, 10.0], [20.0, 20.0])];
+        // Straight into the zone from the west: blocked, the y part is zero,
+        // so the UAV stays.
+        let (p, blocked) = resolve_zone_entry([5.0, 15.0], [12.0, 15.0], &z);
+        assert!(blocked);
+        assert_eq!(p, [5.0, 15.0]);
+        // Diagonally into it: slides along the west edge (keeps the y part).
+        let (p, blocked) = resolve_zone_entry([8.0, 5.0], [11.0, 12.0], &z);
+        assert!(blocked);
+        assert_eq!(p, [8.0, 12.0]);
+        // Jumping over a corner is blocked too (the segment is checked).
+        let (_, blocked) = resolve_zone_entry([5.0, 15.0], [25.0, 15.0], &z);
+        assert!(blocked);
+        let (p, blocked) = resolve_zone_entry([5.0, 5.0], [5.0, 30.0], &z);
+        assert!(!blocked);
+        assert_eq!(p, [5.0, 30.0]);
+    }
+
+    #[test]
+    fn wall_turns_link_nlos() {
+        let wall = [Wall {
+            x0: 50.0,
+            y0: 0.0,
+            x1: 50.0,
+            y1: 100.0,
+            height_m: 6.0,
+        }];
+        let r = Radio::default();
+        // Device at x = 45, UAV at x = 55: the line crosses the wall halfway
+        // up, at 5 m < 6 m: cut.
+        assert!(wall_blocks_link([55.0, 50.0], [45.0, 50.0], 10.0, &wall));
+        assert_eq!(
+            los_probability([55.0, 50.0], [45.0, 50.0], 10.0, &wall, 0.7),
+            0.0
+        );
+        // Device at x = 49, UAV at x = 51: crosses at 0.5·10 = 5 m: cut.
+        // Device at x = 40, UAV at x = 51: crosses at 10/11·10 = 9.1 m: clear.
+        assert!(!wall_blocks_link([51.0, 50.0], [40.0, 50.0], 10.0, &wall));
+        // Same side: clear.
+        assert_eq!(
+            los_probability([40.0, 50.0], [45.0, 50.0], 10.0, &wall, 0.7),
+            0.7
+        );
+        let clear = link_rate_bps([40.0, 50.0], [45.0, 50.0], 10.0, &wall, &r);
+        let cut = link_rate_bps([55.0, 50.0], [45.0, 50.0], 10.0, &wall, &r);
+        assert!(cut < clear);
+    }
+
+    #[test]
+    fn rate_and_inspection_time_by_hand() {
+        // d = √(10² + 10²) = 14.142 m; FSPL = (4π·14.142·2.4e9/c)² = 2.02409e6;
+        // L = FSPL·(0.7·10^0.1 + 0.3·10^2) = FSPL·30.8812 = 6.25066e7;
+        // Γ = 0.1 / (L·1e-18) = 1.59983e9; R = 1e6·log2(1 + Γ) = 30.5753 Mbit/s;
+        // M0 / R = 1e7 / 30.5753e6 = 0.32706 s.
+        let r = Radio::default();
+        let d = link_distance_m([10.0, 0.0], [0.0, 0.0], 10.0);
+        assert!((d - 200f64.sqrt()).abs() < 1e-5);
+        let l = path_loss(d, 0.7, &r);
+        assert!((l / 6.25066e7 - 1.0).abs() < 1e-5, "{l}");
+        let g = snr(l, &r);
+        assert!((g / 1.59983e9 - 1.0).abs() < 1e-5, "{g}");
+        let rate = rate_bps(g, &r);
+        assert!((rate - 30.5753e6).abs() < 100.0, "{rate}");
+        let t = inspection_time_s(1e7, rate);
+        assert!((t - 0.32706).abs() < 1e-5, "{t}");
+    }
+
+    #[test]
+    fn reward_and_coverage() {
+        let w = Reward::default();
+        // 2 faults inspected this step, 4 of 8 left, 1 penalty:
+        // −0.1·4·1/8 + 10·2 − 1 = 18.95.
+        assert!((step_reward(&w, 4, 8, 1.0, 2, 1) - 18.95).abs() < 1e-5);
+        assert_eq!(coverage_rate(6, 8), 0.75);
+        assert_eq!(coverage_rate(9, 8), 1.0);
+    }
+}

@@ -1,0 +1,73 @@
+//! Means and 95 % confidence intervals over episodes.
+
+use serde::Serialize;
+
+/// Two-sided 97.5 % quantiles of Student's t for 1..=30 degrees of freedom.
+const T975: [f64; 30] = [
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+    2.052, 2.048, 2.045, 2.042,
+];
+
+/// The 97.5 % quantile of Student's t with `df` degrees of freedom: a table
+/// up to 30, then the Cornish–Fisher expansion to second order,
+/// `z + (z³ + z)/(4·df) + (5z⁵ + 16z³ + 3z)/(96·df²)` (error below 1e-3 there).
+pub fn t_quantile_975(df: usize) -> f64 {
+    match df {
+        0 => f64::INFINITY,
+        1..=30 => T975[df - 1],
+        _ => {
+            let z = 1.959_964;
+            let (z3, z5, n) = (z * z * z, z * z * z * z * z, df as f64);
+            z + (z3 + z) / (4.0 * n) + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * n * n)
+        }
+    }
+}
+
+/// A sample mean with the half-width of its 95 % confidence interval
+/// (Student's t; 0 for a single sample, where no spread can be estimated).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct MeanCi {
+    /// Sample mean.
+    pub mean: f64,
+    /// Half-width of the 95 % confidence interval of the mean.
+    pub ci95: f64,
+}
+
+impl MeanCi {
+    /// Mean and 95 % CI of `xs` (`NaN` mean for an empty sample).
+    pub fn of(xs: &[f64]) -> Self {
+        let n = xs.len();
+        if n == 0 {
+            return MeanCi {
+                mean: f64::NAN,
+                ci95: f64::NAN,
+            };
+        }
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        if n == 1 {
+            return MeanCi { mean, ci95: 0.0 };
+        }
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (n - 1) as f64;
+        MeanCi {
+            mean,
+            ci95: t_quantile_975(n - 1) * (var / n as f64).sqrt(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ci_by_hand() {
+        // mean 2.5, s² = 5/3, s/√4 = 0.6455, t(3) = 3.182 → 2.054.
+        let m = MeanCi::of(&[1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(m.mean, 2.5);
+        assert!((m.ci95 - 2.0540).abs() < 1e-3, "{}", m.ci95);
+        assert_eq!(MeanCi::of(&[7.0]).ci95, 0.0);
+        assert!((t_quantile_975(31) - 2.0395).abs() < 1e-3);
+        assert!((t_quantile_975(1000) - 1.9623).abs() < 1e-3);
+    }
+}
