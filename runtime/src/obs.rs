@@ -82,26 +82,28 @@ pub struct Neighbour {
     pub vel: Vec2,
 }
 
-/// The `K` nearest candidates within a radius, kept sorted, no allocation.
-struct Nearest<T: Copy, const K: usize> {
+/// The indices of the `K` nearest candidates within a radius, kept sorted,
+/// no allocation.
+struct Nearest<const K: usize> {
     d2: [f32; K],
-    item: [T; K],
+    idx: [u32; K],
     len: usize,
 }
 
-impl<T: Copy, const K: usize> Nearest<T, K> {
-    fn new(fill: T) -> Self {
+impl<const K: usize> Nearest<K> {
+    fn new() -> Self {
         Nearest {
             d2: [0.0; K],
-            item: [fill; K],
+            idx: [0; K],
             len: 0,
         }
     }
 
-    /// Offers a candidate at squared distance `d2`; keeps it if it is within
-    /// `r2` and among the `K` nearest. Equal distances keep the earlier one.
-    #[inline]
-    fn offer(&mut self, d2: f32, r2: f32, item: T) {
+    /// Offers candidate `idx` at squared distance `d2`; keeps it if it is
+    /// within `r2` and among the `K` nearest. Equal distances keep the
+    /// earlier one.
+    #[inline(always)]
+    fn offer(&mut self, d2: f32, r2: f32, idx: u32) {
         // `!(d2 <= r2)` also rejects NaN.
         if !(d2 <= r2) || K == 0 {
             return;
@@ -112,19 +114,52 @@ impl<T: Copy, const K: usize> Nearest<T, K> {
         let mut i = if self.len < K { self.len } else { K - 1 };
         while i > 0 && self.d2[i - 1] > d2 {
             self.d2[i] = self.d2[i - 1];
-            self.item[i] = self.item[i - 1];
+            self.idx[i] = self.idx[i - 1];
             i -= 1;
         }
         self.d2[i] = d2;
-        self.item[i] = item;
+        self.idx[i] = idx;
         if self.len < K {
             self.len += 1;
         }
     }
 
-    fn as_slice(&self) -> &[T] {
-        &self.item[..self.len]
+    /// Offers every candidate of `items`, at squared distance `d2_of(item)`.
+    /// The range test is done branch-free in blocks of [`SCAN_BLOCK`] (it is
+    /// the unpredictable branch of the encoding); only candidates in range
+    /// reach the sorted insertion. `buf` is scratch space shared by the
+    /// scans of one encoding.
+    #[inline(always)]
+    fn scan<T>(&mut self, items: &[T], r2: f32, buf: &mut ScanBuf, d2_of: impl Fn(&T) -> f32) {
+        for (b, block) in items.chunks(SCAN_BLOCK).enumerate() {
+            let mut m = 0;
+            for (item, d) in block.iter().zip(&mut buf.d2) {
+                *d = d2_of(item);
+            }
+            for (i, &d) in buf.d2[..block.len()].iter().enumerate() {
+                buf.idx[m] = i as u32;
+                m += usize::from(d <= r2);
+            }
+            let base = (b * SCAN_BLOCK) as u32;
+            for t in 0..m {
+                let i = buf.idx[t] as usize;
+                self.offer(buf.d2[i], r2, base + i as u32);
+            }
+        }
     }
+
+    fn indices(&self) -> &[u32] {
+        &self.idx[..self.len]
+    }
+}
+
+/// Candidates range-tested per block by the encoder.
+const SCAN_BLOCK: usize = 32;
+
+/// Scratch space of one encoding's range tests (256 bytes of stack).
+struct ScanBuf {
+    d2: [f32; SCAN_BLOCK],
+    idx: [u32; SCAN_BLOCK],
 }
 
 /// Clamps to `[−1, 1]` and maps NaN to 0.
@@ -172,36 +207,37 @@ impl ObsEncoder {
     /// communication range are ignored), `faults` the positions of the
     /// uninspected faults, `zones` the restricted zones. Candidates are
     /// ranked by distance; equal distances keep the order given.
-    pub fn encode<N, F, Z>(
+    pub fn encode(
         &self,
         ego: &Ego,
-        neighbours: N,
-        faults: F,
-        zones: Z,
+        neighbours: &[Neighbour],
+        faults: &[Vec2],
+        zones: &[Rect],
         out: &mut [f32; OBS_DIM],
-    ) where
-        N: IntoIterator<Item = Neighbour>,
-        F: IntoIterator<Item = Vec2>,
-        Z: IntoIterator<Item = Rect>,
-    {
+    ) {
         let p = ego.pos;
         out[0] = unit(2.0 * p[0] * self.inv_area - 1.0);
         out[1] = unit(2.0 * p[1] * self.inv_area - 1.0);
         out[2] = unit(ego.vel[0] * self.inv_vmax);
         out[3] = unit(ego.vel[1] * self.inv_vmax);
         out[4] = unit(2.0 * ego.energy_frac - 1.0);
+        out[SELF_DIM..].fill(0.0);
 
         let rc2 = self.scale.comm_range_m * self.scale.comm_range_m;
-        let mut nb: Nearest<Neighbour, K_NEIGHBOURS> = Nearest::new(Neighbour::default());
-        for n in neighbours {
+        let mut nb: Nearest<K_NEIGHBOURS> = Nearest::new();
+        let mut buf = ScanBuf {
+            d2: [0.0; SCAN_BLOCK],
+            idx: [0; SCAN_BLOCK],
+        };
+        nb.scan(neighbours, rc2, &mut buf, |n| {
             let dx = n.pos[0] - p[0];
             let dy = n.pos[1] - p[1];
-            nb.offer(dx * dx + dy * dy, rc2, n);
-        }
+            dx * dx + dy * dy
+        });
         let slots = &mut out[NEIGHBOURS_AT..FAULTS_AT];
-        slots.fill(0.0);
         let half_inv_vmax = 0.5 * self.inv_vmax;
-        for (slot, n) in slots.chunks_exact_mut(NEIGHBOUR_SLOT).zip(nb.as_slice()) {
+        for (slot, &i) in slots.chunks_exact_mut(NEIGHBOUR_SLOT).zip(nb.indices()) {
+            let n = &neighbours[i as usize];
             slot[0] = 1.0;
             slot[1] = unit((n.pos[0] - p[0]) * self.inv_comm);
             slot[2] = unit((n.pos[1] - p[1]) * self.inv_comm);
@@ -210,31 +246,33 @@ impl ObsEncoder {
         }
 
         let ro2 = self.scale.obs_radius_m * self.scale.obs_radius_m;
-        let mut fa: Nearest<Vec2, K_FAULTS> = Nearest::new([0.0; 2]);
-        for f in faults {
-            let d = [f[0] - p[0], f[1] - p[1]];
-            fa.offer(d[0] * d[0] + d[1] * d[1], ro2, d);
-        }
+        let mut fa: Nearest<K_FAULTS> = Nearest::new();
+        fa.scan(faults, ro2, &mut buf, |f| {
+            let dx = f[0] - p[0];
+            let dy = f[1] - p[1];
+            dx * dx + dy * dy
+        });
         let slots = &mut out[FAULTS_AT..ZONES_AT];
-        slots.fill(0.0);
-        for (slot, d) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.as_slice()) {
+        for (slot, &i) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.indices()) {
+            let f = faults[i as usize];
             slot[0] = 1.0;
-            slot[1] = unit(d[0] * self.inv_obs);
-            slot[2] = unit(d[1] * self.inv_obs);
+            slot[1] = unit((f[0] - p[0]) * self.inv_obs);
+            slot[2] = unit((f[1] - p[1]) * self.inv_obs);
         }
 
-        let mut zo: Nearest<Vec2, K_ZONES> = Nearest::new([0.0; 2]);
-        for z in zones {
+        let mut zo: Nearest<K_ZONES> = Nearest::new();
+        zo.scan(zones, ro2, &mut buf, |z| {
             let q = z.nearest_point(p);
-            let d = [q[0] - p[0], q[1] - p[1]];
-            zo.offer(d[0] * d[0] + d[1] * d[1], ro2, d);
-        }
+            let dx = q[0] - p[0];
+            let dy = q[1] - p[1];
+            dx * dx + dy * dy
+        });
         let slots = &mut out[ZONES_AT..OBS_DIM];
-        slots.fill(0.0);
-        for (slot, d) in slots.chunks_exact_mut(ZONE_SLOT).zip(zo.as_slice()) {
+        for (slot, &i) in slots.chunks_exact_mut(ZONE_SLOT).zip(zo.indices()) {
+            let q = zones[i as usize].nearest_point(p);
             slot[0] = 1.0;
-            slot[1] = unit(d[0] * self.inv_obs);
-            slot[2] = unit(d[1] * self.inv_obs);
+            slot[1] = unit((q[0] - p[0]) * self.inv_obs);
+            slot[2] = unit((q[1] - p[1]) * self.inv_obs);
         }
     }
 
@@ -267,13 +305,7 @@ mod tests {
 
     fn encode(ego: Ego, nb: &[Neighbour], faults: &[Vec2], zones: &[Rect]) -> [f32; OBS_DIM] {
         let mut out = [f32::NAN; OBS_DIM];
-        ObsEncoder::new(SCALE).encode(
-            &ego,
-            nb.iter().copied(),
-            faults.iter().copied(),
-            zones.iter().copied(),
-            &mut out,
-        );
+        ObsEncoder::new(SCALE).encode(&ego, nb, faults, zones, &mut out);
         out
     }
 

@@ -12,9 +12,9 @@
 
 use crate::physics::{
     coverage_rate, heading_and_speed, inspection_time_s, link_rate_bps, motion_step,
-    propulsion_power, resolve_zone_entry, step_energy_j, step_reward,
+    resolve_zone_entry, step_energy_j, step_reward, PowerModel,
 };
-use crate::scenario::{Scenario, MAX_UAVS};
+use crate::scenario::{Scenario, MAX_FAULTS, MAX_UAVS};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -56,6 +56,7 @@ struct Ctx {
     sc: Scenario,
     zones: Vec<Rect>,
     encoder: ObsEncoder,
+    power: PowerModel,
     nu: usize,
     nf: usize,
 }
@@ -169,6 +170,7 @@ impl VecEnv {
             sc: scenario.clone(),
             zones: scenario.zone_rects(),
             encoder: ObsEncoder::new(scenario.obs_scale()),
+            power: PowerModel::new(&scenario.energy),
             nu,
             nf,
         };
@@ -611,18 +613,26 @@ impl Shard {
             }
             let base = k * nu;
             let mut penalties = 0u32;
+            let ux = &mut self.ux[base..base + nu];
+            let uy = &mut self.uy[base..base + nu];
+            let uvx = &mut self.uvx[base..base + nu];
+            let uvy = &mut self.uvy[base..base + nu];
+            let used = &mut self.energy_used[base..base + nu];
+            let active = &mut self.active[base..base + nu];
+            let speed_out = &mut self.speed[base..base + nu];
+            let power_out = &mut self.power[base..base + nu];
+            let act = &actions[2 * base..2 * (base + nu)];
             // Motion (1)–(2), zones, energy (3)–(4).
             for j in 0..nu {
-                let i = base + j;
-                if !self.active[i] {
-                    self.uvx[i] = 0.0;
-                    self.uvy[i] = 0.0;
-                    self.speed[i] = 0.0;
-                    self.power[i] = 0.0;
+                if !active[j] {
+                    uvx[j] = 0.0;
+                    uvy[j] = 0.0;
+                    speed_out[j] = 0.0;
+                    power_out[j] = 0.0;
                     continue;
                 }
-                let p = [self.ux[i], self.uy[i]];
-                let (theta, v) = heading_and_speed(actions[2 * i], actions[2 * i + 1], vmax);
+                let p = [ux[j], uy[j]];
+                let (theta, v) = heading_and_speed(act[2 * j], act[2 * j + 1], vmax);
                 let to = motion_step(p, theta, v, dt, l);
                 let (mut to, blocked) = resolve_zone_entry(p, to, &ctx.zones);
                 if blocked {
@@ -631,9 +641,9 @@ impl Shard {
                 }
                 let mut disp = [to[0] - p[0], to[1] - p[1]];
                 let speed = libm::sqrtf(disp[0] * disp[0] + disp[1] * disp[1]) / dt;
-                let power = propulsion_power(speed, &sc.energy);
+                let power = ctx.power.power(speed);
                 let need = step_energy_j(power, dt);
-                let left = emax - self.energy_used[i];
+                let left = emax - used[j];
                 if need >= left {
                     // The battery runs out during this step: fly the part of
                     // the step it pays for, then stop.
@@ -644,35 +654,31 @@ impl Shard {
                     };
                     disp = [disp[0] * frac, disp[1] * frac];
                     to = [p[0] + disp[0], p[1] + disp[1]];
-                    self.energy_used[i] = emax;
-                    self.active[i] = false;
+                    used[j] = emax;
+                    active[j] = false;
                 } else {
-                    self.energy_used[i] += need;
+                    used[j] += need;
                 }
-                self.ux[i] = to[0];
-                self.uy[i] = to[1];
-                self.uvx[i] = disp[0] / dt;
-                self.uvy[i] = disp[1] / dt;
-                self.speed[i] = speed;
-                self.power[i] = power;
+                ux[j] = to[0];
+                uy[j] = to[1];
+                uvx[j] = disp[0] / dt;
+                uvy[j] = disp[1] / dt;
+                speed_out[j] = speed;
+                power_out[j] = power;
             }
+            let (ux, uy, active) = (&*ux, &*uy, &*active);
             // Collisions between UAVs still flying.
             let cd2 = sc.uav.collision_distance_m * sc.uav.collision_distance_m;
             let mut coll = 0u32;
             for j in 0..nu {
-                let a = base + j;
-                if !self.active[a] {
+                if !active[j] {
                     continue;
                 }
+                let (xj, yj) = (ux[j], uy[j]);
                 for m in j + 1..nu {
-                    let b = base + m;
-                    if self.active[b] {
-                        let dx = self.ux[a] - self.ux[b];
-                        let dy = self.uy[a] - self.uy[b];
-                        if dx * dx + dy * dy < cd2 {
-                            coll += 1;
-                        }
-                    }
+                    let dx = xj - ux[m];
+                    let dy = yj - uy[m];
+                    coll += u32::from(active[m] & (dx * dx + dy * dy < cd2));
                 }
             }
             penalties += coll;
@@ -684,34 +690,45 @@ impl Shard {
             let mut queue = [0.0f32; MAX_UAVS];
             let mut newly = 0usize;
             let fbase = k * nf;
+            let workload = &mut self.workload[base..base + nu];
             for f in fbase..fbase + nf {
                 if self.done_t[f].is_finite() {
                     continue;
                 }
                 let fp = [self.fx[f], self.fy[f]];
+                // Branch-free test first: most faults have no UAV in range.
+                let mut any = false;
+                for ((&x, &y), &a) in ux.iter().zip(uy).zip(active) {
+                    let dx = x - fp[0];
+                    let dy = y - fp[1];
+                    any |= a & (dx * dx + dy * dy <= rs2);
+                }
+                if !any {
+                    continue;
+                }
                 let mut best: Option<(f32, usize, f32)> = None;
                 for j in 0..nu {
-                    let i = base + j;
-                    if !self.active[i] {
-                        continue;
-                    }
-                    let dx = self.ux[i] - fp[0];
-                    let dy = self.uy[i] - fp[1];
+                    let dx = ux[j] - fp[0];
+                    let dy = uy[j] - fp[1];
                     let d2 = dx * dx + dy * dy;
-                    if d2 > rs2 || best.is_some_and(|(bd, _, _)| d2 >= bd) {
+                    if !active[j] || d2 > rs2 || best.is_some_and(|(bd, _, _)| d2 >= bd) {
                         continue;
                     }
-                    let up = [self.ux[i], self.uy[i]];
-                    let rate = link_rate_bps(up, fp, sc.world.altitude_m, &sc.walls, &sc.radio);
+                    let rate = link_rate_bps(
+                        [ux[j], uy[j]],
+                        fp,
+                        sc.world.altitude_m,
+                        &sc.walls,
+                        &sc.radio,
+                    );
                     let tau = inspection_time_s(sc.inspection.data_bits, rate);
-                    if self.workload[i] + tau <= sc.inspection.t_max_s {
+                    if workload[j] + tau <= sc.inspection.t_max_s {
                         best = Some((d2, j, tau));
                     }
                 }
                 if let Some((_, j, tau)) = best {
-                    let i = base + j;
                     queue[j] += tau;
-                    self.workload[i] += tau;
+                    workload[j] += tau;
                     self.done_t[f] = t_end + queue[j];
                     self.done_by[f] = j as u8;
                     self.done_step[f] = self.t[k] + 1;
@@ -724,7 +741,7 @@ impl Shard {
             let r = step_reward(&sc.reward, uninspected, nf, dt, newly, penalties);
             self.ret[k] += r;
             out.rewards[k] = r;
-            let any_active = self.active[base..base + nu].iter().any(|&a| a);
+            let any_active = active.iter().any(|&a| a);
             let terminated = uninspected == 0 || !any_active;
             let truncated = !terminated && self.t[k] >= sc.world.episode_steps;
             out.terminated[k] = terminated;
@@ -763,28 +780,59 @@ impl Shard {
 
     fn write_obs(&self, ctx: &Ctx, k: usize, out: &mut [f32]) {
         let (nu, nf) = (ctx.nu, ctx.nf);
-        let base = k * nu;
-        let fbase = k * nf;
-        let emax = ctx.sc.uav.e_max_j;
+        let ux = &self.ux[k * nu..(k + 1) * nu];
+        let uy = &self.uy[k * nu..(k + 1) * nu];
+        let uvx = &self.uvx[k * nu..(k + 1) * nu];
+        let uvy = &self.uvy[k * nu..(k + 1) * nu];
+        let active = &self.active[k * nu..(k + 1) * nu];
+        let used = &self.energy_used[k * nu..(k + 1) * nu];
+        // Gather once per env what every UAV's encoding scans: the flying
+        // UAVs and the uninspected faults (fixed-size stack buffers).
+        let mut flying = [Neighbour::default(); MAX_UAVS];
+        let mut slot_of = [usize::MAX; MAX_UAVS];
+        let mut n_flying = 0;
+        for j in 0..nu {
+            if active[j] {
+                flying[n_flying] = Neighbour {
+                    pos: [ux[j], uy[j]],
+                    vel: [uvx[j], uvy[j]],
+                };
+                slot_of[j] = n_flying;
+                n_flying += 1;
+            }
+        }
+        let mut open = [[0.0f32; 2]; MAX_FAULTS];
+        let mut n_open = 0;
+        let fx = &self.fx[k * nf..(k + 1) * nf];
+        let fy = &self.fy[k * nf..(k + 1) * nf];
+        for (i, t) in self.done_t[k * nf..(k + 1) * nf].iter().enumerate() {
+            if !t.is_finite() {
+                open[n_open] = [fx[i], fy[i]];
+                n_open += 1;
+            }
+        }
+        let open = &open[..n_open];
+        let inv_emax = 1.0 / ctx.sc.uav.e_max_j;
         for (j, o) in out.chunks_exact_mut(OBS_DIM).enumerate() {
-            let i = base + j;
             let ego = Ego {
-                pos: [self.ux[i], self.uy[i]],
-                vel: [self.uvx[i], self.uvy[i]],
-                energy_frac: 1.0 - self.energy_used[i] / emax,
+                pos: [ux[j], uy[j]],
+                vel: [uvx[j], uvy[j]],
+                energy_frac: 1.0 - used[j] * inv_emax,
             };
-            let neighbours = (base..base + nu)
-                .filter(|&m| m != i && self.active[m])
-                .map(|m| Neighbour {
-                    pos: [self.ux[m], self.uy[m]],
-                    vel: [self.uvx[m], self.uvy[m]],
-                });
-            let faults = (fbase..fbase + nf)
-                .filter(|&f| !self.done_t[f].is_finite())
-                .map(|f| [self.fx[f], self.fy[f]]);
             let o: &mut [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-            ctx.encoder
-                .encode(&ego, neighbours, faults, ctx.zones.iter().copied(), o);
+            // The other flying UAVs: move this one's entry to the end and
+            // leave it out.
+            let s = slot_of[j];
+            if s == usize::MAX {
+                ctx.encoder
+                    .encode(&ego, &flying[..n_flying], open, &ctx.zones, o);
+            } else {
+                let last = n_flying - 1;
+                flying.swap(s, last);
+                ctx.encoder
+                    .encode(&ego, &flying[..last], open, &ctx.zones, o);
+                flying.swap(s, last);
+            }
         }
     }
 

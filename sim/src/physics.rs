@@ -73,17 +73,52 @@ pub fn resolve_zone_entry(from: Vec2, to: Vec2, zones: &[Rect]) -> (Vec2, bool) 
 /// `P(V) = P0·(1 + 3V²/U_tip²) + Pi·(√(1 + V⁴/(4v0⁴)) − V²/(2v0²))^½ + ½·d0·ρ·s·A·V³`.
 ///
 /// `P(0) = P0 + Pi`; with Table I's values that is 168.49 W, and
-/// `P(10 m/s) = 126.03 W`.
+/// `P(10 m/s) = 126.03 W`. For many evaluations build a [`PowerModel`] once.
 #[inline]
 pub fn propulsion_power(v: f32, e: &Energy) -> f32 {
-    let v2 = v * v;
-    let v0_2 = e.v0_mps * e.v0_mps;
-    let blade = e.p0_w * (1.0 + 3.0 * v2 / (e.u_tip_mps * e.u_tip_mps));
-    let inner = libm::sqrtf(1.0 + v2 * v2 / (4.0 * v0_2 * v0_2)) - v2 / (2.0 * v0_2);
-    // `inner` is positive in exact arithmetic; guard the rounding at high V.
-    let induced = e.pi_w * libm::sqrtf(inner.max(0.0));
-    let parasite = 0.5 * e.d0 * e.rho_kg_m3 * e.solidity * e.rotor_area_m2 * v2 * v;
-    blade + induced + parasite
+    PowerModel::new(e).power(v)
+}
+
+/// Eq. (3) with its constant factors folded once per scenario (the step's
+/// hot path evaluates it for every UAV at every step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PowerModel {
+    p0: f32,
+    pi: f32,
+    /// `3 / U_tip²`.
+    blade_k: f32,
+    /// `1 / (4·v0⁴)`.
+    v4_k: f32,
+    /// `1 / (2·v0²)`.
+    v2_k: f32,
+    /// `½·d0·ρ·s·A`.
+    parasite_k: f32,
+}
+
+impl PowerModel {
+    /// Folds the constants of `e`.
+    pub fn new(e: &Energy) -> Self {
+        let v0_2 = e.v0_mps * e.v0_mps;
+        PowerModel {
+            p0: e.p0_w,
+            pi: e.pi_w,
+            blade_k: 3.0 / (e.u_tip_mps * e.u_tip_mps),
+            v4_k: 1.0 / (4.0 * v0_2 * v0_2),
+            v2_k: 1.0 / (2.0 * v0_2),
+            parasite_k: 0.5 * e.d0 * e.rho_kg_m3 * e.solidity * e.rotor_area_m2,
+        }
+    }
+
+    /// `P(V)` of eq. (3), in W.
+    #[inline]
+    pub fn power(&self, v: f32) -> f32 {
+        let v2 = v * v;
+        let blade = self.p0 * (1.0 + self.blade_k * v2);
+        let inner = libm::sqrtf(1.0 + v2 * v2 * self.v4_k) - v2 * self.v2_k;
+        // `inner` is positive in exact arithmetic; guard the rounding at high V.
+        let induced = self.pi * libm::sqrtf(inner.max(0.0));
+        blade + induced + self.parasite_k * v2 * v
+    }
 }
 
 /// Energy of one step, the summand of eq. (4): `E_j = Σ_t P(V_t)·Δt`.

@@ -1,0 +1,88 @@
+//! `swarmpilot bench`: throughput figures, printed as JSON.
+
+use super::CliError;
+use clap::{Args, Subcommand};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+use std::time::Instant;
+use swarmpilot_sim::{Scenario, VecEnv};
+
+/// What to benchmark.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Simulator throughput: `VecEnv::step` with random actions, auto-reset
+    /// on, observations for every agent, the full radio and energy models.
+    Env(EnvBenchArgs),
+}
+
+/// Arguments of `swarmpilot bench env`.
+#[derive(Debug, Args)]
+pub struct EnvBenchArgs {
+    /// Built-in scenario name or path to a TOML file.
+    #[arg(long, default_value = "8x20")]
+    scenario: String,
+    /// Parallel envs.
+    #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    envs: u64,
+    /// Steps to time (after one untimed warm-up step).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    steps: u64,
+    /// Worker threads stepping the envs.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
+    threads: u64,
+    /// Seed of the envs and the actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Runs a `swarmpilot bench` subcommand.
+pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
+    match cmd {
+        BenchCommand::Env(a) => bench_env(a),
+    }
+}
+
+fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {
+    let sc = Scenario::load(&a.scenario)?;
+    let (envs, steps, threads) = (a.envs as usize, a.steps as usize, a.threads as usize);
+    let mut env = VecEnv::new(&sc, envs, threads).map_err(|e| CliError::Input(e.to_string()))?;
+    env.reset(a.seed);
+    // A few frames of random actions, cycled, so that drawing them is not
+    // part of the timing.
+    let frames = 8;
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let n = envs * sc.n_uavs;
+    let actions: Vec<Vec<f32>> = (0..frames)
+        .map(|_| {
+            (0..n)
+                .flat_map(|_| [rng.gen_range(-1.0f32..=1.0), rng.gen_range(0.0f32..=1.0)])
+                .collect()
+        })
+        .collect();
+    let step_err = |e: swarmpilot_sim::env::EnvError| CliError::Runtime(e.to_string());
+    env.step(&actions[0]).map_err(step_err)?;
+    let mut episodes = 0usize;
+    let t0 = Instant::now();
+    for s in 0..steps {
+        let out = env.step(&actions[s % frames]).map_err(step_err)?;
+        episodes += out.finished.iter().filter(|m| m.is_some()).count();
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let env_steps = (envs * steps) as f64;
+    let report = json!({
+        "bench": "env",
+        "scenario": sc.name,
+        "n_uavs": sc.n_uavs,
+        "n_faults": sc.n_faults,
+        "envs": envs,
+        "steps": steps,
+        "threads": threads,
+        "seconds": secs,
+        "episodes_finished": episodes,
+        "env_steps_per_s": env_steps / secs,
+        "agent_steps_per_s": env_steps * sc.n_uavs as f64 / secs,
+    });
+    println!("{report}");
+    Ok(())
+}

@@ -1,0 +1,198 @@
+//! `swarmpilot eval`: metrics of a policy over many episodes.
+
+use super::CliError;
+use clap::{Args, ValueEnum};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::PathBuf;
+use swarmpilot_sim::baselines::{
+    delay_lower_bound, evaluate, GreedyPolicy, OptimalPolicy, Policy, RandomPolicy, TraceEvent,
+};
+use swarmpilot_sim::stats::MeanCi;
+use swarmpilot_sim::{EpisodeMetrics, Scenario};
+
+/// The scripted policies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum PolicyName {
+    /// Uniform random actions.
+    Random,
+    /// Full-information greedy: nearest unclaimed fault, around zones.
+    Greedy,
+    /// The plan that minimises the relaxed total delay (≤ 3 UAVs × 8 faults).
+    Optimal,
+}
+
+/// Arguments of `swarmpilot eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Built-in scenario name (3x8, 5x12, 8x20, 16x40) or path to a TOML file.
+    #[arg(long)]
+    scenario: String,
+    /// Policy to evaluate.
+    #[arg(long, value_enum)]
+    policy: PolicyName,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    episodes: u64,
+    /// Seed: episode k is drawn from ChaCha8(seed), stream k.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Write a JSON-lines trace of every episode to this file.
+    #[arg(long, value_name = "FILE.jsonl")]
+    trace: Option<PathBuf>,
+}
+
+fn metric_columns() -> [(&'static str, fn(&EpisodeMetrics) -> f64); 6] {
+    [
+        ("coverage_rate", |m| m.coverage_rate as f64),
+        ("mean_inspection_delay_s", |m| {
+            m.mean_inspection_delay_s as f64
+        }),
+        ("energy_j", |m| m.energy_j as f64),
+        ("collisions", |m| m.collisions as f64),
+        ("zone_violations", |m| m.zone_violations as f64),
+        ("episode_return", |m| m.episode_return as f64),
+    ]
+}
+
+/// Per-episode trace lines, grouped by episode.
+struct Trace {
+    per_episode: Vec<Vec<String>>,
+}
+
+impl Trace {
+    fn record(&mut self, ev: TraceEvent<'_>) {
+        match ev {
+            TraceEvent::Start { episode, view } => {
+                let sc = view.scenario;
+                let faults: Vec<[f32; 2]> = (0..sc.n_faults).map(|i| view.fault_pos(i)).collect();
+                let uavs: Vec<[f32; 2]> = (0..sc.n_uavs).map(|j| view.uav_pos(j)).collect();
+                let zones: Vec<[f32; 4]> =
+                    sc.zones.iter().map(|z| [z.x0, z.y0, z.x1, z.y1]).collect();
+                let walls: Vec<Value> = sc
+                    .walls
+                    .iter()
+                    .map(|w| json!({"x0": w.x0, "y0": w.y0, "x1": w.x1, "y1": w.y1, "height_m": w.height_m}))
+                    .collect();
+                let line = json!({
+                    "episode": episode, "scenario": sc.name, "area_m": sc.world.size_m,
+                    "faults": faults, "zones": zones, "walls": walls, "uavs": uavs,
+                });
+                self.per_episode[episode].push(line.to_string());
+            }
+            TraceEvent::Step { episode, view } => {
+                let sc = view.scenario;
+                for j in 0..sc.n_uavs {
+                    let inspected: Vec<usize> = (0..sc.n_faults)
+                        .filter(|&i| view.fault_inspection(i) == Some((j, view.t)))
+                        .collect();
+                    let p = view.uav_pos(j);
+                    let line = json!({
+                        "episode": episode, "t": view.t, "uav": j, "x": p[0], "y": p[1],
+                        "speed": view.uav_speed(j), "power_w": view.uav_power_w(j),
+                        "energy_j": view.uav_energy_used_j(j), "inspected": inspected,
+                    });
+                    self.per_episode[episode].push(line.to_string());
+                }
+            }
+        }
+    }
+}
+
+/// Runs `swarmpilot eval`.
+pub fn run(a: EvalArgs) -> Result<(), CliError> {
+    let sc = Scenario::load(&a.scenario)?;
+    let episodes = a.episodes as usize;
+    let mut policy: Box<dyn Policy> = match a.policy {
+        PolicyName::Random => Box::new(RandomPolicy::new(a.seed)),
+        PolicyName::Greedy => Box::new(GreedyPolicy::new()),
+        PolicyName::Optimal => {
+            Box::new(OptimalPolicy::new(&sc).map_err(|e| CliError::Input(e.to_string()))?)
+        }
+    };
+    // The lower bound is reported with the optimal planner, from the same
+    // initial states the episodes start from.
+    let bound = if a.policy == PolicyName::Optimal {
+        let mut env = swarmpilot_sim::VecEnv::new(&sc, episodes, 1)
+            .map_err(|e| CliError::Input(e.to_string()))?;
+        env.reset(a.seed);
+        let b: Vec<f64> = (0..episodes)
+            .filter_map(|e| delay_lower_bound(&env.view(e)).map(|b| b.mean_delay_s as f64))
+            .collect();
+        Some(MeanCi::of(&b))
+    } else {
+        None
+    };
+    let mut trace = a.trace.as_ref().map(|_| Trace {
+        per_episode: vec![Vec::new(); episodes],
+    });
+    let mut record = |ev: TraceEvent<'_>| {
+        if let Some(t) = trace.as_mut() {
+            t.record(ev)
+        }
+    };
+    let hook: Option<&mut dyn FnMut(TraceEvent<'_>)> = if a.trace.is_some() {
+        Some(&mut record)
+    } else {
+        None
+    };
+    let ev = evaluate(&sc, policy.as_mut(), episodes, a.seed, hook)
+        .map_err(|e| CliError::Input(e.to_string()))?;
+    if let (Some(path), Some(t)) = (&a.trace, trace) {
+        let mut buf = Vec::new();
+        for line in t.per_episode.iter().flatten() {
+            buf.extend_from_slice(line.as_bytes());
+            buf.push(b'\n');
+        }
+        crate::fsutil::write_atomic(path, &buf).map_err(|e| {
+            CliError::Runtime(format!("cannot write trace {}: {e}", path.display()))
+        })?;
+    }
+    let stats: Vec<(&str, MeanCi)> = metric_columns()
+        .iter()
+        .map(|(name, f)| {
+            let xs: Vec<f64> = ev.episodes.iter().map(f).collect();
+            (*name, MeanCi::of(&xs))
+        })
+        .collect();
+    let policy_name = policy.name().to_string();
+    let out = std::io::stdout();
+    let mut out = out.lock();
+    if a.json {
+        let mut obj = serde_json::Map::new();
+        obj.insert("scenario".into(), json!(sc.name));
+        obj.insert("policy".into(), json!(policy_name));
+        obj.insert("episodes".into(), json!(episodes));
+        obj.insert("seed".into(), json!(a.seed));
+        for (name, m) in &stats {
+            obj.insert((*name).into(), json!({"mean": m.mean, "ci95": m.ci95}));
+        }
+        if let Some(b) = bound {
+            obj.insert(
+                "delay_lower_bound_s".into(),
+                json!({"mean": b.mean, "ci95": b.ci95}),
+            );
+        }
+        writeln!(out, "{}", Value::Object(obj)).map_err(|e| CliError::Runtime(e.to_string()))?;
+    } else {
+        let mut text = format!(
+            "scenario {}  policy {}  episodes {}  seed {}\n",
+            sc.name, policy_name, episodes, a.seed
+        );
+        for (name, m) in &stats {
+            text.push_str(&format!("  {name:<26} {:>12.4} ± {:.4}\n", m.mean, m.ci95));
+        }
+        if let Some(b) = bound {
+            text.push_str(&format!(
+                "  {:<26} {:>12.4} ± {:.4}  (lower bound on mean_inspection_delay_s)\n",
+                "delay_lower_bound_s", b.mean, b.ci95
+            ));
+        }
+        out.write_all(text.as_bytes())
+            .map_err(|e| CliError::Runtime(e.to_string()))?;
+    }
+    Ok(())
+}

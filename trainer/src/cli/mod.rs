@@ -1,0 +1,76 @@
+//! The `swarmpilot` command line: argument parsing and dispatch.
+//!
+//! Exit codes: 0 success; 2 bad input (flags, scenario files, policies that
+//! do not fit the scenario) with a one-line message naming what is wrong;
+//! 1 any other failure (for example an I/O error writing an output file).
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod bench;
+mod eval;
+
+/// A failure of a subcommand, mapped onto the exit code.
+#[derive(Debug)]
+pub enum CliError {
+    /// The user's input is wrong (exit code 2).
+    Input(String),
+    /// Something else failed (exit code 1).
+    Runtime(String),
+}
+
+impl CliError {
+    fn exit_code(&self) -> ExitCode {
+        match self {
+            CliError::Input(_) => ExitCode::from(2),
+            CliError::Runtime(_) => ExitCode::from(1),
+        }
+    }
+}
+
+impl std::fmt::Display for CliError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CliError::Input(m) | CliError::Runtime(m) => f.write_str(m),
+        }
+    }
+}
+
+impl From<swarmpilot_sim::ScenarioError> for CliError {
+    fn from(e: swarmpilot_sim::ScenarioError) -> Self {
+        CliError::Input(e.to_string())
+    }
+}
+
+/// swarmpilot: learn and fly cooperative UAV inspection swarms (MAPPO-LLM).
+#[derive(Debug, Parser)]
+#[command(name = "swarmpilot", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run episodes under a policy and print each metric's mean and 95 % CI.
+    Eval(eval::EvalArgs),
+    /// Benchmarks that print figures as JSON.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+}
+
+/// Entry point of the binary: parses `std::env::args` and runs.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Eval(a) => eval::run(a),
+        Command::Bench(b) => bench::run(b),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("swarmpilot: error: {e}");
+            e.exit_code()
+        }
+    }
+}
