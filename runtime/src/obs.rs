@@ -162,6 +162,17 @@ struct ScanBuf {
     idx: [u32; SCAN_BLOCK],
 }
 
+/// Clamps a value known not to be NaN to `[−1, 1]` (two instructions).
+#[inline(always)]
+fn clamp1(v: f32) -> f32 {
+    let v = if v < -1.0 { -1.0 } else { v };
+    if v > 1.0 {
+        1.0
+    } else {
+        v
+    }
+}
+
 /// Clamps to `[−1, 1]` and maps NaN to 0.
 #[inline]
 fn unit(v: f32) -> f32 {
@@ -234,13 +245,16 @@ impl ObsEncoder {
             let dy = n.pos[1] - p[1];
             dx * dx + dy * dy
         });
+        // Offsets of candidates that passed the range test are finite (a NaN
+        // distance fails it), so their slots only need clamping against
+        // rounding; velocities may still be NaN and keep the full check.
         let slots = &mut out[NEIGHBOURS_AT..FAULTS_AT];
         let half_inv_vmax = 0.5 * self.inv_vmax;
         for (slot, &i) in slots.chunks_exact_mut(NEIGHBOUR_SLOT).zip(nb.indices()) {
             let n = &neighbours[i as usize];
             slot[0] = 1.0;
-            slot[1] = unit((n.pos[0] - p[0]) * self.inv_comm);
-            slot[2] = unit((n.pos[1] - p[1]) * self.inv_comm);
+            slot[1] = clamp1((n.pos[0] - p[0]) * self.inv_comm);
+            slot[2] = clamp1((n.pos[1] - p[1]) * self.inv_comm);
             slot[3] = unit((n.vel[0] - ego.vel[0]) * half_inv_vmax);
             slot[4] = unit((n.vel[1] - ego.vel[1]) * half_inv_vmax);
         }
@@ -256,8 +270,8 @@ impl ObsEncoder {
         for (slot, &i) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.indices()) {
             let f = faults[i as usize];
             slot[0] = 1.0;
-            slot[1] = unit((f[0] - p[0]) * self.inv_obs);
-            slot[2] = unit((f[1] - p[1]) * self.inv_obs);
+            slot[1] = clamp1((f[0] - p[0]) * self.inv_obs);
+            slot[2] = clamp1((f[1] - p[1]) * self.inv_obs);
         }
 
         let mut zo: Nearest<K_ZONES> = Nearest::new();
@@ -271,8 +285,8 @@ impl ObsEncoder {
         for (slot, &i) in slots.chunks_exact_mut(ZONE_SLOT).zip(zo.indices()) {
             let q = zones[i as usize].nearest_point(p);
             slot[0] = 1.0;
-            slot[1] = unit((q[0] - p[0]) * self.inv_obs);
-            slot[2] = unit((q[1] - p[1]) * self.inv_obs);
+            slot[1] = clamp1((q[0] - p[0]) * self.inv_obs);
+            slot[2] = clamp1((q[1] - p[1]) * self.inv_obs);
         }
     }
 

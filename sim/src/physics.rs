@@ -34,8 +34,9 @@ pub fn heading_and_speed(sigma1: f32, sigma2: f32, v_max: f32) -> (f32, f32) {
 /// clamped to the area `[0, L]²` (constraints 9e, 9f).
 #[inline]
 pub fn motion_step(pos: Vec2, theta: f32, v: f32, dt: f32, size: f32) -> Vec2 {
-    let x = pos[0] + v * libm::cosf(theta) * dt;
-    let y = pos[1] + v * libm::sinf(theta) * dt;
+    let (sin, cos) = libm::sincosf(theta);
+    let x = pos[0] + v * cos * dt;
+    let y = pos[1] + v * sin * dt;
     [x.clamp(0.0, size), y.clamp(0.0, size)]
 }
 
