@@ -104,8 +104,9 @@ impl<const K: usize> Nearest<K> {
     /// earlier one.
     #[inline(always)]
     fn offer(&mut self, d2: f32, r2: f32, idx: u32) {
-        // `!(d2 <= r2)` also rejects NaN.
-        if !(d2 <= r2) || K == 0 {
+        // Written so that NaN is rejected too.
+        let in_range = d2 <= r2;
+        if !in_range || K == 0 {
             return;
         }
         if self.len == K && d2 >= self.d2[K - 1] {

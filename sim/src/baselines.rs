@@ -544,9 +544,9 @@ pub fn evaluate(
             .enumerate()
             .filter_map(|(e, m)| m.map(|m| (e, m)))
             .collect();
-        for e in 0..episodes {
-            if results[e].is_none() {
-                if let Some(t) = trace.as_mut() {
+        if let Some(t) = trace.as_mut() {
+            for (e, r) in results.iter().enumerate() {
+                if r.is_none() {
                     t(TraceEvent::Step {
                         episode: e,
                         view: env.view(e),

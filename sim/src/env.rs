@@ -498,6 +498,11 @@ impl EnvView<'_> {
     pub fn uav_energy_used_j(&self, j: usize) -> f32 {
         self.energy_used[j]
     }
+    /// Remaining energy of UAV `j` as a fraction of `E_max` (what it
+    /// observes).
+    pub fn uav_energy_frac(&self, j: usize) -> f32 {
+        remaining_energy_frac(self.energy_used[j], self.scenario.uav.e_max_j)
+    }
     /// Accumulated inspection time of UAV `j` (s), bounded by (9c).
     pub fn uav_workload_s(&self, j: usize) -> f32 {
         self.workload[j]
@@ -812,12 +817,12 @@ impl Shard {
             }
         }
         let open = &open[..n_open];
-        let inv_emax = 1.0 / ctx.sc.uav.e_max_j;
+        let emax = ctx.sc.uav.e_max_j;
         for (j, o) in out.chunks_exact_mut(OBS_DIM).enumerate() {
             let ego = Ego {
                 pos: [ux[j], uy[j]],
                 vel: [uvx[j], uvy[j]],
-                energy_frac: 1.0 - used[j] * inv_emax,
+                energy_frac: remaining_energy_frac(used[j], emax),
             };
             let o: &mut [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
             // The other flying UAVs: move this one's entry to the end and
@@ -849,7 +854,7 @@ impl Shard {
                 2.0 * self.uy[i] * inv_l - 1.0,
                 self.uvx[i] * inv_v,
                 self.uvy[i] * inv_v,
-                1.0 - 2.0 * self.energy_used[i] / sc.uav.e_max_j,
+                2.0 * remaining_energy_frac(self.energy_used[i], sc.uav.e_max_j) - 1.0,
                 if self.active[i] { 1.0 } else { -1.0 },
             ];
             out[w..w + 6].copy_from_slice(&vals);
@@ -867,6 +872,12 @@ impl Shard {
         }
         out[w] = 2.0 * self.t[k] as f32 / sc.world.episode_steps as f32 - 1.0;
     }
+}
+
+/// Remaining energy as a fraction of `E_max`, as UAVs observe it.
+#[inline]
+pub fn remaining_energy_frac(used_j: f32, e_max_j: f32) -> f32 {
+    1.0 - used_j / e_max_j
 }
 
 /// A uniformly random point of the area outside every zone (inflated by

@@ -45,7 +45,10 @@ pub struct EvalArgs {
     trace: Option<PathBuf>,
 }
 
-fn metric_columns() -> [(&'static str, fn(&EpisodeMetrics) -> f64); 6] {
+/// A metric's JSON key and how to read it off an episode.
+type MetricColumn = (&'static str, fn(&EpisodeMetrics) -> f64);
+
+fn metric_columns() -> [MetricColumn; 6] {
     [
         ("coverage_rate", |m| m.coverage_rate as f64),
         ("mean_inspection_delay_s", |m| {

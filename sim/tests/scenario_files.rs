@@ -1,0 +1,49 @@
+//! Scenario files: no input panics, every shipped file round-trips.
+
+use proptest::prelude::*;
+use swarmpilot_sim::Scenario;
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(512))]
+    #[test]
+    fn arbitrary_text_never_panics(text in "\\PC{0,400}") {
+        let _ = Scenario::from_toml(&text, "fuzz");
+    }
+
+    #[test]
+    fn mutated_scenarios_never_panic(cut in 0usize..3000, byte in any::<u8>(), at in 0usize..3000) {
+        let base = include_str!("../../scenarios/3x8.toml");
+        let mut b = base.as_bytes().to_vec();
+        b.truncate(cut.min(b.len()));
+        if !b.is_empty() {
+            let i = at % b.len();
+            b[i] = byte;
+        }
+        let text = String::from_utf8_lossy(&b);
+        let _ = Scenario::from_toml(&text, "fuzz");
+    }
+
+    #[test]
+    fn numeric_fields_out_of_range_are_errors_not_panics(v in prop_oneof![
+        Just(f64::NAN), Just(f64::INFINITY), Just(-1.0), Just(0.0), Just(1e300), -1e6f64..1e6]) {
+        for field in ["world.size_m", "world.dt_s", "uav.v_max_mps", "uav.e_max_j", "radio.noise_w", "radio.pr_los"] {
+            let (table, key) = field.split_once('.').unwrap();
+            let text = format!("n_uavs = 2\nn_faults = 3\n[{table}]\n{key} = {v:?}\n").replace("NaN", "nan");
+            if let Ok(s) = Scenario::from_toml(&text, "fuzz") {
+                // Accepted values are usable: an episode runs.
+                let mut env = swarmpilot_sim::VecEnv::new(&s, 1, 1).unwrap();
+                env.reset(0);
+                env.step(&[0.5, 0.5, -0.5, 0.5]).unwrap();
+            }
+        }
+    }
+}
+
+#[test]
+fn shipped_scenarios_round_trip_through_toml() {
+    for (name, _) in swarmpilot_sim::scenario::BUILTIN {
+        let s = Scenario::load(name).unwrap();
+        let text = toml::to_string(&s).unwrap();
+        assert_eq!(Scenario::from_toml(&text, name).unwrap(), s);
+    }
+}

@@ -1,0 +1,244 @@
+//! The `swarmpilot` binary as a user runs it: output formats, traces and
+//! errors.
+
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn swarmpilot(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args(args)
+        .output()
+        .expect("run swarmpilot")
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swarmpilot-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn eval_json(scenario: &str, policy: &str, episodes: &str) -> Value {
+    let out = swarmpilot(&[
+        "eval",
+        "--scenario",
+        scenario,
+        "--policy",
+        policy,
+        "--episodes",
+        episodes,
+        "--seed",
+        "3",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object")
+}
+
+#[test]
+fn eval_json_has_every_key_and_greedy_beats_random() {
+    let g = eval_json("3x8", "greedy", "30");
+    assert_eq!(g["scenario"], "3x8");
+    assert_eq!(g["policy"], "greedy");
+    assert_eq!(g["episodes"], 30);
+    assert_eq!(g["seed"], 3);
+    for k in [
+        "coverage_rate",
+        "mean_inspection_delay_s",
+        "energy_j",
+        "collisions",
+        "zone_violations",
+    ] {
+        assert!(g[k]["mean"].is_f64(), "{k}");
+        assert!(g[k]["ci95"].as_f64().unwrap() >= 0.0, "{k}");
+    }
+    let r = eval_json("3x8", "random", "30");
+    let cov = |v: &Value| v["coverage_rate"]["mean"].as_f64().unwrap();
+    let delay = |v: &Value| v["mean_inspection_delay_s"]["mean"].as_f64().unwrap();
+    assert!(
+        cov(&g) > cov(&r) + 0.3,
+        "greedy {} random {}",
+        cov(&g),
+        cov(&r)
+    );
+    assert!(delay(&g) < delay(&r));
+    let o = eval_json("3x8", "optimal", "30");
+    let bound = o["delay_lower_bound_s"]["mean"].as_f64().unwrap();
+    assert!(bound <= delay(&o) && bound <= delay(&g));
+}
+
+#[test]
+fn eval_table_is_readable() {
+    let out = swarmpilot(&[
+        "eval",
+        "--scenario",
+        "5x12",
+        "--policy",
+        "greedy",
+        "--episodes",
+        "5",
+    ]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("coverage_rate") && text.contains("±"),
+        "{text}"
+    );
+}
+
+#[test]
+fn trace_has_layout_then_one_line_per_uav_per_step() {
+    let dir = tmpdir("trace");
+    let path = dir.join("t.jsonl");
+    let out = swarmpilot(&[
+        "eval",
+        "--scenario",
+        "3x8",
+        "--policy",
+        "greedy",
+        "--episodes",
+        "2",
+        "--trace",
+        path.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&path).unwrap();
+    let lines: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let mut i = 0;
+    let mut inspected_total = 0;
+    for ep in 0..2u64 {
+        let layout = &lines[i];
+        assert_eq!(layout["episode"], ep);
+        assert_eq!(layout["faults"].as_array().unwrap().len(), 8);
+        assert_eq!(layout["uavs"].as_array().unwrap().len(), 3);
+        assert_eq!(layout["zones"].as_array().unwrap().len(), 2);
+        assert_eq!(layout["walls"].as_array().unwrap().len(), 2);
+        i += 1;
+        let mut last_energy = [0.0f64; 3];
+        let mut t_expected = 1;
+        while i < lines.len() && lines[i].get("faults").is_none() {
+            for uav in 0..3u64 {
+                let l = &lines[i];
+                assert_eq!(l["episode"], ep);
+                assert_eq!(l["t"], t_expected);
+                assert_eq!(l["uav"], uav);
+                let e = l["energy_j"].as_f64().unwrap();
+                let p = l["power_w"].as_f64().unwrap();
+                // Energy is cumulative: it grows by P·Δt each step (Δt = 1 s).
+                assert!((e - last_energy[uav as usize] - p).abs() < 1e-2, "{l}");
+                last_energy[uav as usize] = e;
+                let x = l["x"].as_f64().unwrap();
+                assert!((0.0..=100.0).contains(&x));
+                inspected_total += l["inspected"].as_array().unwrap().len();
+                i += 1;
+            }
+            t_expected += 1;
+        }
+    }
+    assert_eq!(i, lines.len());
+    assert_eq!(
+        inspected_total, 16,
+        "greedy inspects every fault of both episodes"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn bench_env_prints_throughput_json() {
+    let out = swarmpilot(&[
+        "bench",
+        "env",
+        "--scenario",
+        "3x8",
+        "--envs",
+        "16",
+        "--steps",
+        "10",
+        "--threads",
+        "2",
+    ]);
+    assert!(out.status.success());
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["agent_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["threads"], 2);
+}
+
+fn assert_input_error(args: &[&str], needle: &str) {
+    let out = swarmpilot(args);
+    assert_eq!(out.status.code(), Some(2), "{args:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(needle), "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn bad_input_exits_2_with_a_message_naming_it() {
+    let dir = tmpdir("bad");
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let neg = write(
+        "neg.toml",
+        "n_uavs = 3\nn_faults = 8\n[uav]\nv_max_mps = -4.0\n",
+    );
+    assert_input_error(
+        &["eval", "--scenario", &neg, "--policy", "greedy"],
+        "uav.v_max_mps",
+    );
+    let typo = write(
+        "typo.toml",
+        "n_uavs = 3\nn_faults = 8\n[radio]\nbandwith_hz = 1e6\n",
+    );
+    assert_input_error(
+        &["eval", "--scenario", &typo, "--policy", "greedy"],
+        "bandwith_hz",
+    );
+    let ty = write("type.toml", "n_uavs = \"three\"\nn_faults = 8\n");
+    assert_input_error(&["eval", "--scenario", &ty, "--policy", "greedy"], "n_uavs");
+    let garbage = write("garbage.toml", "\u{0}\u{1}[[[ not toml");
+    assert_input_error(
+        &["eval", "--scenario", &garbage, "--policy", "greedy"],
+        "invalid scenario",
+    );
+    assert_input_error(
+        &["eval", "--scenario", "9x99", "--policy", "greedy"],
+        "unknown scenario",
+    );
+    assert_input_error(
+        &["eval", "--scenario", "3x8", "--policy", "telepathy"],
+        "telepathy",
+    );
+    assert_input_error(
+        &[
+            "eval",
+            "--scenario",
+            "3x8",
+            "--policy",
+            "greedy",
+            "--episodes",
+            "0",
+        ],
+        "episodes",
+    );
+    assert_input_error(
+        &["eval", "--scenario", "8x20", "--policy", "optimal"],
+        "at most 3 UAVs",
+    );
+    assert_input_error(&["bench", "env", "--envs", "0"], "--envs");
+    std::fs::remove_dir_all(dir).unwrap();
+}
