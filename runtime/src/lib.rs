@@ -18,4 +18,4 @@ pub mod geom;
 pub mod obs;
 
 pub use geom::{Rect, Vec2};
-pub use obs::{Ego, Neighbour, ObsEncoder, ObsScale, OBS_DIM};
+pub use obs::{Ego, Neighbour, ObsEncoder, ObsError, ObsScale, OBS_DIM};

@@ -84,6 +84,7 @@ pub struct Neighbour {
 
 /// The indices of the `K` nearest candidates within a radius, kept sorted,
 /// no allocation.
+#[derive(Clone, Copy)]
 struct Nearest<const K: usize> {
     d2: [f32; K],
     idx: [u32; K],
@@ -163,6 +164,55 @@ struct ScanBuf {
     idx: [u32; SCAN_BLOCK],
 }
 
+/// UAVs [`ObsEncoder::encode_swarm`] processes together (one block of
+/// SIMD-friendly lanes).
+pub const SWARM_LANES: usize = 8;
+
+/// Why [`ObsEncoder::encode_swarm`] refused its arguments.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ObsError {
+    /// `flying` or `out` does not match the number of UAVs.
+    Shape,
+}
+
+/// Squared distances from `p` to every lane.
+#[inline(always)]
+fn lane_d2(px: &[f32; SWARM_LANES], py: &[f32; SWARM_LANES], p: Vec2) -> [f32; SWARM_LANES] {
+    let mut d2 = [0.0f32; SWARM_LANES];
+    for l in 0..SWARM_LANES {
+        let dx = p[0] - px[l];
+        let dy = p[1] - py[l];
+        d2[l] = dx * dx + dy * dy;
+    }
+    d2
+}
+
+/// Bit `l` set where lane `l` is within `r2` (never for NaN).
+#[inline(always)]
+fn in_range(d2: &[f32; SWARM_LANES], r2: f32) -> u32 {
+    let mut mask = 0u32;
+    for (l, &d) in d2.iter().enumerate() {
+        mask |= u32::from(d <= r2) << l;
+    }
+    mask
+}
+
+/// Offers candidate `idx` to every lane of `mask`.
+#[inline(always)]
+fn offer_lanes<const K: usize>(
+    sel: &mut [Nearest<K>; SWARM_LANES],
+    d2: &[f32; SWARM_LANES],
+    mut mask: u32,
+    r2: f32,
+    idx: u32,
+) {
+    while mask != 0 {
+        let l = mask.trailing_zeros() as usize;
+        sel[l].offer(d2[l], r2, idx);
+        mask &= mask - 1;
+    }
+}
+
 /// Clamps a value known not to be NaN to `[−1, 1]` (two instructions).
 #[inline(always)]
 fn clamp1(v: f32) -> f32 {
@@ -228,45 +278,159 @@ impl ObsEncoder {
         out: &mut [f32; OBS_DIM],
     ) {
         let p = ego.pos;
+        let mut buf = ScanBuf {
+            d2: [0.0; SCAN_BLOCK],
+            idx: [0; SCAN_BLOCK],
+        };
+        let mut nb: Nearest<K_NEIGHBOURS> = Nearest::new();
+        nb.scan(neighbours, self.comm2(), &mut buf, |n| {
+            let dx = n.pos[0] - p[0];
+            let dy = n.pos[1] - p[1];
+            dx * dx + dy * dy
+        });
+        let mut fa: Nearest<K_FAULTS> = Nearest::new();
+        fa.scan(faults, self.obs2(), &mut buf, |f| {
+            let dx = f[0] - p[0];
+            let dy = f[1] - p[1];
+            dx * dx + dy * dy
+        });
+        let mut zo: Nearest<K_ZONES> = Nearest::new();
+        zo.scan(zones, self.obs2(), &mut buf, |z| {
+            let q = z.nearest_point(p);
+            let dx = q[0] - p[0];
+            let dy = q[1] - p[1];
+            dx * dx + dy * dy
+        });
+        self.write(
+            ego,
+            &nb,
+            |i| neighbours[i as usize],
+            &fa,
+            faults,
+            &zo,
+            zones,
+            out,
+        );
+    }
+
+    /// Encodes the observation of every UAV of a swarm at once, into
+    /// `out = [uavs.len() · OBS_DIM]`: the same result, bit for bit, as
+    /// [`ObsEncoder::encode`] for each UAV `j` with the other flying UAVs in
+    /// index order as its neighbours. UAVs are processed
+    /// [`SWARM_LANES`] at a time so that distances vectorise; stack use is
+    /// independent of the swarm size.
+    pub fn encode_swarm(
+        &self,
+        uavs: &[Ego],
+        flying: &[bool],
+        faults: &[Vec2],
+        zones: &[Rect],
+        out: &mut [f32],
+    ) -> Result<(), ObsError> {
+        let n = uavs.len();
+        if flying.len() != n || out.len() != n * OBS_DIM {
+            return Err(ObsError::Shape);
+        }
+        let (rc2, ro2) = (self.comm2(), self.obs2());
+        let mut c0 = 0;
+        while c0 < n {
+            let lanes = (n - c0).min(SWARM_LANES);
+            // Padding lanes sit at infinity: their distances are never in
+            // range, so they need no special case.
+            let mut px = [f32::INFINITY; SWARM_LANES];
+            let mut py = [f32::INFINITY; SWARM_LANES];
+            for l in 0..lanes {
+                px[l] = uavs[c0 + l].pos[0];
+                py[l] = uavs[c0 + l].pos[1];
+            }
+            let mut nb = [Nearest::<K_NEIGHBOURS>::new(); SWARM_LANES];
+            let mut fa = [Nearest::<K_FAULTS>::new(); SWARM_LANES];
+            let mut zo = [Nearest::<K_ZONES>::new(); SWARM_LANES];
+            for (m, (u, &fl)) in uavs.iter().zip(flying).enumerate() {
+                if !fl {
+                    continue;
+                }
+                let d2 = lane_d2(&px, &py, u.pos);
+                let mut mask = in_range(&d2, rc2);
+                if (c0..c0 + lanes).contains(&m) {
+                    mask &= !(1 << (m - c0));
+                }
+                offer_lanes(&mut nb, &d2, mask, rc2, m as u32);
+            }
+            for (i, f) in faults.iter().enumerate() {
+                let d2 = lane_d2(&px, &py, *f);
+                offer_lanes(&mut fa, &d2, in_range(&d2, ro2), ro2, i as u32);
+            }
+            for (i, z) in zones.iter().enumerate() {
+                let mut d2 = [0.0f32; SWARM_LANES];
+                for l in 0..SWARM_LANES {
+                    let dx = px[l].clamp(z.x0, z.x1) - px[l];
+                    let dy = py[l].clamp(z.y0, z.y1) - py[l];
+                    d2[l] = dx * dx + dy * dy;
+                }
+                offer_lanes(&mut zo, &d2, in_range(&d2, ro2), ro2, i as u32);
+            }
+            for l in 0..lanes {
+                let j = c0 + l;
+                let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
+                    .try_into()
+                    .map_err(|_| ObsError::Shape)?;
+                let at = |i: u32| {
+                    let u = &uavs[i as usize];
+                    Neighbour {
+                        pos: u.pos,
+                        vel: u.vel,
+                    }
+                };
+                self.write(&uavs[j], &nb[l], at, &fa[l], faults, &zo[l], zones, o);
+            }
+            c0 += lanes;
+        }
+        Ok(())
+    }
+
+    fn comm2(&self) -> f32 {
+        self.scale.comm_range_m * self.scale.comm_range_m
+    }
+
+    fn obs2(&self) -> f32 {
+        self.scale.obs_radius_m * self.scale.obs_radius_m
+    }
+
+    /// Writes the layout from the selected candidates.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn write(
+        &self,
+        ego: &Ego,
+        nb: &Nearest<K_NEIGHBOURS>,
+        neighbour: impl Fn(u32) -> Neighbour,
+        fa: &Nearest<K_FAULTS>,
+        faults: &[Vec2],
+        zo: &Nearest<K_ZONES>,
+        zones: &[Rect],
+        out: &mut [f32; OBS_DIM],
+    ) {
+        let p = ego.pos;
         out[0] = unit(2.0 * p[0] * self.inv_area - 1.0);
         out[1] = unit(2.0 * p[1] * self.inv_area - 1.0);
         out[2] = unit(ego.vel[0] * self.inv_vmax);
         out[3] = unit(ego.vel[1] * self.inv_vmax);
         out[4] = unit(2.0 * ego.energy_frac - 1.0);
         out[SELF_DIM..].fill(0.0);
-
-        let rc2 = self.scale.comm_range_m * self.scale.comm_range_m;
-        let mut nb: Nearest<K_NEIGHBOURS> = Nearest::new();
-        let mut buf = ScanBuf {
-            d2: [0.0; SCAN_BLOCK],
-            idx: [0; SCAN_BLOCK],
-        };
-        nb.scan(neighbours, rc2, &mut buf, |n| {
-            let dx = n.pos[0] - p[0];
-            let dy = n.pos[1] - p[1];
-            dx * dx + dy * dy
-        });
         // Offsets of candidates that passed the range test are finite (a NaN
         // distance fails it), so their slots only need clamping against
         // rounding; velocities may still be NaN and keep the full check.
         let slots = &mut out[NEIGHBOURS_AT..FAULTS_AT];
         let half_inv_vmax = 0.5 * self.inv_vmax;
         for (slot, &i) in slots.chunks_exact_mut(NEIGHBOUR_SLOT).zip(nb.indices()) {
-            let n = &neighbours[i as usize];
+            let n = neighbour(i);
             slot[0] = 1.0;
             slot[1] = clamp1((n.pos[0] - p[0]) * self.inv_comm);
             slot[2] = clamp1((n.pos[1] - p[1]) * self.inv_comm);
             slot[3] = unit((n.vel[0] - ego.vel[0]) * half_inv_vmax);
             slot[4] = unit((n.vel[1] - ego.vel[1]) * half_inv_vmax);
         }
-
-        let ro2 = self.scale.obs_radius_m * self.scale.obs_radius_m;
-        let mut fa: Nearest<K_FAULTS> = Nearest::new();
-        fa.scan(faults, ro2, &mut buf, |f| {
-            let dx = f[0] - p[0];
-            let dy = f[1] - p[1];
-            dx * dx + dy * dy
-        });
         let slots = &mut out[FAULTS_AT..ZONES_AT];
         for (slot, &i) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.indices()) {
             let f = faults[i as usize];
@@ -274,14 +438,6 @@ impl ObsEncoder {
             slot[1] = clamp1((f[0] - p[0]) * self.inv_obs);
             slot[2] = clamp1((f[1] - p[1]) * self.inv_obs);
         }
-
-        let mut zo: Nearest<K_ZONES> = Nearest::new();
-        zo.scan(zones, ro2, &mut buf, |z| {
-            let q = z.nearest_point(p);
-            let dx = q[0] - p[0];
-            let dy = q[1] - p[1];
-            dx * dx + dy * dy
-        });
         let slots = &mut out[ZONES_AT..OBS_DIM];
         for (slot, &i) in slots.chunks_exact_mut(ZONE_SLOT).zip(zo.indices()) {
             let q = zones[i as usize].nearest_point(p);
@@ -411,6 +567,28 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn swarm_encoding_equals_one_by_one(
+            uavs in proptest::collection::vec((0.0f32..100.0, 0.0f32..100.0, -10.0f32..10.0, any::<bool>()), 0..20),
+            faults in proptest::collection::vec((0.0f32..100.0, 0.0f32..100.0), 0..30),
+        ) {
+            let egos: std::vec::Vec<Ego> = uavs.iter().map(|&(x, y, v, _)| Ego { pos: [x, y], vel: [v, -v], energy_frac: 0.5 }).collect();
+            let flying: std::vec::Vec<bool> = uavs.iter().map(|u| u.3).collect();
+            let faults: std::vec::Vec<Vec2> = faults.iter().map(|&(x, y)| [x, y]).collect();
+            let zones = [Rect::from_corners([10.0, 10.0], [20.0, 30.0]), Rect::from_corners([60.0, 60.0], [70.0, 65.0]), Rect::from_corners([40.0, 0.0], [45.0, 5.0])];
+            let enc = ObsEncoder::new(SCALE);
+            let mut all = std::vec![0.0f32; egos.len() * OBS_DIM];
+            enc.encode_swarm(&egos, &flying, &faults, &zones, &mut all).unwrap();
+            for j in 0..egos.len() {
+                let nb: std::vec::Vec<Neighbour> = (0..egos.len()).filter(|&m| m != j && flying[m]).map(|m| Neighbour { pos: egos[m].pos, vel: egos[m].vel }).collect();
+                let one = encode(egos[j], &nb, &faults, &zones);
+                let a: std::vec::Vec<u32> = all[j * OBS_DIM..(j + 1) * OBS_DIM].iter().map(|v| v.to_bits()).collect();
+                let b: std::vec::Vec<u32> = one.iter().map(|v| v.to_bits()).collect();
+                prop_assert_eq!(a, b);
+            }
+            prop_assert_eq!(enc.encode_swarm(&egos, &flying[..flying.len().saturating_sub(1)], &faults, &zones, &mut all).is_err(), !egos.is_empty());
+        }
+
         #[test]
         fn outputs_are_finite_and_in_range(
             px in proptest::num::f32::ANY, py in proptest::num::f32::ANY,

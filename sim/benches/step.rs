@@ -32,7 +32,7 @@ fn encode(c: &mut Criterion) {
     let enc = ObsEncoder::new(sc.obs_scale());
     let zones = sc.zone_rects();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let mut pt = || [rng.gen_range(0.0f32..100.0), rng.gen_range(0.0f32..100.0)];
+    let mut pt = move || [rng.gen_range(0.0f32..100.0), rng.gen_range(0.0f32..100.0)];
     let neighbours: Vec<Neighbour> = (0..7)
         .map(|_| Neighbour {
             pos: pt(),
@@ -51,6 +51,25 @@ fn encode(c: &mut Criterion) {
         b.iter_batched_ref(
             || [0.0f32; OBS_DIM],
             |out| enc.encode(&ego, &neighbours, &faults, &zones, out),
+            BatchSize::SmallInput,
+        )
+    });
+    let swarm: Vec<Ego> = (0..8)
+        .map(|_| Ego {
+            pos: pt(),
+            vel: [1.0, 2.0],
+            energy_frac: 0.5,
+        })
+        .collect();
+    let flying = [true; 8];
+    g.throughput(Throughput::Elements(8));
+    g.bench_function("8x20_swarm_of_8", |b| {
+        b.iter_batched_ref(
+            || vec![0.0f32; 8 * OBS_DIM],
+            |out| {
+                enc.encode_swarm(&swarm, &flying, &faults, &zones, out)
+                    .unwrap()
+            },
             BatchSize::SmallInput,
         )
     });

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use swarmpilot_runtime::obs::OBS_DIM;
-use swarmpilot_runtime::{Ego, Neighbour, ObsEncoder, Rect, Vec2};
+use swarmpilot_runtime::{Ego, ObsEncoder, Rect, Vec2};
 
 /// Values per agent action: `(σ¹, σ²)`.
 pub const ACTION_DIM: usize = 2;
@@ -785,60 +785,30 @@ impl Shard {
 
     fn write_obs(&self, ctx: &Ctx, k: usize, out: &mut [f32]) {
         let (nu, nf) = (ctx.nu, ctx.nf);
-        let ux = &self.ux[k * nu..(k + 1) * nu];
-        let uy = &self.uy[k * nu..(k + 1) * nu];
-        let uvx = &self.uvx[k * nu..(k + 1) * nu];
-        let uvy = &self.uvy[k * nu..(k + 1) * nu];
-        let active = &self.active[k * nu..(k + 1) * nu];
-        let used = &self.energy_used[k * nu..(k + 1) * nu];
-        // Gather once per env what every UAV's encoding scans: the flying
-        // UAVs and the uninspected faults (fixed-size stack buffers).
-        let mut flying = [Neighbour::default(); MAX_UAVS];
-        let mut slot_of = [usize::MAX; MAX_UAVS];
-        let mut n_flying = 0;
-        for j in 0..nu {
-            if active[j] {
-                flying[n_flying] = Neighbour {
-                    pos: [ux[j], uy[j]],
-                    vel: [uvx[j], uvy[j]],
-                };
-                slot_of[j] = n_flying;
-                n_flying += 1;
-            }
+        let emax = ctx.sc.uav.e_max_j;
+        // The swarm and the uninspected faults, gathered into fixed-size
+        // stack buffers for the runtime's swarm encoder.
+        let mut egos = [Ego::default(); MAX_UAVS];
+        for (j, ego) in egos[..nu].iter_mut().enumerate() {
+            let i = k * nu + j;
+            *ego = Ego {
+                pos: [self.ux[i], self.uy[i]],
+                vel: [self.uvx[i], self.uvy[i]],
+                energy_frac: remaining_energy_frac(self.energy_used[i], emax),
+            };
         }
         let mut open = [[0.0f32; 2]; MAX_FAULTS];
         let mut n_open = 0;
         let fx = &self.fx[k * nf..(k + 1) * nf];
         let fy = &self.fy[k * nf..(k + 1) * nf];
         for (i, t) in self.done_t[k * nf..(k + 1) * nf].iter().enumerate() {
-            if !t.is_finite() {
-                open[n_open] = [fx[i], fy[i]];
-                n_open += 1;
-            }
+            open[n_open] = [fx[i], fy[i]];
+            n_open += usize::from(!t.is_finite());
         }
-        let open = &open[..n_open];
-        let emax = ctx.sc.uav.e_max_j;
-        for (j, o) in out.chunks_exact_mut(OBS_DIM).enumerate() {
-            let ego = Ego {
-                pos: [ux[j], uy[j]],
-                vel: [uvx[j], uvy[j]],
-                energy_frac: remaining_energy_frac(used[j], emax),
-            };
-            let o: &mut [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-            // The other flying UAVs: move this one's entry to the end and
-            // leave it out.
-            let s = slot_of[j];
-            if s == usize::MAX {
-                ctx.encoder
-                    .encode(&ego, &flying[..n_flying], open, &ctx.zones, o);
-            } else {
-                let last = n_flying - 1;
-                flying.swap(s, last);
-                ctx.encoder
-                    .encode(&ego, &flying[..last], open, &ctx.zones, o);
-                flying.swap(s, last);
-            }
-        }
+        let flying = &self.active[k * nu..(k + 1) * nu];
+        ctx.encoder
+            .encode_swarm(&egos[..nu], flying, &open[..n_open], &ctx.zones, out)
+            .expect("observation buffer sized N_u · OBS_DIM");
     }
 
     fn write_state(&self, ctx: &Ctx, k: usize, out: &mut [f32]) {
