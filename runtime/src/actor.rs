@@ -1,0 +1,432 @@
+//! The per-UAV actor of eq. (16)–(20), the `f32` reference.
+//!
+//! ```text
+//! obs ──► ego graph (node 0 = self, nodes 1..=K_NEIGHBOURS = neighbour slots)
+//!          │ X [NODES × NODE_FEAT], Â = D^-½ (A + I) D^-½
+//!          ├─► Q = GCN_q2(ReLU(GCN_q1(X)))     (GCNConv: Â·X·W + b)
+//!          └─► K = GCN_k2(ReLU(GCN_k1(X)))
+//!   α_k = softmax_k(Q_0·K_k / √GCN_OUT) over present neighbours (self removed)
+//!   m   = [α_k·Δx_k, α_k·Δy_k]_k              (MSG_DIM = 2·K_NEIGHBOURS values)
+//!   z   = E[group]                            (EMB_DIM values)
+//! [obs, m, z] ─► ReLU(W1·+b1) ─► ReLU(W2·+b2) = h (the latent) ─► W3·+b3 = μ
+//! action = (tanh μ₀, (tanh μ₁ + 1)/2)        (the Gaussian's mean, squashed)
+//! ```
+//!
+//! The int8 implementation ([`crate::policy`]) runs the same graph, the
+//! same attention and the same squashing functions of this module; only the
+//! dense products differ. The trainer's float actor is this computation.
+
+use crate::obs::{K_NEIGHBOURS, NEIGHBOURS_AT, NEIGHBOUR_SLOT, OBS_DIM};
+
+/// Nodes of the ego graph: the UAV and its neighbour slots.
+pub const NODES: usize = 1 + K_NEIGHBOURS;
+/// Features per node: present, Δx, Δy, Δvx, Δvy (the neighbour slot; node 0
+/// is `[1, 0, 0, 0, 0]`).
+pub const NODE_FEAT: usize = NEIGHBOUR_SLOT;
+/// Width of the first GCN layer.
+pub const GCN_HIDDEN: usize = 16;
+/// Width of the query and key vectors (`d` of the attention).
+pub const GCN_OUT: usize = 16;
+/// Length of the message: an attention-weighted offset per neighbour slot.
+pub const MSG_DIM: usize = 2 * K_NEIGHBOURS;
+/// Rows of the group embedding table (most groups a grouping may use).
+pub const G_MAX: usize = 4;
+/// Width of a group embedding row.
+pub const EMB_DIM: usize = 4;
+/// Input of the MLP: observation, message, group embedding.
+pub const MLP_IN: usize = OBS_DIM + MSG_DIM + EMB_DIM;
+/// Width of the MLP's hidden layers; the second one is the latent `h`.
+pub const MLP_HIDDEN: usize = 64;
+/// Action values: `(σ¹, σ²)`.
+pub const ACTION_DIM: usize = 2;
+
+/// Feature switches recorded with a policy (the trainer's ablations).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct ActorFlags {
+    /// The GCN attention message is computed (else it is all zeros).
+    pub gcn_message: bool,
+    /// The group embedding is used (else the input's embedding part is
+    /// zeros).
+    pub group_embedding: bool,
+}
+
+impl ActorFlags {
+    /// Both parts on: MAPPO-LLM.
+    pub const ALL: ActorFlags = ActorFlags {
+        gcn_message: true,
+        group_embedding: true,
+    };
+
+    /// Bit 0 = message, bit 1 = embedding.
+    pub fn bits(self) -> u8 {
+        u8::from(self.gcn_message) | (u8::from(self.group_embedding) << 1)
+    }
+
+    /// The inverse of [`ActorFlags::bits`]; `None` when unknown bits are set.
+    pub fn from_bits(b: u8) -> Option<Self> {
+        (b & !0b11 == 0).then_some(ActorFlags {
+            gcn_message: b & 1 != 0,
+            group_embedding: b & 2 != 0,
+        })
+    }
+}
+
+/// A dense layer `y = W·x + b`, `W` row-major `[O][I]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Linear<const I: usize, const O: usize> {
+    /// Weights, one row per output.
+    pub w: [[f32; I]; O],
+    /// Biases.
+    pub b: [f32; O],
+}
+
+impl<const I: usize, const O: usize> Linear<I, O> {
+    /// All zeros.
+    pub const fn zeros() -> Self {
+        Linear {
+            w: [[0.0; I]; O],
+            b: [0.0; O],
+        }
+    }
+
+    /// `W·x + b`, summed in index order.
+    pub fn apply(&self, x: &[f32; I]) -> [f32; O] {
+        let mut y = [0.0f32; O];
+        for (yo, (row, b)) in y.iter_mut().zip(self.w.iter().zip(&self.b)) {
+            let mut acc = 0.0f32;
+            for (w, v) in row.iter().zip(x) {
+                acc += w * v;
+            }
+            *yo = acc + b;
+        }
+        y
+    }
+}
+
+/// The ego graph of one observation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EgoGraph {
+    /// Node features `X`.
+    pub x: [[f32; NODE_FEAT]; NODES],
+    /// Normalised adjacency `Â = D^-½ (A + I) D^-½`; absent nodes have zero
+    /// rows and columns.
+    pub a_hat: [[f32; NODES]; NODES],
+    /// Which nodes are present (node 0 always).
+    pub present: [bool; NODES],
+}
+
+/// Builds the ego graph from an observation: node 0 is the UAV, node `k`
+/// neighbour slot `k − 1` where its mask is set. Two present nodes are
+/// joined when they are within communication range of each other (their
+/// offsets are normalised by that range, so: distance ≤ 1); node 0 reaches
+/// every present neighbour by construction. Self-loops and the symmetric
+/// degree normalisation of GCNConv follow.
+pub fn ego_graph(obs: &[f32; OBS_DIM]) -> EgoGraph {
+    let mut x = [[0.0f32; NODE_FEAT]; NODES];
+    let mut present = [false; NODES];
+    x[0][0] = 1.0;
+    present[0] = true;
+    for k in 0..K_NEIGHBOURS {
+        let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
+        if obs[s] > 0.5 {
+            present[k + 1] = true;
+            x[k + 1].copy_from_slice(&obs[s..s + NEIGHBOUR_SLOT]);
+        }
+    }
+    let mut a = [[0.0f32; NODES]; NODES];
+    for i in 0..NODES {
+        for j in 0..NODES {
+            if present[i] && present[j] {
+                let dx = x[i][1] - x[j][1];
+                let dy = x[i][2] - x[j][2];
+                if i == j || i == 0 || j == 0 || dx * dx + dy * dy <= 1.0 {
+                    a[i][j] = 1.0;
+                }
+            }
+        }
+    }
+    let mut inv_sqrt_deg = [0.0f32; NODES];
+    for i in 0..NODES {
+        let d: f32 = a[i].iter().sum();
+        if d > 0.0 {
+            inv_sqrt_deg[i] = 1.0 / libm::sqrtf(d);
+        }
+    }
+    let mut a_hat = [[0.0f32; NODES]; NODES];
+    for i in 0..NODES {
+        for j in 0..NODES {
+            a_hat[i][j] = a[i][j] * inv_sqrt_deg[i] * inv_sqrt_deg[j];
+        }
+    }
+    EgoGraph { x, a_hat, present }
+}
+
+/// Neighbourhood aggregation of GCNConv: `Â·Y + b` for per-node rows `Y`.
+pub fn aggregate<const F: usize>(
+    a_hat: &[[f32; NODES]; NODES],
+    y: &[[f32; F]; NODES],
+    b: &[f32; F],
+) -> [[f32; F]; NODES] {
+    let mut out = [[0.0f32; F]; NODES];
+    for i in 0..NODES {
+        for f in 0..F {
+            let mut acc = 0.0f32;
+            for j in 0..NODES {
+                acc += a_hat[i][j] * y[j][f];
+            }
+            out[i][f] = acc + b[f];
+        }
+    }
+    out
+}
+
+/// In-place ReLU.
+pub fn relu<const N: usize>(v: &mut [f32; N]) {
+    for x in v.iter_mut() {
+        if *x < 0.0 {
+            *x = 0.0;
+        }
+    }
+}
+
+/// The ego row's attention over its neighbours and the message, eq. (16)–(18):
+/// `α_k = softmax_k(Q_0·K_k/√d)` over the present neighbour nodes (the self
+/// term removed, absent slots excluded), `m = [α_k·Δx_k, α_k·Δy_k]`. All
+/// zeros when no neighbour is present. Also returns `α` (per slot).
+pub fn attention_message(
+    q0: &[f32; GCN_OUT],
+    k: &[[f32; GCN_OUT]; NODES],
+    graph: &EgoGraph,
+) -> ([f32; MSG_DIM], [f32; K_NEIGHBOURS]) {
+    let scale = 1.0 / libm::sqrtf(GCN_OUT as f32);
+    let mut score = [f32::NEG_INFINITY; K_NEIGHBOURS];
+    let mut max = f32::NEG_INFINITY;
+    for s in 0..K_NEIGHBOURS {
+        if graph.present[s + 1] {
+            let mut dot = 0.0f32;
+            for (a, b) in q0.iter().zip(&k[s + 1]) {
+                dot += a * b;
+            }
+            score[s] = dot * scale;
+            if score[s] > max {
+                max = score[s];
+            }
+        }
+    }
+    let mut alpha = [0.0f32; K_NEIGHBOURS];
+    let mut msg = [0.0f32; MSG_DIM];
+    if max == f32::NEG_INFINITY || !max.is_finite() {
+        return (msg, alpha);
+    }
+    let mut sum = 0.0f32;
+    for s in 0..K_NEIGHBOURS {
+        if graph.present[s + 1] {
+            alpha[s] = libm::expf(score[s] - max);
+            sum += alpha[s];
+        }
+    }
+    for s in 0..K_NEIGHBOURS {
+        alpha[s] /= sum;
+        msg[2 * s] = alpha[s] * graph.x[s + 1][1];
+        msg[2 * s + 1] = alpha[s] * graph.x[s + 1][2];
+    }
+    (msg, alpha)
+}
+
+/// Maps the Gaussian's pre-squash mean onto the action ranges:
+/// `σ¹ = tanh μ₀ ∈ [−1, 1]`, `σ² = (tanh μ₁ + 1)/2 ∈ [0, 1]`.
+pub fn squash(mu: &[f32; ACTION_DIM]) -> [f32; ACTION_DIM] {
+    [libm::tanhf(mu[0]), 0.5 * (libm::tanhf(mu[1]) + 1.0)]
+}
+
+/// Assembles the MLP input `[obs, m, z]`.
+pub fn mlp_input(obs: &[f32; OBS_DIM], msg: &[f32; MSG_DIM], z: &[f32; EMB_DIM]) -> [f32; MLP_IN] {
+    let mut x = [0.0f32; MLP_IN];
+    x[..OBS_DIM].copy_from_slice(obs);
+    x[OBS_DIM..OBS_DIM + MSG_DIM].copy_from_slice(msg);
+    x[OBS_DIM + MSG_DIM..].copy_from_slice(z);
+    x
+}
+
+/// Everything the float actor computes for one observation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActorOutput {
+    /// Attention weights per neighbour slot.
+    pub alpha: [f32; K_NEIGHBOURS],
+    /// The message `m`.
+    pub message: [f32; MSG_DIM],
+    /// The latent `h` (second hidden layer, after ReLU).
+    pub latent: [f32; MLP_HIDDEN],
+    /// The pre-squash mean `μ`.
+    pub mean: [f32; ACTION_DIM],
+    /// The action `squash(μ)`.
+    pub action: [f32; ACTION_DIM],
+}
+
+/// The weights of the actor, in `f32`: the reference implementation.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActorF32 {
+    /// Feature switches.
+    pub flags: ActorFlags,
+    /// Query encoder, layer 1.
+    pub q1: Linear<NODE_FEAT, GCN_HIDDEN>,
+    /// Query encoder, layer 2.
+    pub q2: Linear<GCN_HIDDEN, GCN_OUT>,
+    /// Key encoder, layer 1.
+    pub k1: Linear<NODE_FEAT, GCN_HIDDEN>,
+    /// Key encoder, layer 2.
+    pub k2: Linear<GCN_HIDDEN, GCN_OUT>,
+    /// Group embedding table `E`.
+    pub emb: [[f32; EMB_DIM]; G_MAX],
+    /// MLP layer 1.
+    pub l1: Linear<MLP_IN, MLP_HIDDEN>,
+    /// MLP layer 2 (its output is the latent).
+    pub l2: Linear<MLP_HIDDEN, MLP_HIDDEN>,
+    /// Action head: the pre-squash mean.
+    pub head: Linear<MLP_HIDDEN, ACTION_DIM>,
+}
+
+/// A two-layer GCN encoder `GCN₂(ReLU(GCN₁(X)))`.
+pub fn gcn_encode(
+    g: &EgoGraph,
+    l1: &Linear<NODE_FEAT, GCN_HIDDEN>,
+    l2: &Linear<GCN_HIDDEN, GCN_OUT>,
+) -> [[f32; GCN_OUT]; NODES] {
+    let zero1 = [0.0f32; GCN_HIDDEN];
+    let mut xw = [[0.0f32; GCN_HIDDEN]; NODES];
+    for (row, x) in xw.iter_mut().zip(&g.x) {
+        *row = Linear { w: l1.w, b: zero1 }.apply(x);
+    }
+    let mut h = aggregate(&g.a_hat, &xw, &l1.b);
+    for row in h.iter_mut() {
+        relu(row);
+    }
+    let zero2 = [0.0f32; GCN_OUT];
+    let mut hw = [[0.0f32; GCN_OUT]; NODES];
+    for (row, x) in hw.iter_mut().zip(&h) {
+        *row = Linear { w: l2.w, b: zero2 }.apply(x);
+    }
+    aggregate(&g.a_hat, &hw, &l2.b)
+}
+
+impl ActorF32 {
+    /// All weights zero, both parts on.
+    pub fn zeros() -> Self {
+        ActorF32 {
+            flags: ActorFlags::ALL,
+            q1: Linear::zeros(),
+            q2: Linear::zeros(),
+            k1: Linear::zeros(),
+            k2: Linear::zeros(),
+            emb: [[0.0; EMB_DIM]; G_MAX],
+            l1: Linear::zeros(),
+            l2: Linear::zeros(),
+            head: Linear::zeros(),
+        }
+    }
+
+    /// The message `m` for an observation (zeros if the message is off).
+    pub fn message(&self, obs: &[f32; OBS_DIM]) -> ([f32; MSG_DIM], [f32; K_NEIGHBOURS]) {
+        if !self.flags.gcn_message {
+            return ([0.0; MSG_DIM], [0.0; K_NEIGHBOURS]);
+        }
+        let g = ego_graph(obs);
+        let q = gcn_encode(&g, &self.q1, &self.q2);
+        let k = gcn_encode(&g, &self.k1, &self.k2);
+        attention_message(&q[0], &k, &g)
+    }
+
+    /// The group embedding row (zeros if embeddings are off; groups beyond
+    /// the table use the last row).
+    pub fn embedding(&self, group: usize) -> [f32; EMB_DIM] {
+        if self.flags.group_embedding {
+            self.emb[group.min(G_MAX - 1)]
+        } else {
+            [0.0; EMB_DIM]
+        }
+    }
+
+    /// The full forward pass.
+    pub fn forward(&self, obs: &[f32; OBS_DIM], group: usize) -> ActorOutput {
+        let (message, alpha) = self.message(obs);
+        let x = mlp_input(obs, &message, &self.embedding(group));
+        let mut h1 = self.l1.apply(&x);
+        relu(&mut h1);
+        let mut latent = self.l2.apply(&h1);
+        relu(&mut latent);
+        let mean = self.head.apply(&latent);
+        ActorOutput {
+            alpha,
+            message,
+            latent,
+            action: squash(&mean),
+            mean,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::obs::{FAULTS_AT, NEIGHBOURS_AT};
+
+    fn obs_with_neighbours(offsets: &[(f32, f32)]) -> [f32; OBS_DIM] {
+        let mut o = [0.0f32; OBS_DIM];
+        for (k, &(dx, dy)) in offsets.iter().enumerate() {
+            let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
+            o[s] = 1.0;
+            o[s + 1] = dx;
+            o[s + 2] = dy;
+        }
+        o
+    }
+
+    #[test]
+    fn graph_edges_and_normalisation() {
+        // Neighbours at (0.9, 0) and (−0.9, 0): both joined to the ego, not
+        // to each other (distance 1.8 > 1). Degrees: ego 3, others 2.
+        let g = ego_graph(&obs_with_neighbours(&[(0.9, 0.0), (-0.9, 0.0)]));
+        assert_eq!(g.present, [true, true, true, false, false]);
+        let e = 1.0 / (3.0f32.sqrt() * 2.0f32.sqrt());
+        assert!((g.a_hat[0][1] - e).abs() < 1e-6);
+        assert!((g.a_hat[0][0] - 1.0 / 3.0).abs() < 1e-6);
+        assert!((g.a_hat[1][1] - 0.5).abs() < 1e-6);
+        assert_eq!(g.a_hat[1][2], 0.0);
+        assert_eq!(g.a_hat[3], [0.0; NODES]);
+        // Symmetric.
+        for i in 0..NODES {
+            for j in 0..NODES {
+                assert_eq!(g.a_hat[i][j], g.a_hat[j][i]);
+            }
+        }
+    }
+
+    #[test]
+    fn attention_is_uniform_for_equal_keys_and_excludes_absent() {
+        let g = ego_graph(&obs_with_neighbours(&[(0.5, 0.0), (0.0, 0.5)]));
+        let q0 = [0.1f32; GCN_OUT];
+        let k = [[0.2f32; GCN_OUT]; NODES];
+        let (m, a) = attention_message(&q0, &k, &g);
+        assert!((a[0] - 0.5).abs() < 1e-6 && (a[1] - 0.5).abs() < 1e-6);
+        assert_eq!((a[2], a[3]), (0.0, 0.0));
+        assert!((m[0] - 0.25).abs() < 1e-6 && m[1] == 0.0);
+        assert!(m[2] == 0.0 && (m[3] - 0.25).abs() < 1e-6);
+        let empty = ego_graph(&[0.0; OBS_DIM]);
+        assert_eq!(attention_message(&q0, &k, &empty).0, [0.0; MSG_DIM]);
+    }
+
+    #[test]
+    fn zero_actor_hovers_at_half_speed_heading_west() {
+        let out = ActorF32::zeros().forward(&[0.0; OBS_DIM], 0);
+        assert_eq!(out.action, [0.0, 0.5]);
+        assert_eq!(FAULTS_AT, 25);
+    }
+
+    #[test]
+    fn flags_round_trip() {
+        for b in 0..4u8 {
+            assert_eq!(ActorFlags::from_bits(b).unwrap().bits(), b);
+        }
+        assert!(ActorFlags::from_bits(4).is_none());
+    }
+}

@@ -1,0 +1,614 @@
+//! The int8 actor and its policy blob.
+//!
+//! A blob is a postcard-encoded envelope `{ magic, version, crc32, payload }`
+//! whose payload holds the capacities and layer sizes it was built for, the
+//! quantisation parameters and the int8 weights (format: `runtime/BLOB.md`).
+//! [`Policy::from_bytes`] validates all of it and borrows the weights from
+//! the blob: in flash on a flight controller, nothing is copied to RAM.
+//!
+//! The computation is the one of [`crate::actor`]: the ego graph, the
+//! attention and the squashing are the same functions; the dense products
+//! are int8 × int8 → int32. GCN layers dequantise their products to `f32`
+//! for the normalised-adjacency aggregation; the MLP's hidden layers stay
+//! integer, with fixed-point requantisation (ReLU folded into the clamp);
+//! the head dequantises the pre-squash mean. Integer arithmetic is exact and
+//! the few `f32` operations are IEEE operations in a fixed order (and `libm`
+//! for `exp`, `sqrt`, `tanh`), so the same input gives the same output bits
+//! on x86-64 and on a Cortex-M4.
+
+use crate::actor::{
+    aggregate, attention_message, ego_graph, mlp_input, squash, ActorFlags, ACTION_DIM, EMB_DIM,
+    GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
+};
+use crate::kernel::dot_i8;
+use crate::obs::{K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
+use serde::{Deserialize, Serialize};
+
+/// First four bytes of every policy blob.
+pub const MAGIC: [u8; 4] = *b"SWPB";
+/// The blob format version this runtime reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+
+/// Why a blob was rejected. Every input gives one of these, never a panic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BlobError {
+    /// The first bytes are not [`MAGIC`].
+    BadMagic,
+    /// The blob's format version is not [`FORMAT_VERSION`].
+    UnsupportedVersion(u16),
+    /// The blob ends before its content does.
+    Truncated,
+    /// The CRC-32 of the payload does not match the stored one.
+    Checksum {
+        /// CRC-32 stored in the blob.
+        stored: u32,
+        /// CRC-32 of the payload as read.
+        computed: u32,
+    },
+    /// The blob was built for other capacities or layer sizes than this
+    /// runtime's.
+    CapacityMismatch {
+        /// Which capacity.
+        field: &'static str,
+        /// The blob's value.
+        blob: u32,
+        /// This runtime's value.
+        runtime: u32,
+    },
+    /// An array's length does not match the layer sizes.
+    Shape {
+        /// Which array.
+        field: &'static str,
+    },
+    /// A quantisation parameter is out of range (non-finite or
+    /// non-positive scale, shift out of range, unknown flag bits).
+    BadValue {
+        /// Which parameter.
+        field: &'static str,
+    },
+    /// The bytes do not decode as the format (or bytes follow its end).
+    Malformed,
+}
+
+impl core::fmt::Display for BlobError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            BlobError::BadMagic => write!(f, "not a swarmpilot policy blob (bad magic)"),
+            BlobError::UnsupportedVersion(v) => write!(
+                f,
+                "blob format version {v} is not supported (this runtime reads version {FORMAT_VERSION})"
+            ),
+            BlobError::Truncated => write!(f, "blob is truncated"),
+            BlobError::Checksum { stored, computed } => write!(
+                f,
+                "blob checksum mismatch: stored {stored:#010x}, computed {computed:#010x}"
+            ),
+            BlobError::CapacityMismatch {
+                field,
+                blob,
+                runtime,
+            } => write!(
+                f,
+                "blob built for {field} = {blob}, this runtime has {field} = {runtime}"
+            ),
+            BlobError::Shape { field } => write!(f, "blob array `{field}` has the wrong length"),
+            BlobError::BadValue { field } => write!(f, "blob parameter `{field}` is out of range"),
+            BlobError::Malformed => write!(f, "blob is malformed"),
+        }
+    }
+}
+
+/// The outer layer of a blob, stable across format versions.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct Envelope<'a> {
+    /// [`MAGIC`].
+    pub magic: [u8; 4],
+    /// [`FORMAT_VERSION`].
+    pub version: u16,
+    /// CRC-32 (IEEE 802.3, as zlib) of `payload`.
+    pub crc32: u32,
+    /// The postcard encoding of a [`Payload`].
+    pub payload: &'a [u8],
+}
+
+/// A GCN layer: int8 weights, `f32` dequantisation and bias.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct GcnLayer<'a> {
+    /// Scale of the layer's int8 input: `q = round(x / in_scale)`.
+    pub in_scale: f32,
+    /// `[out][in]` int8 weights, row-major.
+    pub weight: &'a [u8],
+    /// Per output, `f32` LE: `in_scale · weight_scale[o]`, the factor that
+    /// turns the int32 product into the real `X·W`.
+    pub dequant: &'a [u8],
+    /// Per output, `f32` LE: the bias added after aggregation.
+    pub bias: &'a [u8],
+}
+
+/// A hidden MLP layer with ReLU, integer in and out.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct HiddenLayer<'a> {
+    /// `[out][in]` int8 weights, row-major.
+    pub weight: &'a [u8],
+    /// Per output, `i32` LE: the bias in units of `in_scale · weight_scale[o]`.
+    pub bias: &'a [u8],
+    /// Per output, `i32` LE: fixed-point multiplier `m ∈ [2^30, 2^31)`.
+    pub mult: &'a [u8],
+    /// Per output: `t` of `y = round(acc · m / 2^t)`, `1 ≤ t ≤ 62`.
+    pub shift: &'a [u8],
+    /// Scale of the layer's int8 output (for the next layer's input).
+    pub out_scale: f32,
+}
+
+/// The action head: integer in, `f32` out.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct OutputLayer<'a> {
+    /// `[out][in]` int8 weights, row-major.
+    pub weight: &'a [u8],
+    /// Per output, `i32` LE: the bias in units of `dequant[o]`.
+    pub bias: &'a [u8],
+    /// Per output, `f32` LE: turns the int32 sum into the pre-squash mean.
+    pub dequant: &'a [u8],
+}
+
+/// Format version 1's payload.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct Payload<'a> {
+    /// Observation length ([`OBS_DIM`]).
+    pub obs_dim: u16,
+    /// Neighbour slots ([`K_NEIGHBOURS`]).
+    pub k_neighbours: u8,
+    /// Fault slots ([`K_FAULTS`]).
+    pub k_faults: u8,
+    /// Zone slots ([`K_ZONES`]).
+    pub k_zones: u8,
+    /// Group embedding rows ([`G_MAX`]).
+    pub g_max: u8,
+    /// Node features ([`NODE_FEAT`]).
+    pub node_feat: u8,
+    /// First GCN layer width ([`GCN_HIDDEN`]).
+    pub gcn_hidden: u16,
+    /// Query/key width ([`GCN_OUT`]).
+    pub gcn_out: u16,
+    /// Embedding width ([`EMB_DIM`]).
+    pub emb_dim: u8,
+    /// MLP hidden width ([`MLP_HIDDEN`]).
+    pub mlp_hidden: u16,
+    /// Action values ([`ACTION_DIM`]).
+    pub action_dim: u8,
+    /// [`ActorFlags::bits`].
+    pub flags: u8,
+    /// Query encoder layer 1.
+    pub q1: GcnLayer<'a>,
+    /// Query encoder layer 2.
+    pub q2: GcnLayer<'a>,
+    /// Key encoder layer 1.
+    pub k1: GcnLayer<'a>,
+    /// Key encoder layer 2.
+    pub k2: GcnLayer<'a>,
+    /// Group embedding table, `[g_max][emb_dim]` `f32` LE.
+    pub embedding: &'a [u8],
+    /// Scale of the MLP's int8 input `[obs, m, z]`.
+    pub in_scale: f32,
+    /// MLP layer 1.
+    pub l1: HiddenLayer<'a>,
+    /// MLP layer 2 (output: the latent).
+    pub l2: HiddenLayer<'a>,
+    /// Action head.
+    pub head: OutputLayer<'a>,
+}
+
+/// Reads little-endian `f32` number `i` of `b` (validated lengths only).
+#[inline(always)]
+fn f32_at(b: &[u8], i: usize) -> f32 {
+    let mut w = [0u8; 4];
+    w.copy_from_slice(&b[4 * i..4 * i + 4]);
+    f32::from_le_bytes(w)
+}
+
+/// Reads little-endian `i32` number `i` of `b` (validated lengths only).
+#[inline(always)]
+fn i32_at(b: &[u8], i: usize) -> i32 {
+    let mut w = [0u8; 4];
+    w.copy_from_slice(&b[4 * i..4 * i + 4]);
+    i32::from_le_bytes(w)
+}
+
+/// `round(x / s)` clamped to the symmetric int8 range `[−127, 127]`.
+#[inline]
+pub fn quantize(x: f32, s: f32) -> i8 {
+    let q = libm::roundf(x / s);
+    // NaN compares false on both sides and lands on 0.
+    if q >= 127.0 {
+        127
+    } else if q <= -127.0 {
+        -127
+    } else if q.is_nan() {
+        0
+    } else {
+        q as i8
+    }
+}
+
+/// Fixed-point requantisation `round(acc · m / 2^t)` (ties away from −∞,
+/// one rounding, 64-bit product: exact on every target).
+#[inline(always)]
+pub fn requantize(acc: i32, m: i32, t: u32) -> i32 {
+    let p = acc as i64 * m as i64 + (1i64 << (t - 1));
+    (p >> t).clamp(i32::MIN as i64, i32::MAX as i64) as i32
+}
+
+fn check_len(b: &[u8], n: usize, field: &'static str) -> Result<(), BlobError> {
+    if b.len() == n {
+        Ok(())
+    } else {
+        Err(BlobError::Shape { field })
+    }
+}
+
+fn check_scale(s: f32, field: &'static str) -> Result<(), BlobError> {
+    if s.is_finite() && s > 0.0 {
+        Ok(())
+    } else {
+        Err(BlobError::BadValue { field })
+    }
+}
+
+fn check_f32s(b: &[u8], field: &'static str, positive: bool) -> Result<(), BlobError> {
+    for i in 0..b.len() / 4 {
+        let v = f32_at(b, i);
+        if !v.is_finite() || (positive && v <= 0.0) {
+            return Err(BlobError::BadValue { field });
+        }
+    }
+    Ok(())
+}
+
+fn check_gcn(l: &GcnLayer<'_>, i: usize, o: usize, name: &'static str) -> Result<(), BlobError> {
+    check_scale(l.in_scale, name)?;
+    check_len(l.weight, i * o, name)?;
+    check_len(l.dequant, 4 * o, name)?;
+    check_len(l.bias, 4 * o, name)?;
+    check_f32s(l.dequant, name, true)?;
+    check_f32s(l.bias, name, false)
+}
+
+fn check_hidden(
+    l: &HiddenLayer<'_>,
+    i: usize,
+    o: usize,
+    name: &'static str,
+) -> Result<(), BlobError> {
+    check_len(l.weight, i * o, name)?;
+    check_len(l.bias, 4 * o, name)?;
+    check_len(l.mult, 4 * o, name)?;
+    check_len(l.shift, o, name)?;
+    check_scale(l.out_scale, name)?;
+    for k in 0..o {
+        let m = i32_at(l.mult, k);
+        let t = l.shift[k];
+        if !(1 << 30..=i32::MAX).contains(&m) || !(1..=62).contains(&t) {
+            return Err(BlobError::BadValue { field: name });
+        }
+        // |acc| ≤ i·127² + |bias|: the 64-bit product must not overflow and
+        // the result must fit in i32 (it is clamped to int8 right after).
+        let bias = i32_at(l.bias, k);
+        if bias.unsigned_abs() > 1 << 30 {
+            return Err(BlobError::BadValue { field: name });
+        }
+    }
+    Ok(())
+}
+
+fn check_output(
+    l: &OutputLayer<'_>,
+    i: usize,
+    o: usize,
+    name: &'static str,
+) -> Result<(), BlobError> {
+    check_len(l.weight, i * o, name)?;
+    check_len(l.bias, 4 * o, name)?;
+    check_len(l.dequant, 4 * o, name)?;
+    check_f32s(l.dequant, name, true)?;
+    for k in 0..o {
+        if i32_at(l.bias, k).unsigned_abs() > 1 << 30 {
+            return Err(BlobError::BadValue { field: name });
+        }
+    }
+    Ok(())
+}
+
+/// Decodes and checks the envelope: magic, version, checksum. Returns the
+/// verified payload bytes.
+pub fn open_envelope(bytes: &[u8]) -> Result<Envelope<'_>, BlobError> {
+    if bytes.len() < MAGIC.len() {
+        return Err(if MAGIC.starts_with(bytes) {
+            BlobError::Truncated
+        } else {
+            BlobError::BadMagic
+        });
+    }
+    if bytes[..4] != MAGIC {
+        return Err(BlobError::BadMagic);
+    }
+    let (env, rest): (Envelope<'_>, &[u8]) =
+        postcard::take_from_bytes(bytes).map_err(map_postcard)?;
+    if env.version != FORMAT_VERSION {
+        return Err(BlobError::UnsupportedVersion(env.version));
+    }
+    if !rest.is_empty() {
+        return Err(BlobError::Malformed);
+    }
+    let computed = crc32fast::hash(env.payload);
+    if computed != env.crc32 {
+        return Err(BlobError::Checksum {
+            stored: env.crc32,
+            computed,
+        });
+    }
+    Ok(env)
+}
+
+fn map_postcard(e: postcard::Error) -> BlobError {
+    match e {
+        postcard::Error::DeserializeUnexpectedEnd => BlobError::Truncated,
+        _ => BlobError::Malformed,
+    }
+}
+
+/// A validated policy: the int8 actor, its weights borrowed from the blob.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Policy<'a> {
+    p: Payload<'a>,
+    flags: ActorFlags,
+    crc32: u32,
+    size: usize,
+}
+
+/// Working memory of one inference, owned by the caller (a `static` on a
+/// flight controller, a field of a struct on a companion computer). Its
+/// size is [`SCRATCH_BYTES`]; the forward pass uses no other large stack
+/// arrays.
+#[derive(Clone, Debug)]
+pub struct Scratch {
+    xq: [i8; MLP_IN],
+    h1: [i8; MLP_HIDDEN],
+    h2: [i8; MLP_HIDDEN],
+}
+
+impl Scratch {
+    /// Zeroed scratch space.
+    pub const fn new() -> Self {
+        Scratch {
+            xq: [0; MLP_IN],
+            h1: [0; MLP_HIDDEN],
+            h2: [0; MLP_HIDDEN],
+        }
+    }
+}
+
+impl Default for Scratch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Bytes of a [`Scratch`].
+pub const SCRATCH_BYTES: usize = core::mem::size_of::<Scratch>();
+
+/// A summary of a blob for people (`swarmpilot inspect`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PolicyInfo {
+    /// Format version.
+    pub version: u16,
+    /// CRC-32 of the payload.
+    pub crc32: u32,
+    /// Blob size (bytes).
+    pub blob_bytes: usize,
+    /// Feature switches.
+    pub flags: ActorFlags,
+    /// Weights and biases (embedding included).
+    pub parameters: usize,
+    /// Multiply-accumulates of one inference.
+    pub macs: usize,
+}
+
+/// `(name, inputs, outputs)` of every dense layer, in execution order.
+pub const LAYERS: [(&str, usize, usize); 7] = [
+    ("gcn_q1", NODE_FEAT, GCN_HIDDEN),
+    ("gcn_q2", GCN_HIDDEN, GCN_OUT),
+    ("gcn_k1", NODE_FEAT, GCN_HIDDEN),
+    ("gcn_k2", GCN_HIDDEN, GCN_OUT),
+    ("mlp_1", MLP_IN, MLP_HIDDEN),
+    ("mlp_2", MLP_HIDDEN, MLP_HIDDEN),
+    ("head", MLP_HIDDEN, ACTION_DIM),
+];
+
+/// Weights and biases of the actor (embedding table included).
+pub const PARAMETERS: usize = {
+    let mut n = G_MAX * EMB_DIM;
+    let mut i = 0;
+    while i < LAYERS.len() {
+        n += LAYERS[i].1 * LAYERS[i].2 + LAYERS[i].2;
+        i += 1;
+    }
+    n
+};
+
+/// Multiply-accumulates of one inference: the dense products (the GCN's
+/// run once per node) plus the aggregations `Â·Y` and the attention dots.
+pub const MACS: usize = 2 * NODES * (NODE_FEAT * GCN_HIDDEN + GCN_HIDDEN * GCN_OUT)
+    + 2 * NODES * NODES * (GCN_HIDDEN + GCN_OUT)
+    + K_NEIGHBOURS * GCN_OUT
+    + MLP_IN * MLP_HIDDEN
+    + MLP_HIDDEN * MLP_HIDDEN
+    + MLP_HIDDEN * ACTION_DIM;
+
+impl<'a> Policy<'a> {
+    /// Validates a blob and borrows its weights. Checks, in order: magic,
+    /// format version, envelope decoding, checksum, payload decoding,
+    /// capacities and layer sizes against this runtime's, array lengths,
+    /// quantisation parameters.
+    pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, BlobError> {
+        let env = open_envelope(bytes)?;
+        let (p, rest): (Payload<'a>, &[u8]) =
+            postcard::take_from_bytes(env.payload).map_err(map_postcard)?;
+        if !rest.is_empty() {
+            return Err(BlobError::Malformed);
+        }
+        let caps: [(&'static str, u32, usize); 11] = [
+            ("obs_dim", p.obs_dim as u32, OBS_DIM),
+            ("k_neighbours", p.k_neighbours as u32, K_NEIGHBOURS),
+            ("k_faults", p.k_faults as u32, K_FAULTS),
+            ("k_zones", p.k_zones as u32, K_ZONES),
+            ("g_max", p.g_max as u32, G_MAX),
+            ("node_feat", p.node_feat as u32, NODE_FEAT),
+            ("gcn_hidden", p.gcn_hidden as u32, GCN_HIDDEN),
+            ("gcn_out", p.gcn_out as u32, GCN_OUT),
+            ("emb_dim", p.emb_dim as u32, EMB_DIM),
+            ("mlp_hidden", p.mlp_hidden as u32, MLP_HIDDEN),
+            ("action_dim", p.action_dim as u32, ACTION_DIM),
+        ];
+        for (field, blob, runtime) in caps {
+            if blob != runtime as u32 {
+                return Err(BlobError::CapacityMismatch {
+                    field,
+                    blob,
+                    runtime: runtime as u32,
+                });
+            }
+        }
+        let flags = ActorFlags::from_bits(p.flags).ok_or(BlobError::BadValue { field: "flags" })?;
+        check_gcn(&p.q1, NODE_FEAT, GCN_HIDDEN, "gcn_q1")?;
+        check_gcn(&p.q2, GCN_HIDDEN, GCN_OUT, "gcn_q2")?;
+        check_gcn(&p.k1, NODE_FEAT, GCN_HIDDEN, "gcn_k1")?;
+        check_gcn(&p.k2, GCN_HIDDEN, GCN_OUT, "gcn_k2")?;
+        check_len(p.embedding, 4 * G_MAX * EMB_DIM, "embedding")?;
+        check_f32s(p.embedding, "embedding", false)?;
+        check_scale(p.in_scale, "in_scale")?;
+        check_hidden(&p.l1, MLP_IN, MLP_HIDDEN, "mlp_1")?;
+        check_hidden(&p.l2, MLP_HIDDEN, MLP_HIDDEN, "mlp_2")?;
+        check_output(&p.head, MLP_HIDDEN, ACTION_DIM, "head")?;
+        Ok(Policy {
+            p,
+            flags,
+            crc32: env.crc32,
+            size: bytes.len(),
+        })
+    }
+
+    /// The decoded payload (borrowing the blob).
+    pub fn payload(&self) -> &Payload<'a> {
+        &self.p
+    }
+
+    /// A summary for people.
+    pub fn info(&self) -> PolicyInfo {
+        PolicyInfo {
+            version: FORMAT_VERSION,
+            crc32: self.crc32,
+            blob_bytes: self.size,
+            flags: self.flags,
+            parameters: PARAMETERS,
+            macs: MACS,
+        }
+    }
+
+    /// One GCN layer: int8 products per node, dequantised, aggregated.
+    fn gcn_layer<const I: usize, const O: usize>(
+        l: &GcnLayer<'_>,
+        a_hat: &[[f32; NODES]; NODES],
+        x: &[[f32; I]; NODES],
+    ) -> [[f32; O]; NODES] {
+        let mut y = [[0.0f32; O]; NODES];
+        let mut xq = [0i8; I];
+        for (yn, xn) in y.iter_mut().zip(x) {
+            for (q, v) in xq.iter_mut().zip(xn) {
+                *q = quantize(*v, l.in_scale);
+            }
+            for (o, yo) in yn.iter_mut().enumerate() {
+                let acc = dot_i8(&l.weight[o * I..(o + 1) * I], &xq);
+                *yo = acc as f32 * f32_at(l.dequant, o);
+            }
+        }
+        let mut b = [0.0f32; O];
+        for (o, bo) in b.iter_mut().enumerate() {
+            *bo = f32_at(l.bias, o);
+        }
+        aggregate(a_hat, &y, &b)
+    }
+
+    fn gcn_encode(
+        &self,
+        g: &crate::actor::EgoGraph,
+        l1: &GcnLayer<'_>,
+        l2: &GcnLayer<'_>,
+    ) -> [[f32; GCN_OUT]; NODES] {
+        let mut h: [[f32; GCN_HIDDEN]; NODES] =
+            Self::gcn_layer::<NODE_FEAT, GCN_HIDDEN>(l1, &g.a_hat, &g.x);
+        for row in h.iter_mut() {
+            crate::actor::relu(row);
+        }
+        Self::gcn_layer::<GCN_HIDDEN, GCN_OUT>(l2, &g.a_hat, &h)
+    }
+
+    /// A hidden layer: `clamp(requantize(b + W·x), 0, 127)`.
+    fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8]) {
+        let n = x.len();
+        for (o, y) in out.iter_mut().enumerate() {
+            let acc = i32_at(l.bias, o) + dot_i8(&l.weight[o * n..(o + 1) * n], x);
+            let r = requantize(acc, i32_at(l.mult, o), l.shift[o] as u32);
+            *y = r.clamp(0, 127) as i8;
+        }
+    }
+
+    /// The message `m` (zeros when the policy was trained without it).
+    pub fn message(&self, obs: &[f32; OBS_DIM]) -> [f32; MSG_DIM] {
+        if !self.flags.gcn_message {
+            return [0.0; MSG_DIM];
+        }
+        let g = ego_graph(obs);
+        let q = self.gcn_encode(&g, &self.p.q1, &self.p.q2);
+        let k = self.gcn_encode(&g, &self.p.k1, &self.p.k2);
+        attention_message(&q[0], &k, &g).0
+    }
+
+    /// The pre-squash mean `μ` for an observation and a group label
+    /// (labels beyond the table use its last row).
+    pub fn mean(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
+        let msg = self.message(obs);
+        let mut z = [0.0f32; EMB_DIM];
+        if self.flags.group_embedding {
+            let row = group.min(G_MAX - 1);
+            for (e, zv) in z.iter_mut().enumerate() {
+                *zv = f32_at(self.p.embedding, row * EMB_DIM + e);
+            }
+        }
+        let x = mlp_input(obs, &msg, &z);
+        for (q, v) in s.xq.iter_mut().zip(&x) {
+            *q = quantize(*v, self.p.in_scale);
+        }
+        Self::hidden(&self.p.l1, &s.xq, &mut s.h1);
+        Self::hidden(&self.p.l2, &s.h1, &mut s.h2);
+        let mut mu = [0.0f32; ACTION_DIM];
+        for (o, m) in mu.iter_mut().enumerate() {
+            let acc = i32_at(self.p.head.bias, o)
+                + dot_i8(
+                    &self.p.head.weight[o * MLP_HIDDEN..(o + 1) * MLP_HIDDEN],
+                    &s.h2,
+                );
+            *m = acc as f32 * f32_at(self.p.head.dequant, o);
+        }
+        mu
+    }
+
+    /// The action `(σ¹, σ²)`: the squashed mean, what the UAV flies.
+    pub fn act(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
+        squash(&self.mean(obs, group, s))
+    }
+
+    /// The int8 latent of the last [`Policy::mean`] call on `s`.
+    pub fn latent(s: &Scratch) -> &[i8; MLP_HIDDEN] {
+        &s.h2
+    }
+}

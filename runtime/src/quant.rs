@@ -1,0 +1,360 @@
+//! Post-training int8 quantisation and the blob writer (feature `alloc`):
+//! the host side of [`crate::policy`], so the format and its arithmetic are
+//! defined in one crate.
+//!
+//! Weights: symmetric, per output channel, `s_w[o] = max|W[o,·]| / 127`.
+//! Activations: symmetric, per tensor, `s = max|x| / 127` over a calibration
+//! set of observations (the trainer calibrates on rollouts). Hidden layers
+//! requantise with a 31-bit fixed-point multiplier.
+
+extern crate alloc;
+use alloc::vec::Vec;
+
+use crate::actor::{
+    aggregate, ego_graph, mlp_input, relu, ActorF32, Linear, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX,
+    MLP_HIDDEN, NODES, NODE_FEAT,
+};
+use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
+use crate::policy::{Envelope, GcnLayer, HiddenLayer, OutputLayer, Payload, FORMAT_VERSION, MAGIC};
+use crate::Rect;
+
+/// Why quantisation failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum QuantError {
+    /// No calibration samples were given.
+    NoCalibration,
+    /// A weight or activation is not finite.
+    NonFinite,
+}
+
+impl core::fmt::Display for QuantError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            QuantError::NoCalibration => {
+                write!(f, "quantisation needs at least one calibration observation")
+            }
+            QuantError::NonFinite => write!(f, "the actor has non-finite weights or activations"),
+        }
+    }
+}
+
+/// Largest `|v|` (0 for an empty input; NaN makes it NaN).
+fn absmax<'a>(v: impl IntoIterator<Item = &'a f32>) -> f32 {
+    v.into_iter().fold(0.0f32, |m, x| {
+        if x.abs() > m || x.is_nan() {
+            x.abs()
+        } else {
+            m
+        }
+    })
+}
+
+/// An activation scale from a range: `max / 127`, at least `1e-8`.
+fn act_scale(max: f32) -> f32 {
+    (max / 127.0).max(1e-8)
+}
+
+fn q8(x: f32, s: f32) -> u8 {
+    crate::policy::quantize(x, s) as u8
+}
+
+fn le_f32(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
+    v.into_iter().flat_map(f32::to_le_bytes).collect()
+}
+
+fn le_i32(v: impl IntoIterator<Item = i32>) -> Vec<u8> {
+    v.into_iter().flat_map(i32::to_le_bytes).collect()
+}
+
+/// Per-row symmetric int8 weights and their scales.
+fn quantize_rows<const I: usize, const O: usize>(l: &Linear<I, O>) -> (Vec<u8>, [f32; O]) {
+    let mut s = [0.0f32; O];
+    let mut w = Vec::with_capacity(I * O);
+    for (o, row) in l.w.iter().enumerate() {
+        s[o] = (absmax(row) / 127.0).max(1e-12);
+        w.extend(row.iter().map(|&v| q8(v, s[o])));
+    }
+    (w, s)
+}
+
+/// `M = m·2^−t`, `m ∈ [2^30, 2^31)`, `1 ≤ t ≤ 62`.
+fn fixed_point(m: f64) -> (i32, u8) {
+    if m.is_nan() || m <= 0.0 {
+        return (1 << 30, 62);
+    }
+    let (f, e) = libm::frexp(m); // m = f·2^e, f ∈ [0.5, 1)
+    let mut q = libm::round(f * (1u64 << 31) as f64) as i64;
+    let mut t = 31 - e;
+    if q == 1 << 31 {
+        q = 1 << 30;
+        t -= 1;
+    }
+    if t < 1 {
+        return (i32::MAX, 1);
+    }
+    if t > 62 {
+        return (1 << 30, 62);
+    }
+    (q as i32, t as u8)
+}
+
+struct OwnedGcn {
+    in_scale: f32,
+    weight: Vec<u8>,
+    dequant: Vec<u8>,
+    bias: Vec<u8>,
+}
+
+fn gcn_layer<const I: usize, const O: usize>(l: &Linear<I, O>, in_scale: f32) -> OwnedGcn {
+    let (weight, s) = quantize_rows(l);
+    OwnedGcn {
+        in_scale,
+        weight,
+        dequant: le_f32(s.iter().map(|&sw| in_scale * sw)),
+        bias: le_f32(l.b.iter().copied()),
+    }
+}
+
+struct OwnedHidden {
+    weight: Vec<u8>,
+    bias: Vec<u8>,
+    mult: Vec<u8>,
+    shift: Vec<u8>,
+    out_scale: f32,
+}
+
+fn hidden_layer<const I: usize, const O: usize>(
+    l: &Linear<I, O>,
+    in_scale: f32,
+    out_scale: f32,
+) -> OwnedHidden {
+    let (weight, s) = quantize_rows(l);
+    let mut bias = Vec::new();
+    let mut mult = Vec::new();
+    let mut shift = Vec::new();
+    for (&sw, &bf) in s.iter().zip(&l.b) {
+        let acc_scale = in_scale as f64 * sw as f64;
+        let b = libm::round(bf as f64 / acc_scale).clamp(-(1i64 << 30) as f64, (1i64 << 30) as f64);
+        bias.push(b as i32);
+        let (m, t) = fixed_point(acc_scale / out_scale as f64);
+        mult.push(m);
+        shift.push(t);
+    }
+    OwnedHidden {
+        weight,
+        bias: le_i32(bias),
+        mult: le_i32(mult),
+        shift,
+        out_scale,
+    }
+}
+
+/// The activation ranges seen on the calibration set, from the `f32`
+/// reference actor.
+#[derive(Default)]
+struct Ranges {
+    node: f32,
+    q_hidden: f32,
+    k_hidden: f32,
+    mlp_in: f32,
+    h1: f32,
+    h2: f32,
+}
+
+fn gcn_hidden_max(g: &crate::actor::EgoGraph, l: &Linear<NODE_FEAT, GCN_HIDDEN>) -> f32 {
+    let zero = [0.0f32; GCN_HIDDEN];
+    let mut xw = [[0.0f32; GCN_HIDDEN]; NODES];
+    for (row, x) in xw.iter_mut().zip(&g.x) {
+        *row = Linear { w: l.w, b: zero }.apply(x);
+    }
+    let mut h = aggregate(&g.a_hat, &xw, &l.b);
+    let mut m = 0.0f32;
+    for row in h.iter_mut() {
+        relu(row);
+        m = m.max(absmax(row.iter()));
+    }
+    m
+}
+
+/// Quantises `actor`, calibrating activation scales on `calibration`
+/// (observations with their group labels), and writes the policy blob.
+pub fn quantize_to_blob(
+    actor: &ActorF32,
+    calibration: &[([f32; OBS_DIM], usize)],
+) -> Result<Vec<u8>, QuantError> {
+    if calibration.is_empty() {
+        return Err(QuantError::NoCalibration);
+    }
+    let mut r = Ranges::default();
+    for (obs, group) in calibration {
+        let g = ego_graph(obs);
+        r.node = r.node.max(absmax(g.x.iter().flatten()));
+        r.q_hidden = r.q_hidden.max(gcn_hidden_max(&g, &actor.q1));
+        r.k_hidden = r.k_hidden.max(gcn_hidden_max(&g, &actor.k1));
+        let (msg, _) = actor.message(obs);
+        let x = mlp_input(obs, &msg, &actor.embedding(*group));
+        r.mlp_in = r.mlp_in.max(absmax(&x));
+        let mut h1 = actor.l1.apply(&x);
+        relu(&mut h1);
+        r.h1 = r.h1.max(absmax(&h1));
+        let mut h2 = actor.l2.apply(&h1);
+        relu(&mut h2);
+        r.h2 = r.h2.max(absmax(&h2));
+    }
+    let all = [r.node, r.q_hidden, r.k_hidden, r.mlp_in, r.h1, r.h2];
+    if all.iter().any(|v| !v.is_finite()) {
+        return Err(QuantError::NonFinite);
+    }
+    let s_node = act_scale(r.node);
+    let q1 = gcn_layer(&actor.q1, s_node);
+    let q2 = gcn_layer(&actor.q2, act_scale(r.q_hidden));
+    let k1 = gcn_layer(&actor.k1, s_node);
+    let k2 = gcn_layer(&actor.k2, act_scale(r.k_hidden));
+    let s_in = act_scale(r.mlp_in);
+    let s_h1 = act_scale(r.h1);
+    let s_h2 = act_scale(r.h2);
+    let l1 = hidden_layer(&actor.l1, s_in, s_h1);
+    let l2 = hidden_layer(&actor.l2, s_h1, s_h2);
+    let (hw, hs) = quantize_rows(&actor.head);
+    let head_bias = le_i32(actor.head.b.iter().zip(&hs).map(|(&b, &sw)| {
+        libm::round(b as f64 / (s_h2 as f64 * sw as f64))
+            .clamp(-(1i64 << 30) as f64, (1i64 << 30) as f64) as i32
+    }));
+    let head_dequant = le_f32(hs.iter().map(|&sw| s_h2 * sw));
+    let embedding = le_f32(actor.emb.iter().flatten().copied());
+    fn g(o: &OwnedGcn) -> GcnLayer<'_> {
+        GcnLayer {
+            in_scale: o.in_scale,
+            weight: &o.weight,
+            dequant: &o.dequant,
+            bias: &o.bias,
+        }
+    }
+    fn h(o: &OwnedHidden) -> HiddenLayer<'_> {
+        HiddenLayer {
+            weight: &o.weight,
+            bias: &o.bias,
+            mult: &o.mult,
+            shift: &o.shift,
+            out_scale: o.out_scale,
+        }
+    }
+    let payload = Payload {
+        obs_dim: OBS_DIM as u16,
+        k_neighbours: K_NEIGHBOURS as u8,
+        k_faults: K_FAULTS as u8,
+        k_zones: K_ZONES as u8,
+        g_max: G_MAX as u8,
+        node_feat: NODE_FEAT as u8,
+        gcn_hidden: GCN_HIDDEN as u16,
+        gcn_out: GCN_OUT as u16,
+        emb_dim: EMB_DIM as u8,
+        mlp_hidden: MLP_HIDDEN as u16,
+        action_dim: crate::actor::ACTION_DIM as u8,
+        flags: actor.flags.bits(),
+        q1: g(&q1),
+        q2: g(&q2),
+        k1: g(&k1),
+        k2: g(&k2),
+        embedding: &embedding,
+        in_scale: s_in,
+        l1: h(&l1),
+        l2: h(&l2),
+        head: OutputLayer {
+            weight: &hw,
+            bias: &head_bias,
+            dequant: &head_dequant,
+        },
+    };
+    Ok(seal(&payload))
+}
+
+/// Wraps a payload into the envelope (magic, version, CRC-32).
+pub fn seal(payload: &Payload<'_>) -> Vec<u8> {
+    let bytes = postcard::to_allocvec(payload).expect("postcard encodes into a Vec");
+    let env = Envelope {
+        magic: MAGIC,
+        version: FORMAT_VERSION,
+        crc32: crc32fast::hash(&bytes),
+        payload: &bytes,
+    };
+    postcard::to_allocvec(&env).expect("postcard encodes into a Vec")
+}
+
+/// A randomly initialised actor (uniform Glorot, seeded): for tests,
+/// golden vectors and benchmarks.
+pub fn random_actor(seed: u64) -> ActorF32 {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    fn fill<const I: usize, const O: usize>(l: &mut Linear<I, O>, rng: &mut impl Rng) {
+        let a = libm::sqrtf(6.0 / (I + O) as f32);
+        for row in l.w.iter_mut() {
+            for w in row.iter_mut() {
+                *w = rng.gen_range(-a..a);
+            }
+        }
+        for b in l.b.iter_mut() {
+            *b = rng.gen_range(-0.1..0.1);
+        }
+    }
+    let mut a = ActorF32::zeros();
+    fill(&mut a.q1, &mut rng);
+    fill(&mut a.q2, &mut rng);
+    fill(&mut a.k1, &mut rng);
+    fill(&mut a.k2, &mut rng);
+    fill(&mut a.l1, &mut rng);
+    fill(&mut a.l2, &mut rng);
+    fill(&mut a.head, &mut rng);
+    for row in a.emb.iter_mut() {
+        for v in row.iter_mut() {
+            *v = rng.gen_range(-1.0..1.0);
+        }
+    }
+    a
+}
+
+/// Observations of random swarms (5–12 UAVs, 4–20 faults, the 8×20
+/// scenario's two first zones, over a 100 m area), encoded with the
+/// runtime's encoder, with random group labels: for calibration in tests,
+/// golden vectors and benchmarks. The trainer calibrates on rollouts.
+pub fn synthetic_observations(seed: u64, n: usize) -> Vec<([f32; OBS_DIM], usize)> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let enc = ObsEncoder::new(ObsScale {
+        area_m: 100.0,
+        v_max_mps: 10.0,
+        obs_radius_m: 30.0,
+        comm_range_m: 50.0,
+    });
+    let zones = [
+        Rect::from_corners([15.0, 65.0], [30.0, 80.0]),
+        Rect::from_corners([60.0, 15.0], [80.0, 28.0]),
+    ];
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let nu = rng.gen_range(5..=12);
+        let nf = rng.gen_range(4..=20);
+        let mut pt = || [rng.gen_range(0.0f32..100.0), rng.gen_range(0.0f32..100.0)];
+        let uavs: Vec<(crate::Vec2, crate::Vec2)> = (0..nu).map(|_| (pt(), pt())).collect();
+        let faults: Vec<crate::Vec2> = (0..nf).map(|_| pt()).collect();
+        let ego_i = 0;
+        let (p, v) = uavs[ego_i];
+        let vel = [(v[0] - 50.0) / 5.0, (v[1] - 50.0) / 5.0];
+        let ego = Ego {
+            pos: p,
+            vel,
+            energy_frac: rng.gen_range(0.0..1.0),
+        };
+        let nb: Vec<Neighbour> = uavs[1..]
+            .iter()
+            .map(|&(p, v)| Neighbour {
+                pos: p,
+                vel: [(v[0] - 50.0) / 5.0, (v[1] - 50.0) / 5.0],
+            })
+            .collect();
+        let mut o = [0.0f32; OBS_DIM];
+        enc.encode(&ego, &nb, &faults, &zones, &mut o);
+        out.push((o, rng.gen_range(0..G_MAX)));
+    }
+    out
+}

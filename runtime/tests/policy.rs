@@ -1,0 +1,205 @@
+//! The int8 policy against the f32 reference, the blob's validation, and
+//! the no-panic property.
+
+use proptest::prelude::*;
+use swarmpilot_runtime::actor::{ActorF32, ActorFlags};
+use swarmpilot_runtime::policy::{open_envelope, BlobError, Payload, MACS, PARAMETERS};
+use swarmpilot_runtime::quant::{quantize_to_blob, random_actor, seal, synthetic_observations};
+use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
+
+fn blob(seed: u64) -> (ActorF32, Vec<u8>) {
+    let a = random_actor(seed);
+    let calib = synthetic_observations(seed ^ 0xca11b, 512);
+    let b = quantize_to_blob(&a, &calib).unwrap();
+    (a, b)
+}
+
+/// Rewrites a valid blob's payload and reseals it (valid checksum).
+fn with_payload<'a>(b: &'a [u8], f: impl FnOnce(&mut Payload<'a>)) -> Vec<u8> {
+    let env = open_envelope(b).unwrap();
+    let mut p: Payload<'a> = postcard::from_bytes(env.payload).unwrap();
+    f(&mut p);
+    seal(&p)
+}
+
+#[test]
+fn int8_agrees_with_f32_on_many_observations() {
+    // Tolerance: int8 weights and activations carry a rounding error of up
+    // to 1/254 of each tensor's range, per layer. Through the GCN, the
+    // attention and three dense layers of a random (untrained, Glorot)
+    // actor that measured at most 0.054 of the action range over 6000
+    // observations and 0.003 on average (printed below); the test allows
+    // 0.08 at most and 0.005 on average, so a regression of the arithmetic
+    // (a wrong scale, a lost rounding) fails it while honest rounding passes.
+    for seed in [1u64, 2, 3] {
+        let (a, b) = blob(seed);
+        let p = Policy::from_bytes(&b).unwrap();
+        let mut s = Scratch::new();
+        let obs = synthetic_observations(seed + 100, 2000);
+        let (mut max_err, mut sum_err, mut n) = (0.0f32, 0.0f64, 0);
+        for (o, g) in &obs {
+            let f = a.forward(o, *g).action;
+            let q = p.act(o, *g, &mut s);
+            for k in 0..2 {
+                let e = (f[k] - q[k]).abs();
+                max_err = max_err.max(e);
+                sum_err += e as f64;
+                n += 1;
+            }
+        }
+        let mean = sum_err / n as f64;
+        println!("seed {seed}: max |Δaction| = {max_err:.4}, mean = {mean:.5}");
+        assert!(max_err < 0.08, "seed {seed}: max error {max_err}");
+        assert!(mean < 0.005, "seed {seed}: mean error {mean}");
+    }
+}
+
+#[test]
+fn message_matches_the_reference_closely() {
+    let (a, b) = blob(7);
+    let p = Policy::from_bytes(&b).unwrap();
+    for (o, _) in synthetic_observations(8, 500) {
+        let (mf, _) = a.message(&o);
+        let mq = p.message(&o);
+        for (x, y) in mf.iter().zip(&mq) {
+            assert!((x - y).abs() < 0.03, "{mf:?} vs {mq:?}");
+        }
+    }
+}
+
+#[test]
+fn info_counts_parameters_and_macs() {
+    let (_, b) = blob(4);
+    let p = Policy::from_bytes(&b).unwrap();
+    let i = p.info();
+    assert_eq!(i.parameters, PARAMETERS);
+    assert_eq!(i.macs, MACS);
+    assert_eq!(i.blob_bytes, b.len());
+    assert_eq!(i.flags, ActorFlags::ALL);
+    assert_eq!(
+        PARAMETERS,
+        2 * (5 * 16 + 16 + 16 * 16 + 16) + 16 + 58 * 64 + 64 + 64 * 64 + 64 + 64 * 2 + 2
+    );
+}
+
+#[test]
+fn every_error_has_its_variant() {
+    let (_, b) = blob(5);
+    assert_eq!(
+        Policy::from_bytes(b"NOPE....").unwrap_err(),
+        BlobError::BadMagic
+    );
+    assert_eq!(Policy::from_bytes(b"SW").unwrap_err(), BlobError::Truncated);
+    assert_eq!(
+        Policy::from_bytes(&b[..b.len() - 1]).unwrap_err(),
+        BlobError::Truncated
+    );
+    // Version: the byte after the magic (a varint < 128).
+    let mut v = b.clone();
+    v[4] = 2;
+    assert_eq!(
+        Policy::from_bytes(&v).unwrap_err(),
+        BlobError::UnsupportedVersion(2)
+    );
+    let mut c = b.clone();
+    let last = c.len() - 1;
+    c[last] ^= 0x10;
+    assert!(matches!(
+        Policy::from_bytes(&c).unwrap_err(),
+        BlobError::Checksum { .. }
+    ));
+    let mut t = b.clone();
+    t.push(0);
+    assert_eq!(Policy::from_bytes(&t).unwrap_err(), BlobError::Malformed);
+    let cap = with_payload(&b, |p| p.k_neighbours = 5);
+    assert_eq!(
+        Policy::from_bytes(&cap).unwrap_err(),
+        BlobError::CapacityMismatch {
+            field: "k_neighbours",
+            blob: 5,
+            runtime: 4
+        }
+    );
+    let w = b.clone();
+    let env = open_envelope(&w).unwrap();
+    let p0: Payload<'_> = postcard::from_bytes(env.payload).unwrap();
+    let short = &p0.l1.weight[..10];
+    let shape = with_payload(&b, |p| p.l1.weight = short);
+    assert_eq!(
+        Policy::from_bytes(&shape).unwrap_err(),
+        BlobError::Shape { field: "mlp_1" }
+    );
+    let bad = with_payload(&b, |p| p.in_scale = f32::NAN);
+    assert_eq!(
+        Policy::from_bytes(&bad).unwrap_err(),
+        BlobError::BadValue { field: "in_scale" }
+    );
+    let flags = with_payload(&b, |p| p.flags = 0x80);
+    assert_eq!(
+        Policy::from_bytes(&flags).unwrap_err(),
+        BlobError::BadValue { field: "flags" }
+    );
+    let shift = [0u8; 64];
+    let s = with_payload(&b, |p| p.l2.shift = &shift);
+    assert_eq!(
+        Policy::from_bytes(&s).unwrap_err(),
+        BlobError::BadValue { field: "mlp_2" }
+    );
+}
+
+#[test]
+fn every_truncation_and_every_bit_flip_is_an_error_not_a_panic() {
+    let (_, b) = blob(6);
+    for n in 0..b.len() {
+        assert!(Policy::from_bytes(&b[..n]).is_err(), "truncated at {n}");
+    }
+    for i in 0..b.len() {
+        for bit in 0..8 {
+            let mut f = b.clone();
+            f[i] ^= 1 << bit;
+            // Any flip breaks magic, version, framing or checksum.
+            assert!(Policy::from_bytes(&f).is_err(), "flip {i}:{bit} accepted");
+        }
+    }
+}
+
+#[test]
+fn ablation_flags_are_honoured() {
+    let mut a = random_actor(9);
+    a.flags = ActorFlags {
+        gcn_message: false,
+        group_embedding: false,
+    };
+    let calib = synthetic_observations(1, 64);
+    let b = quantize_to_blob(&a, &calib).unwrap();
+    let p = Policy::from_bytes(&b).unwrap();
+    let mut s = Scratch::new();
+    let (o, _) = calib[0];
+    assert_eq!(p.message(&o), [0.0; 8]);
+    assert_eq!(p.act(&o, 0, &mut s), p.act(&o, 3, &mut s), "groups ignored");
+    assert!(quantize_to_blob(&a, &[]).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..600)) {
+        let _ = Policy::from_bytes(&bytes);
+        let mut b = b"SWPB".to_vec();
+        b.extend_from_slice(&bytes);
+        let _ = Policy::from_bytes(&b);
+    }
+
+    #[test]
+    fn any_observation_gives_a_finite_action_in_range(
+        vals in proptest::collection::vec(prop_oneof![Just(f32::NAN), Just(f32::INFINITY), Just(f32::NEG_INFINITY), -2.0f32..2.0], OBS_DIM),
+        group in 0usize..100,
+    ) {
+        let (_, b) = blob(11);
+        let p = Policy::from_bytes(&b).unwrap();
+        let mut o = [0.0f32; OBS_DIM];
+        o.copy_from_slice(&vals);
+        let a = p.act(&o, group, &mut Scratch::new());
+        prop_assert!((-1.0..=1.0).contains(&a[0]) && (0.0..=1.0).contains(&a[1]), "{:?}", a);
+    }
+}
