@@ -3,18 +3,18 @@
 //! `dot_i8(w, x) = Σ w[i]·x[i]` with `w` the raw bytes of an int8 weight row
 //! (borrowed from the blob) and `x` an int8 activation vector, summed in
 //! int32 (exact: no rounding, so every implementation gives the same
-//! result). On Armv7E-M (Cortex-M4/M7) four MACs go through two `SMLAD`s
-//! after `SXTB16` sign extension, CMSIS-NN style; elsewhere it is plain
-//! Rust, which LLVM vectorises.
+//! result). With the `dsp` feature on an Arm target (Cortex-M4/M7, Armv7E-M)
+//! four MACs go through two `SMLAD`s after `SXTB16` sign extension,
+//! CMSIS-NN style; elsewhere it is plain Rust, which LLVM vectorises.
 
 /// `Σ w[i]·x[i]` over `min(w.len(), x.len())` elements, in int32.
 #[inline]
 pub fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
-    #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
         dsp::dot(w, x)
     }
-    #[cfg(not(all(target_arch = "arm", target_feature = "dsp")))]
+    #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
     {
         portable(w, x)
     }
@@ -29,7 +29,7 @@ pub fn portable(w: &[u8], x: &[i8]) -> i32 {
         .sum()
 }
 
-#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[cfg(all(target_arch = "arm", feature = "dsp"))]
 #[allow(unsafe_code)]
 mod dsp {
     use core::arch::asm;

@@ -1,0 +1,94 @@
+//! Runs the int8 actor on the golden vectors and prints, over semihosting,
+//! one line per record with the action's two `f32` bit patterns in hex (the
+//! format of `runtime/tests/golden/expected.txt`), then the stack high-water
+//! mark. Exits QEMU with status 0, or 1 on any failure.
+//!
+//! `swp_bench_start` / `swp_bench_end` bracket each inference, so an
+//! instruction-counting QEMU plugin can measure exactly one inference.
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
+
+static BLOB: &[u8] = include_bytes!("../../tests/golden/policy.blob");
+static INPUTS: &[u8] = include_bytes!("../../tests/golden/inputs.bin");
+
+/// Marks the start of one inference (a symbol for the counting plugin).
+#[inline(never)]
+#[no_mangle]
+pub extern "C" fn swp_bench_start() {
+    cortex_m::asm::nop();
+}
+
+/// Marks the end of one inference.
+#[inline(never)]
+#[no_mangle]
+pub extern "C" fn swp_bench_end() {
+    cortex_m::asm::nop();
+}
+
+fn fail() -> ! {
+    debug::exit(debug::EXIT_FAILURE);
+    #[allow(clippy::empty_loop)]
+    loop {}
+}
+
+extern "C" {
+    static _stack_start: u32;
+    static _stack_end: u32;
+}
+
+/// Bytes of stack ever used: cortex-m-rt's `paint-stack` filled the stack
+/// with 0xCCCCCCCC at reset; the lowest overwritten word is the high-water
+/// mark.
+fn stack_high_water() -> usize {
+    let top = core::ptr::addr_of!(_stack_start) as usize;
+    let bottom = core::ptr::addr_of!(_stack_end) as usize;
+    let mut p = bottom;
+    while p < top {
+        // SAFETY: `p` stays within the stack region the linker script defines.
+        let v = unsafe { core::ptr::read_volatile(p as *const u32) };
+        if v != 0xCCCC_CCCC {
+            break;
+        }
+        p += 4;
+    }
+    top - p
+}
+
+#[entry]
+fn main() -> ! {
+    let policy = match Policy::from_bytes(BLOB) {
+        Ok(p) => p,
+        Err(e) => {
+            hprintln!("error: {}", e);
+            fail()
+        }
+    };
+    let mut scratch = Scratch::new();
+    let rec = 4 * (OBS_DIM + 1);
+    for r in INPUTS.chunks_exact(rec) {
+        let mut obs = [0.0f32; OBS_DIM];
+        for (i, v) in obs.iter_mut().enumerate() {
+            *v = f32::from_le_bytes([r[4 * i], r[4 * i + 1], r[4 * i + 2], r[4 * i + 3]]);
+        }
+        let o = 4 * OBS_DIM;
+        let group = u32::from_le_bytes([r[o], r[o + 1], r[o + 2], r[o + 3]]) as usize;
+        let obs = core::hint::black_box(obs);
+        swp_bench_start();
+        let a = policy.act(&obs, group, &mut scratch);
+        swp_bench_end();
+        let a = core::hint::black_box(a);
+        hprintln!("{:08x} {:08x}", a[0].to_bits(), a[1].to_bits());
+    }
+    hprintln!("stack_bytes {}", stack_high_water());
+    debug::exit(debug::EXIT_SUCCESS);
+    fail()
+}
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    fail()
+}

@@ -1,0 +1,38 @@
+//! Golden vectors: the committed blob is what the quantiser writes for the
+//! golden seed, and this host computes the committed actions from it bit
+//! for bit (the firmware under QEMU is checked against the same file).
+
+use swarmpilot_runtime::quant::{quantize_to_blob, random_actor, synthetic_observations};
+use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
+
+const BLOB: &[u8] = include_bytes!("golden/policy.blob");
+const INPUTS: &[u8] = include_bytes!("golden/inputs.bin");
+const EXPECTED: &str = include_str!("golden/expected.txt");
+
+#[test]
+fn quantiser_output_is_stable() {
+    let blob = quantize_to_blob(&random_actor(2026), &synthetic_observations(2027, 512)).unwrap();
+    assert_eq!(
+        blob, BLOB,
+        "the quantiser or the format changed: regenerate with make_golden and review"
+    );
+}
+
+#[test]
+fn host_actions_match_the_golden_bits() {
+    let p = Policy::from_bytes(BLOB).unwrap();
+    let mut s = Scratch::new();
+    let rec = 4 * (OBS_DIM + 1);
+    assert_eq!(INPUTS.len() % rec, 0);
+    let mut got = String::new();
+    for r in INPUTS.chunks_exact(rec) {
+        let mut obs = [0.0f32; OBS_DIM];
+        for (i, v) in obs.iter_mut().enumerate() {
+            *v = f32::from_le_bytes(r[4 * i..4 * i + 4].try_into().unwrap());
+        }
+        let g = u32::from_le_bytes(r[4 * OBS_DIM..].try_into().unwrap());
+        let a = p.act(&obs, g as usize, &mut s);
+        got.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
+    }
+    assert_eq!(got, EXPECTED);
+}
