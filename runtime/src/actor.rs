@@ -5,6 +5,9 @@
 //!          │ X [NODES × NODE_FEAT], Â = D^-½ (A + I) D^-½
 //!          ├─► Q = GCN_q2(ReLU(GCN_q1(X)))     (GCNConv: Â·X·W + b)
 //!          └─► K = GCN_k2(ReLU(GCN_k1(X)))
+//!   (evaluated as (Â·X)·W + b, the same product associated the other way,
+//!    and only for the rows the attention reads: Q's row 0, K's present
+//!    neighbour rows)
 //!   α_k = softmax_k(Q_0·K_k / √GCN_OUT) over present neighbours (self removed)
 //!   m   = [α_k·Δx_k, α_k·Δy_k]_k              (MSG_DIM = 2·K_NEIGHBOURS values)
 //!   z   = E[group]                            (EMB_DIM values)
@@ -161,21 +164,27 @@ pub fn ego_graph(obs: &[f32; OBS_DIM]) -> EgoGraph {
     EgoGraph { x, a_hat, present }
 }
 
-/// Neighbourhood aggregation of GCNConv: `Â·Y + b` for per-node rows `Y`.
+/// Neighbourhood aggregation of GCNConv for every node: `Â·Y`.
 pub fn aggregate<const F: usize>(
     a_hat: &[[f32; NODES]; NODES],
     y: &[[f32; F]; NODES],
-    b: &[f32; F],
 ) -> [[f32; F]; NODES] {
     let mut out = [[0.0f32; F]; NODES];
-    for i in 0..NODES {
-        for f in 0..F {
-            let mut acc = 0.0f32;
-            for j in 0..NODES {
-                acc += a_hat[i][j] * y[j][f];
-            }
-            out[i][f] = acc + b[f];
+    for (o, a_row) in out.iter_mut().zip(a_hat) {
+        *o = aggregate_row(a_row, y);
+    }
+    out
+}
+
+/// Neighbourhood aggregation for one node: `Â[i]·Y`.
+pub fn aggregate_row<const F: usize>(a_row: &[f32; NODES], y: &[[f32; F]; NODES]) -> [f32; F] {
+    let mut out = [0.0f32; F];
+    for (f, o) in out.iter_mut().enumerate() {
+        let mut acc = 0.0f32;
+        for (a, yj) in a_row.iter().zip(y) {
+            acc += a * yj[f];
         }
+        *o = acc;
     }
     out
 }
@@ -286,27 +295,51 @@ pub struct ActorF32 {
     pub head: Linear<MLP_HIDDEN, ACTION_DIM>,
 }
 
-/// A two-layer GCN encoder `GCN₂(ReLU(GCN₁(X)))`.
-pub fn gcn_encode(
+/// The first GCN layer of an encoder, `ReLU((Â·X)·W₁ + b₁)`, for the
+/// present nodes (absent nodes stay zero: no present node aggregates them).
+pub fn gcn_first(
     g: &EgoGraph,
+    ax: &[[f32; NODE_FEAT]; NODES],
     l1: &Linear<NODE_FEAT, GCN_HIDDEN>,
-    l2: &Linear<GCN_HIDDEN, GCN_OUT>,
+) -> [[f32; GCN_HIDDEN]; NODES] {
+    let mut h = [[0.0f32; GCN_HIDDEN]; NODES];
+    for n in 0..NODES {
+        if g.present[n] {
+            h[n] = l1.apply(&ax[n]);
+            relu(&mut h[n]);
+        }
+    }
+    h
+}
+
+/// The query of the ego node, `Q₀ = (Â[0]·H_q)·W_q2 + b_q2`.
+pub fn gcn_query(
+    g: &EgoGraph,
+    ax: &[[f32; NODE_FEAT]; NODES],
+    q1: &Linear<NODE_FEAT, GCN_HIDDEN>,
+    q2: &Linear<GCN_HIDDEN, GCN_OUT>,
+) -> [f32; GCN_OUT] {
+    let h = gcn_first(g, ax, q1);
+    q2.apply(&aggregate_row(&g.a_hat[0], &h))
+}
+
+/// The keys of the present neighbour nodes, `K_j = (Â[j]·H_k)·W_k2 + b_k2`
+/// (rows of node 0 and of absent slots stay zero: the attention never reads
+/// them).
+pub fn gcn_keys(
+    g: &EgoGraph,
+    ax: &[[f32; NODE_FEAT]; NODES],
+    k1: &Linear<NODE_FEAT, GCN_HIDDEN>,
+    k2: &Linear<GCN_HIDDEN, GCN_OUT>,
 ) -> [[f32; GCN_OUT]; NODES] {
-    let zero1 = [0.0f32; GCN_HIDDEN];
-    let mut xw = [[0.0f32; GCN_HIDDEN]; NODES];
-    for (row, x) in xw.iter_mut().zip(&g.x) {
-        *row = Linear { w: l1.w, b: zero1 }.apply(x);
+    let h = gcn_first(g, ax, k1);
+    let mut k = [[0.0f32; GCN_OUT]; NODES];
+    for (j, kj) in k.iter_mut().enumerate().skip(1) {
+        if g.present[j] {
+            *kj = k2.apply(&aggregate_row(&g.a_hat[j], &h));
+        }
     }
-    let mut h = aggregate(&g.a_hat, &xw, &l1.b);
-    for row in h.iter_mut() {
-        relu(row);
-    }
-    let zero2 = [0.0f32; GCN_OUT];
-    let mut hw = [[0.0f32; GCN_OUT]; NODES];
-    for (row, x) in hw.iter_mut().zip(&h) {
-        *row = Linear { w: l2.w, b: zero2 }.apply(x);
-    }
-    aggregate(&g.a_hat, &hw, &l2.b)
+    k
 }
 
 impl ActorF32 {
@@ -331,9 +364,10 @@ impl ActorF32 {
             return ([0.0; MSG_DIM], [0.0; K_NEIGHBOURS]);
         }
         let g = ego_graph(obs);
-        let q = gcn_encode(&g, &self.q1, &self.q2);
-        let k = gcn_encode(&g, &self.k1, &self.k2);
-        attention_message(&q[0], &k, &g)
+        let ax = aggregate(&g.a_hat, &g.x);
+        let q0 = gcn_query(&g, &ax, &self.q1, &self.q2);
+        let k = gcn_keys(&g, &ax, &self.k1, &self.k2);
+        attention_message(&q0, &k, &g)
     }
 
     /// The group embedding row (zeros if embeddings are off; groups beyond

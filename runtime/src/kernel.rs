@@ -1,84 +1,192 @@
-//! The int8 dot product every dense layer runs on.
+//! The int8 matrix–vector product every dense layer runs on.
 //!
-//! `dot_i8(w, x) = Σ w[i]·x[i]` with `w` the raw bytes of an int8 weight row
-//! (borrowed from the blob) and `x` an int8 activation vector, summed in
-//! int32 (exact: no rounding, so every implementation gives the same
-//! result). With the `dsp` feature on an Arm target (Cortex-M4/M7, Armv7E-M)
-//! four MACs go through two `SMLAD`s after `SXTB16` sign extension,
-//! CMSIS-NN style; elsewhere it is plain Rust, which LLVM vectorises.
+//! `out[r] = Σ_c w[r·cols + c]·x[c]` with `w` the raw bytes of int8 weights
+//! (borrowed from the blob, row-major) and `x` an int8 activation vector,
+//! summed in int32. Integer sums are exact, so every implementation gives
+//! the same result. With the `dsp` feature on an Arm target (Cortex-M4/M7,
+//! Armv7E-M) the input is expanded once into sign-extended 16-bit pairs and
+//! two rows at a time go through `SXTB16` + `SMLAD` (CMSIS-NN's scheme, about
+//! 1.75 instructions per MAC in the inner loop); elsewhere it is plain Rust.
+
+/// Columns processed per block by the Arm kernel (its expanded-input buffer
+/// is `COL_BLOCK / 2` words, 128 bytes of stack).
+pub const COL_BLOCK: usize = 64;
 
 /// `Σ w[i]·x[i]` over `min(w.len(), x.len())` elements, in int32.
 #[inline]
 pub fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
-    #[cfg(all(target_arch = "arm", feature = "dsp"))]
-    {
-        dsp::dot(w, x)
-    }
-    #[cfg(not(all(target_arch = "arm", feature = "dsp")))]
-    {
-        portable(w, x)
-    }
-}
-
-/// The reference implementation.
-#[inline]
-pub fn portable(w: &[u8], x: &[i8]) -> i32 {
     w.iter()
         .zip(x)
         .map(|(&w, &x)| (w as i8 as i32) * (x as i32))
         .sum()
 }
 
+/// `out[r] = Σ_c w[r·cols + c]·x[c]` for `r < out.len()`, `c < cols`.
+/// `w` must hold `out.len()·cols` bytes and `x` `cols` values; shorter
+/// inputs are treated as zero-padded (no panic).
+#[inline]
+pub fn matvec_i8(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        if w.len() >= out.len() * cols && x.len() >= cols {
+            dsp::matvec(w, cols, x, out);
+            return;
+        }
+    }
+    for (r, o) in out.iter_mut().enumerate() {
+        let row = w.get(r * cols..(r + 1) * cols).unwrap_or(&[]);
+        *o = dot_i8(row, x);
+    }
+}
+
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 #[allow(unsafe_code)]
 mod dsp {
+    use super::{dot_i8, COL_BLOCK};
     use core::arch::asm;
 
+    /// Expands `x[0..4k]` into `(x0, x2), (x1, x3)` sign-extended 16-bit
+    /// pairs, the lane order `SXTB16` gives the weights.
     #[inline(always)]
-    fn word(b: &[u8]) -> u32 {
-        // Armv7E-M loads unaligned words in one LDR.
-        u32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    fn expand(x: &[i8], buf: &mut [u32; COL_BLOCK / 2]) -> usize {
+        let groups = x.len() / 4;
+        for g in 0..groups {
+            let e = |v: i8| v as i16 as u16 as u32;
+            let q = &x[4 * g..4 * g + 4];
+            buf[2 * g] = e(q[0]) | (e(q[2]) << 16);
+            buf[2 * g + 1] = e(q[1]) | (e(q[3]) << 16);
+        }
+        groups
     }
 
-    /// Four MACs: `acc + w0·x0 + w1·x1 + w2·x2 + w3·x3` on packed bytes.
+    /// Two rows over `groups` groups of four columns.
+    ///
+    /// # Safety
+    /// `w0` and `w1` must be readable for `4·groups` bytes, `xp` for
+    /// `2·groups` words, `groups ≥ 1`.
     #[inline(always)]
-    fn mac4(acc: i32, w: u32, x: u32) -> i32 {
-        let acc_out: i32;
-        // SAFETY: register-only DSP instructions, no memory access, no
-        // flags clobbered (SMLAD sets Q on overflow only; our sums cannot
-        // overflow: |Σ| ≤ 4·127² per step, ≤ 2^21 per row).
+    unsafe fn two_rows(
+        w0: *const u8,
+        w1: *const u8,
+        xp: *const u32,
+        groups: usize,
+        a0: i32,
+        a1: i32,
+    ) -> (i32, i32) {
+        let (mut acc0, mut acc1) = (a0, a1);
+        // SAFETY: per the contract; Armv7E-M allows unaligned LDR.
         unsafe {
             asm!(
-                "sxtb16 {w02}, {w}",
-                "sxtb16 {w13}, {w}, ror #8",
-                "sxtb16 {x02}, {x}",
-                "sxtb16 {x13}, {x}, ror #8",
-                "smlad {acc}, {w02}, {x02}, {acc}",
-                "smlad {acc}, {w13}, {x13}, {acc}",
-                w = in(reg) w,
-                x = in(reg) x,
-                w02 = out(reg) _,
-                w13 = out(reg) _,
-                x02 = out(reg) _,
-                x13 = out(reg) _,
-                acc = inout(reg) acc => acc_out,
-                options(pure, nomem, nostack),
+                "2:",
+                "ldr {xa}, [{xp}], #4",
+                "ldr {xb}, [{xp}], #4",
+                "ldr {w}, [{w0}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc0}, {t}, {xa}, {acc0}",
+                "smlad {acc0}, {w}, {xb}, {acc0}",
+                "ldr {w}, [{w1}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc1}, {t}, {xa}, {acc1}",
+                "smlad {acc1}, {w}, {xb}, {acc1}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                xp = inout(reg) xp => _,
+                w0 = inout(reg) w0 => _,
+                w1 = inout(reg) w1 => _,
+                n = inout(reg) groups => _,
+                acc0 = inout(reg) acc0,
+                acc1 = inout(reg) acc1,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                options(nostack, readonly),
             );
         }
-        acc_out
+        (acc0, acc1)
     }
 
-    pub fn dot(w: &[u8], x: &[i8]) -> i32 {
-        let n = w.len().min(x.len());
-        let (w, x) = (&w[..n], &x[..n]);
-        let mut acc = 0i32;
-        let mut wc = w.chunks_exact(4);
-        let mut xc = x.chunks_exact(4);
-        for (wb, xb) in (&mut wc).zip(&mut xc) {
-            let xw = u32::from_le_bytes([xb[0] as u8, xb[1] as u8, xb[2] as u8, xb[3] as u8]);
-            acc = mac4(acc, word(wb), xw);
+    /// One row over `groups` groups of four columns.
+    ///
+    /// # Safety
+    /// As [`two_rows`].
+    #[inline(always)]
+    unsafe fn one_row(w0: *const u8, xp: *const u32, groups: usize, a0: i32) -> i32 {
+        let mut acc0 = a0;
+        // SAFETY: per the contract.
+        unsafe {
+            asm!(
+                "2:",
+                "ldr {xa}, [{xp}], #4",
+                "ldr {xb}, [{xp}], #4",
+                "ldr {w}, [{w0}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc0}, {t}, {xa}, {acc0}",
+                "smlad {acc0}, {w}, {xb}, {acc0}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                xp = inout(reg) xp => _,
+                w0 = inout(reg) w0 => _,
+                n = inout(reg) groups => _,
+                acc0 = inout(reg) acc0,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                options(nostack, readonly),
+            );
         }
-        acc + super::portable(wc.remainder(), xc.remainder())
+        acc0
+    }
+
+    pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
+        out.fill(0);
+        let mut buf = [0u32; COL_BLOCK / 2];
+        let mut c0 = 0;
+        while c0 < cols {
+            let c1 = (c0 + COL_BLOCK).min(cols);
+            let groups = expand(&x[c0..c1], &mut buf);
+            let tail = c0 + 4 * groups;
+            let rows = out.len();
+            let mut r = 0;
+            while r < rows {
+                let row0 = &w[r * cols..(r + 1) * cols];
+                if r + 1 < rows {
+                    let row1 = &w[(r + 1) * cols..(r + 2) * cols];
+                    if groups > 0 {
+                        // SAFETY: each row slice holds `cols ≥ c0 + 4·groups`
+                        // bytes; `buf` holds `2·groups` words.
+                        let (a, b) = unsafe {
+                            two_rows(
+                                row0[c0..].as_ptr(),
+                                row1[c0..].as_ptr(),
+                                buf.as_ptr(),
+                                groups,
+                                out[r],
+                                out[r + 1],
+                            )
+                        };
+                        out[r] = a;
+                        out[r + 1] = b;
+                    }
+                    out[r] += dot_i8(&row0[tail..c1], &x[tail..c1]);
+                    out[r + 1] += dot_i8(&row1[tail..c1], &x[tail..c1]);
+                    r += 2;
+                } else {
+                    if groups > 0 {
+                        // SAFETY: as above.
+                        out[r] =
+                            unsafe { one_row(row0[c0..].as_ptr(), buf.as_ptr(), groups, out[r]) };
+                    }
+                    out[r] += dot_i8(&row0[tail..c1], &x[tail..c1]);
+                    r += 1;
+                }
+            }
+            c0 = c1;
+        }
     }
 }
 
@@ -96,7 +204,13 @@ mod tests {
             .map(|(&a, &b)| a as i8 as i32 * b as i32)
             .sum();
         assert_eq!(dot_i8(&w, &x), want);
-        assert_eq!(dot_i8(&w[..3], &x), portable(&w[..3], &x[..3]));
         assert_eq!(dot_i8(&[], &x), 0);
+        let mut out = [0i32; 1];
+        matvec_i8(&w, 7, &x, &mut out);
+        assert_eq!(out[0], want);
+        // Short weights read as zero padding.
+        let mut out = [9i32; 2];
+        matvec_i8(&w, 7, &x, &mut out);
+        assert_eq!(out, [want, 0]);
     }
 }

@@ -17,10 +17,11 @@
 //! on x86-64 and on a Cortex-M4.
 
 use crate::actor::{
-    aggregate, attention_message, ego_graph, mlp_input, squash, ActorFlags, ACTION_DIM, EMB_DIM,
-    GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
+    aggregate, aggregate_row, attention_message, ego_graph, mlp_input, relu, squash, ActorFlags,
+    EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
+    NODE_FEAT,
 };
-use crate::kernel::dot_i8;
+use crate::kernel::matvec_i8;
 use crate::obs::{K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use serde::{Deserialize, Serialize};
 
@@ -214,20 +215,14 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
     i32::from_le_bytes(w)
 }
 
-/// `round(x / s)` clamped to the symmetric int8 range `[−127, 127]`.
+/// `x / s` rounded half away from zero (as `t + ½·sign(t)` truncated) and
+/// clamped to the symmetric int8 range `[−127, 127]`; NaN gives 0. Plain
+/// IEEE operations and Rust's saturating `as`: the same bits everywhere.
 #[inline]
 pub fn quantize(x: f32, s: f32) -> i8 {
-    let q = libm::roundf(x / s);
-    // NaN compares false on both sides and lands on 0.
-    if q >= 127.0 {
-        127
-    } else if q <= -127.0 {
-        -127
-    } else if q.is_nan() {
-        0
-    } else {
-        q as i8
-    }
+    let t = x / s;
+    let half = if t < 0.0 { -0.5 } else { 0.5 };
+    ((t + half) as i32).clamp(-127, 127) as i8
 }
 
 /// Fixed-point requantisation `round(acc · m / 2^t)` (ties away from −∞,
@@ -435,10 +430,14 @@ pub const PARAMETERS: usize = {
     n
 };
 
-/// Multiply-accumulates of one inference: the dense products (the GCN's
-/// run once per node) plus the aggregations `Â·Y` and the attention dots.
-pub const MACS: usize = 2 * NODES * (NODE_FEAT * GCN_HIDDEN + GCN_HIDDEN * GCN_OUT)
-    + 2 * NODES * NODES * (GCN_HIDDEN + GCN_OUT)
+/// Multiply-accumulates of one inference with every neighbour slot present
+/// (the most work): the GCN's first layers for every node of both
+/// encoders, their second layers for the query row and the key rows, the
+/// aggregations `Â·X` and `Â[i]·H`, the attention dots and the MLP.
+pub const MACS: usize = 2 * NODES * NODE_FEAT * GCN_HIDDEN
+    + NODES * GCN_HIDDEN * GCN_OUT
+    + NODES * NODES * NODE_FEAT
+    + NODES * NODES * GCN_HIDDEN
     + K_NEIGHBOURS * GCN_OUT
     + MLP_IN * MLP_HIDDEN
     + MLP_HIDDEN * MLP_HIDDEN
@@ -514,50 +513,48 @@ impl<'a> Policy<'a> {
         }
     }
 
-    /// One GCN layer: int8 products per node, dequantised, aggregated.
-    fn gcn_layer<const I: usize, const O: usize>(
-        l: &GcnLayer<'_>,
-        a_hat: &[[f32; NODES]; NODES],
-        x: &[[f32; I]; NODES],
-    ) -> [[f32; O]; NODES] {
-        let mut y = [[0.0f32; O]; NODES];
+    /// One GCN layer's dense part on one aggregated row: `W·row + b`, int8
+    /// products dequantised to `f32`.
+    fn gcn_dense<const I: usize, const O: usize>(l: &GcnLayer<'_>, row: &[f32; I]) -> [f32; O] {
         let mut xq = [0i8; I];
-        for (yn, xn) in y.iter_mut().zip(x) {
-            for (q, v) in xq.iter_mut().zip(xn) {
-                *q = quantize(*v, l.in_scale);
-            }
-            for (o, yo) in yn.iter_mut().enumerate() {
-                let acc = dot_i8(&l.weight[o * I..(o + 1) * I], &xq);
-                *yo = acc as f32 * f32_at(l.dequant, o);
-            }
+        for (q, v) in xq.iter_mut().zip(row) {
+            *q = quantize(*v, l.in_scale);
         }
-        let mut b = [0.0f32; O];
-        for (o, bo) in b.iter_mut().enumerate() {
-            *bo = f32_at(l.bias, o);
+        let mut acc = [0i32; O];
+        matvec_i8(l.weight, I, &xq, &mut acc);
+        let mut y = [0.0f32; O];
+        for (o, yo) in y.iter_mut().enumerate() {
+            *yo = acc[o] as f32 * f32_at(l.dequant, o) + f32_at(l.bias, o);
         }
-        aggregate(a_hat, &y, &b)
+        y
     }
 
-    fn gcn_encode(
-        &self,
-        g: &crate::actor::EgoGraph,
+    /// `ReLU((Â·X)·W₁ + b₁)` for the present nodes, as [`crate::actor::gcn_first`].
+    fn gcn_first(
+        g: &EgoGraph,
+        ax: &[[f32; NODE_FEAT]; NODES],
         l1: &GcnLayer<'_>,
-        l2: &GcnLayer<'_>,
-    ) -> [[f32; GCN_OUT]; NODES] {
-        let mut h: [[f32; GCN_HIDDEN]; NODES] =
-            Self::gcn_layer::<NODE_FEAT, GCN_HIDDEN>(l1, &g.a_hat, &g.x);
-        for row in h.iter_mut() {
-            crate::actor::relu(row);
+    ) -> [[f32; GCN_HIDDEN]; NODES] {
+        let mut h = [[0.0f32; GCN_HIDDEN]; NODES];
+        for n in 0..NODES {
+            if g.present[n] {
+                h[n] = Self::gcn_dense(l1, &ax[n]);
+                relu(&mut h[n]);
+            }
         }
-        Self::gcn_layer::<GCN_HIDDEN, GCN_OUT>(l2, &g.a_hat, &h)
+        h
     }
 
     /// A hidden layer: `clamp(requantize(b + W·x), 0, 127)`.
-    fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8]) {
-        let n = x.len();
+    fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8; MLP_HIDDEN]) {
+        let mut acc = [0i32; MLP_HIDDEN];
+        matvec_i8(l.weight, x.len(), x, &mut acc);
         for (o, y) in out.iter_mut().enumerate() {
-            let acc = i32_at(l.bias, o) + dot_i8(&l.weight[o * n..(o + 1) * n], x);
-            let r = requantize(acc, i32_at(l.mult, o), l.shift[o] as u32);
+            let r = requantize(
+                acc[o] + i32_at(l.bias, o),
+                i32_at(l.mult, o),
+                l.shift[o] as u32,
+            );
             *y = r.clamp(0, 127) as i8;
         }
     }
@@ -568,9 +565,17 @@ impl<'a> Policy<'a> {
             return [0.0; MSG_DIM];
         }
         let g = ego_graph(obs);
-        let q = self.gcn_encode(&g, &self.p.q1, &self.p.q2);
-        let k = self.gcn_encode(&g, &self.p.k1, &self.p.k2);
-        attention_message(&q[0], &k, &g).0
+        let ax = aggregate(&g.a_hat, &g.x);
+        let hq = Self::gcn_first(&g, &ax, &self.p.q1);
+        let q0: [f32; GCN_OUT] = Self::gcn_dense(&self.p.q2, &aggregate_row(&g.a_hat[0], &hq));
+        let hk = Self::gcn_first(&g, &ax, &self.p.k1);
+        let mut k = [[0.0f32; GCN_OUT]; NODES];
+        for (j, kj) in k.iter_mut().enumerate().skip(1) {
+            if g.present[j] {
+                *kj = Self::gcn_dense(&self.p.k2, &aggregate_row(&g.a_hat[j], &hk));
+            }
+        }
+        attention_message(&q0, &k, &g).0
     }
 
     /// The pre-squash mean `μ` for an observation and a group label
@@ -590,14 +595,11 @@ impl<'a> Policy<'a> {
         }
         Self::hidden(&self.p.l1, &s.xq, &mut s.h1);
         Self::hidden(&self.p.l2, &s.h1, &mut s.h2);
+        let mut acc = [0i32; ACTION_DIM];
+        matvec_i8(self.p.head.weight, MLP_HIDDEN, &s.h2, &mut acc);
         let mut mu = [0.0f32; ACTION_DIM];
         for (o, m) in mu.iter_mut().enumerate() {
-            let acc = i32_at(self.p.head.bias, o)
-                + dot_i8(
-                    &self.p.head.weight[o * MLP_HIDDEN..(o + 1) * MLP_HIDDEN],
-                    &s.h2,
-                );
-            *m = acc as f32 * f32_at(self.p.head.dequant, o);
+            *m = (acc[o] + i32_at(self.p.head.bias, o)) as f32 * f32_at(self.p.head.dequant, o);
         }
         mu
     }

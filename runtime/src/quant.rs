@@ -11,8 +11,8 @@ extern crate alloc;
 use alloc::vec::Vec;
 
 use crate::actor::{
-    aggregate, ego_graph, mlp_input, relu, ActorF32, Linear, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX,
-    MLP_HIDDEN, NODES, NODE_FEAT,
+    aggregate, aggregate_row, ego_graph, gcn_first, mlp_input, relu, ActorF32, Linear, EMB_DIM,
+    GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, NODES, NODE_FEAT,
 };
 use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use crate::policy::{Envelope, GcnLayer, HiddenLayer, OutputLayer, Payload, FORMAT_VERSION, MAGIC};
@@ -161,19 +161,17 @@ struct Ranges {
     h2: f32,
 }
 
-fn gcn_hidden_max(g: &crate::actor::EgoGraph, l: &Linear<NODE_FEAT, GCN_HIDDEN>) -> f32 {
-    let zero = [0.0f32; GCN_HIDDEN];
-    let mut xw = [[0.0f32; GCN_HIDDEN]; NODES];
-    for (row, x) in xw.iter_mut().zip(&g.x) {
-        *row = Linear { w: l.w, b: zero }.apply(x);
-    }
-    let mut h = aggregate(&g.a_hat, &xw, &l.b);
-    let mut m = 0.0f32;
-    for row in h.iter_mut() {
-        relu(row);
-        m = m.max(absmax(row.iter()));
-    }
-    m
+/// Largest input of an encoder's second layer: `|Â[i]·H|` over the rows
+/// it is evaluated for.
+fn gcn_second_input_max(
+    g: &crate::actor::EgoGraph,
+    ax: &[[f32; NODE_FEAT]; NODES],
+    l1: &Linear<NODE_FEAT, GCN_HIDDEN>,
+    rows: impl Iterator<Item = usize>,
+) -> f32 {
+    let h = gcn_first(g, ax, l1);
+    rows.map(|i| absmax(&aggregate_row(&g.a_hat[i], &h)))
+        .fold(0.0, f32::max)
 }
 
 /// Quantises `actor`, calibrating activation scales on `calibration`
@@ -188,9 +186,15 @@ pub fn quantize_to_blob(
     let mut r = Ranges::default();
     for (obs, group) in calibration {
         let g = ego_graph(obs);
-        r.node = r.node.max(absmax(g.x.iter().flatten()));
-        r.q_hidden = r.q_hidden.max(gcn_hidden_max(&g, &actor.q1));
-        r.k_hidden = r.k_hidden.max(gcn_hidden_max(&g, &actor.k1));
+        let ax = aggregate(&g.a_hat, &g.x);
+        r.node = r.node.max(absmax(ax.iter().flatten()));
+        r.q_hidden = r
+            .q_hidden
+            .max(gcn_second_input_max(&g, &ax, &actor.q1, 0..1));
+        let present = (1..NODES).filter(|&j| g.present[j]);
+        r.k_hidden = r
+            .k_hidden
+            .max(gcn_second_input_max(&g, &ax, &actor.k1, present));
         let (msg, _) = actor.message(obs);
         let x = mlp_input(obs, &msg, &actor.embedding(*group));
         r.mlp_in = r.mlp_in.max(absmax(&x));

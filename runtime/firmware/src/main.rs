@@ -16,18 +16,26 @@ static BLOB: &[u8] = include_bytes!("../../tests/golden/policy.blob");
 static INPUTS: &[u8] = include_bytes!("../../tests/golden/inputs.bin");
 
 /// Marks the start of one inference (a symbol for the counting plugin).
+/// The two markers have different bodies so that the linker cannot fold
+/// them into one function.
 #[inline(never)]
 #[no_mangle]
 pub extern "C" fn swp_bench_start() {
-    cortex_m::asm::nop();
+    // SAFETY: a no-op instruction.
+    unsafe { core::arch::asm!("nop", options(nomem, nostack, preserves_flags)) };
 }
 
 /// Marks the end of one inference.
 #[inline(never)]
 #[no_mangle]
 pub extern "C" fn swp_bench_end() {
-    cortex_m::asm::nop();
+    // SAFETY: no-op instructions.
+    unsafe { core::arch::asm!("nop", "nop", options(nomem, nostack, preserves_flags)) };
 }
+
+/// Keeps both markers as real, separately linked functions.
+#[used]
+static MARKERS: [extern "C" fn(); 2] = [swp_bench_start, swp_bench_end];
 
 fn fail() -> ! {
     debug::exit(debug::EXIT_FAILURE);
@@ -84,6 +92,7 @@ fn main() -> ! {
         hprintln!("{:08x} {:08x}", a[0].to_bits(), a[1].to_bits());
     }
     hprintln!("stack_bytes {}", stack_high_water());
+    hprintln!("macs {}", swarmpilot_runtime::policy::MACS);
     debug::exit(debug::EXIT_SUCCESS);
     fail()
 }
