@@ -9,6 +9,18 @@ cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
+step "system packages (qemu-system-arm, gcc)"
+need=()
+command -v qemu-system-arm >/dev/null 2>&1 || need+=(qemu-system-arm)
+command -v gcc >/dev/null 2>&1 || need+=(gcc)
+command -v readelf >/dev/null 2>&1 || need+=(binutils)
+if [ ${#need[@]} -gt 0 ]; then
+  sudo_cmd=""
+  [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  $sudo_cmd apt-get update
+  DEBIAN_FRONTEND=noninteractive $sudo_cmd apt-get install -y "${need[@]}"
+fi
+
 step "toolchain components"
 if command -v rustup >/dev/null 2>&1; then
   for c in rustfmt clippy; do
@@ -26,8 +38,29 @@ cargo fmt --all -- --check
 step "cargo clippy (workspace, all targets, -D warnings)"
 cargo clippy --workspace --all-targets -- -D warnings
 
-step "runtime builds no_std for thumbv7em-none-eabihf"
+step "runtime builds no_std for thumbv7em-none-eabihf (plain, dsp, capi)"
 cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release
+cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release --features dsp,capi
+cargo clippy -p swarmpilot-runtime --features alloc,capi --all-targets -- -D warnings
+(cd runtime/firmware && cargo fmt -- --check && cargo clippy --release --quiet -- -D warnings)
+
+step "C header is what cbindgen generates"
+command -v cbindgen >/dev/null 2>&1 || cargo install cbindgen --locked --version 0.29.4
+header=$(mktemp)
+(cd runtime && cbindgen --config cbindgen.toml --output "$header" 2>/dev/null)
+diff -u runtime/include/swarmpilot.h "$header" || { echo "runtime/include/swarmpilot.h is stale: regenerate it with cbindgen (see runtime/cbindgen.toml)" >&2; exit 1; }
+rm -f "$header"
+
+step "C ABI: a C program against libswarmpilot_ffi.a"
+cargo build -p swarmpilot-ffi --release
+capi_test=$(mktemp)
+gcc -std=c11 -Wall -Wextra -Werror -O1 -Iruntime/include runtime/ffi/tests/capi_test.c \
+  target/release/libswarmpilot_ffi.a -lm -lpthread -ldl -o "$capi_test"
+"$capi_test" runtime/tests/golden
+rm -f "$capi_test"
+
+step "Cortex-M4 under QEMU: bit-identical to the host"
+bash scripts/embedded.sh
 
 step "cargo test --workspace"
 cargo test --workspace --release

@@ -14,13 +14,14 @@ use crate::geom::Rect;
 use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, OBS_DIM};
 use crate::policy::{BlobError, Policy, Scratch};
 
-/// Bytes reserved for a loaded policy (checked against the real size at
-/// compile time, for 32- and 64-bit targets).
-pub const SWP_POLICY_BYTES: usize = 1024;
-/// Bytes reserved for inference scratch space.
-pub const SWP_SCRATCH_BYTES: usize = 256;
-/// Values of one observation vector.
-pub const SWP_OBS_DIM: usize = OBS_DIM;
+/// 64-bit words reserved for a loaded policy (1 KiB; checked against the
+/// real size at compile time, for 32- and 64-bit targets).
+pub const SWP_POLICY_WORDS: usize = 128;
+/// 64-bit words reserved for inference scratch space (256 bytes).
+pub const SWP_SCRATCH_WORDS: usize = 32;
+/// Values of one observation vector (the runtime's `OBS_DIM`).
+pub const SWP_OBS_DIM: usize = 46;
+const _: () = assert!(SWP_OBS_DIM == OBS_DIM);
 /// Most neighbours, faults and zones one [`swp_encode`] call accepts.
 pub const SWP_MAX_CANDIDATES: usize = 64;
 /// Values of one action: `σ¹ ∈ [−1, 1]` (heading), `σ² ∈ [0, 1]` (speed).
@@ -71,18 +72,20 @@ impl From<BlobError> for SwpStatus {
     }
 }
 
-/// Storage for a loaded policy. Opaque: fill it with [`swp_policy_load`].
-#[repr(C, align(8))]
+/// Storage for a loaded policy, 8-byte aligned. Opaque: fill it with
+/// [`swp_policy_load`].
+#[repr(C)]
 pub struct SwpPolicy {
-    /// Opaque bytes.
-    pub opaque: [u8; SWP_POLICY_BYTES],
+    /// Opaque words.
+    pub opaque: [u64; SWP_POLICY_WORDS],
 }
 
-/// Scratch space for [`swp_act`]. Opaque; any content is fine.
-#[repr(C, align(8))]
+/// Scratch space for [`swp_act`], 8-byte aligned. Opaque; any content is
+/// fine.
+#[repr(C)]
 pub struct SwpScratch {
-    /// Opaque bytes.
-    pub opaque: [u8; SWP_SCRATCH_BYTES],
+    /// Opaque words.
+    pub opaque: [u64; SWP_SCRATCH_WORDS],
 }
 
 #[repr(C)]
@@ -91,9 +94,9 @@ struct Slot {
     policy: Policy<'static>,
 }
 
-const _: () = assert!(core::mem::size_of::<Slot>() <= SWP_POLICY_BYTES);
+const _: () = assert!(core::mem::size_of::<Slot>() <= 8 * SWP_POLICY_WORDS);
 const _: () = assert!(core::mem::align_of::<Slot>() <= 8);
-const _: () = assert!(core::mem::size_of::<Scratch>() <= SWP_SCRATCH_BYTES);
+const _: () = assert!(core::mem::size_of::<Scratch>() <= 8 * SWP_SCRATCH_WORDS);
 const _: () = assert!(core::mem::align_of::<Scratch>() <= 8);
 
 /// The scales of the observation (metres, m/s).
@@ -172,7 +175,7 @@ pub unsafe extern "C" fn swp_policy_load(
         return SwpStatus::InvalidArgument;
     };
     let slot = out as *mut Slot;
-    // SAFETY: `out` is valid for writes of SWP_POLICY_BYTES ≥ size_of::<Slot>()
+    // SAFETY: `out` is valid for writes of 8·SWP_POLICY_WORDS ≥ size_of::<Slot>()
     // and aligned to 8 ≥ align_of::<Slot>(); the tag is cleared first so a
     // failed load leaves no usable policy behind.
     unsafe { core::ptr::addr_of_mut!((*slot).tag).write(0) };
@@ -284,7 +287,7 @@ pub unsafe extern "C" fn swp_act(
         return SwpStatus::InvalidArgument;
     }
     let slot = policy as *const Slot;
-    // SAFETY: `policy` points to SWP_POLICY_BYTES readable, 8-aligned bytes.
+    // SAFETY: `policy` points to 8·SWP_POLICY_WORDS readable, 8-aligned bytes.
     if unsafe { core::ptr::addr_of!((*slot).tag).read() } != TAG {
         return SwpStatus::NotLoaded;
     }

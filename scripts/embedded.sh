@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The embedded path, end to end: builds the Cortex-M4 test firmware, runs it
+# under QEMU (mps2-an386, semihosting) and checks that the actions it prints
+# are bit-identical to the host's golden ones (runtime/tests/golden/).
+#
+# Usage: scripts/embedded.sh        (called by scripts/test.sh)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+timeout_s=120
+elf=runtime/firmware/target/thumbv7em-none-eabihf/release/swarmpilot-firmware
+(cd runtime/firmware && cargo build --release --quiet)
+out=$(mktemp)
+trap 'rm -f "$out"' EXIT
+if ! timeout "$timeout_s" qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
+    -semihosting-config enable=on,target=native -kernel "$elf" >"$out"; then
+  echo "embedded: firmware failed or timed out under QEMU:" >&2
+  cat "$out" >&2
+  exit 1
+fi
+if ! diff <(grep -E '^[0-9a-f]{8} [0-9a-f]{8}$' "$out") runtime/tests/golden/expected.txt; then
+  echo "embedded: Cortex-M4 actions differ from the host's" >&2
+  exit 1
+fi
+n=$(grep -cE '^[0-9a-f]{8} [0-9a-f]{8}$' "$out")
+echo "embedded: $n actions bit-identical on Cortex-M4 (QEMU) and x86-64; $(grep stack_bytes "$out")"
