@@ -13,12 +13,28 @@
 pub const COL_BLOCK: usize = 64;
 
 /// `Σ w[i]·x[i]` over `min(w.len(), x.len())` elements, in int32.
+///
+/// Eight independent partial sums let LLVM keep the loop in vector
+/// registers (the sum is exact, so the order does not matter).
 #[inline]
 pub fn dot_i8(w: &[u8], x: &[i8]) -> i32 {
-    w.iter()
-        .zip(x)
+    let n = w.len().min(x.len());
+    let (w, x) = (&w[..n], &x[..n]);
+    let mut acc = [0i32; 8];
+    let mut wc = w.chunks_exact(8);
+    let mut xc = x.chunks_exact(8);
+    for (a, b) in (&mut wc).zip(&mut xc) {
+        for k in 0..8 {
+            acc[k] += (a[k] as i8 as i16 as i32) * (b[k] as i16 as i32);
+        }
+    }
+    let tail: i32 = wc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
         .map(|(&w, &x)| (w as i8 as i32) * (x as i32))
-        .sum()
+        .sum();
+    acc.iter().sum::<i32>() + tail
 }
 
 /// `out[r] = Σ_c w[r·cols + c]·x[c]` for `r < out.len()`, `c < cols`.

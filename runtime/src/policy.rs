@@ -225,12 +225,13 @@ pub fn quantize(x: f32, s: f32) -> i8 {
     ((t + half) as i32).clamp(-127, 127) as i8
 }
 
-/// Fixed-point requantisation `round(acc · m / 2^t)` (ties away from −∞,
-/// one rounding, 64-bit product: exact on every target).
+/// Fixed-point requantisation with ReLU: `clamp(round(acc · m / 2^t), 0,
+/// 127)` (ties toward +∞, one rounding, 64-bit product: exact on every
+/// target; branch-free, as half the inputs of a ReLU are negative).
 #[inline(always)]
-pub fn requantize(acc: i32, m: i32, t: u32) -> i32 {
-    let p = acc as i64 * m as i64 + (1i64 << (t - 1));
-    (p >> t).clamp(i32::MIN as i64, i32::MAX as i64) as i32
+pub fn requantize_relu(acc: i32, m: i32, t: u32) -> i8 {
+    let p = (acc as i64 * m as i64 + (1i64 << (t - 1))) >> t;
+    p.clamp(0, 127) as i8
 }
 
 fn check_len(b: &[u8], n: usize, field: &'static str) -> Result<(), BlobError> {
@@ -545,17 +546,16 @@ impl<'a> Policy<'a> {
         h
     }
 
-    /// A hidden layer: `clamp(requantize(b + W·x), 0, 127)`.
+    /// A hidden layer: `requantize_relu(b + W·x)`.
     fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8; MLP_HIDDEN]) {
         let mut acc = [0i32; MLP_HIDDEN];
         matvec_i8(l.weight, x.len(), x, &mut acc);
         for (o, y) in out.iter_mut().enumerate() {
-            let r = requantize(
+            *y = requantize_relu(
                 acc[o] + i32_at(l.bias, o),
                 i32_at(l.mult, o),
                 l.shift[o] as u32,
             );
-            *y = r.clamp(0, 127) as i8;
         }
     }
 

@@ -242,3 +242,47 @@ fn bad_input_exits_2_with_a_message_naming_it() {
     assert_input_error(&["bench", "env", "--envs", "0"], "--envs");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn inspect_prints_the_blob_and_rejects_bad_ones_with_exit_2() {
+    let golden = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../runtime/tests/golden/policy.blob"
+    );
+    let out = swarmpilot(&["inspect", golden]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    for needle in [
+        "format version  1",
+        "crc32",
+        "mlp_1",
+        "58 -> 64",
+        "MACs/inference",
+        "parameters",
+    ] {
+        assert!(text.contains(needle), "{needle}: {text}");
+    }
+    let out = swarmpilot(&["inspect", golden, "--json"]);
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["format_version"], 1);
+    assert_eq!(v["layers"].as_array().unwrap().len(), 7);
+    let dir = tmpdir("inspect");
+    let mut bytes = std::fs::read(golden).unwrap();
+    let n = bytes.len();
+    bytes[n - 3] ^= 0x40;
+    let bad = dir.join("bad.blob");
+    std::fs::write(&bad, &bytes).unwrap();
+    assert_input_error(&["inspect", bad.to_str().unwrap()], "checksum mismatch");
+    std::fs::write(&bad, &bytes[..100]).unwrap();
+    assert_input_error(&["inspect", bad.to_str().unwrap()], "truncated");
+    std::fs::write(&bad, b"hello").unwrap();
+    assert_input_error(&["inspect", bad.to_str().unwrap()], "bad magic");
+    assert_input_error(&["inspect", "/nonexistent.blob"], "cannot read");
+    let err = String::from_utf8(swarmpilot(&["inspect", bad.to_str().unwrap()]).stderr).unwrap();
+    assert_eq!(err.lines().count(), 1, "one-line error: {err}");
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 
 mod bench;
 mod eval;
+mod inspect;
 
 /// A failure of a subcommand, mapped onto the exit code.
 #[derive(Debug)]
@@ -54,6 +55,9 @@ pub struct Cli {
 enum Command {
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
     Eval(eval::EvalArgs),
+    /// Print what a policy blob holds: header, layer sizes, parameters,
+    /// MACs per inference, checksum.
+    Inspect(inspect::InspectArgs),
     /// Benchmarks that print figures as JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -65,6 +69,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(a) => eval::run(a),
         Command::Bench(b) => bench::run(b),
+        Command::Inspect(a) => inspect::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
