@@ -58,7 +58,7 @@ pub fn matvec_i8(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 #[allow(unsafe_code)]
 mod dsp {
-    use super::{dot_i8, COL_BLOCK};
+    use super::COL_BLOCK;
     use core::arch::asm;
 
     /// Expands `x[0..4k]` into `(x0, x2), (x1, x3)` sign-extended 16-bit
@@ -158,47 +158,59 @@ mod dsp {
         acc0
     }
 
+    /// Σ over the `n ≤ 3` tail columns.
+    ///
+    /// # Safety
+    /// `w` and `x` readable for `n` elements.
+    #[inline(always)]
+    unsafe fn tail(w: *const u8, x: *const i8, n: usize) -> i32 {
+        let mut acc = 0i32;
+        for c in 0..n {
+            // SAFETY: per the contract.
+            acc += unsafe { (*w.add(c) as i8 as i32) * (*x.add(c) as i32) };
+        }
+        acc
+    }
+
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
+        // The caller checked w.len() ≥ out.len()·cols and x.len() ≥ cols.
         out.fill(0);
+        let rows = out.len();
         let mut buf = [0u32; COL_BLOCK / 2];
         let mut c0 = 0;
         while c0 < cols {
             let c1 = (c0 + COL_BLOCK).min(cols);
             let groups = expand(&x[c0..c1], &mut buf);
-            let tail = c0 + 4 * groups;
-            let rows = out.len();
+            let t0 = c0 + 4 * groups;
+            let nt = c1 - t0;
+            let wp = w.as_ptr();
+            // SAFETY: x holds ≥ c1 values.
+            let xt = unsafe { x.as_ptr().add(t0) };
             let mut r = 0;
-            while r < rows {
-                let row0 = &w[r * cols..(r + 1) * cols];
-                if r + 1 < rows {
-                    let row1 = &w[(r + 1) * cols..(r + 2) * cols];
+            while r + 1 < rows {
+                // SAFETY: rows r and r + 1 lie within w (checked by the
+                // caller); `buf` holds 2·groups words.
+                unsafe {
+                    let r0 = wp.add(r * cols);
+                    let r1 = wp.add((r + 1) * cols);
+                    let (mut a, mut b) = (out[r], out[r + 1]);
                     if groups > 0 {
-                        // SAFETY: each row slice holds `cols ≥ c0 + 4·groups`
-                        // bytes; `buf` holds `2·groups` words.
-                        let (a, b) = unsafe {
-                            two_rows(
-                                row0[c0..].as_ptr(),
-                                row1[c0..].as_ptr(),
-                                buf.as_ptr(),
-                                groups,
-                                out[r],
-                                out[r + 1],
-                            )
-                        };
-                        out[r] = a;
-                        out[r + 1] = b;
+                        (a, b) = two_rows(r0.add(c0), r1.add(c0), buf.as_ptr(), groups, a, b);
                     }
-                    out[r] += dot_i8(&row0[tail..c1], &x[tail..c1]);
-                    out[r + 1] += dot_i8(&row1[tail..c1], &x[tail..c1]);
-                    r += 2;
-                } else {
+                    out[r] = a + tail(r0.add(t0), xt, nt);
+                    out[r + 1] = b + tail(r1.add(t0), xt, nt);
+                }
+                r += 2;
+            }
+            if r < rows {
+                // SAFETY: as above, one row.
+                unsafe {
+                    let r0 = wp.add(r * cols);
+                    let mut a = out[r];
                     if groups > 0 {
-                        // SAFETY: as above.
-                        out[r] =
-                            unsafe { one_row(row0[c0..].as_ptr(), buf.as_ptr(), groups, out[r]) };
+                        a = one_row(r0.add(c0), buf.as_ptr(), groups, a);
                     }
-                    out[r] += dot_i8(&row0[tail..c1], &x[tail..c1]);
-                    r += 1;
+                    out[r] = a + tail(r0.add(t0), xt, nt);
                 }
             }
             c0 = c1;

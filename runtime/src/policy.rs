@@ -230,8 +230,15 @@ pub fn quantize(x: f32, s: f32) -> i8 {
 /// target; branch-free, as half the inputs of a ReLU are negative).
 #[inline(always)]
 pub fn requantize_relu(acc: i32, m: i32, t: u32) -> i8 {
-    let p = (acc as i64 * m as i64 + (1i64 << (t - 1))) >> t;
-    p.clamp(0, 127) as i8
+    let p = acc as i64 * m as i64 + (1i64 << (t - 1));
+    // For t ≥ 32 (every layer of a normal policy) this is the high word
+    // shifted: one 32-bit shift instead of a 64-bit one on 32-bit cores.
+    let y = if t >= 32 {
+        ((p >> 32) as i32 >> (t - 32)) as i64
+    } else {
+        p >> t
+    };
+    y.clamp(0, 127) as i8
 }
 
 fn check_len(b: &[u8], n: usize, field: &'static str) -> Result<(), BlobError> {
@@ -524,8 +531,11 @@ impl<'a> Policy<'a> {
         let mut acc = [0i32; O];
         matvec_i8(l.weight, I, &xq, &mut acc);
         let mut y = [0.0f32; O];
-        for (o, yo) in y.iter_mut().enumerate() {
-            *yo = acc[o] as f32 * f32_at(l.dequant, o) + f32_at(l.bias, o);
+        let params = l.dequant.chunks_exact(4).zip(l.bias.chunks_exact(4));
+        for ((yo, a), (d, b)) in y.iter_mut().zip(&acc).zip(params) {
+            let d = f32::from_le_bytes([d[0], d[1], d[2], d[3]]);
+            let b = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            *yo = *a as f32 * d + b;
         }
         y
     }
@@ -550,12 +560,15 @@ impl<'a> Policy<'a> {
     fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8; MLP_HIDDEN]) {
         let mut acc = [0i32; MLP_HIDDEN];
         matvec_i8(l.weight, x.len(), x, &mut acc);
-        for (o, y) in out.iter_mut().enumerate() {
-            *y = requantize_relu(
-                acc[o] + i32_at(l.bias, o),
-                i32_at(l.mult, o),
-                l.shift[o] as u32,
-            );
+        let params = l
+            .bias
+            .chunks_exact(4)
+            .zip(l.mult.chunks_exact(4))
+            .zip(l.shift);
+        for ((y, a), ((b, m), &t)) in out.iter_mut().zip(&acc).zip(params) {
+            let b = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            let m = i32::from_le_bytes([m[0], m[1], m[2], m[3]]);
+            *y = requantize_relu(a + b, m, t as u32);
         }
     }
 

@@ -1,7 +1,10 @@
 /*
  * QEMU TCG plugin: counts guest instructions executed between two addresses.
  *
- *   -plugin ./insn_count.so,start=0xADDR,end=0xADDR,out=FILE
+ *   -plugin ./insn_count.so,start=0xADDR,end=0xADDR,out=FILE[,hist=FILE]
+ *
+ * With hist=, the counted instructions are also written per address
+ * ("ADDR COUNT" lines, code below 1 MiB), for a per-function profile.
  *
  * Counting turns on when the instruction at `start` executes (it is counted)
  * and off when the instruction at `end` executes (it is not). Each on/off
@@ -43,6 +46,9 @@ static uint64_t start_addr, end_addr;
 static uint64_t counted, windows;
 static bool counting;
 static char out_path[4096];
+static char hist_path[4096];
+#define HIST_HALFWORDS (1u << 19) /* 1 MiB of Thumb code */
+static uint64_t *hist;
 
 static void on_insn(unsigned int vcpu, void *udata)
 {
@@ -56,6 +62,9 @@ static void on_insn(unsigned int vcpu, void *udata)
     }
     if (counting) {
         counted++;
+        if (hist && pc / 2 < HIST_HALFWORDS) {
+            hist[pc / 2]++;
+        }
     }
 }
 
@@ -79,6 +88,17 @@ static void at_exit(qemu_plugin_id_t id, void *udata)
         fprintf(f, "instructions %" PRIu64 "\nwindows %" PRIu64 "\n", counted, windows);
         fclose(f);
     }
+    if (hist && hist_path[0]) {
+        FILE *h = fopen(hist_path, "w");
+        if (h) {
+            for (uint64_t i = 0; i < HIST_HALFWORDS; i++) {
+                if (hist[i]) {
+                    fprintf(h, "%" PRIx64 " %" PRIu64 "\n", i * 2, hist[i]);
+                }
+            }
+            fclose(h);
+        }
+    }
 }
 
 __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_t *info,
@@ -90,6 +110,10 @@ __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t 
             start_addr = strtoull(argv[i] + 6, NULL, 0) & ~(uint64_t)1;
         } else if (strncmp(argv[i], "end=", 4) == 0) {
             end_addr = strtoull(argv[i] + 4, NULL, 0) & ~(uint64_t)1;
+        } else if (strncmp(argv[i], "hist=", 5) == 0) {
+            snprintf(hist_path, sizeof hist_path, "%s", argv[i] + 5);
+            hist = calloc(HIST_HALFWORDS, sizeof *hist);
+            if (!hist) return -1;
         } else if (strncmp(argv[i], "out=", 4) == 0) {
             snprintf(out_path, sizeof out_path, "%s", argv[i] + 4);
         } else {
