@@ -49,6 +49,13 @@ pub fn matvec_i8(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
             return;
         }
     }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if w.len() >= out.len() * cols && x.len() >= cols {
+            sse2::matvec(w, cols, x, out);
+            return;
+        }
+    }
     for (r, o) in out.iter_mut().enumerate() {
         let row = w.get(r * cols..(r + 1) * cols).unwrap_or(&[]);
         *o = dot_i8(row, x);
@@ -218,6 +225,54 @@ mod dsp {
     }
 }
 
+/// x86-64: SSE2 (part of the x86-64 baseline, so no detection is needed).
+/// The input is widened to 16 bits once; each row's bytes are sign-extended
+/// eight at a time and multiplied pairwise into 32-bit lanes (`PMADDWD`).
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod sse2 {
+    use super::COL_BLOCK;
+    use core::arch::x86_64::*;
+
+    pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
+        // The caller checked w.len() ≥ out.len()·cols and x.len() ≥ cols.
+        out.fill(0);
+        let mut c0 = 0;
+        while c0 < cols {
+            let c1 = (c0 + COL_BLOCK).min(cols);
+            let n = c1 - c0;
+            let full = n / 8;
+            let mut x16 = [0i16; COL_BLOCK];
+            for (d, &v) in x16.iter_mut().zip(&x[c0..c1]) {
+                *d = v as i16;
+            }
+            for (r, o) in out.iter_mut().enumerate() {
+                let row = &w[r * cols + c0..r * cols + c1];
+                // SAFETY: SSE2 is always available on x86-64; every load
+                // reads 8 bytes of `row` or 16 bytes of `x16` in bounds.
+                let mut acc = unsafe {
+                    let mut acc = _mm_setzero_si128();
+                    for g in 0..full {
+                        let wb = _mm_loadl_epi64(row.as_ptr().add(8 * g) as *const __m128i);
+                        let w16 = _mm_srai_epi16(_mm_unpacklo_epi8(wb, wb), 8);
+                        let xv = _mm_loadu_si128(x16.as_ptr().add(8 * g) as *const __m128i);
+                        acc = _mm_add_epi32(acc, _mm_madd_epi16(w16, xv));
+                    }
+                    let hi = _mm_shuffle_epi32(acc, 0b01_00_11_10);
+                    let s = _mm_add_epi32(acc, hi);
+                    let s2 = _mm_shuffle_epi32(s, 0b10_11_00_01);
+                    _mm_cvtsi128_si32(_mm_add_epi32(s, s2))
+                };
+                for c in 8 * full..n {
+                    acc += (row[c] as i8 as i32) * (x16[c] as i32);
+                }
+                *o += acc;
+            }
+            c0 = c1;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -240,5 +295,28 @@ mod tests {
         let mut out = [9i32; 2];
         matvec_i8(&w, 7, &x, &mut out);
         assert_eq!(out, [want, 0]);
+    }
+
+    #[test]
+    fn matvec_matches_the_definition_for_every_shape() {
+        let mut seed = 1u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 24) as u8
+        };
+        for cols in [1usize, 3, 4, 5, 7, 8, 9, 16, 58, 63, 64, 65, 130] {
+            for rows in [1usize, 2, 3, 16, 64] {
+                let w: std::vec::Vec<u8> = (0..rows * cols).map(|_| next()).collect();
+                let x: std::vec::Vec<i8> = (0..cols).map(|_| next() as i8).collect();
+                let mut out = std::vec![0i32; rows];
+                matvec_i8(&w, cols, &x, &mut out);
+                for r in 0..rows {
+                    let want: i32 = (0..cols)
+                        .map(|c| w[r * cols + c] as i8 as i32 * x[c] as i32)
+                        .sum();
+                    assert_eq!(out[r], want, "rows {rows} cols {cols} row {r}");
+                }
+            }
+        }
     }
 }
