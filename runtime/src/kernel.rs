@@ -69,15 +69,17 @@ mod dsp {
     use core::arch::asm;
 
     /// Expands `x[0..4k]` into `(x0, x2), (x1, x3)` sign-extended 16-bit
-    /// pairs, the lane order `SXTB16` gives the weights.
+    /// pairs, the lane order `SXTB16` gives the weights. Returns `k`; only
+    /// the first `2k` words of `buf` are written (the rest stays
+    /// uninitialised and is never read).
     #[inline(always)]
-    fn expand(x: &[i8], buf: &mut [u32; COL_BLOCK / 2]) -> usize {
+    fn expand(x: &[i8], buf: &mut [core::mem::MaybeUninit<u32>; COL_BLOCK / 2]) -> usize {
         let groups = x.len() / 4;
         for g in 0..groups {
             let e = |v: i8| v as i16 as u16 as u32;
             let q = &x[4 * g..4 * g + 4];
-            buf[2 * g] = e(q[0]) | (e(q[2]) << 16);
-            buf[2 * g + 1] = e(q[1]) | (e(q[3]) << 16);
+            buf[2 * g].write(e(q[0]) | (e(q[2]) << 16));
+            buf[2 * g + 1].write(e(q[1]) | (e(q[3]) << 16));
         }
         groups
     }
@@ -181,28 +183,29 @@ mod dsp {
 
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
         // The caller checked w.len() ≥ out.len()·cols and x.len() ≥ cols.
-        out.fill(0);
         let rows = out.len();
-        let mut buf = [0u32; COL_BLOCK / 2];
+        let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); COL_BLOCK / 2];
         let mut c0 = 0;
         while c0 < cols {
             let c1 = (c0 + COL_BLOCK).min(cols);
             let groups = expand(&x[c0..c1], &mut buf);
+            let xp = buf.as_ptr() as *const u32;
             let t0 = c0 + 4 * groups;
             let nt = c1 - t0;
             let wp = w.as_ptr();
             // SAFETY: x holds ≥ c1 values.
             let xt = unsafe { x.as_ptr().add(t0) };
+            let first = c0 == 0;
             let mut r = 0;
             while r + 1 < rows {
                 // SAFETY: rows r and r + 1 lie within w (checked by the
-                // caller); `buf` holds 2·groups words.
+                // caller); the first 2·groups words of `buf` are written.
                 unsafe {
                     let r0 = wp.add(r * cols);
                     let r1 = wp.add((r + 1) * cols);
-                    let (mut a, mut b) = (out[r], out[r + 1]);
+                    let (mut a, mut b) = if first { (0, 0) } else { (out[r], out[r + 1]) };
                     if groups > 0 {
-                        (a, b) = two_rows(r0.add(c0), r1.add(c0), buf.as_ptr(), groups, a, b);
+                        (a, b) = two_rows(r0.add(c0), r1.add(c0), xp, groups, a, b);
                     }
                     out[r] = a + tail(r0.add(t0), xt, nt);
                     out[r + 1] = b + tail(r1.add(t0), xt, nt);
@@ -213,14 +216,17 @@ mod dsp {
                 // SAFETY: as above, one row.
                 unsafe {
                     let r0 = wp.add(r * cols);
-                    let mut a = out[r];
+                    let mut a = if first { 0 } else { out[r] };
                     if groups > 0 {
-                        a = one_row(r0.add(c0), buf.as_ptr(), groups, a);
+                        a = one_row(r0.add(c0), xp, groups, a);
                     }
                     out[r] = a + tail(r0.add(t0), xt, nt);
                 }
             }
             c0 = c1;
+        }
+        if cols == 0 {
+            out.fill(0);
         }
     }
 }
