@@ -42,6 +42,7 @@ step "runtime builds no_std for thumbv7em-none-eabihf (plain, dsp, capi)"
 cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release
 cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release --features dsp,capi
 cargo clippy -p swarmpilot-runtime --features alloc,capi --all-targets -- -D warnings
+cargo clippy -p swarmpilot-runtime --features dsp,capi --target thumbv7em-none-eabihf --release -- -D warnings
 (cd runtime/firmware && cargo fmt -- --check && cargo clippy --release --quiet -- -D warnings)
 
 step "C header is what cbindgen generates"
