@@ -87,14 +87,16 @@ impl Rect {
 
     /// Whether the closed segment `a → b` meets the closed rectangle
     /// (Liang–Barsky clipping).
+    #[inline]
     pub fn hits_segment(&self, a: Vec2, b: Vec2) -> bool {
         // Cheap rejection on the segment's bounding box first: most moves
         // are nowhere near most zones.
-        if a[0].max(b[0]) < self.x0
-            || a[0].min(b[0]) > self.x1
-            || a[1].max(b[1]) < self.y0
-            || a[1].min(b[1]) > self.y1
-        {
+        // (`|`, not `||`: one predictable branch instead of four.)
+        let outside = (a[0].max(b[0]) < self.x0)
+            | (a[0].min(b[0]) > self.x1)
+            | (a[1].max(b[1]) < self.y0)
+            | (a[1].min(b[1]) > self.y1);
+        if outside {
             return false;
         }
         let d = [b[0] - a[0], b[1] - a[1]];
