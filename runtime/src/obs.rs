@@ -187,30 +187,76 @@ fn lane_d2(px: &[f32; SWARM_LANES], py: &[f32; SWARM_LANES], p: Vec2) -> [f32; S
     d2
 }
 
-/// Bit `l` set where lane `l` is within `r2` (never for NaN).
-#[inline(always)]
-fn in_range(d2: &[f32; SWARM_LANES], r2: f32) -> u32 {
-    let mut mask = 0u32;
-    for (l, &d) in d2.iter().enumerate() {
-        mask |= u32::from(d <= r2) << l;
-    }
-    mask
-}
+/// Candidates merged per round by [`lane_select`] (its working arrays are
+/// `(K_MAX + SELECT_BLOCK) × SWARM_LANES` distances and indices, 1.8 KiB of
+/// stack).
+const SELECT_BLOCK: usize = 24;
+/// The largest `K` [`lane_select`] serves.
+const K_MAX: usize = 5;
 
-/// Offers candidate `idx` to every lane of `mask`.
+/// For every lane at once, the `K` nearest of `count` candidates within
+/// `r2` (`fill(n, d2)` writes candidate `n`'s squared distance to each lane;
+/// +∞ excludes it). The same result as [`Nearest::offer`] in candidate
+/// order — ascending distance, ties to the earlier candidate — computed
+/// without data-dependent branches: per round, the current best `K` and a
+/// block of candidates (in index order) are merged by `K` passes of
+/// lane-parallel minimum selection, which vectorises.
 #[inline(always)]
-fn offer_lanes<const K: usize>(
-    sel: &mut [Nearest<K>; SWARM_LANES],
-    d2: &[f32; SWARM_LANES],
-    mut mask: u32,
+fn lane_select<const K: usize>(
+    count: usize,
     r2: f32,
-    idx: u32,
-) {
-    while mask != 0 {
-        let l = mask.trailing_zeros() as usize;
-        sel[l].offer(d2[l], r2, idx);
-        mask &= mask - 1;
+    mut fill: impl FnMut(usize, &mut [f32; SWARM_LANES]),
+) -> [Nearest<K>; SWARM_LANES] {
+    const { assert!(K <= K_MAX) };
+    let mut top_d = [[f32::INFINITY; SWARM_LANES]; K_MAX];
+    let mut top_i = [[0u32; SWARM_LANES]; K_MAX];
+    let mut d = [[f32::INFINITY; SWARM_LANES]; K_MAX + SELECT_BLOCK];
+    let mut ix = [[0u32; SWARM_LANES]; K_MAX + SELECT_BLOCK];
+    let mut n0 = 0;
+    while n0 < count {
+        let n1 = (n0 + SELECT_BLOCK).min(count);
+        let width = K + (n1 - n0);
+        // The first round has no best-so-far to merge: its rows start at K.
+        let from = if n0 == 0 { K } else { 0 };
+        d[..K].copy_from_slice(&top_d[..K]);
+        ix[..K].copy_from_slice(&top_i[..K]);
+        for (b, n) in (n0..n1).enumerate() {
+            let row = &mut d[K + b];
+            fill(n, row);
+            for v in row.iter_mut() {
+                // NaN and out-of-range become +∞.
+                *v = if *v <= r2 { *v } else { f32::INFINITY };
+            }
+            ix[K + b] = [n as u32; SWARM_LANES];
+        }
+        for k in 0..K {
+            let mut best = [f32::INFINITY; SWARM_LANES];
+            let mut at = [from as u32; SWARM_LANES];
+            for (p, row) in d[..width].iter().enumerate().skip(from) {
+                for l in 0..SWARM_LANES {
+                    let lt = row[l] < best[l];
+                    best[l] = if lt { row[l] } else { best[l] };
+                    at[l] = if lt { p as u32 } else { at[l] };
+                }
+            }
+            top_d[k] = best;
+            for l in 0..SWARM_LANES {
+                let a = at[l] as usize;
+                top_i[k][l] = ix[a][l];
+                d[a][l] = f32::INFINITY;
+            }
+        }
+        n0 = n1;
     }
+    let mut out = [Nearest::<K>::new(); SWARM_LANES];
+    for (l, sel) in out.iter_mut().enumerate() {
+        for k in 0..K {
+            sel.d2[k] = top_d[k][l];
+            sel.idx[k] = top_i[k][l];
+        }
+        sel.len = (0..K).filter(|&k| top_d[k][l] < f32::INFINITY).count();
+    }
+    out
 }
 
 /// Clamps a value known not to be NaN to `[−1, 1]` (two instructions).
@@ -343,33 +389,25 @@ impl ObsEncoder {
                 px[l] = uavs[c0 + l].pos[0];
                 py[l] = uavs[c0 + l].pos[1];
             }
-            let mut nb = [Nearest::<K_NEIGHBOURS>::new(); SWARM_LANES];
-            let mut fa = [Nearest::<K_FAULTS>::new(); SWARM_LANES];
-            let mut zo = [Nearest::<K_ZONES>::new(); SWARM_LANES];
-            for (m, (u, &fl)) in uavs.iter().zip(flying).enumerate() {
-                if !fl {
-                    continue;
+            let nb = lane_select::<K_NEIGHBOURS>(n, rc2, |m, d2| {
+                *d2 = lane_d2(&px, &py, uavs[m].pos);
+                if !flying[m] {
+                    *d2 = [f32::INFINITY; SWARM_LANES];
+                } else if (c0..c0 + lanes).contains(&m) {
+                    d2[m - c0] = f32::INFINITY;
                 }
-                let d2 = lane_d2(&px, &py, u.pos);
-                let mut mask = in_range(&d2, rc2);
-                if (c0..c0 + lanes).contains(&m) {
-                    mask &= !(1 << (m - c0));
-                }
-                offer_lanes(&mut nb, &d2, mask, rc2, m as u32);
-            }
-            for (i, f) in faults.iter().enumerate() {
-                let d2 = lane_d2(&px, &py, *f);
-                offer_lanes(&mut fa, &d2, in_range(&d2, ro2), ro2, i as u32);
-            }
-            for (i, z) in zones.iter().enumerate() {
-                let mut d2 = [0.0f32; SWARM_LANES];
+            });
+            let fa = lane_select::<K_FAULTS>(faults.len(), ro2, |i, d2| {
+                *d2 = lane_d2(&px, &py, faults[i]);
+            });
+            let zo = lane_select::<K_ZONES>(zones.len(), ro2, |i, d2| {
+                let z = &zones[i];
                 for l in 0..SWARM_LANES {
                     let dx = px[l].clamp(z.x0, z.x1) - px[l];
                     let dy = py[l].clamp(z.y0, z.y1) - py[l];
                     d2[l] = dx * dx + dy * dy;
                 }
-                offer_lanes(&mut zo, &d2, in_range(&d2, ro2), ro2, i as u32);
-            }
+            });
             for l in 0..lanes {
                 let j = c0 + l;
                 let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
