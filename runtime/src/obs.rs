@@ -132,11 +132,17 @@ impl<const K: usize> Nearest<K> {
     /// reach the sorted insertion. `buf` is scratch space shared by the
     /// scans of one encoding.
     #[inline(always)]
-    fn scan<T>(&mut self, items: &[T], r2: f32, buf: &mut ScanBuf, d2_of: impl Fn(&T) -> f32) {
+    fn scan<T>(
+        &mut self,
+        items: &[T],
+        r2: f32,
+        buf: &mut ScanBuf,
+        d2_of: impl Fn(usize, &T) -> f32,
+    ) {
         for (b, block) in items.chunks(SCAN_BLOCK).enumerate() {
             let mut m = 0;
-            for (item, d) in block.iter().zip(&mut buf.d2) {
-                *d = d2_of(item);
+            for (i, (item, d)) in block.iter().zip(&mut buf.d2).enumerate() {
+                *d = d2_of(b * SCAN_BLOCK + i, item);
             }
             for (i, &d) in buf.d2[..block.len()].iter().enumerate() {
                 buf.idx[m] = i as u32;
@@ -167,6 +173,9 @@ struct ScanBuf {
 /// UAVs [`ObsEncoder::encode_swarm`] processes together (one block of
 /// SIMD-friendly lanes).
 pub const SWARM_LANES: usize = 8;
+/// Fewest UAVs [`ObsEncoder::encode_swarm`] puts through a block of lanes;
+/// fewer are encoded one at a time.
+pub const SWARM_MIN_LANES: usize = 6;
 
 /// Why [`ObsEncoder::encode_swarm`] refused its arguments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -177,9 +186,9 @@ pub enum ObsError {
 
 /// Squared distances from `p` to every lane.
 #[inline(always)]
-fn lane_d2(px: &[f32; SWARM_LANES], py: &[f32; SWARM_LANES], p: Vec2) -> [f32; SWARM_LANES] {
-    let mut d2 = [0.0f32; SWARM_LANES];
-    for l in 0..SWARM_LANES {
+fn lane_d2<const L: usize>(px: &[f32; L], py: &[f32; L], p: Vec2) -> [f32; L] {
+    let mut d2 = [0.0f32; L];
+    for l in 0..L {
         let dx = p[0] - px[l];
         let dy = p[1] - py[l];
         d2[l] = dx * dx + dy * dy;
@@ -202,16 +211,16 @@ const K_MAX: usize = 5;
 /// block of candidates (in index order) are merged by `K` passes of
 /// lane-parallel minimum selection, which vectorises.
 #[inline(always)]
-fn lane_select<const K: usize>(
+fn lane_select<const K: usize, const L: usize>(
     count: usize,
     r2: f32,
-    mut fill: impl FnMut(usize, &mut [f32; SWARM_LANES]),
-) -> [Nearest<K>; SWARM_LANES] {
+    mut fill: impl FnMut(usize, &mut [f32; L]),
+) -> [Nearest<K>; L] {
     const { assert!(K <= K_MAX) };
-    let mut top_d = [[f32::INFINITY; SWARM_LANES]; K_MAX];
-    let mut top_i = [[0u32; SWARM_LANES]; K_MAX];
-    let mut d = [[f32::INFINITY; SWARM_LANES]; K_MAX + SELECT_BLOCK];
-    let mut ix = [[0u32; SWARM_LANES]; K_MAX + SELECT_BLOCK];
+    let mut top_d = [[f32::INFINITY; L]; K_MAX];
+    let mut top_i = [[0u32; L]; K_MAX];
+    let mut d = [[f32::INFINITY; L]; K_MAX + SELECT_BLOCK];
+    let mut ix = [[0u32; L]; K_MAX + SELECT_BLOCK];
     let mut n0 = 0;
     while n0 < count {
         let n1 = (n0 + SELECT_BLOCK).min(count);
@@ -227,20 +236,20 @@ fn lane_select<const K: usize>(
                 // NaN and out-of-range become +∞.
                 *v = if *v <= r2 { *v } else { f32::INFINITY };
             }
-            ix[K + b] = [n as u32; SWARM_LANES];
+            ix[K + b] = [n as u32; L];
         }
         for k in 0..K {
-            let mut best = [f32::INFINITY; SWARM_LANES];
-            let mut at = [from as u32; SWARM_LANES];
+            let mut best = [f32::INFINITY; L];
+            let mut at = [from as u32; L];
             for (p, row) in d[..width].iter().enumerate().skip(from) {
-                for l in 0..SWARM_LANES {
+                for l in 0..L {
                     let lt = row[l] < best[l];
                     best[l] = if lt { row[l] } else { best[l] };
                     at[l] = if lt { p as u32 } else { at[l] };
                 }
             }
             top_d[k] = best;
-            for l in 0..SWARM_LANES {
+            for l in 0..L {
                 let a = at[l] as usize;
                 top_i[k][l] = ix[a][l];
                 d[a][l] = f32::INFINITY;
@@ -248,7 +257,7 @@ fn lane_select<const K: usize>(
         }
         n0 = n1;
     }
-    let mut out = [Nearest::<K>::new(); SWARM_LANES];
+    let mut out = [Nearest::<K>::new(); L];
     for (l, sel) in out.iter_mut().enumerate() {
         for k in 0..K {
             sel.d2[k] = top_d[k][l];
@@ -329,24 +338,12 @@ impl ObsEncoder {
             idx: [0; SCAN_BLOCK],
         };
         let mut nb: Nearest<K_NEIGHBOURS> = Nearest::new();
-        nb.scan(neighbours, self.comm2(), &mut buf, |n| {
+        nb.scan(neighbours, self.comm2(), &mut buf, |_, n| {
             let dx = n.pos[0] - p[0];
             let dy = n.pos[1] - p[1];
             dx * dx + dy * dy
         });
-        let mut fa: Nearest<K_FAULTS> = Nearest::new();
-        fa.scan(faults, self.obs2(), &mut buf, |f| {
-            let dx = f[0] - p[0];
-            let dy = f[1] - p[1];
-            dx * dx + dy * dy
-        });
-        let mut zo: Nearest<K_ZONES> = Nearest::new();
-        zo.scan(zones, self.obs2(), &mut buf, |z| {
-            let q = z.nearest_point(p);
-            let dx = q[0] - p[0];
-            let dy = q[1] - p[1];
-            dx * dx + dy * dy
-        });
+        let (fa, zo) = self.select_faults_zones(p, faults, zones, &mut buf);
         self.write(
             ego,
             &nb,
@@ -377,54 +374,127 @@ impl ObsEncoder {
         if flying.len() != n || out.len() != n * OBS_DIM {
             return Err(ObsError::Shape);
         }
-        let (rc2, ro2) = (self.comm2(), self.obs2());
+        let rc2 = self.comm2();
+        // Blocks of SWARM_LANES UAVs go through the lane-parallel
+        // selection; a remainder of fewer than SWARM_MIN_LANES UAVs (all of a
+        // small swarm) is encoded one UAV at a time, where padding lanes
+        // would cost more than they save.
         let mut c0 = 0;
-        while c0 < n {
-            let lanes = (n - c0).min(SWARM_LANES);
-            // Padding lanes sit at infinity: their distances are never in
-            // range, so they need no special case.
-            let mut px = [f32::INFINITY; SWARM_LANES];
-            let mut py = [f32::INFINITY; SWARM_LANES];
-            for l in 0..lanes {
-                px[l] = uavs[c0 + l].pos[0];
-                py[l] = uavs[c0 + l].pos[1];
-            }
-            let nb = lane_select::<K_NEIGHBOURS>(n, rc2, |m, d2| {
-                *d2 = lane_d2(&px, &py, uavs[m].pos);
-                if !flying[m] {
-                    *d2 = [f32::INFINITY; SWARM_LANES];
-                } else if (c0..c0 + lanes).contains(&m) {
-                    d2[m - c0] = f32::INFINITY;
+        while n - c0 >= SWARM_MIN_LANES {
+            c0 += self.encode_lanes::<SWARM_LANES>(uavs, flying, faults, zones, c0, out)?;
+        }
+        let mut buf = ScanBuf {
+            d2: [0.0; SCAN_BLOCK],
+            idx: [0; SCAN_BLOCK],
+        };
+        for j in c0..n {
+            let p = uavs[j].pos;
+            let mut nb: Nearest<K_NEIGHBOURS> = Nearest::new();
+            nb.scan(uavs, rc2, &mut buf, |m, u| {
+                if m == j || !flying[m] {
+                    f32::INFINITY
+                } else {
+                    let dx = u.pos[0] - p[0];
+                    let dy = u.pos[1] - p[1];
+                    dx * dx + dy * dy
                 }
             });
-            let fa = lane_select::<K_FAULTS>(faults.len(), ro2, |i, d2| {
-                *d2 = lane_d2(&px, &py, faults[i]);
-            });
-            let zo = lane_select::<K_ZONES>(zones.len(), ro2, |i, d2| {
-                let z = &zones[i];
-                for l in 0..SWARM_LANES {
-                    let dx = px[l].clamp(z.x0, z.x1) - px[l];
-                    let dy = py[l].clamp(z.y0, z.y1) - py[l];
-                    d2[l] = dx * dx + dy * dy;
+            let (fa, zo) = self.select_faults_zones(p, faults, zones, &mut buf);
+            let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
+                .try_into()
+                .map_err(|_| ObsError::Shape)?;
+            let at = |i: u32| {
+                let u = &uavs[i as usize];
+                Neighbour {
+                    pos: u.pos,
+                    vel: u.vel,
                 }
-            });
-            for l in 0..lanes {
-                let j = c0 + l;
-                let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
-                    .try_into()
-                    .map_err(|_| ObsError::Shape)?;
-                let at = |i: u32| {
-                    let u = &uavs[i as usize];
-                    Neighbour {
-                        pos: u.pos,
-                        vel: u.vel,
-                    }
-                };
-                self.write(&uavs[j], &nb[l], at, &fa[l], faults, &zo[l], zones, o);
-            }
-            c0 += lanes;
+            };
+            self.write(&uavs[j], &nb, at, &fa, faults, &zo, zones, o);
         }
         Ok(())
+    }
+
+    /// The nearest faults and zones of a UAV at `p` (one UAV at a time).
+    fn select_faults_zones(
+        &self,
+        p: Vec2,
+        faults: &[Vec2],
+        zones: &[Rect],
+        buf: &mut ScanBuf,
+    ) -> (Nearest<K_FAULTS>, Nearest<K_ZONES>) {
+        let mut fa: Nearest<K_FAULTS> = Nearest::new();
+        fa.scan(faults, self.obs2(), buf, |_, f| {
+            let dx = f[0] - p[0];
+            let dy = f[1] - p[1];
+            dx * dx + dy * dy
+        });
+        let mut zo: Nearest<K_ZONES> = Nearest::new();
+        zo.scan(zones, self.obs2(), buf, |_, z| {
+            let q = z.nearest_point(p);
+            let dx = q[0] - p[0];
+            let dy = q[1] - p[1];
+            dx * dx + dy * dy
+        });
+        (fa, zo)
+    }
+
+    /// Encodes UAVs `c0..c0 + L` (fewer at the end) of the swarm; returns
+    /// how many.
+    fn encode_lanes<const L: usize>(
+        &self,
+        uavs: &[Ego],
+        flying: &[bool],
+        faults: &[Vec2],
+        zones: &[Rect],
+        c0: usize,
+        out: &mut [f32],
+    ) -> Result<usize, ObsError> {
+        let n = uavs.len();
+        let (rc2, ro2) = (self.comm2(), self.obs2());
+        let lanes = (n - c0).min(L);
+        // Padding lanes sit at infinity: their distances are never in
+        // range, so they need no special case.
+        let mut px = [f32::INFINITY; L];
+        let mut py = [f32::INFINITY; L];
+        for l in 0..lanes {
+            px[l] = uavs[c0 + l].pos[0];
+            py[l] = uavs[c0 + l].pos[1];
+        }
+        let nb = lane_select::<K_NEIGHBOURS, L>(n, rc2, |m, d2| {
+            *d2 = lane_d2(&px, &py, uavs[m].pos);
+            if !flying[m] {
+                *d2 = [f32::INFINITY; L];
+            } else if (c0..c0 + lanes).contains(&m) {
+                d2[m - c0] = f32::INFINITY;
+            }
+        });
+        let fa = lane_select::<K_FAULTS, L>(faults.len(), ro2, |i, d2| {
+            *d2 = lane_d2(&px, &py, faults[i]);
+        });
+        let zo = lane_select::<K_ZONES, L>(zones.len(), ro2, |i, d2| {
+            let z = &zones[i];
+            for l in 0..L {
+                let dx = px[l].clamp(z.x0, z.x1) - px[l];
+                let dy = py[l].clamp(z.y0, z.y1) - py[l];
+                d2[l] = dx * dx + dy * dy;
+            }
+        });
+        for l in 0..lanes {
+            let j = c0 + l;
+            let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
+                .try_into()
+                .map_err(|_| ObsError::Shape)?;
+            let at = |i: u32| {
+                let u = &uavs[i as usize];
+                Neighbour {
+                    pos: u.pos,
+                    vel: u.vel,
+                }
+            };
+            self.write(&uavs[j], &nb[l], at, &fa[l], faults, &zo[l], zones, o);
+        }
+        Ok(lanes)
     }
 
     fn comm2(&self) -> f32 {

@@ -14,7 +14,7 @@ use crate::physics::{
     coverage_rate, heading_and_speed, inspection_time_s, link_rate_bps, motion_step,
     resolve_zone_entry, step_energy_j, step_reward, PowerModel,
 };
-use crate::scenario::{Scenario, MAX_FAULTS, MAX_UAVS};
+use crate::scenario::{Scenario, MAX_UAVS};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -91,6 +91,9 @@ struct Shard {
     running: Vec<bool>,
     episode: Vec<u64>,
     rng: Vec<ChaCha8Rng>,
+    // Observation scratch: one env's swarm (N_u) and open faults (N_f).
+    scratch_egos: Vec<Ego>,
+    scratch_open: Vec<Vec2>,
 }
 
 /// Output rows of one shard.
@@ -255,7 +258,7 @@ impl VecEnv {
         self.truncated.fill(false);
         self.finished.fill(None);
         let row = ctx.nu * OBS_DIM;
-        for sh in &self.shards {
+        for sh in &mut self.shards {
             let obs = &mut self.obs[sh.first_env * row..(sh.first_env + sh.n) * row];
             for k in 0..sh.n {
                 sh.write_obs(ctx, k, &mut obs[k * row..(k + 1) * row]);
@@ -559,6 +562,8 @@ impl Shard {
             running: vec![true; n],
             episode: vec![0; n],
             rng: (0..n).map(|_| ChaCha8Rng::seed_from_u64(0)).collect(),
+            scratch_egos: vec![Ego::default(); nu],
+            scratch_open: vec![[0.0; 2]; nf],
         }
     }
 
@@ -783,13 +788,13 @@ impl Shard {
         }
     }
 
-    fn write_obs(&self, ctx: &Ctx, k: usize, out: &mut [f32]) {
+    fn write_obs(&mut self, ctx: &Ctx, k: usize, out: &mut [f32]) {
         let (nu, nf) = (ctx.nu, ctx.nf);
         let emax = ctx.sc.uav.e_max_j;
-        // The swarm and the uninspected faults, gathered into fixed-size
-        // stack buffers for the runtime's swarm encoder.
-        let mut egos = [Ego::default(); MAX_UAVS];
-        for (j, ego) in egos[..nu].iter_mut().enumerate() {
+        // The swarm and the uninspected faults, gathered into the shard's
+        // scratch buffers (sized once) for the runtime's swarm encoder.
+        let egos = &mut self.scratch_egos;
+        for (j, ego) in egos.iter_mut().enumerate() {
             let i = k * nu + j;
             *ego = Ego {
                 pos: [self.ux[i], self.uy[i]],
@@ -797,7 +802,7 @@ impl Shard {
                 energy_frac: remaining_energy_frac(self.energy_used[i], emax),
             };
         }
-        let mut open = [[0.0f32; 2]; MAX_FAULTS];
+        let open = &mut self.scratch_open;
         let mut n_open = 0;
         let fx = &self.fx[k * nf..(k + 1) * nf];
         let fy = &self.fy[k * nf..(k + 1) * nf];
@@ -807,7 +812,7 @@ impl Shard {
         }
         let flying = &self.active[k * nu..(k + 1) * nu];
         ctx.encoder
-            .encode_swarm(&egos[..nu], flying, &open[..n_open], &ctx.zones, out)
+            .encode_swarm(egos, flying, &open[..n_open], &ctx.zones, out)
             .expect("observation buffer sized N_u · OBS_DIM");
     }
 
