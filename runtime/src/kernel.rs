@@ -248,15 +248,32 @@ mod sse2 {
             let c1 = (c0 + COL_BLOCK).min(cols);
             let n = c1 - c0;
             let full = n / 8;
-            let mut x16 = [0i16; COL_BLOCK];
+            // Zero-padded to a whole group past the block's last column.
+            let mut x16 = [0i16; COL_BLOCK + 8];
             for (d, &v) in x16.iter_mut().zip(&x[c0..c1]) {
                 *d = v as i16;
             }
+            let tail = n % 8;
             for (r, o) in out.iter_mut().enumerate() {
-                let row = &w[r * cols + c0..r * cols + c1];
+                let start = r * cols + c0;
+                let row = &w[start..start + n];
+                // The last partial group: eight bytes are loaded from the row
+                // (running into the next row's bytes, which meet the zero
+                // padding of `x16` and add nothing), or, at the very end of
+                // `w`, from a zero-padded copy.
+                let mut last = [0u8; 8];
+                let tail_ptr = if tail == 0 {
+                    core::ptr::null()
+                } else if start + 8 * full + 8 <= w.len() {
+                    w[start + 8 * full..].as_ptr()
+                } else {
+                    last[..tail].copy_from_slice(&row[8 * full..]);
+                    last.as_ptr()
+                };
                 // SAFETY: SSE2 is always available on x86-64; every load
-                // reads 8 bytes of `row` or 16 bytes of `x16` in bounds.
-                let mut acc = unsafe {
+                // reads 8 bytes of `w` or `last`, or 16 bytes of `x16`, in
+                // bounds.
+                let acc = unsafe {
                     let mut acc = _mm_setzero_si128();
                     for g in 0..full {
                         let wb = _mm_loadl_epi64(row.as_ptr().add(8 * g) as *const __m128i);
@@ -264,14 +281,17 @@ mod sse2 {
                         let xv = _mm_loadu_si128(x16.as_ptr().add(8 * g) as *const __m128i);
                         acc = _mm_add_epi32(acc, _mm_madd_epi16(w16, xv));
                     }
+                    if tail != 0 {
+                        let wb = _mm_loadl_epi64(tail_ptr as *const __m128i);
+                        let w16 = _mm_srai_epi16(_mm_unpacklo_epi8(wb, wb), 8);
+                        let xv = _mm_loadu_si128(x16.as_ptr().add(8 * full) as *const __m128i);
+                        acc = _mm_add_epi32(acc, _mm_madd_epi16(w16, xv));
+                    }
                     let hi = _mm_shuffle_epi32(acc, 0b01_00_11_10);
                     let s = _mm_add_epi32(acc, hi);
                     let s2 = _mm_shuffle_epi32(s, 0b10_11_00_01);
                     _mm_cvtsi128_si32(_mm_add_epi32(s, s2))
                 };
-                for c in 8 * full..n {
-                    acc += (row[c] as i8 as i32) * (x16[c] as i32);
-                }
                 *o += acc;
             }
             c0 = c1;
