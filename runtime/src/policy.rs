@@ -215,12 +215,13 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
     i32::from_le_bytes(w)
 }
 
-/// `x / s` rounded half away from zero (as `t + ½·sign(t)` truncated) and
-/// clamped to the symmetric int8 range `[−127, 127]`; NaN gives 0. Plain
-/// IEEE operations and Rust's saturating `as`: the same bits everywhere.
+/// `x · inv_s` (`inv_s = 1/s`, the reciprocal of the scale, computed once)
+/// rounded half away from zero (as `t + ½·sign(t)` truncated) and clamped
+/// to the symmetric int8 range `[−127, 127]`; NaN gives 0. Plain IEEE
+/// operations and Rust's saturating `as`: the same bits everywhere.
 #[inline]
-pub fn quantize(x: f32, s: f32) -> i8 {
-    let t = x / s;
+pub fn quantize(x: f32, inv_s: f32) -> i8 {
+    let t = x * inv_s;
     let half = if t < 0.0 { -0.5 } else { 0.5 };
     ((t + half) as i32).clamp(-127, 127) as i8
 }
@@ -363,6 +364,8 @@ fn map_postcard(e: postcard::Error) -> BlobError {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Policy<'a> {
     p: Payload<'a>,
+    /// Reciprocals of the input scales: q1, q2, k1, k2, MLP.
+    inv: [f32; 5],
     flags: ActorFlags,
     crc32: u32,
     size: usize,
@@ -496,8 +499,16 @@ impl<'a> Policy<'a> {
         check_hidden(&p.l1, MLP_IN, MLP_HIDDEN, "mlp_1")?;
         check_hidden(&p.l2, MLP_HIDDEN, MLP_HIDDEN, "mlp_2")?;
         check_output(&p.head, MLP_HIDDEN, ACTION_DIM, "head")?;
+        let inv = [
+            1.0 / p.q1.in_scale,
+            1.0 / p.q2.in_scale,
+            1.0 / p.k1.in_scale,
+            1.0 / p.k2.in_scale,
+            1.0 / p.in_scale,
+        ];
         Ok(Policy {
             p,
+            inv,
             flags,
             crc32: env.crc32,
             size: bytes.len(),
@@ -523,10 +534,14 @@ impl<'a> Policy<'a> {
 
     /// One GCN layer's dense part on one aggregated row: `W·row + b`, int8
     /// products dequantised to `f32`.
-    fn gcn_dense<const I: usize, const O: usize>(l: &GcnLayer<'_>, row: &[f32; I]) -> [f32; O] {
+    fn gcn_dense<const I: usize, const O: usize>(
+        l: &GcnLayer<'_>,
+        inv: f32,
+        row: &[f32; I],
+    ) -> [f32; O] {
         let mut xq = [0i8; I];
         for (q, v) in xq.iter_mut().zip(row) {
-            *q = quantize(*v, l.in_scale);
+            *q = quantize(*v, inv);
         }
         let mut acc = [0i32; O];
         matvec_i8(l.weight, I, &xq, &mut acc);
@@ -545,11 +560,12 @@ impl<'a> Policy<'a> {
         g: &EgoGraph,
         ax: &[[f32; NODE_FEAT]; NODES],
         l1: &GcnLayer<'_>,
+        inv: f32,
     ) -> [[f32; GCN_HIDDEN]; NODES] {
         let mut h = [[0.0f32; GCN_HIDDEN]; NODES];
         for n in 0..NODES {
             if g.present[n] {
-                h[n] = Self::gcn_dense(l1, &ax[n]);
+                h[n] = Self::gcn_dense(l1, inv, &ax[n]);
                 relu(&mut h[n]);
             }
         }
@@ -579,13 +595,14 @@ impl<'a> Policy<'a> {
         }
         let g = ego_graph(obs);
         let ax = aggregate(&g.a_hat, &g.x);
-        let hq = Self::gcn_first(&g, &ax, &self.p.q1);
-        let q0: [f32; GCN_OUT] = Self::gcn_dense(&self.p.q2, &aggregate_row(&g.a_hat[0], &hq));
-        let hk = Self::gcn_first(&g, &ax, &self.p.k1);
+        let hq = Self::gcn_first(&g, &ax, &self.p.q1, self.inv[0]);
+        let q0: [f32; GCN_OUT] =
+            Self::gcn_dense(&self.p.q2, self.inv[1], &aggregate_row(&g.a_hat[0], &hq));
+        let hk = Self::gcn_first(&g, &ax, &self.p.k1, self.inv[2]);
         let mut k = [[0.0f32; GCN_OUT]; NODES];
         for (j, kj) in k.iter_mut().enumerate().skip(1) {
             if g.present[j] {
-                *kj = Self::gcn_dense(&self.p.k2, &aggregate_row(&g.a_hat[j], &hk));
+                *kj = Self::gcn_dense(&self.p.k2, self.inv[3], &aggregate_row(&g.a_hat[j], &hk));
             }
         }
         attention_message(&q0, &k, &g).0
@@ -604,7 +621,7 @@ impl<'a> Policy<'a> {
         }
         let x = mlp_input(obs, &msg, &z);
         for (q, v) in s.xq.iter_mut().zip(&x) {
-            *q = quantize(*v, self.p.in_scale);
+            *q = quantize(*v, self.inv[4]);
         }
         Self::hidden(&self.p.l1, &s.xq, &mut s.h1);
         Self::hidden(&self.p.l2, &s.h1, &mut s.h2);

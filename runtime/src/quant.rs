@@ -55,7 +55,7 @@ fn act_scale(max: f32) -> f32 {
 }
 
 fn q8(x: f32, s: f32) -> u8 {
-    crate::policy::quantize(x, s) as u8
+    crate::policy::quantize(x, 1.0 / s) as u8
 }
 
 fn le_f32(v: impl IntoIterator<Item = f32>) -> Vec<u8> {
