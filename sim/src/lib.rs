@@ -11,11 +11,14 @@
 //! - [`env`]: the batched environment;
 //! - [`baselines`]: the planners that are not learned (random, greedy,
 //!   optimal) and the lower bound on inspection delay;
+//! - [`grouping`]: group labels (the partition the actor and critic read),
+//!   the deterministic heuristic grouper and partition validation;
 //! - [`stats`]: means and confidence intervals of episode metrics.
 #![warn(missing_docs)]
 
 pub mod baselines;
 pub mod env;
+pub mod grouping;
 pub mod physics;
 pub mod scenario;
 pub mod stats;
