@@ -184,6 +184,26 @@ pub enum ObsError {
     Shape,
 }
 
+/// Row `j` of a flat `[n · OBS_DIM]` observation buffer.
+#[inline(always)]
+fn obs_row(out: &mut [f32], j: usize) -> Result<&mut [f32; OBS_DIM], ObsError> {
+    out.get_mut(j * OBS_DIM..(j + 1) * OBS_DIM)
+        .and_then(|r| r.try_into().ok())
+        .ok_or(ObsError::Shape)
+}
+
+/// Swarm member `i` seen as a neighbour.
+#[inline(always)]
+fn neighbour_of(uavs: &[Ego]) -> impl Fn(u32) -> Neighbour + '_ {
+    move |i| {
+        let u = &uavs[i as usize];
+        Neighbour {
+            pos: u.pos,
+            vel: u.vel,
+        }
+    }
+}
+
 /// Squared distances from `p` to every lane.
 #[inline(always)]
 fn lane_d2<const L: usize>(px: &[f32; L], py: &[f32; L], p: Vec2) -> [f32; L] {
@@ -400,17 +420,17 @@ impl ObsEncoder {
                 }
             });
             let (fa, zo) = self.select_faults_zones(p, faults, zones, &mut buf);
-            let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
-                .try_into()
-                .map_err(|_| ObsError::Shape)?;
-            let at = |i: u32| {
-                let u = &uavs[i as usize];
-                Neighbour {
-                    pos: u.pos,
-                    vel: u.vel,
-                }
-            };
-            self.write(&uavs[j], &nb, at, &fa, faults, &zo, zones, o);
+            let o = obs_row(out, j)?;
+            self.write(
+                &uavs[j],
+                &nb,
+                neighbour_of(uavs),
+                &fa,
+                faults,
+                &zo,
+                zones,
+                o,
+            );
         }
         Ok(())
     }
@@ -482,17 +502,17 @@ impl ObsEncoder {
         });
         for l in 0..lanes {
             let j = c0 + l;
-            let o: &mut [f32; OBS_DIM] = (&mut out[j * OBS_DIM..(j + 1) * OBS_DIM])
-                .try_into()
-                .map_err(|_| ObsError::Shape)?;
-            let at = |i: u32| {
-                let u = &uavs[i as usize];
-                Neighbour {
-                    pos: u.pos,
-                    vel: u.vel,
-                }
-            };
-            self.write(&uavs[j], &nb[l], at, &fa[l], faults, &zo[l], zones, o);
+            let o = obs_row(out, j)?;
+            self.write(
+                &uavs[j],
+                &nb[l],
+                neighbour_of(uavs),
+                &fa[l],
+                faults,
+                &zo[l],
+                zones,
+                o,
+            );
         }
         Ok(lanes)
     }

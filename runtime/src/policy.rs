@@ -294,12 +294,16 @@ fn check_hidden(
         if !(1 << 30..=i32::MAX).contains(&m) || !(1..=62).contains(&t) {
             return Err(BlobError::BadValue { field: name });
         }
-        // |acc| ≤ i·127² + |bias|: the 64-bit product must not overflow and
-        // the result must fit in i32 (it is clamped to int8 right after).
-        let bias = i32_at(l.bias, k);
-        if bias.unsigned_abs() > 1 << 30 {
-            return Err(BlobError::BadValue { field: name });
-        }
+    }
+    check_biases(l.bias, o, name)
+}
+
+/// Integer biases stay within ±2³⁰, so `bias + Σ w·x` (|Σ| ≤ 64·127²)
+/// cannot overflow i32 and the requantisation's 64-bit product cannot
+/// overflow i64.
+fn check_biases(bias: &[u8], o: usize, name: &'static str) -> Result<(), BlobError> {
+    if (0..o).any(|k| i32_at(bias, k).unsigned_abs() > 1 << 30) {
+        return Err(BlobError::BadValue { field: name });
     }
     Ok(())
 }
@@ -314,12 +318,7 @@ fn check_output(
     check_len(l.bias, 4 * o, name)?;
     check_len(l.dequant, 4 * o, name)?;
     check_f32s(l.dequant, name, true)?;
-    for k in 0..o {
-        if i32_at(l.bias, k).unsigned_abs() > 1 << 30 {
-            return Err(BlobError::BadValue { field: name });
-        }
-    }
-    Ok(())
+    check_biases(l.bias, o, name)
 }
 
 /// Decodes and checks the envelope: magic, version, checksum. Returns the
