@@ -1,9 +1,12 @@
 //! # swarmpilot-trainer
 //!
 //! The host side of swarmpilot and its `swarmpilot` command-line tool.
-//! Today: evaluation of the scripted baselines and the environment
-//! benchmark; the MAPPO-LLM trainer lands here next (see README).
+//! Today: evaluation of the scripted baselines, blob inspection, the
+//! environment benchmark and the candle actor (the runtime's reference
+//! actor, batched and differentiable); the MAPPO-LLM training loop lands
+//! here next (see README).
 #![warn(missing_docs)]
 
 pub mod cli;
 pub mod fsutil;
+pub mod model;

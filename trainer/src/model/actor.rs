@@ -1,0 +1,315 @@
+//! The shared-parameter actor of eq. (16)–(20) on candle: the same
+//! computation as [`swarmpilot_runtime::actor::ActorF32::forward`], batched
+//! over agents, differentiable.
+//!
+//! The ego graph (node features and normalised adjacency `Â`) is input
+//! data, not a learned function: it is built per observation with the
+//! runtime's own [`ego_graph`], so the graph is defined once.
+//!
+//! Shapes: `B` agents, `N = NODES`, `F = NODE_FEAT`, `H = GCN_HIDDEN`,
+//! `D = GCN_OUT`.
+
+use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_nn::{Linear, VarBuilder, VarMap};
+use swarmpilot_runtime::actor::{
+    ego_graph, ActorF32, ActorFlags, Linear as RtLinear, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT,
+    G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
+};
+use swarmpilot_runtime::obs::{K_NEIGHBOURS, OBS_DIM};
+
+/// The graph inputs of a batch, built from observations.
+#[derive(Debug)]
+pub struct GraphBatch {
+    /// Node features `[B, N, F]`.
+    pub x: Tensor,
+    /// Normalised adjacency `[B, N, N]`.
+    pub a_hat: Tensor,
+    /// 1 for present nodes, 0 for absent slots, `[B, N, 1]`.
+    pub present: Tensor,
+    /// 1 for present neighbour nodes (node 0 excluded), `[B, N]`.
+    pub neighbours: Tensor,
+}
+
+impl GraphBatch {
+    /// Builds the ego graphs of `obs` (`[B · OBS_DIM]`, row-major) with the
+    /// runtime's [`ego_graph`].
+    pub fn from_obs(obs: &[f32], device: &Device) -> Result<Self> {
+        let b = obs.len() / OBS_DIM;
+        let mut x: Vec<f32> = Vec::with_capacity(b * NODES * NODE_FEAT);
+        let mut a: Vec<f32> = Vec::with_capacity(b * NODES * NODES);
+        let mut present = Vec::with_capacity(b * NODES);
+        let mut neighbours = Vec::with_capacity(b * NODES);
+        for row in obs.chunks_exact(OBS_DIM) {
+            let o: &[f32; OBS_DIM] = row.try_into().expect("OBS_DIM chunk");
+            let g = ego_graph(o);
+            x.extend(g.x.iter().flatten());
+            a.extend(g.a_hat.iter().flatten());
+            for (n, &p) in g.present.iter().enumerate() {
+                present.push(if p { 1.0f32 } else { 0.0 });
+                neighbours.push(if p && n > 0 { 1.0f32 } else { 0.0 });
+            }
+        }
+        Ok(GraphBatch {
+            x: Tensor::from_vec(x, (b, NODES, NODE_FEAT), device)?,
+            a_hat: Tensor::from_vec(a, (b, NODES, NODES), device)?,
+            present: Tensor::from_vec(present, (b, NODES, 1), device)?,
+            neighbours: Tensor::from_vec(neighbours, (b, NODES), device)?,
+        })
+    }
+}
+
+/// What one forward pass of a batch gives.
+#[derive(Debug)]
+pub struct ActorForward {
+    /// Pre-squash mean of the Gaussian policy, `[B, 2]`.
+    pub mean: Tensor,
+    /// The latent `h` the contrastive loss acts on, `[B, MLP_HIDDEN]`.
+    pub latent: Tensor,
+}
+
+/// The actor's parameters, as candle variables.
+#[derive(Debug)]
+pub struct CandleActor {
+    /// Feature switches (the ablations).
+    pub flags: ActorFlags,
+    q1: Linear,
+    q2: Linear,
+    k1: Linear,
+    k2: Linear,
+    emb: Tensor,
+    l1: Linear,
+    l2: Linear,
+    head: Linear,
+}
+
+fn linear(vb: &VarBuilder<'_>, name: &str, i: usize, o: usize) -> Result<Linear> {
+    let w = vb.get((o, i), &format!("{name}.weight"))?;
+    let b = vb.get(o, &format!("{name}.bias"))?;
+    Ok(Linear::new(w, Some(b)))
+}
+
+impl CandleActor {
+    /// Creates the variables in `vm` (named `actor.*`), all zeros; fill them
+    /// with [`CandleActor::load`] or an initialiser.
+    pub fn new(vm: &VarMap, flags: ActorFlags, device: &Device) -> Result<Self> {
+        let vb = VarBuilder::from_varmap(vm, DType::F32, device).pp("actor");
+        Ok(CandleActor {
+            flags,
+            q1: linear(&vb, "gcn_q1", NODE_FEAT, GCN_HIDDEN)?,
+            q2: linear(&vb, "gcn_q2", GCN_HIDDEN, GCN_OUT)?,
+            k1: linear(&vb, "gcn_k1", NODE_FEAT, GCN_HIDDEN)?,
+            k2: linear(&vb, "gcn_k2", GCN_HIDDEN, GCN_OUT)?,
+            emb: vb.get((G_MAX, EMB_DIM), "embedding")?,
+            l1: linear(&vb, "mlp_1", MLP_IN, MLP_HIDDEN)?,
+            l2: linear(&vb, "mlp_2", MLP_HIDDEN, MLP_HIDDEN)?,
+            head: linear(&vb, "head", MLP_HIDDEN, ACTION_DIM)?,
+        })
+    }
+
+    /// The message `m` of eq. (16)–(18), `[B, MSG_DIM]`.
+    fn message(&self, g: &GraphBatch) -> Result<Tensor> {
+        let b = g.x.dim(0)?;
+        if !self.flags.gcn_message {
+            return Tensor::zeros((b, MSG_DIM), DType::F32, g.x.device());
+        }
+        // (Â·X) once for both encoders: [B, N, F].
+        let ax = g.a_hat.matmul(&g.x)?;
+        // First layers, present nodes only: [B, N, H].
+        let hq = self.q1.forward(&ax)?.relu()?.broadcast_mul(&g.present)?;
+        let hk = self.k1.forward(&ax)?.relu()?.broadcast_mul(&g.present)?;
+        // Query of node 0: (Â[0]·H_q)·W + b, [B, D].
+        let a0 = g.a_hat.narrow(1, 0, 1)?; // [B, 1, N]
+        let q0 = self.q2.forward(&a0.matmul(&hq)?)?.squeeze(1)?;
+        // Keys of every node: [B, N, D] (only neighbour rows are used).
+        let k = self.k2.forward(&g.a_hat.matmul(&hk)?)?;
+        let scores = k
+            .matmul(&q0.unsqueeze(2)?)?
+            .squeeze(2)?
+            .affine(1.0 / (GCN_OUT as f64).sqrt(), 0.0)?; // [B, N]
+                                                          // Absent slots and the self term are excluded: −∞ before the
+                                                          // softmax, and the weights of rows without neighbours are zeroed.
+        let neg = Tensor::full(-1e30f32, scores.shape(), scores.device())?;
+        let mask = g.neighbours.gt(0.5)?;
+        let masked = mask.where_cond(&scores, &neg)?;
+        let alpha = candle_nn::ops::softmax(&masked, D::Minus1)?.mul(&g.neighbours)?;
+        // m = [α_k·Δx_k, α_k·Δy_k] over the neighbour slots.
+        let offsets = g.x.narrow(1, 1, K_NEIGHBOURS)?.narrow(2, 1, 2)?; // [B, K, 2]
+        let alpha_nb = alpha.narrow(1, 1, K_NEIGHBOURS)?.unsqueeze(2)?; // [B, K, 1]
+        offsets.broadcast_mul(&alpha_nb)?.reshape((b, MSG_DIM))
+    }
+
+    /// The forward pass for observations `[B, OBS_DIM]`, their ego graphs
+    /// and group labels `[B]` (u32; labels beyond the table use its last
+    /// row).
+    pub fn forward(
+        &self,
+        obs: &Tensor,
+        graph: &GraphBatch,
+        groups: &Tensor,
+    ) -> Result<ActorForward> {
+        let b = obs.dim(0)?;
+        let msg = self.message(graph)?;
+        let z = if self.flags.group_embedding {
+            let g = groups.clamp(0u32, (G_MAX - 1) as u32)?;
+            self.emb.index_select(&g, 0)?
+        } else {
+            Tensor::zeros((b, EMB_DIM), DType::F32, obs.device())?
+        };
+        let x = Tensor::cat(&[obs, &msg, &z], 1)?;
+        let h1 = self.l1.forward(&x)?.relu()?;
+        let latent = self.l2.forward(&h1)?.relu()?;
+        let mean = self.head.forward(&latent)?;
+        Ok(ActorForward { mean, latent })
+    }
+
+    /// The weights as the runtime's reference actor.
+    pub fn to_runtime(&self) -> Result<ActorF32> {
+        fn lin<const I: usize, const O: usize>(l: &Linear) -> Result<RtLinear<I, O>> {
+            let w: Vec<Vec<f32>> = l.weight().to_vec2()?;
+            let b: Vec<f32> = l.bias().expect("bias").to_vec1()?;
+            let mut out = RtLinear::<I, O>::zeros();
+            for (o, row) in w.iter().enumerate() {
+                out.w[o].copy_from_slice(row);
+            }
+            out.b.copy_from_slice(&b);
+            Ok(out)
+        }
+        let emb: Vec<Vec<f32>> = self.emb.to_vec2()?;
+        let mut a = ActorF32::zeros();
+        a.flags = self.flags;
+        a.q1 = lin(&self.q1)?;
+        a.q2 = lin(&self.q2)?;
+        a.k1 = lin(&self.k1)?;
+        a.k2 = lin(&self.k2)?;
+        for (r, row) in emb.iter().enumerate() {
+            a.emb[r].copy_from_slice(row);
+        }
+        a.l1 = lin(&self.l1)?;
+        a.l2 = lin(&self.l2)?;
+        a.head = lin(&self.head)?;
+        Ok(a)
+    }
+
+    /// Sets the variables of `vm` to the weights of a runtime actor.
+    pub fn load(vm: &mut VarMap, a: &ActorF32) -> Result<()> {
+        fn set<const I: usize, const O: usize>(
+            vm: &mut VarMap,
+            name: &str,
+            l: &RtLinear<I, O>,
+        ) -> Result<()> {
+            let w: Vec<f32> = l.w.iter().flatten().copied().collect();
+            vm.set_one(
+                format!("actor.{name}.weight"),
+                Tensor::from_vec(w, (O, I), &Device::Cpu)?,
+            )?;
+            vm.set_one(
+                format!("actor.{name}.bias"),
+                Tensor::from_vec(l.b.to_vec(), O, &Device::Cpu)?,
+            )?;
+            Ok(())
+        }
+        set(vm, "gcn_q1", &a.q1)?;
+        set(vm, "gcn_q2", &a.q2)?;
+        set(vm, "gcn_k1", &a.k1)?;
+        set(vm, "gcn_k2", &a.k2)?;
+        let e: Vec<f32> = a.emb.iter().flatten().copied().collect();
+        vm.set_one(
+            "actor.embedding",
+            Tensor::from_vec(e, (G_MAX, EMB_DIM), &Device::Cpu)?,
+        )?;
+        set(vm, "mlp_1", &a.l1)?;
+        set(vm, "mlp_2", &a.l2)?;
+        set(vm, "head", &a.head)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarmpilot_runtime::actor::squash;
+    use swarmpilot_runtime::quant::{random_actor, synthetic_observations};
+
+    #[test]
+    fn candle_actor_is_the_runtime_reference_actor() {
+        let dev = Device::Cpu;
+        for (seed, flags) in [
+            (1u64, ActorFlags::ALL),
+            (
+                2,
+                ActorFlags {
+                    gcn_message: false,
+                    group_embedding: true,
+                },
+            ),
+            (
+                3,
+                ActorFlags {
+                    gcn_message: true,
+                    group_embedding: false,
+                },
+            ),
+        ] {
+            let mut reference = random_actor(seed);
+            reference.flags = flags;
+            let mut vm = VarMap::new();
+            let actor = CandleActor::new(&vm, flags, &dev).unwrap();
+            CandleActor::load(&mut vm, &reference).unwrap();
+            let data = synthetic_observations(seed + 10, 300);
+            let obs: Vec<f32> = data.iter().flat_map(|(o, _)| o.iter().copied()).collect();
+            let groups: Vec<u32> = data.iter().map(|(_, g)| *g as u32).collect();
+            let graph = GraphBatch::from_obs(&obs, &dev).unwrap();
+            let obs_t = Tensor::from_vec(obs, (data.len(), OBS_DIM), &dev).unwrap();
+            let groups_t = Tensor::from_vec(groups, data.len(), &dev).unwrap();
+            let out = actor.forward(&obs_t, &graph, &groups_t).unwrap();
+            let mean: Vec<Vec<f32>> = out.mean.to_vec2().unwrap();
+            let latent: Vec<Vec<f32>> = out.latent.to_vec2().unwrap();
+            let mut max_err = 0.0f32;
+            for (i, (o, g)) in data.iter().enumerate() {
+                let r = reference.forward(o, *g);
+                let a = squash(&[mean[i][0], mean[i][1]]);
+                for k in 0..2 {
+                    max_err = max_err.max((r.mean[k] - mean[i][k]).abs());
+                    max_err = max_err.max((r.action[k] - a[k]).abs());
+                }
+                for (x, y) in r.latent.iter().zip(&latent[i]) {
+                    max_err = max_err.max((x - y).abs());
+                }
+            }
+            assert!(max_err < 1e-5, "seed {seed} {flags:?}: max |Δ| = {max_err}");
+            // And back: the runtime actor read from the variables is the
+            // one loaded.
+            assert_eq!(actor.to_runtime().unwrap(), reference);
+        }
+    }
+
+    #[test]
+    fn every_parameter_gets_a_gradient() {
+        // Guards against silently detached paths (candle's
+        // `softmax_last_dim` has no backward; a wrong pooling op loses
+        // gradients): every variable must receive a non-zero gradient.
+        let dev = Device::Cpu;
+        let mut vm = VarMap::new();
+        let actor = CandleActor::new(&vm, ActorFlags::ALL, &dev).unwrap();
+        CandleActor::load(&mut vm, &random_actor(5)).unwrap();
+        let data = synthetic_observations(6, 64);
+        let obs: Vec<f32> = data.iter().flat_map(|(o, _)| o.iter().copied()).collect();
+        let groups: Vec<u32> = (0..data.len() as u32).map(|i| i % G_MAX as u32).collect();
+        let graph = GraphBatch::from_obs(&obs, &dev).unwrap();
+        let obs_t = Tensor::from_vec(obs, (data.len(), OBS_DIM), &dev).unwrap();
+        let groups_t = Tensor::from_vec(groups, data.len(), &dev).unwrap();
+        let out = actor.forward(&obs_t, &graph, &groups_t).unwrap();
+        let loss =
+            (out.mean.sqr().unwrap().sum_all().unwrap() + out.latent.sum_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        let data = vm.data().lock().unwrap();
+        assert_eq!(data.len(), 15, "7 layers × (weight, bias) + embedding");
+        for (name, var) in data.iter() {
+            let g = grads
+                .get(var.as_tensor())
+                .unwrap_or_else(|| panic!("{name}: no gradient"));
+            let norm: f32 = g.sqr().unwrap().sum_all().unwrap().to_scalar().unwrap();
+            assert!(norm > 0.0, "{name}: zero gradient");
+        }
+    }
+}
