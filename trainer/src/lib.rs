@@ -10,3 +10,4 @@
 pub mod cli;
 pub mod fsutil;
 pub mod model;
+pub mod ppo;
