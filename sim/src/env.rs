@@ -385,6 +385,10 @@ impl VecEnv {
     /// `[n_envs, state_dim]`: per UAV `x`, `y` (`2p/L − 1`), `vx`, `vy`
     /// (`/ v_max`), remaining energy (`2f − 1`), active (±1); per fault `x`,
     /// `y`, inspected (±1); then elapsed time (`2t/T − 1`).
+    ///
+    /// # Panics
+    /// If `out.len() != n_envs · state_dim()` (a caller's bug, like a bad
+    /// slice index).
     pub fn global_state(&self, out: &mut [f32]) {
         let d = self.state_dim();
         assert_eq!(
@@ -401,6 +405,9 @@ impl VecEnv {
     }
 
     /// Whether env `e` is in an episode (always true with auto-reset).
+    ///
+    /// # Panics
+    /// If `e ≥ n_envs`.
     pub fn is_running(&self, e: usize) -> bool {
         let (s, k) = self.locate(e);
         self.shards[s].running[k]
