@@ -8,7 +8,7 @@
 //!
 //! - [`scenario`]: scenario files and their validation;
 //! - [`physics`]: one function per equation of the system model;
-//! - [`env`]: the batched environment;
+//! - [`env`](mod@env): the batched environment;
 //! - [`baselines`]: the planners that are not learned (random, greedy,
 //!   optimal) and the lower bound on inspection delay;
 //! - [`grouping`]: group labels (the partition the actor and critic read),
