@@ -11,3 +11,4 @@ pub mod cli;
 pub mod fsutil;
 pub mod model;
 pub mod ppo;
+pub mod rollout;

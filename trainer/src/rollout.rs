@@ -1,0 +1,196 @@
+//! On-policy rollouts from the batched simulator: every agent of every env
+//! goes through the actor in one forward pass per step (Algorithm 1, lines
+//! 5–9), actions are sampled from the pre-squash Gaussian, and group labels
+//! are queried from a [`Grouper`] whenever an env starts an episode.
+
+use crate::model::actor::{CandleActor, GraphBatch};
+use crate::ppo::gaussian_log_prob;
+use candle_core::{Device, Result, Tensor};
+use rand::Rng;
+use rand_distr::StandardNormal;
+use swarmpilot_runtime::actor::{squash, ACTION_DIM};
+use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_sim::grouping::Grouper;
+use swarmpilot_sim::{EpisodeMetrics, VecEnv};
+
+/// `T` steps of `A = n_envs · N_u` agents, time-major (`[T][A]…`).
+#[derive(Clone, Debug, Default)]
+pub struct Rollout {
+    /// Steps.
+    pub steps: usize,
+    /// Agents per step (all envs).
+    pub agents: usize,
+    /// Observations `[T][A][OBS_DIM]`.
+    pub obs: Vec<f32>,
+    /// Group labels `[T][A]`.
+    pub groups: Vec<u32>,
+    /// Pre-squash actions `[T][A][2]` (what the log-probabilities are of).
+    pub actions: Vec<f32>,
+    /// Log-probabilities of `actions` under the behaviour policy `[T][A]`.
+    pub log_probs: Vec<f32>,
+    /// Team reward of each agent's env `[T][A]`.
+    pub rewards: Vec<f32>,
+    /// The agent's episode ended with this step `[T][A]`.
+    pub dones: Vec<bool>,
+    /// Metrics of the episodes that finished during the rollout.
+    pub finished: Vec<EpisodeMetrics>,
+}
+
+/// Samples the rollout's actions and keeps the group labels of every env.
+#[derive(Debug)]
+pub struct Collector {
+    groups: Vec<u32>,
+    started: bool,
+}
+
+impl Collector {
+    /// A collector for `env` (labels are assigned at the first collection).
+    pub fn new(env: &VecEnv) -> Self {
+        Collector {
+            groups: vec![0; env.n_envs() * env.n_agents()],
+            started: false,
+        }
+    }
+
+    fn regroup(&mut self, env: &VecEnv, e: usize, grouper: &mut dyn Grouper) {
+        let nu = env.n_agents();
+        let g = grouper.group(&env.view(e));
+        for j in 0..nu {
+            self.groups[e * nu + j] = g.label(j) as u32;
+        }
+    }
+
+    /// Runs `steps` steps of every env under `actor` with exploration noise
+    /// `exp(log_std)`, drawing the noise from `rng`. The env must have been
+    /// reset; it is left where the rollout ends (the next rollout goes on
+    /// from there).
+    pub fn collect(
+        &mut self,
+        env: &mut VecEnv,
+        actor: &CandleActor,
+        log_std: &Tensor,
+        grouper: &mut dyn Grouper,
+        steps: usize,
+        rng: &mut impl Rng,
+    ) -> Result<Rollout> {
+        let dev = Device::Cpu;
+        let (n_envs, nu) = (env.n_envs(), env.n_agents());
+        let agents = n_envs * nu;
+        if !self.started {
+            for e in 0..n_envs {
+                self.regroup(env, e, grouper);
+            }
+            self.started = true;
+        }
+        let std: Vec<f32> = log_std.exp()?.to_vec1()?;
+        let mut r = Rollout {
+            steps,
+            agents,
+            ..Default::default()
+        };
+        let mut env_actions = vec![0.0f32; agents * ACTION_DIM];
+        for _ in 0..steps {
+            let obs = env.observations().to_vec();
+            let graph = GraphBatch::from_obs(&obs, &dev)?;
+            let obs_t = Tensor::from_vec(obs.clone(), (agents, OBS_DIM), &dev)?;
+            let groups_t = Tensor::from_vec(self.groups.clone(), agents, &dev)?;
+            let mean = actor.forward(&obs_t, &graph, &groups_t)?.mean;
+            let mu: Vec<f32> = mean.flatten_all()?.to_vec1()?;
+            let u: Vec<f32> = mu
+                .iter()
+                .enumerate()
+                .map(|(i, m)| {
+                    let eps: f32 = rng.sample(StandardNormal);
+                    m + std[i % ACTION_DIM] * eps
+                })
+                .collect();
+            let u_t = Tensor::from_vec(u.clone(), (agents, ACTION_DIM), &dev)?;
+            let lp: Vec<f32> = gaussian_log_prob(&u_t, &mean, log_std)?.to_vec1()?;
+            for (a, pair) in env_actions
+                .chunks_exact_mut(ACTION_DIM)
+                .zip(u.chunks_exact(ACTION_DIM))
+            {
+                a.copy_from_slice(&squash(&[pair[0], pair[1]]));
+            }
+            r.obs.extend_from_slice(&obs);
+            r.groups.extend_from_slice(&self.groups);
+            r.actions.extend_from_slice(&u);
+            r.log_probs.extend_from_slice(&lp);
+            let step = env
+                .step(&env_actions)
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+            let mut reset = Vec::new();
+            for e in 0..n_envs {
+                let done = step.terminated[e] || step.truncated[e];
+                for _ in 0..nu {
+                    r.rewards.push(step.rewards[e]);
+                    r.dones.push(done);
+                }
+                if let Some(m) = step.finished[e] {
+                    r.finished.push(m);
+                    reset.push(e);
+                }
+            }
+            // Algorithm 1: groups are queried when an episode starts.
+            for e in reset {
+                self.regroup(env, e, grouper);
+            }
+        }
+        Ok(r)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::actor::CandleActor;
+    use candle_nn::VarMap;
+    use rand::SeedableRng;
+    use swarmpilot_runtime::actor::ActorFlags;
+    use swarmpilot_runtime::quant::random_actor;
+    use swarmpilot_sim::grouping::HeuristicGrouper;
+    use swarmpilot_sim::Scenario;
+
+    #[test]
+    fn rollout_shapes_log_probs_and_determinism() {
+        let sc = Scenario::load("3x8").unwrap();
+        let run = |seed: u64| {
+            let dev = Device::Cpu;
+            let mut vm = VarMap::new();
+            let actor = CandleActor::new(&vm, ActorFlags::ALL, &dev).unwrap();
+            CandleActor::load(&mut vm, &random_actor(1)).unwrap();
+            let log_std = Tensor::new(&[-0.5f32, -0.5], &dev).unwrap();
+            let mut env = VecEnv::new(&sc, 4, 1).unwrap();
+            env.reset(seed);
+            let mut c = Collector::new(&env);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            c.collect(
+                &mut env,
+                &actor,
+                &log_std,
+                &mut HeuristicGrouper,
+                100,
+                &mut rng,
+            )
+            .unwrap()
+        };
+        let r = run(3);
+        let a = 4 * 3;
+        assert_eq!((r.steps, r.agents), (100, a));
+        assert_eq!(r.obs.len(), 100 * a * OBS_DIM);
+        assert_eq!(r.actions.len(), 100 * a * 2);
+        assert_eq!(r.log_probs.len(), 100 * a);
+        assert_eq!(r.rewards.len(), 100 * a);
+        // 100 steps of 80-step episodes: every env finished at least one.
+        assert!(r.finished.len() >= 4, "{}", r.finished.len());
+        assert!(r.dones.iter().any(|&d| d));
+        assert!(r.log_probs.iter().all(|l| l.is_finite()));
+        assert!(r
+            .groups
+            .iter()
+            .all(|&g| (g as usize) < swarmpilot_runtime::actor::G_MAX));
+        let again = run(3);
+        assert_eq!(r.actions, again.actions, "same seeds, same rollout");
+        assert_ne!(r.actions, run(4).actions);
+    }
+}
