@@ -133,40 +133,6 @@ mod dsp {
         (acc0, acc1)
     }
 
-    /// One row over `groups` groups of four columns.
-    ///
-    /// # Safety
-    /// As [`two_rows`].
-    #[inline(always)]
-    unsafe fn one_row(w0: *const u8, xp: *const u32, groups: usize, a0: i32) -> i32 {
-        let mut acc0 = a0;
-        // SAFETY: per the contract.
-        unsafe {
-            asm!(
-                "2:",
-                "ldr {xa}, [{xp}], #4",
-                "ldr {xb}, [{xp}], #4",
-                "ldr {w}, [{w0}], #4",
-                "sxtb16 {t}, {w}",
-                "sxtb16 {w}, {w}, ror #8",
-                "smlad {acc0}, {t}, {xa}, {acc0}",
-                "smlad {acc0}, {w}, {xb}, {acc0}",
-                "subs {n}, {n}, #1",
-                "bne 2b",
-                xp = inout(reg) xp => _,
-                w0 = inout(reg) w0 => _,
-                n = inout(reg) groups => _,
-                acc0 = inout(reg) acc0,
-                xa = out(reg) _,
-                xb = out(reg) _,
-                w = out(reg) _,
-                t = out(reg) _,
-                options(nostack, readonly),
-            );
-        }
-        acc0
-    }
-
     /// Σ over the `n ≤ 3` tail columns.
     ///
     /// # Safety
@@ -218,7 +184,10 @@ mod dsp {
                     let r0 = wp.add(r * cols);
                     let mut a = if first { 0 } else { out[r] };
                     if groups > 0 {
-                        a = one_row(r0.add(c0), xp, groups, a);
+                        // An odd last row runs through the two-row loop
+                        // paired with itself (no layer of the actor has an
+                        // odd row count; this keeps one kernel).
+                        (a, _) = two_rows(r0.add(c0), r0.add(c0), xp, groups, a, 0);
                     }
                     out[r] = a + tail(r0.add(t0), xt, nt);
                 }

@@ -31,3 +31,18 @@ pub fn swarmpilot_bin() -> PathBuf {
     }
     bin
 }
+
+/// Runs `swarmpilot ARGS…`, requires success and parses stdout as one JSON
+/// value.
+pub fn swarmpilot_json(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(swarmpilot_bin())
+        .args(args)
+        .output()
+        .expect("run swarmpilot");
+    assert!(
+        out.status.success(),
+        "swarmpilot {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON value on stdout")
+}

@@ -2,30 +2,20 @@
 //! through the `swarmpilot` binary.
 
 use serde_json::Value;
-use std::process::Command;
-use swarmpilot_e2e::swarmpilot_bin;
+use swarmpilot_e2e::swarmpilot_json;
 
 #[test]
 fn readme_main_command_runs_and_greedy_covers_the_faults() {
-    let out = Command::new(swarmpilot_bin())
-        .args([
-            "eval",
-            "--scenario",
-            "3x8",
-            "--policy",
-            "greedy",
-            "--json",
-            "--episodes",
-            "20",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = swarmpilot_json(&[
+        "eval",
+        "--scenario",
+        "3x8",
+        "--policy",
+        "greedy",
+        "--json",
+        "--episodes",
+        "20",
+    ]);
     assert!(v["coverage_rate"]["mean"].as_f64().unwrap() > 0.95);
 }
 
@@ -59,24 +49,20 @@ height_m = 4.0
 "#,
     )
     .unwrap();
+    let scenario = path.to_str().unwrap();
     let run = |policy: &str| -> Value {
-        let out = Command::new(swarmpilot_bin())
-            .args([
-                "eval",
-                "--scenario",
-                path.to_str().unwrap(),
-                "--policy",
-                policy,
-            ])
-            .args(["--episodes", "20", "--json", "--seed", "4"])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        swarmpilot_json(&[
+            "eval",
+            "--scenario",
+            scenario,
+            "--policy",
+            policy,
+            "--episodes",
+            "20",
+            "--json",
+            "--seed",
+            "4",
+        ])
     };
     let g = run("greedy");
     assert_eq!(g["scenario"], "hangar");
