@@ -235,6 +235,16 @@ impl HeuristicGrouper {
     }
 }
 
+/// Every UAV in one group: the `--no-llm-groups` ablation and plain MAPPO.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct OneGroup;
+
+impl Grouper for OneGroup {
+    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
+        Grouping::single(view.scenario.n_uavs)
+    }
+}
+
 impl Grouper for HeuristicGrouper {
     fn group(&mut self, view: &EnvView<'_>) -> Grouping {
         let sc = view.scenario;

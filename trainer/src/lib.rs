@@ -8,7 +8,13 @@
 #![warn(missing_docs)]
 
 pub mod cli;
+pub mod config;
+pub mod contrastive;
 pub mod fsutil;
+pub mod init;
 pub mod model;
+pub mod optim;
+pub mod plot;
 pub mod ppo;
 pub mod rollout;
+pub mod train;

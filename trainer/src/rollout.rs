@@ -13,13 +13,18 @@ use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::grouping::Grouper;
 use swarmpilot_sim::{EpisodeMetrics, VecEnv};
 
-/// `T` steps of `A = n_envs · N_u` agents, time-major (`[T][A]…`).
+/// `T` steps of `E` envs with `A = E · N_u` agents, time-major
+/// (`[T][A]…`, `[T][E]…`).
 #[derive(Clone, Debug, Default)]
 pub struct Rollout {
     /// Steps.
     pub steps: usize,
+    /// Envs.
+    pub envs: usize,
     /// Agents per step (all envs).
     pub agents: usize,
+    /// Global states `[T][E][state_dim]` (the critic's input).
+    pub states: Vec<f32>,
     /// Observations `[T][A][OBS_DIM]`.
     pub obs: Vec<f32>,
     /// Group labels `[T][A]`.
@@ -28,10 +33,17 @@ pub struct Rollout {
     pub actions: Vec<f32>,
     /// Log-probabilities of `actions` under the behaviour policy `[T][A]`.
     pub log_probs: Vec<f32>,
-    /// Team reward of each agent's env `[T][A]`.
+    /// Team reward of each env `[T][E]`.
     pub rewards: Vec<f32>,
-    /// The agent's episode ended with this step `[T][A]`.
+    /// The env's episode ended with this step `[T][E]` (terminated or cut
+    /// by the time limit; the next row is a fresh episode).
     pub dones: Vec<bool>,
+    /// Observations after the last step `[A][OBS_DIM]` (for bootstrapping).
+    pub last_obs: Vec<f32>,
+    /// Group labels after the last step `[A]`.
+    pub last_groups: Vec<u32>,
+    /// Global states after the last step `[E][state_dim]`.
+    pub last_states: Vec<f32>,
     /// Metrics of the episodes that finished during the rollout.
     pub finished: Vec<EpisodeMetrics>,
 }
@@ -44,6 +56,17 @@ pub struct Collector {
 }
 
 impl Collector {
+    /// Forgets the group labels: the next collection queries the grouper
+    /// for every env (call after [`VecEnv::reset`]).
+    pub fn restart(&mut self) {
+        self.started = false;
+    }
+
+    /// The current group labels `[A]`.
+    pub fn groups(&self) -> &[u32] {
+        &self.groups
+    }
+
     /// A collector for `env` (labels are assigned at the first collection).
     pub fn new(env: &VecEnv) -> Self {
         Collector {
@@ -83,11 +106,14 @@ impl Collector {
             self.started = true;
         }
         let std: Vec<f32> = log_std.exp()?.to_vec1()?;
+        let sd = env.state_dim();
         let mut r = Rollout {
             steps,
+            envs: n_envs,
             agents,
             ..Default::default()
         };
+        let mut state = vec![0.0f32; n_envs * sd];
         let mut env_actions = vec![0.0f32; agents * ACTION_DIM];
         for _ in 0..steps {
             let obs = env.observations().to_vec();
@@ -112,6 +138,8 @@ impl Collector {
             {
                 a.copy_from_slice(&squash(&[pair[0], pair[1]]));
             }
+            env.global_state(&mut state);
+            r.states.extend_from_slice(&state);
             r.obs.extend_from_slice(&obs);
             r.groups.extend_from_slice(&self.groups);
             r.actions.extend_from_slice(&u);
@@ -121,11 +149,8 @@ impl Collector {
                 .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
             let mut reset = Vec::new();
             for e in 0..n_envs {
-                let done = step.terminated[e] || step.truncated[e];
-                for _ in 0..nu {
-                    r.rewards.push(step.rewards[e]);
-                    r.dones.push(done);
-                }
+                r.rewards.push(step.rewards[e]);
+                r.dones.push(step.terminated[e] || step.truncated[e]);
                 if let Some(m) = step.finished[e] {
                     r.finished.push(m);
                     reset.push(e);
@@ -136,6 +161,10 @@ impl Collector {
                 self.regroup(env, e, grouper);
             }
         }
+        r.last_obs = env.observations().to_vec();
+        r.last_groups = self.groups.clone();
+        env.global_state(&mut state);
+        r.last_states = state;
         Ok(r)
     }
 }
@@ -180,7 +209,9 @@ mod tests {
         assert_eq!(r.obs.len(), 100 * a * OBS_DIM);
         assert_eq!(r.actions.len(), 100 * a * 2);
         assert_eq!(r.log_probs.len(), 100 * a);
-        assert_eq!(r.rewards.len(), 100 * a);
+        assert_eq!(r.rewards.len(), 100 * 4);
+        assert_eq!(r.states.len(), 100 * 4 * (6 * 3 + 3 * 8 + 1));
+        assert_eq!(r.last_obs.len(), a * OBS_DIM);
         // 100 steps of 80-step episodes: every env finished at least one.
         assert!(r.finished.len() >= 4, "{}", r.finished.len());
         assert!(r.dones.iter().any(|&d| d));

@@ -10,6 +10,7 @@ use std::process::ExitCode;
 mod bench;
 mod eval;
 mod inspect;
+pub mod train;
 
 /// A failure of a subcommand, mapped onto the exit code.
 #[derive(Debug)]
@@ -53,6 +54,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train MAPPO-LLM or MAPPO into a run directory.
+    Train(train::TrainArgs),
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
     Eval(eval::EvalArgs),
     /// Print what a policy blob holds: header, layer sizes, parameters,
@@ -67,6 +70,7 @@ enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Train(a) => train::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Inspect(a) => inspect::run(a),

@@ -1,0 +1,237 @@
+//! `swarmpilot train`: a MAPPO-LLM or MAPPO run into a directory.
+//!
+//! `DIR/config.toml` (every hyperparameter), `DIR/metrics.jsonl` (one line
+//! per iteration), `DIR/checkpoint.safetensors` (atomic, every
+//! `checkpoint_every` iterations and at the end), `DIR/curves.png`.
+
+use super::CliError;
+use crate::config::{Algo, GrouperKind, TrainConfig};
+use crate::fsutil::write_atomic;
+use crate::train::{IterationMetrics, TrainError, Trainer};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `swarmpilot train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Built-in scenario name or scenario TOML file [config: scenario].
+    #[arg(long)]
+    scenario: Option<String>,
+    /// Algorithm [config: algo].
+    #[arg(long, value_enum)]
+    algo: Option<Algo>,
+    /// Training budget in episodes [config: episodes].
+    #[arg(long)]
+    episodes: Option<u64>,
+    /// Seed [config: seed].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Parallel envs [config: envs].
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Grouper at episode starts [config: grouper].
+    #[arg(long, value_enum)]
+    grouper: Option<GrouperKind>,
+    /// Run directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Start from this config file; flags override its keys.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Continue the run in `--out` from its checkpoint (its config is kept;
+    /// `--episodes` may extend the budget).
+    #[arg(long)]
+    resume: bool,
+    /// Ablation: one group for every UAV, no group embedding.
+    #[arg(long)]
+    no_llm_groups: bool,
+    /// Ablation: no contrastive loss.
+    #[arg(long)]
+    no_contrastive: bool,
+    /// Ablation: the base critic only.
+    #[arg(long)]
+    no_group_critic: bool,
+    /// Ablation: no GCN attention message.
+    #[arg(long)]
+    no_gcn_message: bool,
+    /// No progress bar (one line per checkpoint instead).
+    #[arg(long)]
+    quiet: bool,
+}
+
+impl From<TrainError> for CliError {
+    fn from(e: TrainError) -> Self {
+        match e {
+            TrainError::Config(m) => CliError::Input(m),
+            e @ TrainError::Checkpoint { .. } => CliError::Input(e.to_string()),
+            e => CliError::Runtime(e.to_string()),
+        }
+    }
+}
+
+/// The checkpoint of a run directory.
+pub fn checkpoint_path(dir: &Path) -> PathBuf {
+    dir.join("checkpoint.safetensors")
+}
+
+fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
+    let mut c = match &a.config {
+        Some(p) => TrainConfig::load(p).map_err(CliError::Input)?,
+        None => TrainConfig::default(),
+    };
+    if let Some(v) = &a.scenario {
+        c.scenario = v.clone();
+    }
+    if let Some(v) = a.algo {
+        c.algo = v;
+    }
+    if let Some(v) = a.episodes {
+        c.episodes = v;
+    }
+    if let Some(v) = a.seed {
+        c.seed = v;
+    }
+    if let Some(v) = a.envs {
+        c.envs = v;
+    }
+    if let Some(v) = a.grouper {
+        c.grouper = v;
+    }
+    c.features.llm_groups &= !a.no_llm_groups;
+    c.features.contrastive &= !a.no_contrastive;
+    c.features.group_critic &= !a.no_group_critic;
+    c.features.gcn_message &= !a.no_gcn_message;
+    c.validate().map_err(CliError::Input)?;
+    Ok(c)
+}
+
+/// Reads a run's `metrics.jsonl` (lines that do not parse are an error).
+pub fn read_metrics(dir: &Path) -> Result<Vec<IterationMetrics>, CliError> {
+    let p = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&p)
+        .map_err(|e| CliError::Input(format!("cannot read {}: {e}", p.display())))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .map_err(|e| CliError::Input(format!("{}:{}: {e}", p.display(), i + 1)))
+        })
+        .collect()
+}
+
+fn io(p: &Path) -> impl Fn(std::io::Error) -> CliError + '_ {
+    move |e| CliError::Runtime(format!("{}: {e}", p.display()))
+}
+
+/// A finished iteration's JSON line (NaN, for no finished episode, as null).
+fn metrics_line(m: &IterationMetrics) -> String {
+    serde_json::to_string(m).expect("metrics serialise")
+}
+
+/// Runs a training loop to the end of its budget, appending to
+/// `metrics.jsonl` and checkpointing; `on_iter` sees every record.
+pub fn run_training(
+    t: &mut Trainer,
+    dir: &Path,
+    mut on_iter: impl FnMut(&Trainer, &IterationMetrics),
+) -> Result<Vec<IterationMetrics>, CliError> {
+    let mpath = dir.join("metrics.jsonl");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&mpath)
+        .map_err(io(&mpath))?;
+    let ckpt = checkpoint_path(dir);
+    let mut out = Vec::new();
+    while !t.done() {
+        let m = t.step()?;
+        writeln!(log, "{}", metrics_line(&m)).map_err(io(&mpath))?;
+        log.flush().map_err(io(&mpath))?;
+        if t.iteration() % t.cfg.checkpoint_every == 0 || t.done() {
+            t.save_checkpoint(&ckpt)?;
+        }
+        on_iter(t, &m);
+        out.push(m);
+    }
+    Ok(out)
+}
+
+/// Runs `swarmpilot train`.
+pub fn run(a: TrainArgs) -> Result<(), CliError> {
+    let dir = a.out.clone();
+    let ckpt = checkpoint_path(&dir);
+    let mut t = if a.resume {
+        if !ckpt.exists() {
+            return Err(CliError::Input(format!(
+                "--resume: {} does not exist",
+                ckpt.display()
+            )));
+        }
+        let t = Trainer::resume(&ckpt, a.episodes)?;
+        // Lines written after the checkpoint are replayed bit-for-bit:
+        // drop them so that the log has each iteration once.
+        let kept: Vec<String> = read_metrics(&dir)?
+            .into_iter()
+            .filter(|m| m.iteration <= t.iteration())
+            .map(|m| metrics_line(&m) + "\n")
+            .collect();
+        let mpath = dir.join("metrics.jsonl");
+        write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
+        let cpath = dir.join("config.toml");
+        write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
+        t
+    } else {
+        let cfg = build_config(&a)?;
+        if ckpt.exists() || dir.join("metrics.jsonl").exists() {
+            return Err(CliError::Input(format!(
+                "{} already holds a run: pass --resume to continue it, or another --out",
+                dir.display()
+            )));
+        }
+        let t = Trainer::new(cfg)?;
+        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
+        let cpath = dir.join("config.toml");
+        write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
+        t
+    };
+    let total = t.total_iterations();
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] it {pos}/{len} {msg}")
+            .expect("progress template")
+            .progress_chars("=> "),
+    );
+    bar.set_position(t.iteration());
+    let quiet = a.quiet;
+    run_training(&mut t, &dir, |t, m| {
+        let msg = format!(
+            "episodes {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
+            m.episodes, m.steps_per_s, m.coverage, m.reward
+        );
+        bar.set_position(m.iteration);
+        bar.set_message(msg.clone());
+        if quiet && m.iteration % t.cfg.checkpoint_every == 0 {
+            eprintln!("it {}/{} {msg}", m.iteration, total);
+        }
+    })?;
+    bar.finish();
+    let all = read_metrics(&dir)?;
+    let png = dir.join("curves.png");
+    crate::plot::training_curves(&all, &t.cfg.label(), &png).map_err(CliError::Runtime)?;
+    eprintln!(
+        "swarmpilot: {} iterations, {} episodes; wrote {}, {}, {}",
+        t.iteration(),
+        all.last().map(|m| m.episodes).unwrap_or(0),
+        dir.join("metrics.jsonl").display(),
+        ckpt.display(),
+        png.display()
+    );
+    Ok(())
+}

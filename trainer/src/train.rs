@@ -1,0 +1,734 @@
+//! MAPPO-LLM training (the paper's Algorithm 1), readable as one page:
+//!
+//! 1. every env starts fresh episodes (seeded by run seed and iteration);
+//!    the grouper labels each swarm (and again at every auto-reset);
+//! 2. a rollout of `rollout_steps` steps, all agents of all envs in one
+//!    actor forward per step ([`Collector`]);
+//! 3. the critic values every env-step (and the state after the last);
+//!    GAE (34) on the team reward gives advantages and returns;
+//! 4. `epochs` passes of `minibatches` minibatches (split by env-step):
+//!    actor loss = clipped surrogate (15) − entropy bonus + λ_contrast ·
+//!    contrastive loss (21)–(26); critic loss = clipped value loss (35) on
+//!    ValueNorm-normalised targets; Adam, gradient-norm clipping, separate
+//!    optimisers (MAPPO's practice);
+//! 5. the diagnostics (approx-KL, clip fraction, explained variance,
+//!    steps/s) go to [`IterationMetrics`].
+//!
+//! The state of a run between iterations is its networks, optimiser
+//! moments, ValueNorm statistics, RNG position and counters: exactly what
+//! [`Trainer::save_checkpoint`] writes, so `--resume` continues
+//! bit-for-bit.
+
+use crate::config::{GrouperKind, TrainConfig};
+use crate::contrastive::{advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks};
+use crate::fsutil::write_atomic;
+use crate::init::orthogonal_init;
+use crate::model::actor::{CandleActor, GraphBatch};
+use crate::model::critic::{GroupBatch, GroupCritic};
+use crate::optim::{Adam, AdamParams};
+use crate::ppo::{
+    clipped_surrogate_loss, clipped_value_loss, explained_variance, gaussian_entropy,
+    gaussian_log_prob, generalized_advantages, ratio_stats, ValueNorm,
+};
+use crate::rollout::{Collector, Rollout};
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+use swarmpilot_runtime::actor::{ActorF32, ActorFlags, ACTION_DIM};
+use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper, OneGroup};
+use swarmpilot_sim::{Scenario, VecEnv};
+
+/// What can stop a run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The configuration or scenario is wrong.
+    #[error("{0}")]
+    Config(String),
+    /// A checkpoint could not be read or does not fit the run.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A tensor operation failed.
+    #[error("tensor: {0}")]
+    Tensor(#[from] candle_core::Error),
+    /// An I/O error.
+    #[error("{0}")]
+    Io(String),
+}
+
+/// One iteration's record in `metrics.jsonl`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    /// Iteration (from 1).
+    pub iteration: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Env steps so far.
+    pub env_steps: u64,
+    /// Agent steps so far (env steps × N_u).
+    pub agent_steps: u64,
+    /// Mean return of the episodes finished in this iteration.
+    pub reward: f64,
+    /// Their mean coverage rate.
+    pub coverage: f64,
+    /// Their mean inspection delay (s).
+    pub delay: f64,
+    /// Their mean energy (J).
+    pub energy: f64,
+    /// Episodes finished in this iteration.
+    pub iteration_episodes: u64,
+    /// Mean clipped-surrogate loss.
+    pub policy_loss: f64,
+    /// Mean value loss (normalised targets).
+    pub value_loss: f64,
+    /// Mean contrastive loss (0 when off).
+    pub contrastive_loss: f64,
+    /// Entropy of the policy.
+    pub entropy: f64,
+    /// Mean approximate KL (k3) between behaviour and updated policy.
+    pub approx_kl: f64,
+    /// Mean fraction of clipped ratios.
+    pub clip_fraction: f64,
+    /// Explained variance of the critic on this rollout's returns.
+    pub explained_variance: f64,
+    /// Mean actor gradient norm before clipping.
+    pub actor_grad_norm: f64,
+    /// Agent steps per second of this iteration (rollout + update).
+    pub steps_per_s: f64,
+    /// Wall time of the run so far (s; resumed runs count from the resume).
+    pub wall_s: f64,
+}
+
+/// The run's counters, saved with the checkpoint.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Counters {
+    iteration: u64,
+    episodes: u64,
+    env_steps: u64,
+    actor_steps: u64,
+    critic_steps: u64,
+    value_norm: [f64; 3],
+    rng_seed: String,
+    rng_stream: u64,
+    rng_word_pos: String,
+}
+
+/// Magic of the checkpoint metadata.
+pub const CHECKPOINT_FORMAT: &str = "swarmpilot-checkpoint-1";
+
+/// A training run in memory.
+pub struct Trainer {
+    /// The configuration.
+    pub cfg: TrainConfig,
+    /// The scenario.
+    pub scenario: Scenario,
+    env: VecEnv,
+    collector: Collector,
+    grouper: Box<dyn Grouper>,
+    actor_vars: VarMap,
+    critic_vars: VarMap,
+    actor: CandleActor,
+    critic: GroupCritic,
+    log_std: Var,
+    opt_actor: Adam,
+    opt_critic: Adam,
+    value_norm: ValueNorm,
+    rng: ChaCha8Rng,
+    counters: Counters,
+    started: Instant,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("cfg", &self.cfg)
+            .field("iteration", &self.counters.iteration)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A SplitMix64 finaliser: the env seed of iteration `i` of run `seed`.
+fn iteration_seed(seed: u64, i: u64) -> u64 {
+    let mut z = seed ^ i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn sorted_vars(vm: &VarMap) -> Vec<(String, Var)> {
+    let data = vm.data().lock().expect("var map lock");
+    let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// The grouper a config asks for.
+pub fn make_grouper(cfg: &TrainConfig) -> Box<dyn Grouper> {
+    if !cfg.effective_features().llm_groups {
+        return Box::new(OneGroup);
+    }
+    match cfg.grouper {
+        GrouperKind::Heuristic => Box::new(HeuristicGrouper),
+    }
+}
+
+/// The actor flags a config trains with.
+pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
+    let f = cfg.effective_features();
+    ActorFlags {
+        gcn_message: f.gcn_message,
+        group_embedding: f.llm_groups,
+    }
+}
+
+/// Rows of one minibatch, gathered from the rollout.
+struct Minibatch {
+    obs: Tensor,
+    graph: GraphBatch,
+    groups: Vec<u32>,
+    groups_t: Tensor,
+    actions: Tensor,
+    old_log_probs: Tensor,
+    adv_agents: Tensor,
+    contrast_weight: Tensor,
+    states: Tensor,
+    returns: Tensor,
+    old_values: Tensor,
+}
+
+impl Trainer {
+    /// A fresh run (initialised networks, iteration 0).
+    pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
+        cfg.validate().map_err(TrainError::Config)?;
+        let scenario =
+            Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
+        let env = VecEnv::new(&scenario, cfg.envs, cfg.env_threads)
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let dev = Device::Cpu;
+        let features = cfg.effective_features();
+        let actor_vars = VarMap::new();
+        let actor = CandleActor::new(&actor_vars, actor_flags(&cfg), &dev)?;
+        actor_vars.get(
+            ACTION_DIM,
+            "actor.log_std",
+            candle_nn::Init::Const(0.0),
+            DType::F32,
+            &dev,
+        )?;
+        let log_std = actor_vars.data().lock().expect("var map lock")["actor.log_std"].clone();
+        let critic_vars = VarMap::new();
+        let critic = GroupCritic::new(&critic_vars, env.state_dim(), features.group_critic, &dev)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        orthogonal_init(&actor_vars, &mut rng)?;
+        orthogonal_init(&critic_vars, &mut rng)?;
+        log_std.set(&Tensor::full(cfg.log_std_init, ACTION_DIM, &dev)?)?;
+        let opt_actor = Adam::new(
+            sorted_vars(&actor_vars),
+            AdamParams {
+                lr: cfg.actor_lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: cfg.adam_eps,
+            },
+        )?;
+        let opt_critic = Adam::new(
+            sorted_vars(&critic_vars),
+            AdamParams {
+                lr: cfg.critic_lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: cfg.adam_eps,
+            },
+        )?;
+        let collector = Collector::new(&env);
+        Ok(Trainer {
+            grouper: make_grouper(&cfg),
+            scenario,
+            env,
+            collector,
+            actor_vars,
+            critic_vars,
+            actor,
+            critic,
+            log_std,
+            opt_actor,
+            opt_critic,
+            value_norm: ValueNorm::new(0.99999, 1e-5),
+            rng,
+            counters: Counters::default(),
+            started: Instant::now(),
+            cfg,
+        })
+    }
+
+    /// Steps of one rollout.
+    pub fn rollout_steps(&self) -> usize {
+        if self.cfg.rollout_steps == 0 {
+            self.scenario.world.episode_steps as usize
+        } else {
+            self.cfg.rollout_steps
+        }
+    }
+
+    /// Iterations the configured budget makes.
+    pub fn total_iterations(&self) -> u64 {
+        let per_iter = (self.cfg.envs * self.rollout_steps()) as u64;
+        let t = self.scenario.world.episode_steps as u64;
+        (self.cfg.episodes * t).div_ceil(per_iter).max(1)
+    }
+
+    /// Iterations done.
+    pub fn iteration(&self) -> u64 {
+        self.counters.iteration
+    }
+
+    /// Whether the budget is spent.
+    pub fn done(&self) -> bool {
+        self.counters.iteration >= self.total_iterations()
+    }
+
+    /// The actor as the runtime's f32 reference actor.
+    pub fn runtime_actor(&self) -> Result<ActorF32, TrainError> {
+        Ok(self.actor.to_runtime()?)
+    }
+
+    fn critic_values(
+        &self,
+        states: &[f32],
+        obs: &[f32],
+        groups: &[u32],
+    ) -> Result<Vec<f32>, TrainError> {
+        let dev = Device::Cpu;
+        let sd = self.env.state_dim();
+        let m = states.len() / sd;
+        let s = Tensor::from_vec(states.to_vec(), (m, sd), &dev)?;
+        let o = Tensor::from_vec(obs.to_vec(), (obs.len() / OBS_DIM, OBS_DIM), &dev)?;
+        let gb = GroupBatch::new(groups, self.env.n_agents(), &dev)?;
+        Ok(self.critic.forward(&s, &o, &gb)?.to_vec1()?)
+    }
+
+    fn gather(
+        &self,
+        r: &Rollout,
+        rows: &[usize],
+        adv: &[f32],
+        raw_adv: &[f32],
+        returns_n: &[f32],
+        values_n: &[f32],
+    ) -> Result<Minibatch, TrainError> {
+        let dev = Device::Cpu;
+        let nu = self.env.n_agents();
+        let sd = self.env.state_dim();
+        let (mut obs, mut groups, mut actions, mut lp, mut adv_a, mut w_raw) = (
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+        );
+        let (mut states, mut ret, mut oldv) = (Vec::new(), Vec::new(), Vec::new());
+        for &row in rows {
+            // row = t·E + e; its agents are rows row·N_u .. (row+1)·N_u.
+            let a0 = row * nu;
+            obs.extend_from_slice(&r.obs[a0 * OBS_DIM..(a0 + nu) * OBS_DIM]);
+            groups.extend_from_slice(&r.groups[a0..a0 + nu]);
+            actions.extend_from_slice(&r.actions[a0 * ACTION_DIM..(a0 + nu) * ACTION_DIM]);
+            lp.extend_from_slice(&r.log_probs[a0..a0 + nu]);
+            for _ in 0..nu {
+                adv_a.push(adv[row]);
+                w_raw.push(raw_adv[row]);
+            }
+            states.extend_from_slice(&r.states[row * sd..(row + 1) * sd]);
+            ret.push(returns_n[row]);
+            oldv.push(values_n[row]);
+        }
+        let n = rows.len();
+        let graph = GraphBatch::from_obs(&obs, &dev)?;
+        let w = advantage_weights(&w_raw, 1e-8);
+        Ok(Minibatch {
+            obs: Tensor::from_vec(obs, (n * nu, OBS_DIM), &dev)?,
+            graph,
+            groups_t: Tensor::from_vec(groups.clone(), n * nu, &dev)?,
+            groups,
+            actions: Tensor::from_vec(actions, (n * nu, ACTION_DIM), &dev)?,
+            old_log_probs: Tensor::from_vec(lp, n * nu, &dev)?,
+            adv_agents: Tensor::from_vec(adv_a, n * nu, &dev)?,
+            contrast_weight: Tensor::from_vec(w, (n, nu), &dev)?,
+            states: Tensor::from_vec(states, (n, sd), &dev)?,
+            returns: Tensor::from_vec(ret, n, &dev)?,
+            old_values: Tensor::from_vec(oldv, n, &dev)?,
+        })
+    }
+
+    /// Runs one iteration (rollout + update) and returns its record.
+    pub fn step(&mut self) -> Result<IterationMetrics, TrainError> {
+        let t0 = Instant::now();
+        let cfg = self.cfg.clone();
+        let features = cfg.effective_features();
+        let nu = self.env.n_agents();
+        let e_n = self.env.n_envs();
+        let t_len = self.rollout_steps();
+        // 1–2: fresh episodes, one rollout.
+        self.env
+            .reset(iteration_seed(cfg.seed, self.counters.iteration));
+        self.collector.restart();
+        let r = self.collector.collect(
+            &mut self.env,
+            &self.actor,
+            self.log_std.as_tensor(),
+            self.grouper.as_mut(),
+            t_len,
+            &mut self.rng,
+        )?;
+        // 3: values (denormalised), GAE (34) per env column.
+        let v_all = self.critic_values(&r.states, &r.obs, &r.groups)?;
+        let v_last = self.critic_values(&r.last_states, &r.last_obs, &r.last_groups)?;
+        let denorm = |vn: &ValueNorm, v: f32| if cfg.value_norm { vn.denormalize(v) } else { v };
+        let values: Vec<Vec<f32>> = v_all
+            .chunks_exact(e_n)
+            .map(|c| c.iter().map(|&v| denorm(&self.value_norm, v)).collect())
+            .collect();
+        let next: Vec<f32> = v_last
+            .iter()
+            .map(|&v| denorm(&self.value_norm, v))
+            .collect();
+        let rewards: Vec<Vec<f32>> = r.rewards.chunks_exact(e_n).map(|c| c.to_vec()).collect();
+        let dones: Vec<Vec<bool>> = r.dones.chunks_exact(e_n).map(|c| c.to_vec()).collect();
+        let (adv2, ret2) =
+            generalized_advantages(&rewards, &values, &dones, &next, cfg.gamma, cfg.gae_lambda);
+        let raw_adv: Vec<f32> = adv2.concat();
+        let returns: Vec<f32> = ret2.concat();
+        let values_flat: Vec<f32> = values.concat();
+        let ev = explained_variance(&values_flat, &returns);
+        if cfg.value_norm {
+            self.value_norm.update(&returns);
+        }
+        let norm = |v: f32| {
+            if cfg.value_norm {
+                self.value_norm.normalize(v)
+            } else {
+                v
+            }
+        };
+        let returns_n: Vec<f32> = returns.iter().map(|&v| norm(v)).collect();
+        let values_n: Vec<f32> = values_flat.iter().map(|&v| norm(v)).collect();
+        let adv: Vec<f32> = if cfg.advantage_norm {
+            let n = raw_adv.len() as f64;
+            let m = raw_adv.iter().map(|&a| a as f64).sum::<f64>() / n;
+            let var = raw_adv.iter().map(|&a| (a as f64 - m).powi(2)).sum::<f64>() / n;
+            let sd = var.sqrt() + 1e-8;
+            raw_adv
+                .iter()
+                .map(|&a| ((a as f64 - m) / sd) as f32)
+                .collect()
+        } else {
+            raw_adv.clone()
+        };
+        // 4: the update.
+        let rows_total = t_len * e_n;
+        let mut order: Vec<usize> = (0..rows_total).collect();
+        let mb_size = rows_total.div_ceil(cfg.minibatches);
+        let (mut pl, mut vl, mut cl, mut kl, mut cf, mut gn, mut k) =
+            (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
+        for _ in 0..cfg.epochs {
+            order.shuffle(&mut self.rng);
+            for rows in order.chunks(mb_size) {
+                let mb = self.gather(&r, rows, &adv, &raw_adv, &returns_n, &values_n)?;
+                // Actor: (15) − entropy + λ·(21).
+                let out = self.actor.forward(&mb.obs, &mb.graph, &mb.groups_t)?;
+                let logp = gaussian_log_prob(&mb.actions, &out.mean, self.log_std.as_tensor())?;
+                let log_ratio = logp.sub(&mb.old_log_probs)?;
+                let pg = clipped_surrogate_loss(&log_ratio, &mb.adv_agents, cfg.clip)?;
+                let ent = gaussian_entropy(self.log_std.as_tensor())?;
+                let mut loss = pg.sub(&ent.affine(cfg.entropy_coef, 0.0)?)?;
+                if features.contrastive && cfg.contrast_coef > 0.0 {
+                    let masks = ContrastMasks::new(&mb.groups, nu, &Device::Cpu)?;
+                    let c = advantage_weighted_contrastive_loss(
+                        &out.latent,
+                        &masks,
+                        &mb.contrast_weight,
+                        cfg.contrast_temperature,
+                    )?;
+                    cl += c.to_scalar::<f32>()? as f64;
+                    loss = loss.add(&c.affine(cfg.contrast_coef, 0.0)?)?;
+                }
+                let grads = loss.backward()?;
+                gn += self.opt_actor.step(&grads, cfg.max_grad_norm)?;
+                // Critic: (35).
+                let gb = GroupBatch::new(&mb.groups, nu, &Device::Cpu)?;
+                let v = self.critic.forward(&mb.states, &mb.obs, &gb)?;
+                let vloss = clipped_value_loss(&v, &mb.old_values, &mb.returns, cfg.value_clip)?;
+                let grads = vloss.backward()?;
+                self.opt_critic.step(&grads, cfg.max_grad_norm)?;
+                let s = ratio_stats(&log_ratio.to_vec1::<f32>()?, cfg.clip);
+                pl += pg.to_scalar::<f32>()? as f64;
+                vl += vloss.to_scalar::<f32>()? as f64;
+                kl += s.approx_kl;
+                cf += s.clip_fraction;
+                k += 1;
+            }
+        }
+        let kf = k.max(1) as f64;
+        // 5: counters and the record.
+        let c = &mut self.counters;
+        c.iteration += 1;
+        c.episodes += r.finished.len() as u64;
+        c.env_steps += (t_len * e_n) as u64;
+        c.actor_steps = self.opt_actor.steps();
+        c.critic_steps = self.opt_critic.steps();
+        let fin = &r.finished;
+        let mean = |f: &dyn Fn(&swarmpilot_sim::EpisodeMetrics) -> f64| {
+            if fin.is_empty() {
+                f64::NAN
+            } else {
+                fin.iter().map(f).sum::<f64>() / fin.len() as f64
+            }
+        };
+        let secs = t0.elapsed().as_secs_f64();
+        Ok(IterationMetrics {
+            iteration: c.iteration,
+            episodes: c.episodes,
+            env_steps: c.env_steps,
+            agent_steps: c.env_steps * nu as u64,
+            reward: mean(&|m| m.episode_return as f64),
+            coverage: mean(&|m| m.coverage_rate as f64),
+            delay: mean(&|m| m.mean_inspection_delay_s as f64),
+            energy: mean(&|m| m.energy_j as f64),
+            iteration_episodes: fin.len() as u64,
+            policy_loss: pl / kf,
+            value_loss: vl / kf,
+            contrastive_loss: cl / kf,
+            entropy: gaussian_entropy(self.log_std.as_tensor())?.to_scalar::<f32>()? as f64,
+            approx_kl: kl / kf,
+            clip_fraction: cf / kf,
+            explained_variance: ev,
+            actor_grad_norm: gn / kf,
+            steps_per_s: (t_len * e_n * nu) as f64 / secs,
+            wall_s: self.started.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Writes the checkpoint (atomically): every variable, the optimiser
+    /// moments, and in the metadata the counters, ValueNorm statistics, RNG
+    /// position and the config.
+    pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        let mut tensors: Vec<(String, Tensor)> = Vec::new();
+        for (name, var) in sorted_vars(&self.actor_vars)
+            .into_iter()
+            .chain(sorted_vars(&self.critic_vars))
+        {
+            tensors.push((name, var.as_tensor().clone()));
+        }
+        tensors.extend(self.opt_actor.state("opt_actor"));
+        tensors.extend(self.opt_critic.state("opt_critic"));
+        let mut c = self.counters.clone();
+        c.value_norm = self.value_norm.state();
+        c.rng_seed = self
+            .rng
+            .get_seed()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        c.rng_stream = self.rng.get_stream();
+        c.rng_word_pos = self.rng.get_word_pos().to_string();
+        let meta = HashMap::from([
+            ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
+            (
+                "state".to_string(),
+                serde_json::to_string(&c).expect("counters serialise"),
+            ),
+            ("config".to_string(), self.cfg.to_toml()),
+        ]);
+        let bytes = safetensors::tensor::serialize(
+            tensors.iter().map(|(n, t)| (n.as_str(), t)),
+            Some(meta),
+        )
+        .map_err(|e| TrainError::Io(format!("serialising the checkpoint: {e}")))?;
+        write_atomic(path, &bytes).map_err(|e| TrainError::Io(format!("{}: {e}", path.display())))
+    }
+
+    /// Reads a checkpoint's config (without building a run).
+    pub fn checkpoint_config(path: &Path) -> Result<TrainConfig, TrainError> {
+        let bytes = read(path)?;
+        let meta = metadata(path, &bytes)?;
+        let text = meta_get(path, &meta, "config")?;
+        TrainConfig::from_toml(text, &path.display().to_string())
+            .map_err(|reason| ckpt_err(path, reason))
+    }
+
+    /// Restores a run from a checkpoint written by [`Trainer::save_checkpoint`].
+    /// The checkpoint's config is used except for `episodes` (so a resumed
+    /// run may be extended).
+    pub fn resume(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
+        let bytes = read(path)?;
+        let meta = metadata(path, &bytes)?;
+        let mut cfg = TrainConfig::from_toml(
+            meta_get(path, &meta, "config")?,
+            &path.display().to_string(),
+        )
+        .map_err(|reason| ckpt_err(path, reason))?;
+        if let Some(e) = episodes {
+            cfg.episodes = e;
+        }
+        let mut t = Trainer::new(cfg)?;
+        let c: Counters = serde_json::from_str(meta_get(path, &meta, "state")?)
+            .map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
+        let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
+            .map_err(|e| ckpt_err(path, e.to_string()))?;
+        for (name, var) in sorted_vars(&t.actor_vars)
+            .into_iter()
+            .chain(sorted_vars(&t.critic_vars))
+        {
+            let v = tensors
+                .get(&name)
+                .ok_or_else(|| ckpt_err(path, format!("lacks {name}")))?;
+            if v.shape() != var.shape() || v.dtype() != DType::F32 {
+                return Err(ckpt_err(
+                    path,
+                    format!("{name}: shape {:?}, expected {:?}", v.shape(), var.shape()),
+                ));
+            }
+            var.set(v)?;
+        }
+        t.opt_actor
+            .load_state("opt_actor", &tensors, c.actor_steps)
+            .map_err(|r| ckpt_err(path, r))?;
+        t.opt_critic
+            .load_state("opt_critic", &tensors, c.critic_steps)
+            .map_err(|r| ckpt_err(path, r))?;
+        t.value_norm.set_state(c.value_norm);
+        let seed = parse_seed(&c.rng_seed).ok_or_else(|| ckpt_err(path, "bad rng_seed".into()))?;
+        let word: u128 = c
+            .rng_word_pos
+            .parse()
+            .map_err(|_| ckpt_err(path, "bad rng_word_pos".into()))?;
+        t.rng = ChaCha8Rng::from_seed(seed);
+        t.rng.set_stream(c.rng_stream);
+        t.rng.set_word_pos(word);
+        t.counters = c;
+        Ok(t)
+    }
+}
+
+fn ckpt_err(path: &Path, reason: String) -> TrainError {
+    TrainError::Checkpoint {
+        path: path.display().to_string(),
+        reason,
+    }
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, TrainError> {
+    std::fs::read(path).map_err(|e| ckpt_err(path, e.to_string()))
+}
+
+fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, TrainError> {
+    let (_, m) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| ckpt_err(path, format!("not a safetensors file: {e}")))?;
+    let meta = m.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
+        return Err(ckpt_err(path, format!("not a {CHECKPOINT_FORMAT} file")));
+    }
+    Ok(meta)
+}
+
+fn meta_get<'a>(
+    path: &Path,
+    meta: &'a HashMap<String, String>,
+    key: &str,
+) -> Result<&'a str, TrainError> {
+    meta.get(key)
+        .map(String::as_str)
+        .ok_or_else(|| ckpt_err(path, format!("metadata lacks {key}")))
+}
+
+fn parse_seed(s: &str) -> Option<[u8; 32]> {
+    if s.len() != 64 {
+        return None;
+    }
+    let mut out = [0u8; 32];
+    for (i, b) in out.iter_mut().enumerate() {
+        *b = u8::from_str_radix(s.get(2 * i..2 * i + 2)?, 16).ok()?;
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> TrainConfig {
+        TrainConfig {
+            envs: 4,
+            episodes: 12,
+            epochs: 2,
+            minibatches: 2,
+            rollout_steps: 20,
+            ..TrainConfig::default()
+        }
+    }
+
+    #[test]
+    fn an_iteration_updates_everything_and_reports_finite_diagnostics() {
+        let mut t = Trainer::new(tiny()).unwrap();
+        let before = t.runtime_actor().unwrap();
+        let m = t.step().unwrap();
+        assert_eq!(m.iteration, 1);
+        assert_eq!(m.env_steps, 80);
+        assert_eq!(m.agent_steps, 240);
+        for (v, name) in [
+            (m.policy_loss, "policy"),
+            (m.value_loss, "value"),
+            (m.contrastive_loss, "contrastive"),
+            (m.entropy, "entropy"),
+            (m.approx_kl, "kl"),
+            (m.explained_variance, "ev"),
+        ] {
+            assert!(v.is_finite(), "{name} = {v}");
+        }
+        assert!(m.contrastive_loss > 0.0);
+        assert_ne!(t.runtime_actor().unwrap(), before, "the actor moved");
+        assert_eq!(t.opt_actor.steps(), 4);
+    }
+
+    #[test]
+    fn checkpoint_resume_is_bit_for_bit() {
+        let dir = std::env::temp_dir().join(format!("swp-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("c.safetensors");
+        let mut a = Trainer::new(tiny()).unwrap();
+        a.step().unwrap();
+        a.save_checkpoint(&p).unwrap();
+        let ma = a.step().unwrap();
+        let mut b = Trainer::resume(&p, None).unwrap();
+        assert_eq!(b.iteration(), 1);
+        let mb = b.step().unwrap();
+        // Compared as JSON (NaN, for no finished episode, is null there).
+        let strip = |m: IterationMetrics| {
+            serde_json::to_string(&IterationMetrics {
+                steps_per_s: 0.0,
+                wall_s: 0.0,
+                ..m
+            })
+            .unwrap()
+        };
+        assert_eq!(strip(ma), strip(mb));
+        assert_eq!(a.runtime_actor().unwrap(), b.runtime_actor().unwrap());
+        // A corrupt file is an error naming the file, not a panic.
+        std::fs::write(&p, b"not a checkpoint").unwrap();
+        let e = Trainer::resume(&p, None).unwrap_err().to_string();
+        assert!(e.contains("c.safetensors"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
