@@ -12,6 +12,7 @@ pub mod config;
 pub mod contrastive;
 pub mod fsutil;
 pub mod init;
+pub mod learned;
 pub mod model;
 pub mod optim;
 pub mod plot;

@@ -192,6 +192,26 @@ pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
     }
 }
 
+/// A rollout with its advantages and normalised targets, per env-step.
+struct Prepared {
+    rollout: Rollout,
+    adv: Vec<f32>,
+    raw_adv: Vec<f32>,
+    returns_n: Vec<f32>,
+    values_n: Vec<f32>,
+    explained_variance: f64,
+}
+
+/// The losses and diagnostics of one minibatch.
+struct MinibatchStats {
+    policy_loss: f64,
+    value_loss: f64,
+    contrastive: f64,
+    approx_kl: f64,
+    clip_fraction: f64,
+    grad_norm: f64,
+}
+
 /// Rows of one minibatch, gathered from the rollout.
 struct Minibatch {
     obs: Tensor,
@@ -372,15 +392,11 @@ impl Trainer {
         })
     }
 
-    /// Runs one iteration (rollout + update) and returns its record.
-    pub fn step(&mut self) -> Result<IterationMetrics, TrainError> {
-        let t0 = Instant::now();
+    /// Steps 1–3: fresh episodes, one rollout, values, GAE, targets.
+    fn prepare(&mut self) -> Result<Prepared, TrainError> {
         let cfg = self.cfg.clone();
-        let features = cfg.effective_features();
-        let nu = self.env.n_agents();
         let e_n = self.env.n_envs();
         let t_len = self.rollout_steps();
-        // 1–2: fresh episodes, one rollout.
         self.env
             .reset(iteration_seed(cfg.seed, self.counters.iteration));
         self.collector.restart();
@@ -392,7 +408,7 @@ impl Trainer {
             t_len,
             &mut self.rng,
         )?;
-        // 3: values (denormalised), GAE (34) per env column.
+        // Values (denormalised), GAE (34) per env column.
         let v_all = self.critic_values(&r.states, &r.obs, &r.groups)?;
         let v_last = self.critic_values(&r.last_states, &r.last_obs, &r.last_groups)?;
         let denorm = |vn: &ValueNorm, v: f32| if cfg.value_norm { vn.denormalize(v) } else { v };
@@ -436,6 +452,101 @@ impl Trainer {
         } else {
             raw_adv.clone()
         };
+        Ok(Prepared {
+            rollout: r,
+            adv,
+            raw_adv,
+            returns_n,
+            values_n,
+            explained_variance: ev,
+        })
+    }
+
+    /// One gradient step of the actor and one of the critic on a minibatch.
+    fn update_minibatch(&mut self, mb: &Minibatch) -> Result<MinibatchStats, TrainError> {
+        let cfg = &self.cfg;
+        let features = cfg.effective_features();
+        let nu = self.env.n_agents();
+        // Actor: (15) − entropy + λ·(21).
+        let out = self.actor.forward(&mb.obs, &mb.graph, &mb.groups_t)?;
+        let logp = gaussian_log_prob(&mb.actions, &out.mean, self.log_std.as_tensor())?;
+        let log_ratio = logp.sub(&mb.old_log_probs)?;
+        let pg = clipped_surrogate_loss(&log_ratio, &mb.adv_agents, cfg.clip)?;
+        let ent = gaussian_entropy(self.log_std.as_tensor())?;
+        let mut loss = pg.sub(&ent.affine(cfg.entropy_coef, 0.0)?)?;
+        let mut contrastive = 0.0;
+        if features.contrastive && cfg.contrast_coef > 0.0 {
+            let masks = ContrastMasks::new(&mb.groups, nu, &Device::Cpu)?;
+            let c = advantage_weighted_contrastive_loss(
+                &out.latent,
+                &masks,
+                &mb.contrast_weight,
+                cfg.contrast_temperature,
+            )?;
+            contrastive = c.to_scalar::<f32>()? as f64;
+            loss = loss.add(&c.affine(cfg.contrast_coef, 0.0)?)?;
+        }
+        let grads = loss.backward()?;
+        let grad_norm = self.opt_actor.step(&grads, cfg.max_grad_norm)?;
+        // Critic: (35).
+        let gb = GroupBatch::new(&mb.groups, nu, &Device::Cpu)?;
+        let v = self.critic.forward(&mb.states, &mb.obs, &gb)?;
+        let vloss = clipped_value_loss(&v, &mb.old_values, &mb.returns, cfg.value_clip)?;
+        let grads = vloss.backward()?;
+        self.opt_critic.step(&grads, cfg.max_grad_norm)?;
+        let s = ratio_stats(&log_ratio.to_vec1::<f32>()?, cfg.clip);
+        Ok(MinibatchStats {
+            policy_loss: pg.to_scalar::<f32>()? as f64,
+            value_loss: vloss.to_scalar::<f32>()? as f64,
+            contrastive,
+            approx_kl: s.approx_kl,
+            clip_fraction: s.clip_fraction,
+            grad_norm,
+        })
+    }
+
+    /// Times the PPO update: one actor and one critic step (forward,
+    /// backward, Adam) on minibatches of `agent_samples` agent rows from a
+    /// rollout of this run's config; returns the wall time of each of
+    /// `reps` updates (after one warm-up).
+    pub fn time_update(
+        &mut self,
+        agent_samples: usize,
+        reps: usize,
+    ) -> Result<Vec<f64>, TrainError> {
+        let p = self.prepare()?;
+        let nu = self.env.n_agents();
+        let rows_total = p.rollout.steps * p.rollout.envs;
+        let rows = agent_samples.div_ceil(nu).clamp(1, rows_total);
+        let idx: Vec<usize> = (0..rows).collect();
+        let mut times = Vec::with_capacity(reps);
+        for i in 0..=reps {
+            let t0 = Instant::now();
+            let mb = self.gather(
+                &p.rollout,
+                &idx,
+                &p.adv,
+                &p.raw_adv,
+                &p.returns_n,
+                &p.values_n,
+            )?;
+            self.update_minibatch(&mb)?;
+            if i > 0 {
+                times.push(t0.elapsed().as_secs_f64());
+            }
+        }
+        Ok(times)
+    }
+
+    /// Runs one iteration (rollout + update) and returns its record.
+    pub fn step(&mut self) -> Result<IterationMetrics, TrainError> {
+        let t0 = Instant::now();
+        let cfg = self.cfg.clone();
+        let nu = self.env.n_agents();
+        let e_n = self.env.n_envs();
+        let t_len = self.rollout_steps();
+        let p = self.prepare()?;
+        let r = &p.rollout;
         // 4: the update.
         let rows_total = t_len * e_n;
         let mut order: Vec<usize> = (0..rows_total).collect();
@@ -445,38 +556,14 @@ impl Trainer {
         for _ in 0..cfg.epochs {
             order.shuffle(&mut self.rng);
             for rows in order.chunks(mb_size) {
-                let mb = self.gather(&r, rows, &adv, &raw_adv, &returns_n, &values_n)?;
-                // Actor: (15) − entropy + λ·(21).
-                let out = self.actor.forward(&mb.obs, &mb.graph, &mb.groups_t)?;
-                let logp = gaussian_log_prob(&mb.actions, &out.mean, self.log_std.as_tensor())?;
-                let log_ratio = logp.sub(&mb.old_log_probs)?;
-                let pg = clipped_surrogate_loss(&log_ratio, &mb.adv_agents, cfg.clip)?;
-                let ent = gaussian_entropy(self.log_std.as_tensor())?;
-                let mut loss = pg.sub(&ent.affine(cfg.entropy_coef, 0.0)?)?;
-                if features.contrastive && cfg.contrast_coef > 0.0 {
-                    let masks = ContrastMasks::new(&mb.groups, nu, &Device::Cpu)?;
-                    let c = advantage_weighted_contrastive_loss(
-                        &out.latent,
-                        &masks,
-                        &mb.contrast_weight,
-                        cfg.contrast_temperature,
-                    )?;
-                    cl += c.to_scalar::<f32>()? as f64;
-                    loss = loss.add(&c.affine(cfg.contrast_coef, 0.0)?)?;
-                }
-                let grads = loss.backward()?;
-                gn += self.opt_actor.step(&grads, cfg.max_grad_norm)?;
-                // Critic: (35).
-                let gb = GroupBatch::new(&mb.groups, nu, &Device::Cpu)?;
-                let v = self.critic.forward(&mb.states, &mb.obs, &gb)?;
-                let vloss = clipped_value_loss(&v, &mb.old_values, &mb.returns, cfg.value_clip)?;
-                let grads = vloss.backward()?;
-                self.opt_critic.step(&grads, cfg.max_grad_norm)?;
-                let s = ratio_stats(&log_ratio.to_vec1::<f32>()?, cfg.clip);
-                pl += pg.to_scalar::<f32>()? as f64;
-                vl += vloss.to_scalar::<f32>()? as f64;
+                let mb = self.gather(r, rows, &p.adv, &p.raw_adv, &p.returns_n, &p.values_n)?;
+                let s = self.update_minibatch(&mb)?;
+                pl += s.policy_loss;
+                vl += s.value_loss;
+                cl += s.contrastive;
                 kl += s.approx_kl;
                 cf += s.clip_fraction;
+                gn += s.grad_norm;
                 k += 1;
             }
         }
@@ -513,7 +600,7 @@ impl Trainer {
             entropy: gaussian_entropy(self.log_std.as_tensor())?.to_scalar::<f32>()? as f64,
             approx_kl: kl / kf,
             clip_fraction: cf / kf,
-            explained_variance: ev,
+            explained_variance: p.explained_variance,
             actor_grad_norm: gn / kf,
             steps_per_s: (t_len * e_n * nu) as f64 / secs,
             wall_s: self.started.elapsed().as_secs_f64(),
@@ -620,6 +707,31 @@ impl Trainer {
         t.counters = c;
         Ok(t)
     }
+}
+
+/// The float actor of a checkpoint and the config it was trained with,
+/// without building a run.
+pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
+    let bytes = read(path)?;
+    let meta = metadata(path, &bytes)?;
+    let cfg = TrainConfig::from_toml(
+        meta_get(path, &meta, "config")?,
+        &path.display().to_string(),
+    )
+    .map_err(|reason| ckpt_err(path, reason))?;
+    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
+        .map_err(|e| ckpt_err(path, e.to_string()))?;
+    let mut vm = VarMap::new();
+    let actor = CandleActor::new(&vm, actor_flags(&cfg), &Device::Cpu)?;
+    let names: Vec<String> = sorted_vars(&vm).into_iter().map(|(n, _)| n).collect();
+    for name in names {
+        let t = tensors
+            .get(&name)
+            .ok_or_else(|| ckpt_err(path, format!("lacks {name}")))?;
+        vm.set_one(&name, t)
+            .map_err(|e| ckpt_err(path, format!("{name}: {e}")))?;
+    }
+    Ok((cfg, actor.to_runtime()?))
 }
 
 fn ckpt_err(path: &Path, reason: String) -> TrainError {

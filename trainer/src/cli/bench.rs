@@ -14,6 +14,27 @@ pub enum BenchCommand {
     /// Simulator throughput: `VecEnv::step` with random actions, auto-reset
     /// on, observations for every agent, the full radio and energy models.
     Env(EnvBenchArgs),
+    /// One PPO update of the default MAPPO-LLM networks (actor and critic:
+    /// forward, backward, Adam) on a minibatch of `--batch` agent samples
+    /// from a real rollout; prints microseconds per sample.
+    Update(UpdateBenchArgs),
+}
+
+/// Arguments of `swarmpilot bench update`.
+#[derive(Debug, Args)]
+pub struct UpdateBenchArgs {
+    /// Agent samples per update.
+    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    batch: u64,
+    /// Built-in scenario name or path to a TOML file.
+    #[arg(long, default_value = "3x8")]
+    scenario: String,
+    /// Timed updates (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    reps: u64,
+    /// Algorithm (its default networks).
+    #[arg(long, value_enum, default_value = "mappo-llm")]
+    algo: crate::config::Algo,
 }
 
 /// Arguments of `swarmpilot bench env`.
@@ -40,7 +61,39 @@ pub struct EnvBenchArgs {
 pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
     match cmd {
         BenchCommand::Env(a) => bench_env(a),
+        BenchCommand::Update(a) => bench_update(a),
     }
+}
+
+fn bench_update(a: UpdateBenchArgs) -> Result<(), CliError> {
+    let sc = Scenario::load(&a.scenario)?;
+    let batch = a.batch as usize;
+    let steps = sc.world.episode_steps as usize;
+    let envs = batch.div_ceil(sc.n_uavs * steps).max(1);
+    let cfg = crate::config::TrainConfig {
+        scenario: a.scenario.clone(),
+        algo: a.algo,
+        envs,
+        ..Default::default()
+    };
+    let mut t = crate::train::Trainer::new(cfg)?;
+    let mut times = t.time_update(batch, a.reps as usize)?;
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    let samples = batch as f64;
+    let report = json!({
+        "bench": "update",
+        "algo": format!("{:?}", a.algo),
+        "scenario": sc.name,
+        "batch": batch,
+        "reps": times.len(),
+        "threads": candle_core::utils::get_num_threads(),
+        "seconds_median": median,
+        "us_per_sample": median * 1e6 / samples,
+        "best_us_per_sample": times[0] * 1e6 / samples,
+    });
+    println!("{report}");
+    Ok(())
 }
 
 fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {

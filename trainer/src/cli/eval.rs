@@ -1,10 +1,12 @@
 //! `swarmpilot eval`: metrics of a policy over many episodes.
 
 use super::CliError;
+use crate::learned::LearnedPolicy;
+use crate::train::load_actor;
 use clap::{Args, ValueEnum};
 use serde_json::{json, Value};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use swarmpilot_sim::baselines::{
     delay_lower_bound, evaluate, GreedyPolicy, OptimalPolicy, Policy, RandomPolicy, TraceEvent,
 };
@@ -22,15 +24,49 @@ pub enum PolicyName {
     Optimal,
 }
 
+/// A policy named on the command line: a scripted one, a run directory
+/// (its float checkpoint) or a policy blob.
+pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Policy>, CliError> {
+    if let Ok(p) = PolicyName::from_str(spec, true) {
+        return Ok(match p {
+            PolicyName::Random => Box::new(RandomPolicy::new(seed)),
+            PolicyName::Greedy => Box::new(GreedyPolicy::new()),
+            PolicyName::Optimal => {
+                Box::new(OptimalPolicy::new(sc).map_err(|e| CliError::Input(e.to_string()))?)
+            }
+        });
+    }
+    let path = Path::new(spec);
+    if path.is_dir() {
+        let ckpt = super::train::checkpoint_path(path);
+        let (_, actor) = load_actor(&ckpt)?;
+        let grouper = LearnedPolicy::default_grouper(actor.flags.group_embedding);
+        return Ok(Box::new(LearnedPolicy::float(
+            format!("{spec} (float)"),
+            actor,
+            grouper,
+        )));
+    }
+    if path.is_file() {
+        let p = LearnedPolicy::blob_file(path, LearnedPolicy::default_grouper(true))
+            .map_err(CliError::Input)?;
+        return Ok(Box::new(p));
+    }
+    Err(CliError::Input(format!(
+        "--policy {spec}: neither random, greedy, optimal, a run directory nor a blob file"
+    )))
+}
+
 /// Arguments of `swarmpilot eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// Built-in scenario name (3x8, 5x12, 8x20, 16x40) or path to a TOML file.
     #[arg(long)]
     scenario: String,
-    /// Policy to evaluate.
-    #[arg(long, value_enum)]
-    policy: PolicyName,
+    /// Policy to evaluate: random, greedy, optimal, a run directory (its
+    /// float checkpoint) or a policy blob file.
+    #[arg(long)]
+    policy: String,
     /// Number of episodes.
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=100_000))]
     episodes: u64,
@@ -59,6 +95,17 @@ fn metric_columns() -> [MetricColumn; 6] {
         ("zone_violations", |m| m.zone_violations as f64),
         ("episode_return", |m| m.episode_return as f64),
     ]
+}
+
+/// Mean and 95 % CI of every metric over the episodes of an evaluation.
+pub fn summarise(episodes: &[EpisodeMetrics]) -> Vec<(&'static str, MeanCi)> {
+    metric_columns()
+        .iter()
+        .map(|(name, f)| {
+            let xs: Vec<f64> = episodes.iter().map(f).collect();
+            (*name, MeanCi::of(&xs))
+        })
+        .collect()
 }
 
 /// Per-episode trace lines, grouped by episode.
@@ -109,16 +156,11 @@ impl Trace {
 pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let sc = Scenario::load(&a.scenario)?;
     let episodes = a.episodes as usize;
-    let mut policy: Box<dyn Policy> = match a.policy {
-        PolicyName::Random => Box::new(RandomPolicy::new(a.seed)),
-        PolicyName::Greedy => Box::new(GreedyPolicy::new()),
-        PolicyName::Optimal => {
-            Box::new(OptimalPolicy::new(&sc).map_err(|e| CliError::Input(e.to_string()))?)
-        }
-    };
+    let mut policy = load_policy(&a.policy, &sc, a.seed)?;
+    let optimal = PolicyName::from_str(&a.policy, true) == Ok(PolicyName::Optimal);
     // The lower bound is reported with the optimal planner, from the same
     // initial states the episodes start from.
-    let bound = if a.policy == PolicyName::Optimal {
+    let bound = if optimal {
         let mut env = swarmpilot_sim::VecEnv::new(&sc, episodes, 1)
             .map_err(|e| CliError::Input(e.to_string()))?;
         env.reset(a.seed);
@@ -154,13 +196,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             CliError::Runtime(format!("cannot write trace {}: {e}", path.display()))
         })?;
     }
-    let stats: Vec<(&str, MeanCi)> = metric_columns()
-        .iter()
-        .map(|(name, f)| {
-            let xs: Vec<f64> = ev.episodes.iter().map(f).collect();
-            (*name, MeanCi::of(&xs))
-        })
-        .collect();
+    let stats = summarise(&ev.episodes);
     let policy_name = policy.name().to_string();
     let out = std::io::stdout();
     let mut out = out.lock();

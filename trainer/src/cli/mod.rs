@@ -8,8 +8,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod bench;
-mod eval;
+mod demo;
+pub mod eval;
+pub mod export;
 mod inspect;
+mod plot;
 pub mod train;
 
 /// A failure of a subcommand, mapped onto the exit code.
@@ -54,8 +57,16 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train MAPPO-LLM on 3×8, export, evaluate float, int8, greedy and
+    /// random side by side, and write runs/demo/report.md.
+    Demo(demo::DemoArgs),
     /// Train MAPPO-LLM or MAPPO into a run directory.
     Train(train::TrainArgs),
+    /// Quantise a run's actor to an int8 policy blob (calibrated on
+    /// rollouts) and print the float-vs-int8 action error.
+    Export(export::ExportArgs),
+    /// Plot learning curves of runs (mean and band per configuration).
+    Plot(plot::PlotArgs),
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
     Eval(eval::EvalArgs),
     /// Print what a policy blob holds: header, layer sizes, parameters,
@@ -71,7 +82,10 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(a) => train::run(a),
+        Command::Demo(a) => demo::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Export(a) => export::run(a),
+        Command::Plot(a) => plot::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Inspect(a) => inspect::run(a),
     };

@@ -1,0 +1,129 @@
+//! Learned policies for evaluation: a float checkpoint (through the
+//! runtime's `f32` reference actor) or an int8 blob (through the runtime
+//! itself). Both act on the mean of the policy, as at deployment; the
+//! group labels come from the grouper at every episode start.
+
+use std::path::Path;
+use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
+use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch};
+use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_sim::baselines::Policy;
+use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper, OneGroup};
+use swarmpilot_sim::EnvView;
+
+/// The weights a learned policy runs.
+#[derive(Debug)]
+pub enum Weights {
+    /// The float actor of a checkpoint.
+    Float(Box<ActorF32>),
+    /// A policy blob (validated when loaded; parsed zero-copy per step).
+    Blob(Vec<u8>),
+}
+
+/// A learned policy and its grouper.
+pub struct LearnedPolicy {
+    name: String,
+    weights: Weights,
+    grouper: Box<dyn Grouper>,
+    groups: Vec<Vec<u8>>,
+    scratch: Scratch,
+}
+
+impl std::fmt::Debug for LearnedPolicy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnedPolicy")
+            .field("name", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+impl LearnedPolicy {
+    /// The float actor with `grouper` (use [`OneGroup`] for actors trained
+    /// without groups).
+    pub fn float(name: String, actor: ActorF32, grouper: Box<dyn Grouper>) -> Self {
+        LearnedPolicy {
+            name,
+            weights: Weights::Float(Box::new(actor)),
+            grouper,
+            groups: Vec::new(),
+            scratch: Scratch::new(),
+        }
+    }
+
+    /// A blob, validated. Without a group embedding in the blob the groups
+    /// are not used and `grouper` is replaced by [`OneGroup`].
+    pub fn blob(
+        name: String,
+        bytes: Vec<u8>,
+        grouper: Box<dyn Grouper>,
+    ) -> Result<Self, BlobError> {
+        let p = BlobPolicy::from_bytes(&bytes)?;
+        let grouper: Box<dyn Grouper> = if p.info().flags.group_embedding {
+            grouper
+        } else {
+            Box::new(OneGroup)
+        };
+        Ok(LearnedPolicy {
+            name,
+            weights: Weights::Blob(bytes),
+            grouper,
+            groups: Vec::new(),
+            scratch: Scratch::new(),
+        })
+    }
+
+    /// Reads a blob file.
+    pub fn blob_file(path: &Path, grouper: Box<dyn Grouper>) -> Result<Self, String> {
+        let bytes =
+            std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        Self::blob(path.display().to_string(), bytes, grouper)
+            .map_err(|e| format!("{}: not a valid policy blob: {e}", path.display()))
+    }
+
+    /// The heuristic grouper, or one group when the actor has no embedding.
+    pub fn default_grouper(uses_groups: bool) -> Box<dyn Grouper> {
+        if uses_groups {
+            Box::new(HeuristicGrouper)
+        } else {
+            Box::new(OneGroup)
+        }
+    }
+}
+
+impl Policy for LearnedPolicy {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, _obs: &[f32]) {
+        if self.groups.len() <= e {
+            self.groups.resize(e + 1, Vec::new());
+        }
+        self.groups[e] = self.grouper.group(view).labels().to_vec();
+    }
+
+    fn act(&mut self, e: usize, _view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
+        let groups = &self.groups[e];
+        let rows = obs
+            .chunks_exact(OBS_DIM)
+            .zip(out.chunks_exact_mut(ACTION_DIM))
+            .enumerate();
+        let label = |j: usize| groups.get(j).copied().unwrap_or(0) as usize;
+        match &self.weights {
+            Weights::Float(actor) => {
+                for (j, (o, a)) in rows {
+                    let o: &[f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
+                    a.copy_from_slice(&actor.forward(o, label(j)).action);
+                }
+            }
+            Weights::Blob(bytes) => {
+                // Validated in `blob`: parsing the same bytes cannot fail.
+                let p = BlobPolicy::from_bytes(bytes).expect("validated blob");
+                for (j, (o, a)) in rows {
+                    let o: &[f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
+                    a.copy_from_slice(&p.act(o, label(j), &mut self.scratch));
+                }
+            }
+        }
+    }
+}
