@@ -77,8 +77,8 @@ pub struct TrainConfig {
     /// Seed of everything: network init, env resets, action noise,
     /// minibatch order.
     pub seed: u64,
-    /// Training budget in episodes: the run makes
-    /// `⌈episodes·T / (envs·rollout_steps)⌉` iterations.
+    /// Training budget: iterations run until this many episodes have
+    /// finished (Algorithm 1's outer loop).
     pub episodes: u64,
     /// Parallel envs per rollout.
     pub envs: usize,
@@ -102,7 +102,10 @@ pub struct TrainConfig {
     pub clip: f64,
     /// Value clip, eq. (35) with MAPPO's clipping.
     pub value_clip: f64,
-    /// Passes over each rollout.
+    /// Passes over each rollout. With `minibatches` this is 40 gradient
+    /// steps per rollout: on 3×8 (seed 0, 3200 episodes) 5 × 8 learnt as
+    /// fast per episode as 10 × 4 and faster than 5 × 2, 10 × 2 or
+    /// on-policy's MPE setting 15 × 1, at half or less of their cost.
     pub epochs: usize,
     /// Minibatches per pass (split by env-step: all agents of a step stay
     /// together, as the contrastive loss and the critic's pooling need).
@@ -147,7 +150,7 @@ impl Default for TrainConfig {
             clip: 0.2,
             value_clip: 0.2,
             epochs: 5,
-            minibatches: 2,
+            minibatches: 8,
             entropy_coef: 0.01,
             contrast_coef: 0.2,
             contrast_temperature: 0.5,

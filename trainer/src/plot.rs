@@ -81,6 +81,17 @@ fn bounds(series: &[&Series]) -> ((f64, f64), (f64, f64)) {
     ((x0, x1), (y0 - pad, y1 + pad))
 }
 
+/// Tick labels: integers for large values, three significant digits else.
+fn tick(v: &f64) -> String {
+    if v.abs() >= 100.0 || *v == v.round() {
+        format!("{v:.0}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
 fn err(e: impl std::fmt::Display) -> String {
     format!("plot: {e}")
 }
@@ -132,13 +143,15 @@ fn draw_training_curves(
         let mut chart = ChartBuilder::on(area)
             .margin(12)
             .x_label_area_size(36)
-            .y_label_area_size(60)
+            .y_label_area_size(75)
             .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
             .map_err(err)?;
         chart
             .configure_mesh()
             .x_desc("episodes")
             .y_desc(metric.caption())
+            .x_label_formatter(&tick)
+            .y_label_formatter(&tick)
             .label_style(("sans-serif", 13))
             .draw()
             .map_err(err)?;
@@ -208,13 +221,15 @@ fn draw_compare(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), Strin
         .margin(16)
         .caption(metric.caption(), ("sans-serif", 22))
         .x_label_area_size(40)
-        .y_label_area_size(70)
+        .y_label_area_size(80)
         .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
         .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("episodes")
         .y_desc(metric.caption())
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;

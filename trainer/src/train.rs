@@ -235,6 +235,15 @@ impl Trainer {
             Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
         let env = VecEnv::new(&scenario, cfg.envs, cfg.env_threads)
             .map_err(|e| TrainError::Config(e.to_string()))?;
+        let t = scenario.world.episode_steps as usize;
+        if cfg.rollout_steps != 0 && cfg.rollout_steps < t {
+            // Rollouts start fresh episodes: a shorter one would never
+            // finish an episode, and the budget would never be spent.
+            return Err(TrainError::Config(format!(
+                "config: rollout_steps must be 0 or at least the episode length {t} of {}, got {}",
+                scenario.name, cfg.rollout_steps
+            )));
+        }
         let dev = Device::Cpu;
         let features = cfg.effective_features();
         let actor_vars = VarMap::new();
@@ -301,11 +310,9 @@ impl Trainer {
         }
     }
 
-    /// Iterations the configured budget makes.
-    pub fn total_iterations(&self) -> u64 {
-        let per_iter = (self.cfg.envs * self.rollout_steps()) as u64;
-        let t = self.scenario.world.episode_steps as u64;
-        (self.cfg.episodes * t).div_ceil(per_iter).max(1)
+    /// Episodes finished so far.
+    pub fn episodes(&self) -> u64 {
+        self.counters.episodes
     }
 
     /// Iterations done.
@@ -313,9 +320,9 @@ impl Trainer {
         self.counters.iteration
     }
 
-    /// Whether the budget is spent.
+    /// Whether the budget is spent (`episodes` episodes have finished).
     pub fn done(&self) -> bool {
-        self.counters.iteration >= self.total_iterations()
+        self.counters.episodes >= self.cfg.episodes
     }
 
     /// The actor as the runtime's f32 reference actor.
@@ -786,7 +793,6 @@ mod tests {
             episodes: 12,
             epochs: 2,
             minibatches: 2,
-            rollout_steps: 20,
             ..TrainConfig::default()
         }
     }
@@ -797,8 +803,9 @@ mod tests {
         let before = t.runtime_actor().unwrap();
         let m = t.step().unwrap();
         assert_eq!(m.iteration, 1);
-        assert_eq!(m.env_steps, 80);
-        assert_eq!(m.agent_steps, 240);
+        assert_eq!(m.env_steps, 320);
+        assert_eq!(m.agent_steps, 960);
+        assert_eq!(m.iteration_episodes, 4, "every env finishes its episode");
         for (v, name) in [
             (m.policy_loss, "policy"),
             (m.value_loss, "value"),

@@ -43,7 +43,7 @@ pub struct DemoArgs {
 }
 
 /// The demo's default budget (episodes of 3×8).
-pub const DEMO_EPISODES: u64 = 4000;
+pub const DEMO_EPISODES: u64 = 16_000;
 
 /// First record at which the coverage of the episodes finished in an
 /// iteration reached `level`: (episodes so far, wall seconds).
@@ -98,23 +98,25 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(t.total_iterations())
+        ProgressBar::new(t.cfg.episodes)
     };
     bar.set_style(
-        ProgressStyle::with_template("train {elapsed_precise} [{bar:30}] it {pos}/{len} {msg}")
-            .expect("progress template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(
+            "train {elapsed_precise} [{bar:30}] episodes {pos}/{len} {msg}",
+        )
+        .expect("progress template")
+        .progress_chars("=> "),
     );
-    bar.set_position(t.iteration());
+    bar.set_position(t.episodes().min(t.cfg.episodes));
     if t.done() {
         // Budget already spent: make sure the checkpoint is the final state.
         t.save_checkpoint(&ckpt)?;
     }
-    run_training(&mut t, &dir, |_, m| {
-        bar.set_position(m.iteration);
+    run_training(&mut t, &dir, |t, m| {
+        bar.set_position(m.episodes.min(t.cfg.episodes));
         bar.set_message(format!(
-            "episodes {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
-            m.episodes, m.steps_per_s, m.coverage, m.reward
+            "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
+            m.iteration, m.steps_per_s, m.coverage, m.reward
         ));
     })?;
     bar.finish_and_clear();

@@ -128,9 +128,9 @@ pub fn export(a: &ExportArgs) -> Result<serde_json::Value, CliError> {
         a.seed.wrapping_add(1),
     )?;
     let (max, mean) = action_error(&actor, &blob, &test);
-    let info = BlobPolicy::from_bytes(&blob)
-        .map_err(|e| CliError::Runtime(e.to_string()))?
-        .info();
+    let parsed = BlobPolicy::from_bytes(&blob).map_err(|e| CliError::Runtime(e.to_string()))?;
+    let info = parsed.info();
+    let in_scale = parsed.payload().in_scale;
     Ok(json!({
         "blob": out.display().to_string(),
         "bytes": blob.len(),
@@ -140,6 +140,7 @@ pub fn export(a: &ExportArgs) -> Result<serde_json::Value, CliError> {
         "test_rows": test.len(),
         "action_abs_error_max": max,
         "action_abs_error_mean": mean,
+        "mlp_input_absmax": in_scale * 127.0,
     }))
 }
 

@@ -197,28 +197,28 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
         t
     };
-    let total = t.total_iterations();
+    let budget = t.cfg.episodes;
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(total)
+        ProgressBar::new(t.cfg.episodes)
     };
     bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] it {pos}/{len} {msg}")
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] episodes {pos}/{len} {msg}")
             .expect("progress template")
             .progress_chars("=> "),
     );
-    bar.set_position(t.iteration());
+    bar.set_position(t.episodes().min(t.cfg.episodes));
     let quiet = a.quiet;
     run_training(&mut t, &dir, |t, m| {
         let msg = format!(
-            "episodes {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
-            m.episodes, m.steps_per_s, m.coverage, m.reward
+            "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
+            m.iteration, m.steps_per_s, m.coverage, m.reward
         );
-        bar.set_position(m.iteration);
+        bar.set_position(m.episodes.min(t.cfg.episodes));
         bar.set_message(msg.clone());
         if quiet && m.iteration % t.cfg.checkpoint_every == 0 {
-            eprintln!("it {}/{} {msg}", m.iteration, total);
+            eprintln!("it {} (budget {budget} episodes) {msg}", m.iteration);
         }
     })?;
     bar.finish();

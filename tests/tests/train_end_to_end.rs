@@ -1,0 +1,170 @@
+//! The learning loop end to end through the CLI: train, export, evaluate
+//! the float checkpoint and the int8 blob against random; resume; bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use swarmpilot_e2e::{swarmpilot_bin, swarmpilot_json};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swp-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn train(dir: &Path, args: &[&str]) {
+    let out = Command::new(swarmpilot_bin())
+        .args(["train", "--quiet", "--out", dir.to_str().unwrap()])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "train {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn coverage(policy: &str, episodes: &str) -> f64 {
+    let v = swarmpilot_json(&[
+        "eval",
+        "--scenario",
+        "3x8",
+        "--policy",
+        policy,
+        "--episodes",
+        episodes,
+        "--seed",
+        "0",
+        "--json",
+    ]);
+    v["coverage_rate"]["mean"].as_f64().unwrap()
+}
+
+/// The CI budget: 2000 episodes of 3×8 (about 62 iterations of 32 envs,
+/// 40 s on one core of the development machine).
+const CI_EPISODES: &str = "2000";
+
+#[test]
+fn a_short_run_beats_random_on_every_seed_float_and_int8() {
+    let random = coverage("random", "100");
+    for seed in ["1", "2", "3"] {
+        let dir = tmp(&format!("learn-{seed}"));
+        train(
+            &dir,
+            &[
+                "--scenario",
+                "3x8",
+                "--episodes",
+                CI_EPISODES,
+                "--seed",
+                seed,
+            ],
+        );
+        for f in [
+            "config.toml",
+            "metrics.jsonl",
+            "checkpoint.safetensors",
+            "curves.png",
+        ] {
+            assert!(dir.join(f).exists(), "seed {seed}: {f} missing");
+        }
+        let ex = swarmpilot_json(&["export", dir.to_str().unwrap()]);
+        assert!(ex["action_abs_error_mean"].as_f64().unwrap() < 0.02, "{ex}");
+        let float = coverage(dir.to_str().unwrap(), "100");
+        let int8 = coverage(dir.join("policy.blob").to_str().unwrap(), "100");
+        eprintln!("seed {seed}: random {random:.3} float {float:.3} int8 {int8:.3}");
+        assert!(
+            float > random + 0.15,
+            "seed {seed}: float {float} vs random {random}"
+        );
+        assert!(
+            int8 > random + 0.15,
+            "seed {seed}: int8 {int8} vs random {random}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+fn lines(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            // Timing fields differ between runs.
+            v["steps_per_s"] = 0.into();
+            v["wall_s"] = 0.into();
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn resume_continues_bit_for_bit_and_bad_input_is_refused() {
+    let cfg = tmp("cfg.toml");
+    std::fs::write(&cfg, "envs = 4\nepochs = 2\ncheckpoint_every = 2\n").unwrap();
+    let c = cfg.to_str().unwrap();
+    // One run of 8 iterations (4 envs × 80 steps = 4 episodes each)…
+    let whole = tmp("whole");
+    train(&whole, &["--config", c, "--episodes", "32", "--seed", "5"]);
+    // …and one stopped after 4, then resumed to 8.
+    let split = tmp("split");
+    train(&split, &["--config", c, "--episodes", "16", "--seed", "5"]);
+    train(&split, &["--resume", "--episodes", "32"]);
+    assert_eq!(lines(&whole), lines(&split));
+    assert_eq!(lines(&whole).len(), 8);
+    let w = std::fs::read(whole.join("checkpoint.safetensors")).unwrap();
+    let s = std::fs::read(split.join("checkpoint.safetensors")).unwrap();
+    assert!(w == s, "final checkpoints differ");
+
+    let fails = |args: &[&str], needle: &str| {
+        let out = Command::new(swarmpilot_bin()).args(args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    };
+    // An existing run is not overwritten.
+    fails(
+        &["train", "--out", whole.to_str().unwrap()],
+        "already holds a run",
+    );
+    // A corrupt checkpoint is a clear error.
+    std::fs::write(split.join("checkpoint.safetensors"), b"garbage").unwrap();
+    fails(
+        &["train", "--out", split.to_str().unwrap(), "--resume"],
+        "checkpoint.safetensors",
+    );
+    fails(
+        &["export", split.to_str().unwrap()],
+        "checkpoint.safetensors",
+    );
+    // A bad config names the field.
+    std::fs::write(&cfg, "gamma = 2.0\n").unwrap();
+    fails(
+        &[
+            "train",
+            "--out",
+            tmp("bad").to_str().unwrap(),
+            "--config",
+            c,
+        ],
+        "gamma",
+    );
+    // A file that is not a blob.
+    fails(
+        &[
+            "eval",
+            "--scenario",
+            "3x8",
+            "--policy",
+            c,
+            "--episodes",
+            "1",
+        ],
+        "not a valid policy blob",
+    );
+    for d in [whole, split] {
+        std::fs::remove_dir_all(d).ok();
+    }
+    std::fs::remove_file(cfg).ok();
+}
