@@ -137,10 +137,59 @@ impl Grouping {
     }
 }
 
+/// Where a grouping came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum GroupingSource {
+    /// The heuristic grouper, by choice.
+    Heuristic,
+    /// Everyone in one group, by choice (`--no-llm-groups`, MAPPO).
+    Single,
+    /// A valid LLM reply to the first request.
+    Llm,
+    /// A valid LLM reply after one retry with the validation error.
+    LlmRetry,
+    /// The cache of earlier LLM groupings of the same rounded state.
+    Cache,
+    /// The LLM failed; the heuristic grouping was used.
+    Fallback,
+}
+
+impl GroupingSource {
+    /// The name used in metrics and JSON (`llm-retry`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            GroupingSource::Heuristic => "heuristic",
+            GroupingSource::Single => "single",
+            GroupingSource::Llm => "llm",
+            GroupingSource::LlmRetry => "llm-retry",
+            GroupingSource::Cache => "cache",
+            GroupingSource::Fallback => "fallback",
+        }
+    }
+}
+
+/// How the last grouping was obtained.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GroupingOutcome {
+    /// Its source.
+    pub source: GroupingSource,
+    /// What went wrong on the way (the fallback's reason, or the error of
+    /// the first reply when a retry succeeded).
+    pub error: Option<String>,
+}
+
 /// Where a grouping comes from.
 pub trait Grouper {
     /// Groups the swarm of one env at an episode reset (Algorithm 1).
     fn group(&mut self, view: &EnvView<'_>) -> Grouping;
+
+    /// How the last [`Grouper::group`] call got its grouping.
+    fn last_outcome(&self) -> GroupingOutcome {
+        GroupingOutcome {
+            source: GroupingSource::Heuristic,
+            error: None,
+        }
+    }
 }
 
 /// Deterministic spatial grouping: each UAV is placed at the midpoint of
@@ -242,6 +291,13 @@ pub struct OneGroup;
 impl Grouper for OneGroup {
     fn group(&mut self, view: &EnvView<'_>) -> Grouping {
         Grouping::single(view.scenario.n_uavs)
+    }
+
+    fn last_outcome(&self) -> GroupingOutcome {
+        GroupingOutcome {
+            source: GroupingSource::Single,
+            error: None,
+        }
     }
 }
 

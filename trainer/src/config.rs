@@ -28,6 +28,9 @@ pub enum Algo {
 pub enum GrouperKind {
     /// Deterministic spatial k-means ([`swarmpilot_sim::grouping::HeuristicGrouper`]).
     Heuristic,
+    /// An OpenAI-compatible LLM endpoint (`[llm]`), with the heuristic as
+    /// fallback ([`crate::llm::LlmGrouper`]).
+    Llm,
 }
 
 /// The MAPPO-LLM components (the ablations switch them off one at a time).
@@ -130,6 +133,8 @@ pub struct TrainConfig {
     pub grouper: GrouperKind,
     /// The MAPPO-LLM components.
     pub features: Features,
+    /// The LLM endpoint (used with `grouper = "llm"`).
+    pub llm: crate::llm::LlmConfig,
 }
 
 impl Default for TrainConfig {
@@ -161,6 +166,7 @@ impl Default for TrainConfig {
             checkpoint_every: 10,
             grouper: GrouperKind::Heuristic,
             features: Features::default(),
+            llm: crate::llm::LlmConfig::default(),
         }
     }
 }
@@ -257,6 +263,7 @@ impl TrainConfig {
         if self.checkpoint_every == 0 {
             return Err("config: checkpoint_every must be ≥ 1".into());
         }
+        self.llm.validate().map_err(|e| format!("config: {e}"))?;
         Ok(())
     }
 

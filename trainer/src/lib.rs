@@ -13,6 +13,7 @@ pub mod contrastive;
 pub mod fsutil;
 pub mod init;
 pub mod learned;
+pub mod llm;
 pub mod model;
 pub mod optim;
 pub mod plot;

@@ -10,7 +10,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use swarmpilot_runtime::actor::{squash, ACTION_DIM};
 use swarmpilot_runtime::OBS_DIM;
-use swarmpilot_sim::grouping::Grouper;
+use swarmpilot_sim::grouping::{Grouper, GroupingOutcome};
 use swarmpilot_sim::{EpisodeMetrics, VecEnv};
 
 /// `T` steps of `E` envs with `A = E · N_u` agents, time-major
@@ -46,6 +46,39 @@ pub struct Rollout {
     pub last_states: Vec<f32>,
     /// Metrics of the episodes that finished during the rollout.
     pub finished: Vec<EpisodeMetrics>,
+    /// How the groupings of this rollout were obtained.
+    pub grouping: GroupingTally,
+}
+
+/// Counts of grouping outcomes, and the distinct errors seen (at most
+/// [`GroupingTally::MAX_ERRORS`]).
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct GroupingTally {
+    /// Groupings per source name (`heuristic`, `single`, `llm`,
+    /// `llm-retry`, `cache`, `fallback`).
+    pub counts: std::collections::BTreeMap<String, u64>,
+    /// Distinct error messages (fallback reasons, errors fixed by a retry).
+    pub errors: Vec<String>,
+}
+
+impl GroupingTally {
+    /// Most distinct errors kept per rollout.
+    pub const MAX_ERRORS: usize = 5;
+
+    /// Counts one outcome.
+    pub fn record(&mut self, o: &GroupingOutcome) {
+        *self.counts.entry(o.source.name().to_string()).or_insert(0) += 1;
+        if let Some(e) = &o.error {
+            if self.errors.len() < Self::MAX_ERRORS && !self.errors.contains(e) {
+                self.errors.push(e.clone());
+            }
+        }
+    }
+
+    /// How many came from `source`.
+    pub fn count(&self, source: &str) -> u64 {
+        self.counts.get(source).copied().unwrap_or(0)
+    }
 }
 
 /// Samples the rollout's actions and keeps the group labels of every env.
@@ -53,6 +86,7 @@ pub struct Rollout {
 pub struct Collector {
     groups: Vec<u32>,
     started: bool,
+    tally: GroupingTally,
 }
 
 impl Collector {
@@ -72,12 +106,14 @@ impl Collector {
         Collector {
             groups: vec![0; env.n_envs() * env.n_agents()],
             started: false,
+            tally: GroupingTally::default(),
         }
     }
 
     fn regroup(&mut self, env: &VecEnv, e: usize, grouper: &mut dyn Grouper) {
         let nu = env.n_agents();
         let g = grouper.group(&env.view(e));
+        self.tally.record(&grouper.last_outcome());
         for j in 0..nu {
             self.groups[e * nu + j] = g.label(j) as u32;
         }
@@ -99,6 +135,7 @@ impl Collector {
         let dev = Device::Cpu;
         let (n_envs, nu) = (env.n_envs(), env.n_agents());
         let agents = n_envs * nu;
+        self.tally = GroupingTally::default();
         if !self.started {
             for e in 0..n_envs {
                 self.regroup(env, e, grouper);
@@ -165,6 +202,7 @@ impl Collector {
         r.last_groups = self.groups.clone();
         env.global_state(&mut state);
         r.last_states = state;
+        r.grouping = std::mem::take(&mut self.tally);
         Ok(r)
     }
 }

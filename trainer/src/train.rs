@@ -23,6 +23,7 @@ use crate::config::{GrouperKind, TrainConfig};
 use crate::contrastive::{advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks};
 use crate::fsutil::write_atomic;
 use crate::init::orthogonal_init;
+use crate::llm::LlmGrouper;
 use crate::model::actor::{CandleActor, GraphBatch};
 use crate::model::critic::{GroupBatch, GroupCritic};
 use crate::optim::{Adam, AdamParams};
@@ -108,6 +109,10 @@ pub struct IterationMetrics {
     pub steps_per_s: f64,
     /// Wall time of the run so far (s; resumed runs count from the resume).
     pub wall_s: f64,
+    /// How this iteration's groupings were obtained (counts per source,
+    /// distinct errors).
+    #[serde(default)]
+    pub grouping: crate::rollout::GroupingTally,
 }
 
 /// The run's counters, saved with the checkpoint.
@@ -173,14 +178,25 @@ fn sorted_vars(vm: &VarMap) -> Vec<(String, Var)> {
     v
 }
 
-/// The grouper a config asks for.
-pub fn make_grouper(cfg: &TrainConfig) -> Box<dyn Grouper> {
+/// The grouper a config asks for; an LLM grouper persists its cache in
+/// `cache_file` when given.
+pub fn make_grouper(
+    cfg: &TrainConfig,
+    cache_file: Option<&Path>,
+) -> Result<Box<dyn Grouper>, TrainError> {
     if !cfg.effective_features().llm_groups {
-        return Box::new(OneGroup);
+        return Ok(Box::new(OneGroup));
     }
-    match cfg.grouper {
+    Ok(match cfg.grouper {
         GrouperKind::Heuristic => Box::new(HeuristicGrouper),
-    }
+        GrouperKind::Llm => {
+            let mut g = LlmGrouper::new(cfg.llm.clone()).map_err(TrainError::Config)?;
+            if let Some(p) = cache_file {
+                g = g.with_cache_file(p).map_err(TrainError::Config)?;
+            }
+            Box::new(g)
+        }
+    })
 }
 
 /// The actor flags a config trains with.
@@ -282,7 +298,7 @@ impl Trainer {
         )?;
         let collector = Collector::new(&env);
         Ok(Trainer {
-            grouper: make_grouper(&cfg),
+            grouper: make_grouper(&cfg, None)?,
             scenario,
             env,
             collector,
@@ -299,6 +315,12 @@ impl Trainer {
             started: Instant::now(),
             cfg,
         })
+    }
+
+    /// Replaces the grouper (for example an LLM grouper with a cache file in
+    /// the run directory).
+    pub fn set_grouper(&mut self, g: Box<dyn Grouper>) {
+        self.grouper = g;
     }
 
     /// Steps of one rollout.
@@ -611,6 +633,7 @@ impl Trainer {
             actor_grad_norm: gn / kf,
             steps_per_s: (t_len * e_n * nu) as f64 / secs,
             wall_s: self.started.elapsed().as_secs_f64(),
+            grouping: r.grouping.clone(),
         })
     }
 

@@ -11,6 +11,7 @@ mod bench;
 mod demo;
 pub mod eval;
 pub mod export;
+pub mod group;
 mod inspect;
 mod plot;
 pub mod train;
@@ -67,6 +68,8 @@ enum Command {
     Export(export::ExportArgs),
     /// Plot learning curves of runs (mean and band per configuration).
     Plot(plot::PlotArgs),
+    /// Group one initial state (heuristic or LLM); show the prompt sent.
+    Group(group::GroupArgs),
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
     Eval(eval::EvalArgs),
     /// Print what a policy blob holds: header, layer sizes, parameters,
@@ -85,6 +88,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => demo::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Export(a) => export::run(a),
+        Command::Group(a) => group::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Inspect(a) => inspect::run(a),

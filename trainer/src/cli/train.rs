@@ -7,6 +7,7 @@
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
 use crate::fsutil::write_atomic;
+use crate::train::make_grouper;
 use crate::train::{IterationMetrics, TrainError, Trainer};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -31,9 +32,8 @@ pub struct TrainArgs {
     /// Parallel envs [config: envs].
     #[arg(long)]
     envs: Option<usize>,
-    /// Grouper at episode starts [config: grouper].
-    #[arg(long, value_enum)]
-    grouper: Option<GrouperKind>,
+    #[command(flatten)]
+    grouper: super::group::GrouperArgs,
     /// Run directory.
     #[arg(long)]
     out: PathBuf,
@@ -96,9 +96,7 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     if let Some(v) = a.envs {
         c.envs = v;
     }
-    if let Some(v) = a.grouper {
-        c.grouper = v;
-    }
+    a.grouper.apply(&mut c);
     c.features.llm_groups &= !a.no_llm_groups;
     c.features.contrastive &= !a.no_contrastive;
     c.features.group_critic &= !a.no_group_critic;
@@ -197,6 +195,11 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
         t
     };
+    if t.cfg.grouper == GrouperKind::Llm {
+        // The LLM grouper keeps its cache in the run directory.
+        let g = make_grouper(&t.cfg, Some(&dir.join("grouping_cache.json")))?;
+        t.set_grouper(g);
+    }
     let budget = t.cfg.episodes;
     let bar = if a.quiet {
         ProgressBar::hidden()
@@ -211,10 +214,20 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     bar.set_position(t.episodes().min(t.cfg.episodes));
     let quiet = a.quiet;
     run_training(&mut t, &dir, |t, m| {
-        let msg = format!(
+        let mut msg = format!(
             "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
             m.iteration, m.steps_per_s, m.coverage, m.reward
         );
+        if t.cfg.grouper == GrouperKind::Llm {
+            let g = &m.grouping;
+            msg.push_str(&format!(
+                " | groups: llm {} retry {} cache {} fallback {}",
+                g.count("llm"),
+                g.count("llm-retry"),
+                g.count("cache"),
+                g.count("fallback")
+            ));
+        }
         bar.set_position(m.episodes.min(t.cfg.episodes));
         bar.set_message(msg.clone());
         if quiet && m.iteration % t.cfg.checkpoint_every == 0 {

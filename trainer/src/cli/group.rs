@@ -1,0 +1,149 @@
+//! `swarmpilot group`: the grouping of one initial state — the prompt and
+//! request exactly as sent (`--show-prompt`), the groups, their source and
+//! any error. The same grouper flags as `swarmpilot train`.
+
+use super::CliError;
+use crate::config::{GrouperKind, TrainConfig};
+use crate::llm::{LlmGrouper, LlmMode};
+use clap::Args;
+use serde_json::json;
+use std::path::PathBuf;
+use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper};
+use swarmpilot_sim::{Scenario, VecEnv};
+
+/// The grouper flags shared by `train` and `group` (each overrides the same
+/// key of the config file's `[llm]` table).
+#[derive(Debug, Args)]
+pub struct GrouperArgs {
+    /// Grouper at episode starts [config: grouper].
+    #[arg(long, value_enum)]
+    pub grouper: Option<GrouperKind>,
+    /// Endpoint base URL; requests go to {URL}/chat/completions [config: llm.base_url].
+    #[arg(long, value_name = "URL")]
+    pub llm_base_url: Option<String>,
+    /// Model name [config: llm.model].
+    #[arg(long, value_name = "NAME")]
+    pub llm_model: Option<String>,
+    /// Environment variable holding the API key [config: llm.api_key_env].
+    #[arg(long, value_name = "VAR")]
+    pub llm_api_key_env: Option<String>,
+    /// Structured-output mode [config: llm.mode].
+    #[arg(long, value_enum)]
+    pub llm_mode: Option<LlmMode>,
+    /// Per-request timeout in seconds [config: llm.timeout_s].
+    #[arg(long, value_name = "SECONDS")]
+    pub llm_timeout: Option<f64>,
+    /// Prompt template file [config: llm.prompt_template].
+    #[arg(long, value_name = "FILE")]
+    pub llm_prompt: Option<PathBuf>,
+}
+
+impl GrouperArgs {
+    /// Applies the flags to a config.
+    pub fn apply(&self, c: &mut TrainConfig) {
+        if let Some(v) = self.grouper {
+            c.grouper = v;
+        }
+        if let Some(v) = &self.llm_base_url {
+            c.llm.base_url = v.clone();
+        }
+        if let Some(v) = &self.llm_model {
+            c.llm.model = v.clone();
+        }
+        if let Some(v) = &self.llm_api_key_env {
+            c.llm.api_key_env = v.clone();
+        }
+        if let Some(v) = self.llm_mode {
+            c.llm.mode = v;
+        }
+        if let Some(v) = self.llm_timeout {
+            c.llm.timeout_s = v;
+        }
+        if let Some(v) = &self.llm_prompt {
+            c.llm.prompt_template = v.display().to_string();
+        }
+    }
+}
+
+/// Arguments of `swarmpilot group`.
+#[derive(Debug, Args)]
+pub struct GroupArgs {
+    /// Built-in scenario name or scenario TOML file.
+    #[arg(long, default_value = "3x8")]
+    scenario: String,
+    /// Seed of the initial state (episode 0 of this seed).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Read the grouper settings from this config file first.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    grouper: GrouperArgs,
+    /// Print the prompt and the request body exactly as sent.
+    #[arg(long)]
+    show_prompt: bool,
+    /// Print one JSON object: `groups` (lists of UAV indices from 0),
+    /// `source`, `error` (when any), and `request` with `--show-prompt`.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `swarmpilot group`.
+pub fn run(a: GroupArgs) -> Result<(), CliError> {
+    let mut cfg = match &a.config {
+        Some(p) => TrainConfig::load(p).map_err(CliError::Input)?,
+        None => TrainConfig::default(),
+    };
+    a.grouper.apply(&mut cfg);
+    cfg.validate().map_err(CliError::Input)?;
+    let sc = Scenario::load(&a.scenario)?;
+    let mut env = VecEnv::new(&sc, 1, 1).map_err(|e| CliError::Input(e.to_string()))?;
+    env.reset(a.seed);
+    let view = env.view(0);
+    let mut llm = LlmGrouper::new(cfg.llm.clone()).map_err(CliError::Input)?;
+    let request = a.show_prompt.then(|| llm.request_body(&view));
+    if a.show_prompt && !a.json {
+        println!("{}", llm.prompt(&view));
+        println!(
+            "--- request body (POST {}/chat/completions) ---",
+            cfg.llm.base_url.trim_end_matches('/')
+        );
+        println!(
+            "{}",
+            serde_json::to_string_pretty(request.as_ref().expect("requested")).expect("JSON")
+        );
+        println!("---");
+    }
+    let (grouping, outcome) = match cfg.grouper {
+        GrouperKind::Heuristic => {
+            let mut h = HeuristicGrouper;
+            (h.group(&view), h.last_outcome())
+        }
+        GrouperKind::Llm => {
+            let r = llm.request(&view);
+            (r.grouping, r.outcome)
+        }
+    };
+    if a.json {
+        let mut v = json!({
+            "scenario": sc.name,
+            "seed": a.seed,
+            "groups": grouping.groups(),
+            "source": outcome.source.name(),
+        });
+        if let Some(e) = &outcome.error {
+            v["error"] = json!(e);
+        }
+        if let Some(r) = request {
+            v["request"] = r;
+        }
+        println!("{v}");
+    } else {
+        println!("groups: {:?}", grouping.groups());
+        println!("source: {}", outcome.source.name());
+        if let Some(e) = &outcome.error {
+            println!("error: {e}");
+        }
+    }
+    Ok(())
+}
