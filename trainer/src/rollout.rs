@@ -152,7 +152,7 @@ impl Collector {
         };
         let mut state = vec![0.0f32; n_envs * sd];
         let mut env_actions = vec![0.0f32; agents * ACTION_DIM];
-        for _ in 0..steps {
+        for t in 0..steps {
             let obs = env.observations().to_vec();
             let graph = GraphBatch::from_obs(&obs, &dev)?;
             let obs_t = Tensor::from_vec(obs.clone(), (agents, OBS_DIM), &dev)?;
@@ -193,7 +193,15 @@ impl Collector {
                     reset.push(e);
                 }
             }
-            // Algorithm 1: groups are queried when an episode starts.
+            // Algorithm 1: groups are queried when an episode starts. An
+            // episode that starts after the rollout's last step is not part
+            // of it (the next rollout resets the envs): no query, which
+            // spares an LLM request per env and rollout. Its labels only
+            // feed the bootstrap value of a finished episode, which is
+            // multiplied by zero.
+            if t + 1 == steps {
+                continue;
+            }
             for e in reset {
                 self.regroup(env, e, grouper);
             }
