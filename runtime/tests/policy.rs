@@ -27,7 +27,7 @@ fn int8_agrees_with_f32_on_many_observations() {
     // Tolerance: int8 weights and activations carry a rounding error of up
     // to 1/254 of each tensor's range, per layer. Through the GCN, the
     // attention and three dense layers of a random (untrained, Glorot)
-    // actor that measured at most 0.054 of the action range over 6000
+    // actor that measured at most 0.070 of the action range over 6000
     // observations and 0.003 on average (printed below); the test allows
     // 0.08 at most and 0.005 on average, so a regression of the arithmetic
     // (a wrong scale, a lost rounding) fails it while honest rounding passes.
