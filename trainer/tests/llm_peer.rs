@@ -27,7 +27,7 @@ fn a_real_model_answers_and_every_outcome_is_handled() {
             model: "smollm2".into(),
             api_key_env: "SWP_LLM_PEER_KEY_UNUSED".into(),
             timeout_s: 120.0,
-            max_tokens: 64,
+            max_tokens: 256,
             temperature: 0.0,
             mode,
             ..LlmConfig::default()

@@ -31,6 +31,7 @@ use swarmpilot_sim::EnvView;
 /// How the request asks for structured output.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
 pub enum LlmMode {
     /// `response_format: {type: json_schema, json_schema: {…}}` (OpenAI,
     /// llama.cpp's llama-server, qwen-plus).
@@ -174,6 +175,16 @@ impl LlmError {
 /// The content of a reply parsed into groups: code fences stripped, the
 /// first JSON object taken, `{"groups": [[ids…], …]}` read.
 pub fn parse_groups(content: &str) -> Result<Vec<Vec<usize>>, LlmError> {
+    parse_groups_inner(content).map_err(|e| match e {
+        LlmError::Malformed(m) => {
+            let excerpt: String = content.chars().take(80).collect();
+            LlmError::Malformed(format!("{m} (reply began {excerpt:?})"))
+        }
+        e => e,
+    })
+}
+
+fn parse_groups_inner(content: &str) -> Result<Vec<Vec<usize>>, LlmError> {
     let text = strip_fences(content);
     let start = text
         .find('{')

@@ -144,7 +144,9 @@ impl PromptTemplate {
 }
 
 /// The reply's JSON schema, bounded: agent ids as an enum of the swarm's
-/// ids, at most `G_max` groups, no empty group.
+/// ids, at most `G_max` groups, no empty group, no group longer than the
+/// swarm (grammar-constrained decoders otherwise let a small model repeat
+/// ids until `max_tokens`).
 pub fn reply_schema(n_uavs: usize) -> Value {
     let ids: Vec<usize> = (0..n_uavs).collect();
     json!({
@@ -157,6 +159,8 @@ pub fn reply_schema(n_uavs: usize) -> Value {
                 "items": {
                     "type": "array",
                     "minItems": 1,
+                    "maxItems": n_uavs.max(1),
+                    "uniqueItems": true,
                     "items": {"type": "integer", "enum": ids}
                 }
             }
