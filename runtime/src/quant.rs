@@ -58,7 +58,7 @@ fn absmax<'a>(v: impl IntoIterator<Item = &'a f32>) -> f32 {
 /// squared int8 quantisation error over the calibration values (a search
 /// over 64 fractions of the maximum, from 0.3 to 1).
 fn mse_clip(values: &[f32], max: f32) -> f32 {
-    if values.is_empty() || !(max > 0.0) {
+    if values.is_empty() || max.is_nan() || max <= 0.0 {
         return max;
     }
     let mut best = (f64::INFINITY, max);
