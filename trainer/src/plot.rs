@@ -3,6 +3,7 @@
 //! without fonts can plot.
 
 use crate::train::IterationMetrics;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
@@ -96,6 +97,33 @@ fn err(e: impl std::fmt::Display) -> String {
     format!("plot: {e}")
 }
 
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A chart over `x × y` with the episodes axis, the metric's caption and
+/// our tick labels.
+fn axes<'a, 'b>(
+    builder: &mut ChartBuilder<'a, 'b, BitMapBackend<'b>>,
+    x: (f64, f64),
+    y: (f64, f64),
+    metric: Metric,
+    font: u32,
+) -> Result<Chart<'a, 'b>, String> {
+    let mut chart = builder
+        .build_cartesian_2d(x.0..x.1, y.0..y.1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("episodes")
+        .y_desc(metric.caption())
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
+        .label_style(("sans-serif", font))
+        .draw()
+        .map_err(err)?;
+    Ok(chart)
+}
+
 /// Renders into a temporary file beside `out`, then renames it over `out`
 /// (a reader never sees half an image).
 fn atomic_png(out: &Path, draw: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), String> {
@@ -140,21 +168,12 @@ fn draw_training_curves(
     ]) {
         let s = finite(metrics.iter().map(|m| (m.episodes as f64, metric.of(m))));
         let (xr, yr) = bounds(&[&s]);
-        let mut chart = ChartBuilder::on(area)
+        let mut builder = ChartBuilder::on(area);
+        builder
             .margin(12)
             .x_label_area_size(36)
-            .y_label_area_size(75)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("episodes")
-            .y_desc(metric.caption())
-            .x_label_formatter(&tick)
-            .y_label_formatter(&tick)
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(err)?;
+            .y_label_area_size(75);
+        let mut chart = axes(&mut builder, xr, yr, metric, 13)?;
         chart
             .draw_series(LineSeries::new(s.iter().copied(), BLUE.stroke_width(2)))
             .map_err(err)?;
@@ -217,22 +236,13 @@ fn draw_compare(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), Strin
     let (xr, yr) = bounds(&refs);
     let root = BitMapBackend::new(out, (1000, 650)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
-    let mut chart = ChartBuilder::on(&root)
+    let mut builder = ChartBuilder::on(&root);
+    builder
         .margin(16)
         .caption(metric.caption(), ("sans-serif", 22))
         .x_label_area_size(40)
-        .y_label_area_size(80)
-        .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("episodes")
-        .y_desc(metric.caption())
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .label_style(("sans-serif", 14))
-        .draw()
-        .map_err(err)?;
+        .y_label_area_size(80);
+    let mut chart = axes(&mut builder, xr, yr, metric, 14)?;
     for (i, (set, band)) in sets.iter().zip(&bands).enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, m, s)| (x, m + s)).collect();

@@ -132,6 +132,10 @@ struct Counters {
 /// Magic of the checkpoint metadata.
 pub const CHECKPOINT_FORMAT: &str = "swarmpilot-checkpoint-1";
 
+/// The safetensors metadata key under which a checkpoint keeps its format,
+/// state and config.
+const META_KEY: &str = "swarmpilot";
+
 /// A training run in memory.
 pub struct Trainer {
     /// The configuration.
@@ -660,14 +664,24 @@ impl Trainer {
             .collect();
         c.rng_stream = self.rng.get_stream();
         c.rng_word_pos = self.rng.get_word_pos().to_string();
-        let meta = HashMap::from([
-            ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
+        // One metadata entry holding a JSON object (sorted keys): the
+        // safetensors header serialises a HashMap, whose order would vary
+        // from process to process, and the same state must give the same
+        // bytes.
+        let fields: std::collections::BTreeMap<&str, String> = [
+            ("format", CHECKPOINT_FORMAT.to_string()),
             (
-                "state".to_string(),
+                "state",
                 serde_json::to_string(&c).expect("counters serialise"),
             ),
-            ("config".to_string(), self.cfg.to_toml()),
-        ]);
+            ("config", self.cfg.to_toml()),
+        ]
+        .into_iter()
+        .collect();
+        let meta = HashMap::from([(
+            META_KEY.to_string(),
+            serde_json::to_string(&fields).expect("metadata serialises"),
+        )]);
         let bytes = safetensors::tensor::serialize(
             tensors.iter().map(|(n, t)| (n.as_str(), t)),
             Some(meta),
@@ -778,7 +792,11 @@ fn read(path: &Path) -> Result<Vec<u8>, TrainError> {
 fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, TrainError> {
     let (_, m) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| ckpt_err(path, format!("not a safetensors file: {e}")))?;
-    let meta = m.metadata().clone().unwrap_or_default();
+    let outer = m.metadata().clone().unwrap_or_default();
+    let meta: HashMap<String, String> = outer
+        .get(META_KEY)
+        .and_then(|j| serde_json::from_str(j).ok())
+        .unwrap_or_default();
     if meta.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
         return Err(ckpt_err(path, format!("not a {CHECKPOINT_FORMAT} file")));
     }
