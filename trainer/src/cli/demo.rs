@@ -9,7 +9,7 @@
 
 use super::eval::{load_policy, summarise};
 use super::export::{export, ExportArgs};
-use super::train::{checkpoint_path, read_metrics, run_training};
+use super::train::{checkpoint_path, read_metrics, resume_run, run_training};
 use super::CliError;
 use crate::config::TrainConfig;
 use crate::fsutil::write_atomic;
@@ -73,7 +73,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let ckpt = checkpoint_path(&dir);
     let mut t = if ckpt.exists() {
         eprintln!("swarmpilot demo: continuing the run in {}", dir.display());
-        Trainer::resume(&ckpt, Some(a.episodes))?
+        resume_run(&dir, Some(a.episodes))?
     } else {
         let cfg = TrainConfig {
             seed: a.seed,
@@ -108,10 +108,6 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         .progress_chars("=> "),
     );
     bar.set_position(t.episodes().min(t.cfg.episodes));
-    if t.done() {
-        // Budget already spent: make sure the checkpoint is the final state.
-        t.save_checkpoint(&ckpt)?;
-    }
     run_training(&mut t, &dir, |t, m| {
         bar.set_position(m.episodes.min(t.cfg.episodes));
         bar.set_message(format!(

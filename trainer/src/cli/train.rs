@@ -157,6 +157,28 @@ pub fn run_training(
     Ok(out)
 }
 
+/// Continues the run in `dir` from its checkpoint (`episodes` may extend
+/// the budget). Metrics lines written after the checkpoint will be
+/// replayed bit for bit, so they are dropped: the log keeps each iteration
+/// once.
+pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Trainer, CliError> {
+    let t = Trainer::resume(&checkpoint_path(dir), episodes)?;
+    let mpath = dir.join("metrics.jsonl");
+    let kept: Vec<String> = if mpath.exists() {
+        read_metrics(dir)?
+            .into_iter()
+            .filter(|m| m.iteration <= t.iteration())
+            .map(|m| metrics_line(&m) + "\n")
+            .collect()
+    } else {
+        Vec::new()
+    };
+    write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
+    let cpath = dir.join("config.toml");
+    write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
+    Ok(t)
+}
+
 /// Runs `swarmpilot train`.
 pub fn run(a: TrainArgs) -> Result<(), CliError> {
     let dir = a.out.clone();
@@ -168,19 +190,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
                 ckpt.display()
             )));
         }
-        let t = Trainer::resume(&ckpt, a.episodes)?;
-        // Lines written after the checkpoint are replayed bit-for-bit:
-        // drop them so that the log has each iteration once.
-        let kept: Vec<String> = read_metrics(&dir)?
-            .into_iter()
-            .filter(|m| m.iteration <= t.iteration())
-            .map(|m| metrics_line(&m) + "\n")
-            .collect();
-        let mpath = dir.join("metrics.jsonl");
-        write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
-        let cpath = dir.join("config.toml");
-        write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
-        t
+        resume_run(&dir, a.episodes)?
     } else {
         let cfg = build_config(&a)?;
         if ckpt.exists() || dir.join("metrics.jsonl").exists() {

@@ -458,7 +458,8 @@ impl LlmGrouper {
 
     fn messages(&self, view: &EnvView<'_>) -> Vec<Value> {
         let mut prompt = self.prompt(view);
-        if self.client.cfg.mode == prompt_needs_json_word() && !prompt.contains("JSON") {
+        // DashScope's json_object mode wants the word "JSON" in the prompt.
+        if self.client.cfg.mode == LlmMode::JsonObject && !prompt.contains("JSON") {
             prompt.push_str("\nReply in JSON.");
         }
         vec![
@@ -544,11 +545,6 @@ impl LlmGrouper {
             },
         }
     }
-}
-
-/// The mode in which DashScope requires the word "JSON" in the prompt.
-fn prompt_needs_json_word() -> LlmMode {
-    LlmMode::JsonObject
 }
 
 impl Grouper for LlmGrouper {
