@@ -9,6 +9,7 @@
 //! Shapes: `B` agents, `N = NODES`, `F = NODE_FEAT`, `H = GCN_HIDDEN`,
 //! `D = GCN_OUT`.
 
+use super::linear;
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{Linear, VarBuilder, VarMap};
 use swarmpilot_runtime::actor::{
@@ -80,12 +81,6 @@ pub struct CandleActor {
     l1: Linear,
     l2: Linear,
     head: Linear,
-}
-
-fn linear(vb: &VarBuilder<'_>, name: &str, i: usize, o: usize) -> Result<Linear> {
-    let w = vb.get((o, i), &format!("{name}.weight"))?;
-    let b = vb.get(o, &format!("{name}.bias"))?;
-    Ok(Linear::new(w, Some(b)))
 }
 
 impl CandleActor {

@@ -19,6 +19,7 @@
 //! the batch), not once per agent. With the group branch off
 //! (`--no-group-critic`, MAPPO) the critic is `V_base` alone.
 
+use super::linear;
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{Linear, VarBuilder, VarMap};
 use swarmpilot_runtime::actor::G_MAX;
@@ -43,12 +44,6 @@ impl Mlp2 {
             None => Ok(h),
         }
     }
-}
-
-fn linear(vb: &VarBuilder<'_>, name: &str, i: usize, o: usize) -> Result<Linear> {
-    let w = vb.get((o, i), &format!("{name}.weight"))?;
-    let b = vb.get(o, &format!("{name}.bias"))?;
-    Ok(Linear::new(w, Some(b)))
 }
 
 fn mlp2(vb: &VarBuilder<'_>, name: &str, i: usize, out: Option<usize>) -> Result<Mlp2> {

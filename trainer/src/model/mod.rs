@@ -5,3 +5,14 @@
 
 pub mod actor;
 pub mod critic;
+
+use candle_core::Result;
+use candle_nn::{Linear, VarBuilder};
+
+/// A dense layer `name` with variables `{name}.weight` `[o, i]` and
+/// `{name}.bias` `[o]` (PyTorch's layout), created in `vb`.
+pub(crate) fn linear(vb: &VarBuilder<'_>, name: &str, i: usize, o: usize) -> Result<Linear> {
+    let w = vb.get((o, i), &format!("{name}.weight"))?;
+    let b = vb.get(o, &format!("{name}.bias"))?;
+    Ok(Linear::new(w, Some(b)))
+}
