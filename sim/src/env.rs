@@ -11,10 +11,10 @@
 //! number of threads.
 
 use crate::physics::{
-    coverage_rate, heading_and_speed, inspection_time_s, link_rate_bps, motion_step,
-    resolve_zone_entry, step_energy_j, step_reward, PowerModel,
+    assign_inspections, count_collisions, coverage_rate, fly, heading_and_speed, step_reward,
+    PowerModel,
 };
-use crate::scenario::{Scenario, MAX_UAVS};
+use crate::scenario::Scenario;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -648,110 +648,59 @@ impl Shard {
                     power_out[j] = 0.0;
                     continue;
                 }
-                let p = [ux[j], uy[j]];
                 let (theta, v) = heading_and_speed(act[2 * j], act[2 * j + 1], vmax);
-                let to = motion_step(p, theta, v, dt, l);
-                let (mut to, blocked) = resolve_zone_entry(p, to, &ctx.zones);
-                if blocked {
+                let f = fly(
+                    [ux[j], uy[j]],
+                    theta,
+                    v,
+                    dt,
+                    l,
+                    &ctx.zones,
+                    &ctx.power,
+                    emax - used[j],
+                );
+                if f.blocked {
                     penalties += 1;
                     self.violations[k] += 1;
                 }
-                let mut disp = [to[0] - p[0], to[1] - p[1]];
-                let speed = libm::sqrtf(disp[0] * disp[0] + disp[1] * disp[1]) / dt;
-                let power = ctx.power.power(speed);
-                let need = step_energy_j(power, dt);
-                let left = emax - used[j];
-                if need >= left {
-                    // The battery runs out during this step: fly the part of
-                    // the step it pays for, then stop.
-                    let frac = if need > 0.0 {
-                        (left / need).max(0.0)
-                    } else {
-                        0.0
-                    };
-                    disp = [disp[0] * frac, disp[1] * frac];
-                    to = [p[0] + disp[0], p[1] + disp[1]];
+                if f.exhausted {
                     used[j] = emax;
                     active[j] = false;
                 } else {
-                    used[j] += need;
+                    used[j] += f.energy_j;
                 }
-                ux[j] = to[0];
-                uy[j] = to[1];
-                uvx[j] = disp[0] / dt;
-                uvy[j] = disp[1] / dt;
-                speed_out[j] = speed;
-                power_out[j] = power;
+                ux[j] = f.to[0];
+                uy[j] = f.to[1];
+                uvx[j] = f.vel[0];
+                uvy[j] = f.vel[1];
+                speed_out[j] = f.speed;
+                power_out[j] = f.power_w;
             }
             let (ux, uy, active) = (&*ux, &*uy, &*active);
             // Collisions between UAVs still flying.
-            let cd2 = sc.uav.collision_distance_m * sc.uav.collision_distance_m;
-            let mut coll = 0u32;
-            for j in 0..nu {
-                if !active[j] {
-                    continue;
-                }
-                let (xj, yj) = (ux[j], uy[j]);
-                for m in j + 1..nu {
-                    let dx = xj - ux[m];
-                    let dy = yj - uy[m];
-                    coll += u32::from(active[m] & (dx * dx + dy * dy < cd2));
-                }
-            }
+            let coll = count_collisions(ux, uy, active, sc.uav.collision_distance_m);
             penalties += coll;
             self.collisions[k] += coll;
-            // Inspection: each fault by at most one UAV (9b), the nearest one
-            // in sensing range whose workload stays within T_max (9c).
+            // Inspection (9b), (9c).
             let t_end = (self.t[k] + 1) as f32 * dt;
-            let rs2 = sc.uav.sensing_range_m * sc.uav.sensing_range_m;
-            let mut queue = [0.0f32; MAX_UAVS];
-            let mut newly = 0usize;
             let fbase = k * nf;
-            let workload = &mut self.workload[base..base + nu];
-            for f in fbase..fbase + nf {
-                if self.done_t[f].is_finite() {
-                    continue;
-                }
-                let fp = [self.fx[f], self.fy[f]];
-                // Branch-free test first: most faults have no UAV in range.
-                let mut any = false;
-                for ((&x, &y), &a) in ux.iter().zip(uy).zip(active) {
-                    let dx = x - fp[0];
-                    let dy = y - fp[1];
-                    any |= a & (dx * dx + dy * dy <= rs2);
-                }
-                if !any {
-                    continue;
-                }
-                let mut best: Option<(f32, usize, f32)> = None;
-                for j in 0..nu {
-                    let dx = ux[j] - fp[0];
-                    let dy = uy[j] - fp[1];
-                    let d2 = dx * dx + dy * dy;
-                    if !active[j] || d2 > rs2 || best.is_some_and(|(bd, _, _)| d2 >= bd) {
-                        continue;
-                    }
-                    let rate = link_rate_bps(
-                        [ux[j], uy[j]],
-                        fp,
-                        sc.world.altitude_m,
-                        &sc.walls,
-                        &sc.radio,
-                    );
-                    let tau = inspection_time_s(sc.inspection.data_bits, rate);
-                    if workload[j] + tau <= sc.inspection.t_max_s {
-                        best = Some((d2, j, tau));
-                    }
-                }
-                if let Some((_, j, tau)) = best {
-                    queue[j] += tau;
-                    workload[j] += tau;
-                    self.done_t[f] = t_end + queue[j];
-                    self.done_by[f] = j as u8;
-                    self.done_step[f] = self.t[k] + 1;
-                    newly += 1;
-                }
-            }
+            let step_no = self.t[k] + 1;
+            let (done_by, done_step) = (&mut self.done_by, &mut self.done_step);
+            let newly = assign_inspections(
+                sc,
+                ux,
+                uy,
+                active,
+                &mut self.workload[base..base + nu],
+                &self.fx[fbase..fbase + nf],
+                &self.fy[fbase..fbase + nf],
+                &mut self.done_t[fbase..fbase + nf],
+                t_end,
+                |f, j| {
+                    done_by[fbase + f] = j as u8;
+                    done_step[fbase + f] = step_no;
+                },
+            );
             self.n_done[k] += newly as u32;
             self.t[k] += 1;
             let uninspected = nf - self.n_done[k] as usize;

@@ -128,6 +128,75 @@ pub fn step_energy_j(power_w: f32, dt: f32) -> f32 {
     power_w * dt
 }
 
+/// One UAV's move over one step of length `dt`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Flight {
+    /// Position reached.
+    pub to: Vec2,
+    /// Mean velocity over the step, `(to − from)/Δt` (m/s).
+    pub vel: Vec2,
+    /// Horizontal speed flown, `|to − from|/Δt` (m/s), what eq. (3) is
+    /// evaluated at.
+    pub speed: f32,
+    /// Propulsion power at that speed, eq. (3) (W).
+    pub power_w: f32,
+    /// Energy spent in this step, eq. (4) (J); at most the energy left.
+    pub energy_j: f32,
+    /// An entry into a restricted zone was blocked.
+    pub blocked: bool,
+    /// The battery ran out during this step.
+    pub exhausted: bool,
+}
+
+/// One UAV's step: motion (1)–(2) at heading `θ` and speed `v`, clamped to
+/// the area, blocked zone entries ([`resolve_zone_entry`]), and the energy
+/// (3)–(4) the move costs out of `energy_left_j`. A battery that runs out
+/// during the step pays for the part of the move it can; the UAV stops
+/// there (`exhausted`).
+///
+/// The simulator's [`VecEnv`](crate::VecEnv) and the MAVLink SITL vehicles
+/// both fly with this function.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn fly(
+    from: Vec2,
+    theta: f32,
+    v: f32,
+    dt: f32,
+    size: f32,
+    zones: &[Rect],
+    power: &PowerModel,
+    energy_left_j: f32,
+) -> Flight {
+    let to = motion_step(from, theta, v, dt, size);
+    let (mut to, blocked) = resolve_zone_entry(from, to, zones);
+    let mut disp = [to[0] - from[0], to[1] - from[1]];
+    let speed = libm::sqrtf(disp[0] * disp[0] + disp[1] * disp[1]) / dt;
+    let power_w = power.power(speed);
+    let need = step_energy_j(power_w, dt);
+    let (energy_j, exhausted) = if need >= energy_left_j {
+        let frac = if need > 0.0 {
+            (energy_left_j / need).max(0.0)
+        } else {
+            0.0
+        };
+        disp = [disp[0] * frac, disp[1] * frac];
+        to = [from[0] + disp[0], from[1] + disp[1]];
+        (energy_left_j.max(0.0), true)
+    } else {
+        (need, false)
+    };
+    Flight {
+        to,
+        vel: [disp[0] / dt, disp[1] / dt],
+        speed,
+        power_w,
+        energy_j,
+        blocked,
+        exhausted,
+    }
+}
+
 /// 3-D distance between a UAV at altitude `H` and a device on the ground,
 /// eq. (8): `d = √((x_j − x_i)² + (y_j − y_i)² + H²)`.
 #[inline]
@@ -203,6 +272,105 @@ pub fn link_rate_bps(uav: Vec2, device: Vec2, altitude: f32, walls: &[Wall], r: 
 #[inline]
 pub fn inspection_time_s(data_bits: f64, rate_bps: f64) -> f32 {
     (data_bits / rate_bps) as f32
+}
+
+/// Pairs of active UAVs closer than the collision distance `d` (a
+/// collision each, penalised in eq. 10).
+#[inline]
+pub fn count_collisions(ux: &[f32], uy: &[f32], active: &[bool], d: f32) -> u32 {
+    let n = ux.len().min(uy.len()).min(active.len());
+    let d2 = d * d;
+    let mut coll = 0u32;
+    for j in 0..n {
+        if !active[j] {
+            continue;
+        }
+        let (xj, yj) = (ux[j], uy[j]);
+        for m in j + 1..n {
+            let dx = xj - ux[m];
+            let dy = yj - uy[m];
+            coll += u32::from(active[m] & (dx * dx + dy * dy < d2));
+        }
+    }
+    coll
+}
+
+/// The inspections of one step, constraints (9b)–(9c): every fault not yet
+/// inspected (`done_t` infinite) that has an active UAV within sensing range
+/// is inspected by the nearest such UAV whose workload stays within
+/// `T_max` after the upload time `M0/R` of that link (eq. 5–8, walls
+/// included); ties go to the lower UAV index. A UAV that takes several
+/// faults in one step uploads them one after the other: fault `i`'s
+/// inspection completes at `t_end` plus that UAV's queue. Writes the
+/// completion time into `done_t`, adds the upload time to the UAV's
+/// `workload`, calls `assigned(fault, uav)` for each, and returns how many
+/// faults were inspected.
+///
+/// The simulator's [`VecEnv`](crate::VecEnv), the MAVLink SITL and the
+/// bridge's own view of the mission all use this rule.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn assign_inspections(
+    sc: &crate::scenario::Scenario,
+    ux: &[f32],
+    uy: &[f32],
+    active: &[bool],
+    workload: &mut [f32],
+    fx: &[f32],
+    fy: &[f32],
+    done_t: &mut [f32],
+    t_end: f32,
+    mut assigned: impl FnMut(usize, usize),
+) -> usize {
+    let nu = ux.len().min(uy.len()).min(active.len()).min(workload.len());
+    let (ux, uy, active) = (&ux[..nu], &uy[..nu], &active[..nu]);
+    let rs2 = sc.uav.sensing_range_m * sc.uav.sensing_range_m;
+    let mut queue = [0.0f32; crate::scenario::MAX_UAVS];
+    let mut newly = 0usize;
+    for (f, ((&x, &y), done)) in fx.iter().zip(fy).zip(done_t.iter_mut()).enumerate() {
+        if done.is_finite() {
+            continue;
+        }
+        let fp = [x, y];
+        // Branch-free test first: most faults have no UAV in range.
+        let mut any = false;
+        for ((&ax, &ay), &a) in ux.iter().zip(uy).zip(active) {
+            let dx = ax - fp[0];
+            let dy = ay - fp[1];
+            any |= a & (dx * dx + dy * dy <= rs2);
+        }
+        if !any {
+            continue;
+        }
+        let mut best: Option<(f32, usize, f32)> = None;
+        for j in 0..nu {
+            let dx = ux[j] - fp[0];
+            let dy = uy[j] - fp[1];
+            let d2 = dx * dx + dy * dy;
+            if !active[j] || d2 > rs2 || best.is_some_and(|(bd, _, _)| d2 >= bd) {
+                continue;
+            }
+            let rate = link_rate_bps(
+                [ux[j], uy[j]],
+                fp,
+                sc.world.altitude_m,
+                &sc.walls,
+                &sc.radio,
+            );
+            let tau = inspection_time_s(sc.inspection.data_bits, rate);
+            if workload[j] + tau <= sc.inspection.t_max_s {
+                best = Some((d2, j, tau));
+            }
+        }
+        if let Some((_, j, tau)) = best {
+            queue[j] += tau;
+            workload[j] += tau;
+            *done = t_end + queue[j];
+            assigned(f, j);
+            newly += 1;
+        }
+    }
+    newly
 }
 
 /// Team reward of one step, eq. (10): `r_t = −w1·T_t + w2·ΔC_t − w3·CP_t`.
