@@ -1,148 +1,25 @@
 //! # swarmpilot-bridge
 //!
-//! The companion-computer side of swarmpilot: it will fly MAVLink vehicles
-//! with the decentralised runtime (the MAVLink programs are not written yet;
-//! see the README's status table). What is here is the part the bridge and
-//! the simulator must agree on: turning what the vehicles report (local NED
-//! positions and velocities, battery) plus the mission's device map into
-//! each vehicle's observation, with the runtime's own encoder.
+//! The MAVLink side of swarmpilot, two programs on the `mavlink` crate:
 //!
-//! It depends on the runtime only, never on the trainer or candle: it is
-//! what runs on a companion computer.
+//! - `swarmpilot-sitl` ([`sitl`]): one simulated vehicle per UAV of a
+//!   scenario, flying the simulator's physics (motion, energy, zones,
+//!   walls, inspection), that looks like an autopilot to ground stations;
+//! - `swarmpilot-bridge` ([`bridge`]): the companion-computer side, which
+//!   finds the vehicles, takes them off, and flies each with the runtime's
+//!   int8 actor on an observation built from telemetry only.
+//!
+//! Shared parts: [`link`] (UDP MAVLink with signing and counters),
+//! [`modes`] (ArduPilot and PX4 flight-mode numbers) and [`mission`] (the
+//! observation of a vehicle from telemetry).
+//!
+//! It depends on the runtime and the simulator, never on the trainer or
+//! candle: the bridge is what runs on a companion computer.
 #![warn(missing_docs)]
 
-use swarmpilot_runtime::{Ego, Neighbour, ObsEncoder, ObsScale, Rect, Vec2, OBS_DIM};
+pub mod link;
+pub mod mission;
+pub mod modes;
+pub mod sitl;
 
-/// One vehicle as its telemetry reports it, in the mission's local frame.
-///
-/// MAVLink's LOCAL_POSITION_NED gives north, east, down; the mission frame
-/// of swarmpilot is `x` east, `y` north (metres from the area's south-west
-/// corner), so `pos = [east, north]` after subtracting the area origin.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct VehicleState {
-    /// `[east, north]` position in the mission frame (m).
-    pub pos: Vec2,
-    /// `[east, north]` velocity (m/s).
-    pub vel: Vec2,
-    /// Remaining battery energy as a fraction of full, `[0, 1]`.
-    pub energy_frac: f32,
-    /// Whether the vehicle is flying (armed, in the air, not failsafed).
-    pub flying: bool,
-}
-
-impl VehicleState {
-    /// A state from a LOCAL_POSITION_NED report (`x` north, `y` east, in
-    /// metres from the EKF origin) and the mission-frame position of that
-    /// origin.
-    pub fn from_local_ned(
-        north: f32,
-        east: f32,
-        vn: f32,
-        ve: f32,
-        origin: Vec2,
-        energy_frac: f32,
-        flying: bool,
-    ) -> Self {
-        VehicleState {
-            pos: [origin[0] + east, origin[1] + north],
-            vel: [ve, vn],
-            energy_frac,
-            flying,
-        }
-    }
-}
-
-/// What a vehicle knows of its mission: the scales of the observation, the
-/// device map (fault positions) and the restricted zones.
-#[derive(Clone, Debug)]
-pub struct Mission {
-    encoder: ObsEncoder,
-    faults: Vec<Vec2>,
-    zones: Vec<Rect>,
-}
-
-impl Mission {
-    /// A mission over `faults` and `zones`, observed with `scale`.
-    pub fn new(scale: ObsScale, faults: Vec<Vec2>, zones: Vec<Rect>) -> Self {
-        Mission {
-            encoder: ObsEncoder::new(scale),
-            faults,
-            zones,
-        }
-    }
-
-    /// The fault positions.
-    pub fn faults(&self) -> &[Vec2] {
-        &self.faults
-    }
-
-    /// Vehicle `me`'s observation: its own state, the other flying vehicles
-    /// (the encoder keeps those within communication range), the faults not
-    /// yet `inspected`, and the zones. `None` if `me` is out of range or
-    /// `inspected` does not match the fault count.
-    pub fn observe(
-        &self,
-        me: usize,
-        vehicles: &[VehicleState],
-        inspected: &[bool],
-        out: &mut [f32; OBS_DIM],
-    ) -> Option<()> {
-        let v = vehicles.get(me)?;
-        if inspected.len() != self.faults.len() {
-            return None;
-        }
-        let neighbours: Vec<Neighbour> = vehicles
-            .iter()
-            .enumerate()
-            .filter(|&(i, o)| i != me && o.flying)
-            .map(|(_, o)| Neighbour {
-                pos: o.pos,
-                vel: o.vel,
-            })
-            .collect();
-        let open: Vec<Vec2> = self
-            .faults
-            .iter()
-            .zip(inspected)
-            .filter(|(_, &done)| !done)
-            .map(|(f, _)| *f)
-            .collect();
-        let ego = Ego {
-            pos: v.pos,
-            vel: v.vel,
-            energy_frac: v.energy_frac,
-        };
-        self.encoder
-            .encode(&ego, &neighbours, &open, &self.zones, out);
-        Some(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn ned_maps_to_east_north() {
-        let v = VehicleState::from_local_ned(3.0, 4.0, 1.0, 2.0, [10.0, 20.0], 0.5, true);
-        assert_eq!(v.pos, [14.0, 23.0]);
-        assert_eq!(v.vel, [2.0, 1.0]);
-    }
-
-    #[test]
-    fn observe_checks_its_inputs() {
-        let scale = ObsScale {
-            area_m: 100.0,
-            v_max_mps: 10.0,
-            obs_radius_m: 30.0,
-            comm_range_m: 50.0,
-        };
-        let m = Mission::new(scale, vec![[10.0, 10.0]], vec![]);
-        let mut out = [0.0; OBS_DIM];
-        assert!(m.observe(0, &[], &[false], &mut out).is_none());
-        let v = [VehicleState::default()];
-        assert!(m.observe(0, &v, &[], &mut out).is_none());
-        assert!(m.observe(0, &v, &[false], &mut out).is_some());
-        assert_eq!(out[swarmpilot_runtime::obs::FAULTS_AT], 1.0);
-    }
-}
+pub use mission::{Mission, VehicleState};

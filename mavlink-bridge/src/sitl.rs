@@ -1,0 +1,1349 @@
+//! SITL-style simulated vehicles: one per UAV of a scenario, in the
+//! simulator's physics, that look like an autopilot over MAVLink.
+//!
+//! [`Sitl`] is the world and every vehicle's autopilot logic, with no I/O:
+//! [`Sitl::handle`] takes a received message and queues the replies,
+//! [`Sitl::step`] advances the physics by one tick and queues the telemetry
+//! that is due, [`Sitl::drain`] hands a vehicle's outgoing messages to its
+//! link. [`run`] drives it over UDP in (scaled) real time.
+//!
+//! ## Physics
+//! The horizontal motion, the zones and the energy of every airborne tick
+//! are [`swarmpilot_sim::physics::fly`] (eq. 1–4) at the commanded
+//! velocity, clamped to `v_max`; inspections are
+//! [`swarmpilot_sim::physics::assign_inspections`] (9b)–(9c) over the
+//! vehicles at mission altitude; collisions are counted as events (a pair
+//! coming closer than the collision distance). The layout (launch points
+//! and faults) is the simulator's episode 0 of `--seed`, the one
+//! `swarmpilot eval --seed N` draws first. What the 2-D simulator does not
+//! have is modelled simply and documented here: vertical motion at
+//! [`CLIMB_MPS`] / [`DESCENT_MPS`], paid at the hover power `P(0)` of eq. (3);
+//! no propulsion energy on the ground; velocity commands are followed
+//! without lag.
+//!
+//! ## Time
+//! Everything runs on simulated time (ticks of [`TICK_S`]), as ArduPilot's
+//! SITL does: with `--speedup X` the failsafe timers and telemetry rates
+//! are X times faster in wall time, so a ground station must talk X times
+//! faster too. `time_boot_ms` is simulated time.
+//!
+//! ## Frames
+//! All vehicles share one local origin, the area's south-west corner:
+//! LOCAL_POSITION_NED `x` is north (the mission's `y`), `y` is east (the
+//! mission's `x`), `z` is down. GLOBAL_POSITION_INT places that origin at
+//! the configurable home (flat-earth conversion).
+
+use crate::link::{Link, RawFrame, Received};
+use crate::modes::{Autopilot, FlightMode};
+use mavlink::dialects::common::*;
+use mavlink::Message;
+use serde::Serialize;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use swarmpilot_runtime::{Rect, Vec2};
+use swarmpilot_sim::physics::{assign_inspections, fly, PowerModel};
+use swarmpilot_sim::{Scenario, VecEnv};
+
+/// Physics tick (simulated seconds).
+pub const TICK_S: f32 = 0.1;
+/// Climb rate of a takeoff (m/s, ArduPilot's default WPNAV_SPEED_UP).
+pub const CLIMB_MPS: f32 = 2.5;
+/// Descent rate when landing (m/s).
+pub const DESCENT_MPS: f32 = 1.5;
+/// A vehicle this close to mission altitude inspects (m).
+pub const ALTITUDE_TOLERANCE_M: f32 = 0.5;
+/// Armed on the ground without taking off for this long: disarm (s,
+/// ArduPilot's DISARM_DELAY).
+pub const AUTO_DISARM_S: f32 = 10.0;
+/// RTL switches to landing this close to home (m).
+pub const HOME_RADIUS_M: f32 = 0.5;
+/// A zone STATUSTEXT is repeated at most this often per vehicle (s).
+pub const ZONE_TEXT_PERIOD_S: f32 = 2.0;
+/// Earth radius of the flat-earth conversion (m).
+pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
+/// Nominal pack voltage full / empty (V) of the battery telemetry (a 3S
+/// LiPo, linear in the remaining energy).
+pub const PACK_V: (f32, f32) = (12.6, 10.5);
+/// Our component id (MAV_COMP_ID_AUTOPILOT1).
+pub const COMPONENT_ID: u8 = 1;
+/// `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
+pub const FORCE_DISARM_MAGIC: f32 = 21196.0;
+
+/// The telemetry streams and their default intervals (µs of simulated
+/// time); MAV_CMD_SET_MESSAGE_INTERVAL changes them per vehicle.
+pub const STREAMS: [(u32, i64); 6] = [
+    (0, 1_000_000),   // HEARTBEAT
+    (1, 1_000_000),   // SYS_STATUS
+    (147, 1_000_000), // BATTERY_STATUS
+    (32, 100_000),    // LOCAL_POSITION_NED
+    (33, 200_000),    // GLOBAL_POSITION_INT
+    (30, 100_000),    // ATTITUDE
+];
+
+/// Geodetic position of the area's south-west corner.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Home {
+    /// Latitude (degrees).
+    pub lat_deg: f64,
+    /// Longitude (degrees).
+    pub lon_deg: f64,
+    /// Altitude above mean sea level (m).
+    pub alt_m: f64,
+}
+
+impl Default for Home {
+    /// PX4's default SITL home (Zürich), so ground stations show a map.
+    fn default() -> Self {
+        Home {
+            lat_deg: 47.397742,
+            lon_deg: 8.545594,
+            alt_m: 488.0,
+        }
+    }
+}
+
+/// A scheduled fault injection, for tests and demonstrations.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub enum Injection {
+    /// Vehicle `sys` dies at time `at_s` (crash: it stops flying and
+    /// talking for good).
+    Kill {
+        /// System id.
+        sys: u8,
+        /// Simulated time (s).
+        at_s: f32,
+    },
+    /// Vehicle `sys` loses its link from `from_s` to `to_s` but keeps
+    /// flying (its failsafes act).
+    Outage {
+        /// System id.
+        sys: u8,
+        /// Start (s).
+        from_s: f32,
+        /// End (s).
+        to_s: f32,
+    },
+}
+
+/// Settings of the simulated vehicles.
+#[derive(Clone, Debug)]
+pub struct SitlConfig {
+    /// Which autopilot to impersonate (mode numbers, autopilot id).
+    pub autopilot: Autopilot,
+    /// Guided without a new setpoint for this long: hold position (s).
+    pub setpoint_timeout_s: f32,
+    /// No ground-station heartbeat for this long while flying: return to
+    /// launch (s). Armed only once a heartbeat was heard.
+    pub gcs_timeout_s: f32,
+    /// Where the area's origin is on Earth.
+    pub home: Home,
+    /// Fault injections.
+    pub injections: Vec<Injection>,
+}
+
+impl Default for SitlConfig {
+    fn default() -> Self {
+        SitlConfig {
+            autopilot: Autopilot::Ardupilot,
+            setpoint_timeout_s: 3.0,
+            gcs_timeout_s: 5.0,
+            home: Home::default(),
+            injections: Vec::new(),
+        }
+    }
+}
+
+/// A failsafe or injection that fired.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Event {
+    /// Simulated time (s).
+    pub t_s: f32,
+    /// What happened.
+    pub kind: EventKind,
+}
+
+/// Kinds of [`Event`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// No setpoint for the timeout in guided: holding position.
+    SetpointTimeout,
+    /// No ground-station heartbeat for the timeout: returning to launch.
+    GcsLost,
+    /// The battery is empty: landing where it is.
+    BatteryExhausted,
+    /// Killed by an injection.
+    Killed,
+    /// Disarmed on the ground after [`AUTO_DISARM_S`] without a takeoff.
+    AutoDisarm,
+}
+
+/// What a velocity or position target asks for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Target {
+    /// Horizontal velocity `[east, north]` and climb rate (m/s, up).
+    Velocity { v: Vec2, climb: Option<f32> },
+    /// Horizontal position `[east, north]` and altitude (m).
+    Position { p: Vec2, alt: Option<f32> },
+}
+
+/// One simulated vehicle.
+#[derive(Clone, Debug)]
+pub struct Vehicle {
+    /// MAVLink system id (UAV index + 1).
+    pub sys: u8,
+    /// `[east, north]` position (m from the area's origin).
+    pub pos: Vec2,
+    /// Altitude above the ground (m).
+    pub alt: f32,
+    /// `[east, north]` velocity over the last tick (m/s).
+    pub vel: Vec2,
+    /// Vertical velocity over the last tick (m/s, up).
+    pub climb: f32,
+    /// Launch point.
+    pub home: Vec2,
+    /// Current mode.
+    pub mode: FlightMode,
+    /// Motors armed.
+    pub armed: bool,
+    /// Was ever airborne.
+    pub flew: bool,
+    /// Propulsion energy spent (J).
+    pub energy_used_j: f32,
+    /// Upload time taken on so far, (9c) (s).
+    pub workload_s: f32,
+    /// Horizontal distance flown (m).
+    pub distance_m: f32,
+    /// Blocked zone entries.
+    pub zone_blocks: u32,
+    /// Failsafes and injections, in order.
+    pub events: Vec<Event>,
+    /// Dead (injection).
+    pub killed: bool,
+    takeoff_to: Option<f32>,
+    hold_alt: f32,
+    target: Option<Target>,
+    last_target_t: f32,
+    target_timed_out: bool,
+    gcs_heard_t: Option<f32>,
+    gcs_lost: bool,
+    exhausted: bool,
+    ground_since_t: f32,
+    last_zone_text_t: f32,
+    intervals_us: [i64; STREAMS.len()],
+    next_due_t: [f32; STREAMS.len()],
+    outbox: Vec<Out>,
+}
+
+/// A message to send: typed, or a raw payload of the common dialect.
+#[derive(Clone, Debug)]
+pub enum Out {
+    /// A typed message.
+    Msg(MavMessage),
+    /// Message id and wire payload (for ACKs of command ids outside the
+    /// dialect).
+    Raw(u32, Vec<u8>),
+}
+
+impl Vehicle {
+    fn new(sys: u8, pos: Vec2) -> Self {
+        Vehicle {
+            sys,
+            pos,
+            alt: 0.0,
+            vel: [0.0; 2],
+            climb: 0.0,
+            home: pos,
+            mode: FlightMode::Manual,
+            armed: false,
+            flew: false,
+            energy_used_j: 0.0,
+            workload_s: 0.0,
+            distance_m: 0.0,
+            zone_blocks: 0,
+            events: Vec::new(),
+            killed: false,
+            takeoff_to: None,
+            hold_alt: 0.0,
+            target: None,
+            last_target_t: 0.0,
+            target_timed_out: false,
+            gcs_heard_t: None,
+            gcs_lost: false,
+            exhausted: false,
+            ground_since_t: 0.0,
+            last_zone_text_t: f32::NEG_INFINITY,
+            intervals_us: STREAMS.map(|(_, us)| us),
+            next_due_t: [0.0; STREAMS.len()],
+            outbox: Vec::new(),
+        }
+    }
+
+    /// In the air (not on the ground, not dead).
+    pub fn airborne(&self) -> bool {
+        self.alt > 0.0 && !self.killed
+    }
+
+    fn text(&mut self, severity: MavSeverity, text: &str) {
+        self.outbox
+            .push(Out::Msg(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: text.into(),
+            })));
+    }
+
+    fn event(&mut self, t: f32, kind: EventKind) {
+        self.events.push(Event { t_s: t, kind });
+    }
+
+    fn ack(&mut self, command: MavCmd, result: MavResult) {
+        self.outbox
+            .push(Out::Msg(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command,
+                result,
+            })));
+    }
+}
+
+/// How [`Sitl::handle`] dealt with a message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Handled {
+    /// Acted on (or answered).
+    Acted,
+    /// Addressed to another system or component: ignored.
+    Foreign,
+    /// Not a message the vehicle acts on: ignored.
+    Unhandled,
+}
+
+/// The world of simulated vehicles.
+#[derive(Debug)]
+pub struct Sitl {
+    sc: Scenario,
+    seed: u64,
+    zones: Vec<Rect>,
+    power: PowerModel,
+    cfg: SitlConfig,
+    /// The vehicles, index `i` is system `i + 1`.
+    pub vehicles: Vec<Vehicle>,
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+    done_t: Vec<f32>,
+    done_by: Vec<Option<u8>>,
+    t: f32,
+    mission_start_t: Option<f32>,
+    contact: Vec<bool>,
+    collisions: u32,
+    /// Scratch of the inspection rule, per vehicle.
+    scratch: (Vec<f32>, Vec<f32>, Vec<bool>, Vec<f32>),
+}
+
+impl Sitl {
+    /// The vehicles of `sc` at the launch points of the simulator's episode
+    /// 0 for `seed` (the first episode `swarmpilot eval --seed` draws), on
+    /// the ground and disarmed.
+    pub fn new(sc: &Scenario, seed: u64, cfg: SitlConfig) -> Self {
+        let mut env = VecEnv::new(sc, 1, 1).expect("one env is a valid VecEnv");
+        env.reset(seed);
+        let view = env.view(0);
+        let vehicles = (0..sc.n_uavs)
+            .map(|j| Vehicle::new((j + 1) as u8, view.uav_pos(j)))
+            .collect();
+        let faults: Vec<Vec2> = (0..sc.n_faults).map(|i| view.fault_pos(i)).collect();
+        let n = sc.n_uavs;
+        Sitl {
+            sc: sc.clone(),
+            seed,
+            zones: sc.zone_rects(),
+            power: PowerModel::new(&sc.energy),
+            cfg,
+            vehicles,
+            fx: faults.iter().map(|f| f[0]).collect(),
+            fy: faults.iter().map(|f| f[1]).collect(),
+            done_t: vec![f32::INFINITY; sc.n_faults],
+            done_by: vec![None; sc.n_faults],
+            t: 0.0,
+            mission_start_t: None,
+            contact: vec![false; n * n],
+            collisions: 0,
+            scratch: (vec![0.0; n], vec![0.0; n], vec![false; n], vec![0.0; n]),
+        }
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.sc
+    }
+
+    /// Simulated time (s).
+    pub fn time_s(&self) -> f32 {
+        self.t
+    }
+
+    /// Fault positions.
+    pub fn faults(&self) -> Vec<Vec2> {
+        self.fx
+            .iter()
+            .zip(&self.fy)
+            .map(|(&x, &y)| [x, y])
+            .collect()
+    }
+
+    fn time_boot_ms(&self) -> u32 {
+        (self.t as f64 * 1000.0).round() as u32
+    }
+
+    /// Whether vehicle `i` is on the air (not killed, not in a link outage).
+    pub fn link_up(&self, i: usize) -> bool {
+        let v = &self.vehicles[i];
+        !v.killed
+            && !self.cfg.injections.iter().any(|inj| match *inj {
+                Injection::Outage { sys, from_s, to_s } => {
+                    sys == v.sys && self.t >= from_s && self.t < to_s
+                }
+                Injection::Kill { .. } => false,
+            })
+    }
+
+    /// Takes the messages vehicle `i` has to send.
+    pub fn drain(&mut self, i: usize) -> Vec<Out> {
+        std::mem::take(&mut self.vehicles[i].outbox)
+    }
+
+    /// Acts on a message vehicle `i` received from a ground station.
+    pub fn handle(&mut self, i: usize, rx: &Received) -> Handled {
+        let t = self.t;
+        let sys = self.vehicles[i].sys;
+        if rx.header.system_id == u32::from(sys) {
+            return Handled::Foreign; // our own id from elsewhere: not a GCS
+        }
+        let for_us = |ts: u8, tc: u8| (ts == 0 || ts == sys) && (tc == 0 || tc == COMPONENT_ID);
+        match &rx.msg {
+            MavMessage::HEARTBEAT(_) => {
+                let v = &mut self.vehicles[i];
+                v.gcs_heard_t = Some(t);
+                if v.gcs_lost {
+                    v.gcs_lost = false;
+                    v.text(MavSeverity::MAV_SEVERITY_INFO, "GCS link regained");
+                }
+                Handled::Acted
+            }
+            MavMessage::COMMAND_LONG(c) => {
+                if !for_us(c.target_system, c.target_component) {
+                    return Handled::Foreign;
+                }
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ];
+                let r = self.command(i, c.command, p);
+                self.vehicles[i].ack(c.command, r);
+                Handled::Acted
+            }
+            MavMessage::COMMAND_INT(c) => {
+                if !for_us(c.target_system, c.target_component) {
+                    return Handled::Foreign;
+                }
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                ];
+                let r = self.command(i, c.command, p);
+                self.vehicles[i].ack(c.command, r);
+                Handled::Acted
+            }
+            // Deprecated since 2015 but still sent by ground stations
+            // (pymavlink's set_mode on older firmware).
+            #[allow(deprecated)]
+            MavMessage::SET_MODE(m) => {
+                if m.target_system != sys {
+                    return Handled::Foreign;
+                }
+                let r = self.set_mode_custom(i, m.custom_mode);
+                self.vehicles[i].ack(MavCmd::MAV_CMD_DO_SET_MODE, r);
+                Handled::Acted
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
+                if !for_us(s.target_system, s.target_component) {
+                    return Handled::Foreign;
+                }
+                self.position_target(i, s);
+                Handled::Acted
+            }
+            _ => Handled::Unhandled,
+        }
+    }
+
+    /// Answers frames that passed the checks but did not decode: a command
+    /// whose id is outside the dialect gets UNSUPPORTED, as an autopilot
+    /// answers any command it does not know.
+    pub fn handle_raw(&mut self, i: usize, f: &RawFrame) -> Handled {
+        let sys = self.vehicles[i].sys;
+        let (cmd_at, ts_at, tc_at) = match f.id {
+            76 => (28, 30, 31), // COMMAND_LONG: 7 floats, command, targets
+            75 => (28, 30, 31), // COMMAND_INT: 4 floats, x, y, z, command, targets
+            _ => return Handled::Unhandled,
+        };
+        let byte = |k: usize| f.payload.get(k).copied().unwrap_or(0);
+        let (ts, tc) = (byte(ts_at), byte(tc_at));
+        if !((ts == 0 || ts == sys) && (tc == 0 || tc == COMPONENT_ID)) {
+            return Handled::Foreign;
+        }
+        let cmd = [byte(cmd_at), byte(cmd_at + 1)];
+        let unsupported = MavResult::MAV_RESULT_UNSUPPORTED as u8;
+        self.vehicles[i]
+            .outbox
+            .push(Out::Raw(77, vec![cmd[0], cmd[1], unsupported]));
+        Handled::Acted
+    }
+
+    fn command(&mut self, i: usize, cmd: MavCmd, p: [f32; 7]) -> MavResult {
+        use MavResult::*;
+        let t = self.t;
+        let h = self.sc.world.altitude_m;
+        match cmd {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                let v = &mut self.vehicles[i];
+                if p[0] >= 0.5 {
+                    if v.armed {
+                        MAV_RESULT_ACCEPTED
+                    } else if v.exhausted || v.airborne() {
+                        MAV_RESULT_DENIED
+                    } else {
+                        v.armed = true;
+                        v.ground_since_t = t;
+                        MAV_RESULT_ACCEPTED
+                    }
+                } else if !v.airborne() {
+                    v.armed = false;
+                    MAV_RESULT_ACCEPTED
+                } else if p[1] == FORCE_DISARM_MAGIC {
+                    // Motors off in the air: it falls.
+                    v.armed = false;
+                    v.alt = 0.0;
+                    v.takeoff_to = None;
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_DENIED
+                }
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                let v = &mut self.vehicles[i];
+                let to = if p[6].is_finite() && p[6] > 0.0 {
+                    p[6]
+                } else {
+                    h
+                };
+                if !v.armed || v.airborne() || v.mode != FlightMode::Guided || v.exhausted {
+                    MAV_RESULT_DENIED
+                } else {
+                    v.takeoff_to = Some(to);
+                    v.hold_alt = to;
+                    v.target = None;
+                    MAV_RESULT_ACCEPTED
+                }
+            }
+            MavCmd::MAV_CMD_NAV_LAND => self.set_mode(i, FlightMode::Land),
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.set_mode(i, FlightMode::ReturnToLaunch),
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                // param1: base mode; its CUSTOM_MODE_ENABLED bit says param2
+                // is the autopilot's custom mode.
+                if (p[0] as u32) & 1 == 0 {
+                    return MAV_RESULT_DENIED;
+                }
+                self.set_mode_custom(i, p[1].max(0.0) as u32)
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = p[0] as u32;
+                let Some(k) = STREAMS.iter().position(|&(s, _)| s == id) else {
+                    return MAV_RESULT_DENIED;
+                };
+                let us = p[1];
+                let v = &mut self.vehicles[i];
+                v.intervals_us[k] = if us == 0.0 {
+                    STREAMS[k].1
+                } else if us < 0.0 {
+                    -1
+                } else {
+                    // At most one message per tick.
+                    (us as i64).max((TICK_S * 1e6) as i64)
+                };
+                v.next_due_t[k] = t;
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = p[0] as u32;
+                if id == 148 {
+                    let msg = self.autopilot_version(i);
+                    self.vehicles[i].outbox.push(Out::Msg(msg));
+                    MAV_RESULT_ACCEPTED
+                } else if let Some(msg) = self.stream_message(i, id) {
+                    self.vehicles[i].outbox.push(Out::Msg(msg));
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_DENIED
+                }
+            }
+            // Superseded by REQUEST_MESSAGE, still what many GCSs send.
+            #[allow(deprecated)]
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                let msg = self.autopilot_version(i);
+                self.vehicles[i].outbox.push(Out::Msg(msg));
+                MAV_RESULT_ACCEPTED
+            }
+            _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    fn set_mode_custom(&mut self, i: usize, custom: u32) -> MavResult {
+        match self.cfg.autopilot.mode_of(custom) {
+            Some(m) => self.set_mode(i, m),
+            None => MavResult::MAV_RESULT_DENIED,
+        }
+    }
+
+    fn set_mode(&mut self, i: usize, m: FlightMode) -> MavResult {
+        let v = &mut self.vehicles[i];
+        if v.exhausted && v.airborne() && m != FlightMode::Land {
+            return MavResult::MAV_RESULT_DENIED;
+        }
+        if v.mode != m {
+            v.mode = m;
+            v.target = None;
+            v.target_timed_out = false;
+            if m != FlightMode::Guided {
+                v.takeoff_to = None;
+            }
+            v.hold_alt = v.alt;
+        }
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    fn position_target(&mut self, i: usize, s: &SET_POSITION_TARGET_LOCAL_NED_DATA) {
+        let t = self.t;
+        let v = &mut self.vehicles[i];
+        if s.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
+            v.text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "setpoint ignored: only MAV_FRAME_LOCAL_NED",
+            );
+            return;
+        }
+        if v.mode != FlightMode::Guided || !v.airborne() || v.takeoff_to.is_some() {
+            return; // as ArduPilot: targets count in guided flight only
+        }
+        let m = s.type_mask.bits();
+        let ignore = |bit: u16| m & bit != 0;
+        let target = if !ignore(1) && !ignore(2) && s.x.is_finite() && s.y.is_finite() {
+            let alt = (!ignore(4) && s.z.is_finite()).then_some(-s.z);
+            Some(Target::Position { p: [s.y, s.x], alt })
+        } else if !ignore(8) && !ignore(16) && s.vx.is_finite() && s.vy.is_finite() {
+            let climb = (!ignore(32) && s.vz.is_finite()).then_some(-s.vz);
+            Some(Target::Velocity {
+                v: [s.vy, s.vx],
+                climb,
+            })
+        } else {
+            None
+        };
+        if let Some(tg) = target {
+            v.target = Some(tg);
+            v.last_target_t = t;
+            v.target_timed_out = false;
+            self.mission_start_t.get_or_insert(t);
+        }
+    }
+
+    /// Advances the world by one tick of [`TICK_S`] and queues the telemetry
+    /// that is due.
+    pub fn step(&mut self) {
+        let dt = TICK_S;
+        let t0 = self.t;
+        self.t = t0 + dt;
+        let t = self.t;
+        // Injections.
+        for inj in self.cfg.injections.clone() {
+            if let Injection::Kill { sys, at_s } = inj {
+                if let Some(v) = self.vehicles.iter_mut().find(|v| v.sys == sys) {
+                    if !v.killed && t >= at_s {
+                        v.killed = true;
+                        v.armed = false;
+                        v.alt = 0.0;
+                        v.vel = [0.0; 2];
+                        v.event(t, EventKind::Killed);
+                    }
+                }
+            }
+        }
+        let vmax = self.sc.uav.v_max_mps;
+        let emax = self.sc.uav.e_max_j;
+        let size = self.sc.world.size_m;
+        let (setpoint_timeout, gcs_timeout) = (self.cfg.setpoint_timeout_s, self.cfg.gcs_timeout_s);
+        for v in &mut self.vehicles {
+            if v.killed {
+                continue;
+            }
+            if !v.airborne() {
+                v.vel = [0.0; 2];
+                v.climb = 0.0;
+                if v.armed && v.takeoff_to.is_none() && t - v.ground_since_t >= AUTO_DISARM_S {
+                    v.armed = false;
+                    v.event(t, EventKind::AutoDisarm);
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "auto-disarmed on the ground",
+                    );
+                }
+                if v.takeoff_to.is_none() || !v.armed {
+                    continue;
+                }
+            }
+            // Failsafes.
+            if let Some(heard) = v.gcs_heard_t {
+                let flying_mode = !matches!(v.mode, FlightMode::ReturnToLaunch | FlightMode::Land);
+                if v.airborne() && !v.gcs_lost && t - heard > gcs_timeout && flying_mode {
+                    v.gcs_lost = true;
+                    v.mode = FlightMode::ReturnToLaunch;
+                    v.takeoff_to = None;
+                    v.target = None;
+                    v.hold_alt = v.alt;
+                    v.event(t, EventKind::GcsLost);
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "failsafe: GCS heartbeat lost, returning to launch",
+                    );
+                }
+            }
+            if v.mode == FlightMode::Guided
+                && v.target.is_some()
+                && !v.target_timed_out
+                && t - v.last_target_t > setpoint_timeout
+            {
+                v.target_timed_out = true;
+                v.target = None;
+                v.hold_alt = v.alt;
+                v.event(t, EventKind::SetpointTimeout);
+                v.text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "failsafe: no setpoint, holding position",
+                );
+            }
+            // What the mode asks for: horizontal velocity, vertical rate.
+            let mut hv: Vec2 = [0.0; 2];
+            let mut climb: f32;
+            let toward_alt =
+                |alt: f32, goal: f32| ((goal - alt) / dt).clamp(-DESCENT_MPS, CLIMB_MPS);
+            match v.mode {
+                FlightMode::Guided => {
+                    if let Some(to) = v.takeoff_to {
+                        climb = toward_alt(v.alt, to);
+                        if (to - v.alt).abs() < 0.05 {
+                            v.takeoff_to = None;
+                            v.hold_alt = to;
+                        }
+                    } else {
+                        match v.target {
+                            Some(Target::Velocity { v: vel, climb: c }) => {
+                                hv = vel;
+                                match c {
+                                    Some(c) => {
+                                        climb = c.clamp(-DESCENT_MPS, CLIMB_MPS);
+                                        v.hold_alt = v.alt + climb * dt;
+                                    }
+                                    None => climb = toward_alt(v.alt, v.hold_alt),
+                                }
+                            }
+                            Some(Target::Position { p, alt }) => {
+                                let d = [p[0] - v.pos[0], p[1] - v.pos[1]];
+                                let dist = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                                if dist > 1e-3 {
+                                    let s = (dist / dt).min(vmax) / dist;
+                                    hv = [d[0] * s, d[1] * s];
+                                }
+                                if let Some(a) = alt {
+                                    v.hold_alt = a.max(0.5);
+                                }
+                                climb = toward_alt(v.alt, v.hold_alt);
+                            }
+                            None => climb = toward_alt(v.alt, v.hold_alt),
+                        }
+                    }
+                }
+                FlightMode::Manual | FlightMode::Hold => climb = toward_alt(v.alt, v.hold_alt),
+                FlightMode::ReturnToLaunch => {
+                    let d = [v.home[0] - v.pos[0], v.home[1] - v.pos[1]];
+                    let dist = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                    if dist <= HOME_RADIUS_M {
+                        v.mode = FlightMode::Land;
+                        climb = -DESCENT_MPS;
+                    } else {
+                        let s = (dist / dt).min(vmax) / dist;
+                        hv = [d[0] * s, d[1] * s];
+                        climb = toward_alt(v.alt, v.hold_alt);
+                    }
+                }
+                FlightMode::Land => climb = -DESCENT_MPS,
+            }
+            if v.exhausted {
+                hv = [0.0; 2];
+                climb = -DESCENT_MPS;
+            }
+            // Horizontal motion and energy: the simulator's flight step.
+            let speed = (hv[0] * hv[0] + hv[1] * hv[1]).sqrt().min(vmax);
+            let theta = libm::atan2f(hv[1], hv[0]);
+            if !v.exhausted {
+                let f = fly(
+                    v.pos,
+                    theta,
+                    speed,
+                    dt,
+                    size,
+                    &self.zones,
+                    &self.power,
+                    emax - v.energy_used_j,
+                );
+                if f.blocked {
+                    v.zone_blocks += 1;
+                    if t - v.last_zone_text_t >= ZONE_TEXT_PERIOD_S {
+                        v.last_zone_text_t = t;
+                        v.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "restricted zone ahead: entry blocked",
+                        );
+                    }
+                }
+                v.distance_m += f.speed * dt;
+                v.pos = f.to;
+                v.vel = f.vel;
+                if f.exhausted {
+                    v.energy_used_j = emax;
+                    v.exhausted = true;
+                    v.mode = FlightMode::Land;
+                    v.takeoff_to = None;
+                    v.target = None;
+                    v.event(t, EventKind::BatteryExhausted);
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_EMERGENCY,
+                        "failsafe: battery exhausted, landing",
+                    );
+                } else {
+                    v.energy_used_j += f.energy_j;
+                }
+            } else {
+                v.vel = [0.0; 2];
+            }
+            // Vertical motion.
+            v.alt = (v.alt + climb * dt).max(0.0);
+            v.climb = climb;
+            if v.alt > 0.0 {
+                v.flew = true;
+            } else if v.flew {
+                // Touchdown: landing modes disarm, as autopilots do.
+                v.alt = 0.0;
+                v.climb = 0.0;
+                v.vel = [0.0; 2];
+                v.takeoff_to = None;
+                if matches!(v.mode, FlightMode::Land | FlightMode::ReturnToLaunch) || v.exhausted {
+                    v.armed = false;
+                    v.text(MavSeverity::MAV_SEVERITY_INFO, "landed, disarmed");
+                }
+                v.ground_since_t = t;
+            }
+        }
+        self.inspect();
+        self.count_collision_events();
+        self.queue_streams();
+    }
+
+    fn inspect(&mut self) {
+        let h = self.sc.world.altitude_m;
+        let (ux, uy, active, workload) = &mut self.scratch;
+        for (j, v) in self.vehicles.iter().enumerate() {
+            ux[j] = v.pos[0];
+            uy[j] = v.pos[1];
+            active[j] = v.airborne() && !v.exhausted && (v.alt - h).abs() <= ALTITUDE_TOLERANCE_M;
+            workload[j] = v.workload_s;
+        }
+        let t_end = self.mission_start_t.map_or(0.0, |s| (self.t - s).max(0.0));
+        let mut done = Vec::new();
+        assign_inspections(
+            &self.sc,
+            ux,
+            uy,
+            active,
+            workload,
+            &self.fx,
+            &self.fy,
+            &mut self.done_t,
+            t_end,
+            |f, j| done.push((f, j)),
+        );
+        for (j, v) in self.vehicles.iter_mut().enumerate() {
+            v.workload_s = workload[j];
+        }
+        for (f, j) in done {
+            self.done_by[f] = Some(self.vehicles[j].sys);
+            let text = format!("fault {f} inspected");
+            self.vehicles[j].text(MavSeverity::MAV_SEVERITY_INFO, &text);
+        }
+    }
+
+    fn count_collision_events(&mut self) {
+        let n = self.vehicles.len();
+        let d2 = self.sc.uav.collision_distance_m * self.sc.uav.collision_distance_m;
+        for a in 0..n {
+            for b in a + 1..n {
+                let (va, vb) = (&self.vehicles[a], &self.vehicles[b]);
+                let near = va.airborne() && vb.airborne() && {
+                    let dx = va.pos[0] - vb.pos[0];
+                    let dy = va.pos[1] - vb.pos[1];
+                    let dz = va.alt - vb.alt;
+                    dx * dx + dy * dy + dz * dz < d2
+                };
+                let k = a * n + b;
+                if near && !self.contact[k] {
+                    self.collisions += 1;
+                }
+                self.contact[k] = near;
+            }
+        }
+    }
+
+    fn queue_streams(&mut self) {
+        let t = self.t;
+        for i in 0..self.vehicles.len() {
+            if self.vehicles[i].killed {
+                continue;
+            }
+            for (k, &(id, _)) in STREAMS.iter().enumerate() {
+                let iv = self.vehicles[i].intervals_us[k];
+                if iv <= 0 || t + 1e-4 < self.vehicles[i].next_due_t[k] {
+                    continue;
+                }
+                let period = iv as f32 * 1e-6;
+                let next = self.vehicles[i].next_due_t[k] + period;
+                self.vehicles[i].next_due_t[k] = if next < t { t + period } else { next };
+                if let Some(m) = self.stream_message(i, id) {
+                    self.vehicles[i].outbox.push(Out::Msg(m));
+                }
+            }
+        }
+    }
+
+    fn energy_frac(&self, v: &Vehicle) -> f32 {
+        (1.0 - v.energy_used_j / self.sc.uav.e_max_j).clamp(0.0, 1.0)
+    }
+
+    fn pack(&self, v: &Vehicle) -> (f32, f32) {
+        let f = self.energy_frac(v);
+        let volts = PACK_V.1 + (PACK_V.0 - PACK_V.1) * f;
+        let power = if v.airborne() {
+            self.power
+                .power((v.vel[0] * v.vel[0] + v.vel[1] * v.vel[1]).sqrt())
+        } else {
+            0.0
+        };
+        (volts, power / volts)
+    }
+
+    /// The current value of stream message `id` for vehicle `i`.
+    fn stream_message(&self, i: usize, id: u32) -> Option<MavMessage> {
+        let v = &self.vehicles[i];
+        let ms = self.time_boot_ms();
+        let pct = (self.energy_frac(v) * 100.0).round() as i8;
+        Some(match id {
+            0 => self.heartbeat(v),
+            1 => {
+                let (volts, amps) = self.pack(v);
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    voltage_battery: (volts * 1000.0) as u16,
+                    current_battery: (amps * 100.0) as i16,
+                    battery_remaining: pct,
+                    ..Default::default()
+                })
+            }
+            147 => {
+                let (volts, amps) = self.pack(v);
+                let mut voltages = [u16::MAX; 10];
+                voltages[0] = (volts * 1000.0) as u16;
+                MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+                    current_consumed: (v.energy_used_j / PACK_V.0 / 3.6) as i32,
+                    energy_consumed: (v.energy_used_j / 100.0).round() as i32,
+                    temperature: i16::MAX,
+                    voltages,
+                    current_battery: (amps * 100.0) as i16,
+                    id: 0,
+                    battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+                    mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+                    battery_remaining: pct,
+                })
+            }
+            32 => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: ms,
+                x: v.pos[1],
+                y: v.pos[0],
+                z: -v.alt,
+                vx: v.vel[1],
+                vy: v.vel[0],
+                vz: -v.climb,
+            }),
+            33 => {
+                let home = self.cfg.home;
+                let lat = home.lat_deg + (v.pos[1] as f64 / EARTH_RADIUS_M).to_degrees();
+                let lon = home.lon_deg
+                    + (v.pos[0] as f64 / (EARTH_RADIUS_M * home.lat_deg.to_radians().cos()))
+                        .to_degrees();
+                let hdg = if v.vel == [0.0; 2] {
+                    u16::MAX
+                } else {
+                    let deg = libm::atan2f(v.vel[0], v.vel[1])
+                        .to_degrees()
+                        .rem_euclid(360.0);
+                    ((deg * 100.0).round() as u16) % 36000
+                };
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms: ms,
+                    lat: (lat * 1e7).round() as i32,
+                    lon: (lon * 1e7).round() as i32,
+                    alt: ((home.alt_m + v.alt as f64) * 1000.0).round() as i32,
+                    relative_alt: (v.alt * 1000.0).round() as i32,
+                    vx: (v.vel[1] * 100.0) as i16,
+                    vy: (v.vel[0] * 100.0) as i16,
+                    vz: (-v.climb * 100.0) as i16,
+                    hdg,
+                })
+            }
+            30 => MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: ms,
+                yaw: if v.vel == [0.0; 2] {
+                    0.0
+                } else {
+                    libm::atan2f(v.vel[0], v.vel[1])
+                },
+                ..Default::default()
+            }),
+            _ => return None,
+        })
+    }
+
+    fn heartbeat(&self, v: &Vehicle) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        if v.mode == FlightMode::Guided {
+            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        }
+        if v.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let system_status = if v.exhausted || v.gcs_lost {
+            MavState::MAV_STATE_CRITICAL
+        } else if v.armed {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self
+                .cfg
+                .autopilot
+                .custom_mode(v.mode, v.takeoff_to.is_some()),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: self.cfg.autopilot.mav_autopilot(),
+            base_mode: base,
+            system_status,
+            mavlink_version: 3,
+        })
+    }
+
+    fn autopilot_version(&self, i: usize) -> MavMessage {
+        let version = |s: &str| s.parse::<u32>().unwrap_or(0);
+        let (maj, min, pat) = (
+            version(env!("CARGO_PKG_VERSION_MAJOR")),
+            version(env!("CARGO_PKG_VERSION_MINOR")),
+            version(env!("CARGO_PKG_VERSION_PATCH")),
+        );
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+            uid: u64::from(self.vehicles[i].sys),
+            // major.minor.patch, type 255 = official release.
+            flight_sw_version: (maj << 24) | (min << 16) | (pat << 8) | 255,
+            ..Default::default()
+        })
+    }
+
+    /// Every vehicle that flew is back on the ground disarmed (or dead), and
+    /// at least one flew.
+    pub fn done(&self) -> bool {
+        self.vehicles.iter().any(|v| v.flew) && self.vehicles.iter().all(|v| v.killed || !v.armed)
+    }
+
+    /// The ground truth so far.
+    pub fn report(&self) -> SitlReport {
+        let nf = self.fx.len();
+        let horizon = self.sc.episode_s();
+        let inspected = self.done_t.iter().filter(|t| t.is_finite()).count();
+        let delay = self.done_t.iter().map(|&t| t.min(horizon)).sum::<f32>() / nf.max(1) as f32;
+        SitlReport {
+            scenario: self.sc.name.clone(),
+            seed: self.seed,
+            sim_time_s: self.t,
+            mission_start_s: self.mission_start_t,
+            complete: self.done(),
+            n_faults: nf,
+            inspected,
+            coverage_rate: swarmpilot_sim::physics::coverage_rate(inspected, nf),
+            mean_inspection_delay_s: delay,
+            horizon_s: horizon,
+            energy_j: self.vehicles.iter().map(|v| v.energy_used_j).sum(),
+            collisions: self.collisions,
+            faults: (0..nf)
+                .map(|f| FaultReport {
+                    pos: [self.fx[f], self.fy[f]],
+                    inspected_by: self.done_by[f],
+                    done_s: self.done_t[f].is_finite().then_some(self.done_t[f]),
+                })
+                .collect(),
+            vehicles: self
+                .vehicles
+                .iter()
+                .map(|v| VehicleReport {
+                    system_id: v.sys,
+                    state: if v.killed {
+                        "killed"
+                    } else if v.airborne() {
+                        "flying"
+                    } else if v.flew {
+                        "landed"
+                    } else {
+                        "on_ground"
+                    },
+                    armed: v.armed,
+                    mode: v.mode,
+                    energy_j: v.energy_used_j,
+                    energy_left_frac: self.energy_frac(v),
+                    distance_m: v.distance_m,
+                    workload_s: v.workload_s,
+                    zone_blocks: v.zone_blocks,
+                    home: v.home,
+                    pos: v.pos,
+                    events: v.events.clone(),
+                    link: None,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// One fault in a report.
+#[derive(Clone, Debug, Serialize)]
+pub struct FaultReport {
+    /// `[east, north]` (m).
+    pub pos: Vec2,
+    /// System id of the vehicle that inspected it.
+    pub inspected_by: Option<u8>,
+    /// Mission time its inspection completed (s).
+    pub done_s: Option<f32>,
+}
+
+/// One vehicle in the SITL report.
+#[derive(Clone, Debug, Serialize)]
+pub struct VehicleReport {
+    /// System id.
+    pub system_id: u8,
+    /// `on_ground` (never flew), `flying`, `landed` or `killed`.
+    pub state: &'static str,
+    /// Motors armed.
+    pub armed: bool,
+    /// Current mode.
+    pub mode: FlightMode,
+    /// Propulsion energy spent (J), eq. (4) plus hover during climbs and
+    /// descents.
+    pub energy_j: f32,
+    /// Battery left, `[0, 1]`.
+    pub energy_left_frac: f32,
+    /// Horizontal distance flown (m).
+    pub distance_m: f32,
+    /// Upload time taken on, (9c) (s).
+    pub workload_s: f32,
+    /// Blocked zone entries.
+    pub zone_blocks: u32,
+    /// Launch point `[east, north]`.
+    pub home: Vec2,
+    /// Last position `[east, north]`.
+    pub pos: Vec2,
+    /// Failsafes and injections.
+    pub events: Vec<Event>,
+    /// What its link saw.
+    pub link: Option<crate::link::LinkStats>,
+}
+
+/// The SITL's ground truth, written by `--report`.
+#[derive(Clone, Debug, Serialize)]
+pub struct SitlReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Layout seed.
+    pub seed: u64,
+    /// Simulated time (s).
+    pub sim_time_s: f32,
+    /// Simulated time of the first honoured setpoint: mission time 0.
+    pub mission_start_s: Option<f32>,
+    /// Every vehicle that flew has landed or disarmed.
+    pub complete: bool,
+    /// Faults.
+    pub n_faults: usize,
+    /// Faults inspected.
+    pub inspected: usize,
+    /// Inspected / faults, (9g).
+    pub coverage_rate: f32,
+    /// Mean over faults of the mission time its inspection completed; a
+    /// fault never inspected counts as the horizon `T·Δt` (as in the sim).
+    pub mean_inspection_delay_s: f32,
+    /// `T·Δt` (s).
+    pub horizon_s: f32,
+    /// Energy of all vehicles (J).
+    pub energy_j: f32,
+    /// Collision events (pairs coming closer than the collision distance).
+    pub collisions: u32,
+    /// Per fault.
+    pub faults: Vec<FaultReport>,
+    /// Per vehicle.
+    pub vehicles: Vec<VehicleReport>,
+}
+
+/// Writes `value` as pretty JSON to `path` atomically (temporary file in
+/// the same directory, then rename).
+pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(d) = dir {
+        std::fs::create_dir_all(d)?;
+    }
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "report.json".into());
+    let tmp = dir
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."))
+        .join(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, text + "\n")?;
+    std::fs::rename(&tmp, path)
+}
+
+/// How [`run`] is driven.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Simulated seconds per wall second.
+    pub speedup: f64,
+    /// Vehicle `i` sends to `127.0.0.1:base_port + i`.
+    pub base_port: u16,
+    /// Ground truth written here when the mission is done and on exit.
+    pub report: Option<PathBuf>,
+    /// Return once the mission is done (after writing the report).
+    pub exit_when_done: bool,
+    /// MAVLink 2 signing key.
+    pub signing_key: Option<[u8; 32]>,
+    /// Stop after this much simulated time (s), `None`: run until stopped.
+    pub max_sim_s: Option<f32>,
+}
+
+/// Runs the vehicles over UDP until `stop` is set, or the mission is done
+/// with `exit_when_done`, or `max_sim_s` passes. Returns the final report.
+pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Result<SitlReport> {
+    let mut links = Vec::with_capacity(sitl.vehicles.len());
+    for (i, v) in sitl.vehicles.iter().enumerate() {
+        let port = opts
+            .base_port
+            .checked_add(i as u16)
+            .ok_or_else(|| std::io::Error::other("base port + vehicle index exceeds 65535"))?;
+        let dest: SocketAddr = ([127, 0, 0, 1], port).into();
+        let mut link = Link::udpout(dest, v.sys, COMPONENT_ID)?;
+        if let Some(k) = opts.signing_key {
+            link = link.with_signing(k, v.sys);
+        }
+        links.push(link);
+    }
+    let tick_wall = Duration::from_secs_f64(f64::from(TICK_S) / opts.speedup.max(1e-3));
+    let start = Instant::now();
+    let mut ticks: u64 = 0;
+    let mut was_done = false;
+    let mut rx = Vec::new();
+    let finish = |sitl: &Sitl, links: &[Link]| -> std::io::Result<SitlReport> {
+        let mut r = sitl.report();
+        for (vr, l) in r.vehicles.iter_mut().zip(links) {
+            vr.link = Some(l.stats());
+        }
+        if let Some(p) = &opts.report {
+            write_json_atomic(p, &r)?;
+        }
+        Ok(r)
+    };
+    loop {
+        for (i, link) in links.iter_mut().enumerate() {
+            rx.clear();
+            link.poll(&mut rx);
+            let raw = link.take_undecodable();
+            if !sitl.link_up(i) {
+                continue; // the radio is down: what arrived is lost
+            }
+            for m in &rx {
+                match sitl.handle(i, m) {
+                    Handled::Acted => {}
+                    Handled::Foreign => link.count_foreign(),
+                    Handled::Unhandled => link.count_unhandled(),
+                }
+            }
+            for f in &raw {
+                if sitl.handle_raw(i, f) == Handled::Foreign {
+                    link.count_foreign();
+                }
+            }
+        }
+        sitl.step();
+        for (i, link) in links.iter_mut().enumerate() {
+            let out = sitl.drain(i);
+            if !sitl.link_up(i) {
+                continue;
+            }
+            for o in out {
+                match o {
+                    Out::Msg(m) => {
+                        link.send(&m);
+                    }
+                    Out::Raw(id, p) => {
+                        link.send_payload(id, &p);
+                    }
+                }
+            }
+        }
+        let done = sitl.done();
+        if done && !was_done {
+            finish(&sitl, &links)?;
+            if opts.exit_when_done {
+                return finish(&sitl, &links);
+            }
+        }
+        was_done = done;
+        if stop.load(Ordering::SeqCst) || opts.max_sim_s.is_some_and(|m| sitl.time_s() >= m) {
+            return finish(&sitl, &links);
+        }
+        ticks += 1;
+        let due = start + tick_wall.mul_f64(ticks as f64);
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        }
+    }
+}
+
+/// Checks that a message id is in the common dialect (for `--help` texts
+/// and tests).
+pub fn known_message(id: u32) -> bool {
+    MavMessage::default_message_from_id(id).is_some()
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,412 @@
+//! The autopilot logic of the simulated vehicles, without sockets.
+
+use super::*;
+use mavlink::{MavHeader, MavlinkVersion};
+
+fn gcs(msg: MavMessage) -> Received {
+    Received {
+        header: MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        },
+        msg,
+        version: MavlinkVersion::V2,
+    }
+}
+
+fn long(target: u8, command: MavCmd, p: [f32; 7]) -> Received {
+    gcs(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p[0],
+        param2: p[1],
+        param3: p[2],
+        param4: p[3],
+        param5: p[4],
+        param6: p[5],
+        param7: p[6],
+        command,
+        target_system: target,
+        target_component: 1,
+        confirmation: 0,
+    }))
+}
+
+fn acks(s: &mut Sitl, i: usize) -> Vec<(MavCmd, MavResult)> {
+    s.drain(i)
+        .into_iter()
+        .filter_map(|o| match o {
+            Out::Msg(MavMessage::COMMAND_ACK(a)) => Some((a.command, a.result)),
+            _ => None,
+        })
+        .collect()
+}
+
+fn texts(s: &mut Sitl, i: usize) -> Vec<String> {
+    s.drain(i)
+        .into_iter()
+        .filter_map(|o| match o {
+            Out::Msg(MavMessage::STATUSTEXT(t)) => Some(
+                t.text
+                    .to_str()
+                    .unwrap_or("")
+                    .trim_end_matches('\0')
+                    .to_string(),
+            ),
+            _ => None,
+        })
+        .collect()
+}
+
+fn world() -> Sitl {
+    let sc = Scenario::load("3x8").unwrap();
+    Sitl::new(&sc, 0, SitlConfig::default())
+}
+
+fn velocity(target: u8, north: f32, east: f32) -> Received {
+    gcs(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+        SET_POSITION_TARGET_LOCAL_NED_DATA {
+            vx: north,
+            vy: east,
+            type_mask: PositionTargetTypemask::from_bits_truncate(0x0DC7),
+            target_system: target,
+            target_component: 1,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
+        },
+    ))
+}
+
+/// Guided, armed and at mission altitude.
+fn airborne(s: &mut Sitl, i: usize) {
+    let sys = (i + 1) as u8;
+    s.handle(
+        i,
+        &long(
+            sys,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 0., 0., 0., 0., 0.],
+        ),
+    );
+    s.handle(
+        i,
+        &long(
+            sys,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.],
+        ),
+    );
+    s.handle(i, &long(sys, MavCmd::MAV_CMD_NAV_TAKEOFF, [0.; 7]));
+    let r = acks(s, i);
+    assert!(
+        r.iter()
+            .all(|&(_, res)| res == MavResult::MAV_RESULT_ACCEPTED),
+        "{r:?}"
+    );
+    for _ in 0..60 {
+        s.step();
+    }
+    let h = s.scenario().world.altitude_m;
+    assert!(
+        (s.vehicles[i].alt - h).abs() < 0.06,
+        "alt {}",
+        s.vehicles[i].alt
+    );
+    s.drain(i);
+}
+
+#[test]
+fn arms_takes_off_and_follows_velocity_setpoints() {
+    let mut s = world();
+    airborne(&mut s, 1);
+    let p0 = s.vehicles[1].pos;
+    let e0 = s.vehicles[1].energy_used_j;
+    for _ in 0..10 {
+        s.handle(1, &velocity(2, 2.0, 0.0));
+        s.step();
+    }
+    let p1 = s.vehicles[1].pos;
+    assert!(
+        (p1[1] - p0[1] - 2.0).abs() < 0.05,
+        "north by 2 m: {p0:?} -> {p1:?}"
+    );
+    assert!((p1[0] - p0[0]).abs() < 1e-3);
+    // One second at 2 m/s costs eq. (3) at 2 m/s.
+    let pw = PowerModel::new(&s.scenario().energy).power(2.0);
+    assert!((s.vehicles[1].energy_used_j - e0 - pw).abs() < 1.0);
+    // Vehicle 1 never moved.
+    assert_eq!(s.vehicles[0].alt, 0.0);
+}
+
+#[test]
+fn takeoff_needs_guided_and_armed() {
+    let mut s = world();
+    s.handle(0, &long(1, MavCmd::MAV_CMD_NAV_TAKEOFF, [0.; 7]));
+    assert_eq!(
+        acks(&mut s, 0),
+        vec![(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_DENIED)]
+    );
+}
+
+#[test]
+fn unknown_commands_are_unsupported_and_other_targets_ignored() {
+    let mut s = world();
+    s.handle(0, &long(1, MavCmd::MAV_CMD_DO_SET_SERVO, [0.; 7]));
+    assert_eq!(
+        acks(&mut s, 0),
+        vec![(
+            MavCmd::MAV_CMD_DO_SET_SERVO,
+            MavResult::MAV_RESULT_UNSUPPORTED
+        )]
+    );
+    assert_eq!(
+        s.handle(0, &long(2, MavCmd::MAV_CMD_DO_SET_SERVO, [0.; 7])),
+        Handled::Foreign
+    );
+    let mut other_comp = long(1, MavCmd::MAV_CMD_DO_SET_SERVO, [0.; 7]);
+    if let MavMessage::COMMAND_LONG(c) = &mut other_comp.msg {
+        c.target_component = 42;
+    }
+    assert_eq!(s.handle(0, &other_comp), Handled::Foreign);
+    let mut broadcast = long(0, MavCmd::MAV_CMD_DO_SET_SERVO, [0.; 7]);
+    if let MavMessage::COMMAND_LONG(c) = &mut broadcast.msg {
+        c.target_component = 0;
+    }
+    assert_eq!(s.handle(0, &broadcast), Handled::Acted);
+    // A command id outside the dialect, as raw bytes.
+    let mut p = vec![0u8; 33];
+    p[28..30].copy_from_slice(&31337u16.to_le_bytes());
+    p[30] = 1;
+    p[31] = 1;
+    let f = RawFrame {
+        header: MavHeader::default(),
+        id: 76,
+        payload: p,
+    };
+    s.drain(0);
+    assert_eq!(s.handle_raw(0, &f), Handled::Acted);
+    match s.drain(0).as_slice() {
+        [Out::Raw(77, b)] => assert_eq!(b.as_slice(), &[0x69, 0x7a, 3]),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn setpoint_timeout_holds_position() {
+    let mut s = world();
+    airborne(&mut s, 0);
+    s.handle(0, &velocity(1, 0.0, 1.0));
+    for _ in 0..29 {
+        s.step();
+    }
+    assert!(s.vehicles[0].vel[0] > 0.9, "still following");
+    for _ in 0..3 {
+        s.step();
+    }
+    assert_eq!(s.vehicles[0].vel, [0.0, 0.0]);
+    assert!(s.vehicles[0]
+        .events
+        .iter()
+        .any(|e| e.kind == EventKind::SetpointTimeout));
+    assert!(texts(&mut s, 0).iter().any(|t| t.contains("holding")));
+}
+
+#[test]
+fn lost_gcs_heartbeat_returns_to_launch_and_lands() {
+    let mut s = world();
+    airborne(&mut s, 0);
+    // Move away from home first, with heartbeats.
+    for _ in 0..20 {
+        s.handle(0, &gcs(MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())));
+        s.handle(0, &velocity(1, 3.0, 0.0));
+        s.step();
+    }
+    for _ in 0..(5.0 / TICK_S) as usize + 2 {
+        s.handle(0, &velocity(1, 3.0, 0.0));
+        s.step();
+    }
+    assert_eq!(s.vehicles[0].mode, FlightMode::ReturnToLaunch);
+    assert!(s.vehicles[0]
+        .events
+        .iter()
+        .any(|e| e.kind == EventKind::GcsLost));
+    for _ in 0..400 {
+        s.step();
+    }
+    let v = &s.vehicles[0];
+    assert_eq!(v.alt, 0.0);
+    assert!(!v.armed, "disarmed on touchdown");
+    assert!((v.pos[0] - v.home[0]).abs() < 0.6 && (v.pos[1] - v.home[1]).abs() < 0.6);
+    assert!(s.done());
+}
+
+#[test]
+fn empty_battery_lands_where_it_is() {
+    let mut s = world();
+    airborne(&mut s, 2);
+    s.vehicles[2].energy_used_j = s.scenario().uav.e_max_j - 10.0;
+    s.handle(2, &velocity(3, 5.0, 0.0));
+    s.step();
+    let v = &s.vehicles[2];
+    assert_eq!(v.mode, FlightMode::Land);
+    assert!(v
+        .events
+        .iter()
+        .any(|e| e.kind == EventKind::BatteryExhausted));
+    // Denied: it may only land now.
+    s.handle(
+        2,
+        &long(
+            3,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 0., 0., 0., 0., 0.],
+        ),
+    );
+    assert!(acks(&mut s, 2).contains(&(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_DENIED)));
+    for _ in 0..100 {
+        s.step();
+    }
+    assert_eq!(s.vehicles[2].alt, 0.0);
+    assert!(!s.vehicles[2].armed);
+}
+
+#[test]
+fn zones_are_never_entered_and_say_so() {
+    let sc = Scenario::load("3x8").unwrap();
+    let mut s = Sitl::new(&sc, 0, SitlConfig::default());
+    // Put vehicle 0 just south of zone 0 ([20,35]×[60,75]) and fly north.
+    s.vehicles[0].pos = [27.0, 57.0];
+    s.vehicles[0].home = [27.0, 57.0];
+    airborne(&mut s, 0);
+    for _ in 0..40 {
+        s.handle(0, &velocity(1, 5.0, 0.0));
+        s.step();
+    }
+    let z = sc.zone_rects()[0];
+    assert!(!z.contains(s.vehicles[0].pos), "{:?}", s.vehicles[0].pos);
+    assert!(s.vehicles[0].zone_blocks > 0);
+    assert!(texts(&mut s, 0)
+        .iter()
+        .any(|t| t.contains("restricted zone")));
+}
+
+#[test]
+fn message_interval_changes_the_stream_rate() {
+    let mut s = world();
+    let count = |s: &mut Sitl| {
+        s.drain(0)
+            .iter()
+            .filter(|o| matches!(o, Out::Msg(MavMessage::LOCAL_POSITION_NED(_))))
+            .count()
+    };
+    s.drain(0);
+    for _ in 0..10 {
+        s.step();
+    }
+    assert_eq!(count(&mut s), 10, "10 Hz by default");
+    s.handle(
+        0,
+        &long(
+            1,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [32.0, 500_000.0, 0., 0., 0., 0., 0.],
+        ),
+    );
+    s.drain(0);
+    for _ in 0..20 {
+        s.step();
+    }
+    let n = count(&mut s);
+    assert!((4..=5).contains(&n), "2 Hz over 2 s: {n}");
+    s.handle(
+        0,
+        &long(
+            1,
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [32.0, -1.0, 0., 0., 0., 0., 0.],
+        ),
+    );
+    s.drain(0);
+    for _ in 0..20 {
+        s.step();
+    }
+    assert_eq!(count(&mut s), 0, "disabled");
+    s.handle(
+        0,
+        &long(
+            1,
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [148.0, 0., 0., 0., 0., 0., 0.],
+        ),
+    );
+    let out = s.drain(0);
+    assert!(out
+        .iter()
+        .any(|o| matches!(o, Out::Msg(MavMessage::AUTOPILOT_VERSION(_)))));
+}
+
+#[test]
+fn inspections_follow_the_simulator_rule() {
+    let mut s = world();
+    airborne(&mut s, 0);
+    // Fly vehicle 1 straight over fault 0 with position targets.
+    let f = s.faults()[0];
+    for _ in 0..400 {
+        s.handle(
+            0,
+            &gcs(MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    x: f[1],
+                    y: f[0],
+                    z: -10.0,
+                    type_mask: PositionTargetTypemask::from_bits_truncate(0x0DF8),
+                    target_system: 1,
+                    target_component: 1,
+                    coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    ..Default::default()
+                },
+            )),
+        );
+        s.step();
+        if s.report().faults[0].inspected_by.is_some() {
+            break;
+        }
+    }
+    let r = s.report();
+    assert_eq!(r.faults[0].inspected_by, Some(1));
+    assert!(r.inspected >= 1 && r.coverage_rate > 0.0);
+    assert!(s.vehicles[0].workload_s > 0.0);
+}
+
+#[test]
+fn kill_injection_silences_a_vehicle() {
+    let sc = Scenario::load("3x8").unwrap();
+    let cfg = SitlConfig {
+        injections: vec![Injection::Kill { sys: 2, at_s: 1.0 }],
+        ..Default::default()
+    };
+    let mut s = Sitl::new(&sc, 0, cfg);
+    for _ in 0..5 {
+        s.step();
+    }
+    assert!(s.link_up(1));
+    for _ in 0..10 {
+        s.step();
+    }
+    assert!(!s.link_up(1));
+    assert_eq!(s.report().vehicles[1].state, "killed");
+}
+
+#[test]
+fn layout_is_the_simulators_episode_zero() {
+    let sc = Scenario::load("3x8").unwrap();
+    let s = Sitl::new(&sc, 7, SitlConfig::default());
+    let mut env = VecEnv::new(&sc, 4, 1).unwrap();
+    env.reset(7);
+    let view = env.view(0);
+    for (j, v) in s.vehicles.iter().enumerate() {
+        assert_eq!(v.pos, view.uav_pos(j));
+    }
+    for (i, f) in s.faults().iter().enumerate() {
+        assert_eq!(*f, view.fault_pos(i));
+    }
+}
