@@ -17,6 +17,7 @@
 //! candle: the bridge is what runs on a companion computer.
 #![warn(missing_docs)]
 
+pub mod bridge;
 pub mod link;
 pub mod mission;
 pub mod modes;

@@ -1,1 +1,155 @@
-fn main() {}
+//! `swarmpilot-bridge`: fly MAVLink vehicles with the runtime's int8 actor.
+//!
+//! ```text
+//! swarmpilot-bridge --blob policy.blob --scenario 3x8 --seed 0 \
+//!     [--base-port 14540] [--rate 1] [--report bridge.json]
+//! ```
+//! Vehicle `i` (system `i + 1`) is heard on `127.0.0.1:base-port + i`.
+
+use clap::Parser;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use swarmpilot_bridge::bridge::{self, BridgeConfig};
+use swarmpilot_bridge::link::read_signing_key;
+use swarmpilot_runtime::policy::Policy;
+use swarmpilot_sim::Scenario;
+
+/// The companion-computer side of a swarmpilot mission.
+#[derive(Debug, Parser)]
+#[command(name = "swarmpilot-bridge", version, about)]
+struct Args {
+    /// Policy blob (`swarmpilot export`).
+    #[arg(long)]
+    blob: PathBuf,
+    /// Scenario: a built-in name or a TOML file (the mission's area, zones
+    /// and, with the seed, its device map).
+    #[arg(long, default_value = "3x8")]
+    scenario: String,
+    /// Layout seed of the mission (the device map).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Vehicle i is heard on 127.0.0.1:(base-port + i).
+    #[arg(long, default_value_t = 14540)]
+    base_port: u16,
+    /// Control ticks per second. The policy was trained at one decision per
+    /// Δt of vehicle time: with a SITL at --speedup X use X/Δt.
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// Write the bridge's view of the mission here (JSON).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// A vehicle silent this long is lost (s).
+    #[arg(long, default_value_t = 3.0)]
+    lost_after: f64,
+    /// Wait this long for the first heartbeat (s).
+    #[arg(long, default_value_t = 30.0)]
+    connect_timeout: f64,
+    /// Resend unanswered commands after this long (s).
+    #[arg(long, default_value_t = 0.5)]
+    retry: f64,
+    /// Give up after this long (s).
+    #[arg(long, default_value_t = 3600.0)]
+    max_time: f64,
+    /// MAVLink 2 signing key file (32 bytes, or 64 hex digits).
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
+    /// Print phase changes and the vehicles' STATUSTEXTs.
+    #[arg(long, short)]
+    verbose: bool,
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("swarmpilot-bridge: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn seconds(name: &str, v: f64) -> Result<Duration, String> {
+    if v.is_finite() && v > 0.0 && v < 1e7 {
+        Ok(Duration::from_secs_f64(v))
+    } else {
+        Err(format!(
+            "{name} must be a positive number of seconds, got {v}"
+        ))
+    }
+}
+
+fn run(a: Args) -> Result<(), String> {
+    let sc = Scenario::load(&a.scenario).map_err(|e| e.to_string())?;
+    let bytes =
+        std::fs::read(&a.blob).map_err(|e| format!("cannot read {}: {e}", a.blob.display()))?;
+    let policy = Policy::from_bytes(&bytes)
+        .map_err(|e| format!("{}: not a valid policy blob: {e}", a.blob.display()))?;
+    if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 1000.0) {
+        return Err(format!("--rate must be in (0, 1000] Hz, got {}", a.rate));
+    }
+    if u32::from(a.base_port) + sc.n_uavs as u32 > 65536 {
+        return Err(format!(
+            "--base-port {} leaves no room for {} vehicles",
+            a.base_port, sc.n_uavs
+        ));
+    }
+    let signing_key = match &a.signing_key {
+        Some(p) => Some(read_signing_key(p).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let cfg = BridgeConfig {
+        base_port: a.base_port,
+        rate_hz: a.rate,
+        lost_after: seconds("--lost-after", a.lost_after)?,
+        connect_timeout: seconds("--connect-timeout", a.connect_timeout)?,
+        retry: seconds("--retry", a.retry)?,
+        max_wall: seconds("--max-time", a.max_time)?,
+        signing_key,
+        report: a.report.clone(),
+        verbose: a.verbose,
+        ..BridgeConfig::default()
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .map_err(|e| format!("cannot install the SIGINT/SIGTERM handler: {e}"))?;
+    }
+    eprintln!(
+        "swarmpilot-bridge: blob {} (crc {:08x}), {} vehicles of {} (seed {}) on 127.0.0.1:{}.., {} Hz",
+        a.blob.display(),
+        policy.info().crc32,
+        sc.n_uavs,
+        sc.name,
+        a.seed,
+        a.base_port,
+        a.rate
+    );
+    let r = bridge::run(&policy, &sc, a.seed, &cfg, &stop).map_err(|e| e.to_string())?;
+    let lost: Vec<u8> = r
+        .vehicles
+        .iter()
+        .filter(|v| v.lost)
+        .map(|v| v.system_id)
+        .collect();
+    eprintln!(
+        "swarmpilot-bridge: {} coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step{}",
+        if r.complete { "done:" } else { "stopped:" },
+        r.coverage_rate,
+        r.inspected,
+        r.n_faults,
+        r.mean_inspection_delay_s,
+        r.energy_j,
+        r.setpoints,
+        r.actor_us,
+        if lost.is_empty() {
+            String::new()
+        } else {
+            format!(", lost vehicles {lost:?}")
+        }
+    );
+    Ok(())
+}
