@@ -30,6 +30,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarmpilot_runtime::policy::{Policy, Scratch};
 use swarmpilot_runtime::{Vec2, OBS_DIM};
+use swarmpilot_sim::baselines::Navigator;
 use swarmpilot_sim::grouping::{Grouping, HeuristicGrouper};
 use swarmpilot_sim::physics::{assign_inspections, heading_and_speed, PowerModel};
 use swarmpilot_sim::{Scenario, VecEnv};
@@ -290,6 +291,7 @@ pub fn run(
     let mut done_by: Vec<Option<u8>> = vec![None; sc.n_faults];
     let uses_groups = policy.info().flags.group_embedding;
     let power = PowerModel::new(&sc.energy);
+    let nav = Navigator::new(&sc.zone_rects(), sc.world.size_m);
     let (h, vmax, emax) = (sc.world.altitude_m, sc.uav.v_max_mps, sc.uav.e_max_j);
     let horizon = sc.episode_s();
 
@@ -533,9 +535,7 @@ pub fn run(
                         tr.last_cmd = None;
                     } else {
                         // Energy for the way home and the descent, with margin.
-                        let home = tr.home.unwrap_or(tr.pos);
-                        let d =
-                            ((tr.pos[0] - home[0]).powi(2) + (tr.pos[1] - home[1]).powi(2)).sqrt();
+                        let (d, _) = nav.route(tr.pos, tr.home.unwrap_or(tr.pos));
                         let need = d / vmax * power.power(vmax)
                             + tr.alt / RESERVE_DESCENT_MPS * power.power(0.0);
                         let left = tr.energy_frac(emax) * emax;

@@ -10,7 +10,8 @@
 //! ## Physics
 //! The horizontal motion, the zones and the energy of every airborne tick
 //! are [`swarmpilot_sim::physics::fly`] (eq. 1–4) at the commanded
-//! velocity, clamped to `v_max`; inspections are
+//! velocity, clamped to `v_max` (return-to-launch follows the shortest
+//! path around the zones, [`Navigator`]); inspections are
 //! [`swarmpilot_sim::physics::assign_inspections`] (9b)–(9c) over the
 //! vehicles at mission altitude; collisions are counted as events (a pair
 //! coming closer than the collision distance). The layout (launch points
@@ -43,6 +44,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarmpilot_runtime::{Rect, Vec2};
+use swarmpilot_sim::baselines::Navigator;
 use swarmpilot_sim::physics::{assign_inspections, fly, PowerModel};
 use swarmpilot_sim::{Scenario, VecEnv};
 
@@ -66,6 +68,9 @@ pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
 /// Nominal pack voltage full / empty (V) of the battery telemetry (a 3S
 /// LiPo, linear in the remaining energy).
 pub const PACK_V: (f32, f32) = (12.6, 10.5);
+/// With `--exit-when-done`, the vehicles keep talking this long after the
+/// mission is done, so that ground stations see the final state (s).
+pub const EXIT_GRACE_S: f32 = 3.0;
 /// Our component id (MAV_COMP_ID_AUTOPILOT1).
 pub const COMPONENT_ID: u8 = 1;
 /// `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
@@ -324,6 +329,7 @@ pub struct Sitl {
     sc: Scenario,
     seed: u64,
     zones: Vec<Rect>,
+    nav: Navigator,
     power: PowerModel,
     cfg: SitlConfig,
     /// The vehicles, index `i` is system `i + 1`.
@@ -357,6 +363,7 @@ impl Sitl {
             sc: sc.clone(),
             seed,
             zones: sc.zone_rects(),
+            nav: Navigator::new(&sc.zone_rects(), sc.world.size_m),
             power: PowerModel::new(&sc.energy),
             cfg,
             vehicles,
@@ -777,6 +784,10 @@ impl Sitl {
                         v.mode = FlightMode::Land;
                         climb = -DESCENT_MPS;
                     } else {
+                        // Home on the shortest path around the zones.
+                        let (_, wp) = self.nav.route(v.pos, v.home);
+                        let d = [wp[0] - v.pos[0], wp[1] - v.pos[1]];
+                        let dist = (d[0] * d[0] + d[1] * d[1]).sqrt().max(1e-6);
                         let s = (dist / dt).min(vmax) / dist;
                         hv = [d[0] * s, d[1] * s];
                         climb = toward_alt(v.alt, v.hold_alt);
@@ -1270,6 +1281,7 @@ pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Res
     let start = Instant::now();
     let mut ticks: u64 = 0;
     let mut was_done = false;
+    let mut exit_at: Option<f32> = None;
     let mut rx = Vec::new();
     let finish = |sitl: &Sitl, links: &[Link]| -> std::io::Result<SitlReport> {
         let mut r = sitl.report();
@@ -1323,10 +1335,13 @@ pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Res
         if done && !was_done {
             finish(&sitl, &links)?;
             if opts.exit_when_done {
-                return finish(&sitl, &links);
+                exit_at.get_or_insert(sitl.time_s() + EXIT_GRACE_S);
             }
         }
         was_done = done;
+        if exit_at.is_some_and(|t| sitl.time_s() >= t) {
+            return finish(&sitl, &links);
+        }
         if stop.load(Ordering::SeqCst) || opts.max_sim_s.is_some_and(|m| sitl.time_s() >= m) {
             return finish(&sitl, &links);
         }
