@@ -17,6 +17,9 @@
 //! candle: the bridge is what runs on a companion computer.
 #![warn(missing_docs)]
 
+/// The `mavlink` crate this one is built on (its dialects and framing).
+pub use mavlink;
+
 pub mod bridge;
 pub mod link;
 pub mod mission;

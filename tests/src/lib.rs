@@ -10,6 +10,12 @@ pub fn swarmpilot_bin() -> PathBuf {
     if let Some(p) = std::env::var_os("SWARMPILOT_BIN") {
         return PathBuf::from(p);
     }
+    workspace_bin("swarmpilot", "swarmpilot-trainer")
+}
+
+/// Binary `name` of workspace package `package`, from the target directory
+/// of this test executable (built on demand, same profile).
+pub fn workspace_bin(name: &str, package: &str) -> PathBuf {
     // Test executables live in target/<profile>/deps/.
     let exe = std::env::current_exe().expect("current exe");
     let profile_dir = exe
@@ -17,19 +23,55 @@ pub fn swarmpilot_bin() -> PathBuf {
         .and_then(|d| d.parent())
         .expect("target/<profile>")
         .to_path_buf();
-    let bin = profile_dir.join(format!("swarmpilot{}", std::env::consts::EXE_SUFFIX));
+    let bin = profile_dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     if !bin.exists() {
         let release = profile_dir.file_name().is_some_and(|n| n == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-p", "swarmpilot-trainer", "--bin", "swarmpilot"]);
+        cmd.args(["build", "-p", package, "--bin", name]);
         if release {
             cmd.arg("--release");
         }
         let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "building swarmpilot failed");
+        assert!(status.success(), "building {name} failed");
     }
     bin
+}
+
+/// The workspace root (the parent of this crate's directory).
+pub fn workspace_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+/// A fresh, empty temporary directory for one test.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swarmpilot-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("create temp dir");
+    d
+}
+
+/// Waits for `child` at most `timeout`; kills it and panics past that.
+pub fn wait_bounded(
+    child: &mut std::process::Child,
+    timeout: std::time::Duration,
+    what: &str,
+) -> std::process::ExitStatus {
+    let end = std::time::Instant::now() + timeout;
+    loop {
+        if let Some(st) = child.try_wait().expect("try_wait") {
+            return st;
+        }
+        if std::time::Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what} did not finish within {timeout:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
 }
 
 /// Runs `swarmpilot ARGS…`, requires success and parses stdout as one JSON
