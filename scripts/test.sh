@@ -9,11 +9,12 @@ cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
-step "system packages (qemu-system-arm, gcc)"
+step "system packages (qemu-system-arm, gcc, python3-venv)"
 need=()
 command -v qemu-system-arm >/dev/null 2>&1 || need+=(qemu-system-arm)
 command -v gcc >/dev/null 2>&1 || need+=(gcc)
 command -v readelf >/dev/null 2>&1 || need+=(binutils)
+python3 -c "import venv, ensurepip" >/dev/null 2>&1 || need+=(python3-venv)
 if [ ${#need[@]} -gt 0 ]; then
   sudo_cmd=""
   [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
@@ -31,6 +32,15 @@ if command -v rustup >/dev/null 2>&1; then
 else
   echo "rustup not found: the thumbv7em-none-eabihf target must already be installed" >&2
 fi
+
+step "Python venv with pymavlink (the independent ground station of the interop test)"
+pyenv=target/pyenv
+if ! "$pyenv/bin/python" -c "import pymavlink" >/dev/null 2>&1; then
+  python3 -m venv "$pyenv"
+  "$pyenv/bin/pip" install --quiet --disable-pip-version-check pymavlink
+fi
+export SWARMPILOT_PYTHON="$PWD/$pyenv/bin/python"
+export SWARMPILOT_REQUIRE_PYMAVLINK=1
 
 step "cargo fmt --check"
 cargo fmt --all -- --check

@@ -243,6 +243,8 @@ pub struct Vehicle {
 }
 
 /// A message to send: typed, or a raw payload of the common dialect.
+// The raw variant is rare; boxing the typed one would allocate per message.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 pub enum Out {
     /// A typed message.
