@@ -517,7 +517,7 @@ pub fn run(
                     }
                 }
                 Phase::Climbing => {
-                    if (tr.alt - h).abs() <= ALTITUDE_TOLERANCE_M {
+                    if (tr.alt - h).abs() <= crate::sitl::TAKEOFF_DONE_M {
                         tr.phase = if groups.is_some() {
                             Phase::Flying
                         } else {
@@ -629,14 +629,15 @@ pub fn run(
                     })
                     .collect();
                 let inspected: Vec<bool> = done_t.iter().map(|t| t.is_finite()).collect();
-                // Mission time 0: the vehicle clock when the first setpoints go out.
-                if t0_ms.is_none() {
-                    t0_ms = tracks
-                        .iter()
-                        .filter(|t| t.have_pos)
-                        .map(|t| t.time_ms)
-                        .max();
-                }
+                // The vehicle clock this tick acts on; mission time 0 is the
+                // first tick's. Every setpoint carries it.
+                let tick_ms = tracks
+                    .iter()
+                    .filter(|t| t.have_pos)
+                    .map(|t| t.time_ms)
+                    .max()
+                    .unwrap_or(0);
+                t0_ms.get_or_insert(tick_ms);
                 for (i, tr) in tracks.iter_mut().enumerate() {
                     if tr.lost || tr.phase != Phase::Flying || tr.mode() != Some(FlightMode::Guided)
                     {

@@ -39,7 +39,6 @@ use crate::modes::{Autopilot, FlightMode};
 use mavlink::dialects::common::*;
 use mavlink::Message;
 use serde::Serialize;
-use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -54,6 +53,8 @@ pub const TICK_S: f32 = 0.1;
 pub const CLIMB_MPS: f32 = 2.5;
 /// Descent rate when landing (m/s).
 pub const DESCENT_MPS: f32 = 1.5;
+/// A takeoff is complete this close to its target altitude (m).
+pub const TAKEOFF_DONE_M: f32 = 0.05;
 /// A vehicle this close to mission altitude inspects (m).
 pub const ALTITUDE_TOLERANCE_M: f32 = 0.5;
 /// Armed on the ground without taking off for this long: disarm (s,
@@ -659,7 +660,16 @@ impl Sitl {
             v.target = Some(tg);
             v.last_target_t = t;
             v.target_timed_out = false;
-            self.mission_start_t.get_or_insert(t);
+            // Mission time 0: the vehicle time the commander stamped on its
+            // first setpoint (the bridge stamps the telemetry time it acted
+            // on), or the time it arrived if the stamp is 0 or in the future.
+            let stamp = s.time_boot_ms as f32 / 1000.0;
+            let start = if s.time_boot_ms > 0 && stamp <= t {
+                stamp
+            } else {
+                t
+            };
+            self.mission_start_t.get_or_insert(start);
         }
     }
 
@@ -746,10 +756,6 @@ impl Sitl {
                 FlightMode::Guided => {
                     if let Some(to) = v.takeoff_to {
                         climb = toward_alt(v.alt, to);
-                        if (to - v.alt).abs() < 0.05 {
-                            v.takeoff_to = None;
-                            v.hold_alt = to;
-                        }
                     } else {
                         match v.target {
                             Some(Target::Velocity { v: vel, climb: c }) => {
@@ -848,6 +854,12 @@ impl Sitl {
             // Vertical motion.
             v.alt = (v.alt + climb * dt).max(0.0);
             v.climb = climb;
+            if let Some(to) = v.takeoff_to {
+                if (to - v.alt).abs() < TAKEOFF_DONE_M {
+                    v.takeoff_to = None; // guided setpoints count from now on
+                    v.hold_alt = to;
+                }
+            }
             if v.alt > 0.0 {
                 v.flew = true;
             } else if v.flew {
@@ -1143,6 +1155,7 @@ impl Sitl {
                     pos: v.pos,
                     events: v.events.clone(),
                     link: None,
+                    gcs_link: None,
                 })
                 .collect(),
         }
@@ -1188,8 +1201,10 @@ pub struct VehicleReport {
     pub pos: Vec2,
     /// Failsafes and injections.
     pub events: Vec<Event>,
-    /// What its link saw.
+    /// What its offboard link (base port + i) saw.
     pub link: Option<crate::link::LinkStats>,
+    /// What its ground-station link (`--gcs-port`) saw.
+    pub gcs_link: Option<crate::link::LinkStats>,
 }
 
 /// The SITL's ground truth, written by `--report`.
@@ -1201,7 +1216,8 @@ pub struct SitlReport {
     pub seed: u64,
     /// Simulated time (s).
     pub sim_time_s: f32,
-    /// Simulated time of the first honoured setpoint: mission time 0.
+    /// Mission time 0 (simulated s): the `time_boot_ms` stamped on the first
+    /// honoured setpoint, or its arrival time when unstamped.
     pub mission_start_s: Option<f32>,
     /// Every vehicle that flew has landed or disarmed.
     pub complete: bool,
@@ -1253,6 +1269,9 @@ pub struct RunOptions {
     pub speedup: f64,
     /// Vehicle `i` sends to `127.0.0.1:base_port + i`.
     pub base_port: u16,
+    /// Every vehicle also talks to a ground station on `127.0.0.1:gcs_port`
+    /// (QGroundControl and MAVProxy listen on 14550).
+    pub gcs_port: Option<u16>,
     /// Ground truth written here when the mission is done and on exit.
     pub report: Option<PathBuf>,
     /// Return once the mission is done (after writing the report).
@@ -1266,18 +1285,25 @@ pub struct RunOptions {
 /// Runs the vehicles over UDP until `stop` is set, or the mission is done
 /// with `exit_when_done`, or `max_sim_s` passes. Returns the final report.
 pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Result<SitlReport> {
-    let mut links = Vec::with_capacity(sitl.vehicles.len());
+    // Per vehicle: the offboard link (base port + i) and, with a GCS port,
+    // a second link there (all vehicles share it, as in PX4's SITL).
+    let mut links: Vec<Vec<Link>> = Vec::with_capacity(sitl.vehicles.len());
     for (i, v) in sitl.vehicles.iter().enumerate() {
         let port = opts
             .base_port
             .checked_add(i as u16)
             .ok_or_else(|| std::io::Error::other("base port + vehicle index exceeds 65535"))?;
-        let dest: SocketAddr = ([127, 0, 0, 1], port).into();
-        let mut link = Link::udpout(dest, v.sys, COMPONENT_ID)?;
-        if let Some(k) = opts.signing_key {
-            link = link.with_signing(k, v.sys);
+        let mut ports = vec![port];
+        ports.extend(opts.gcs_port);
+        let mut mine = Vec::new();
+        for p in ports {
+            let mut link = Link::udpout(([127, 0, 0, 1], p).into(), v.sys, COMPONENT_ID)?;
+            if let Some(k) = opts.signing_key {
+                link = link.with_signing(k, v.sys);
+            }
+            mine.push(link);
         }
-        links.push(link);
+        links.push(mine);
     }
     let tick_wall = Duration::from_secs_f64(f64::from(TICK_S) / opts.speedup.max(1e-3));
     let start = Instant::now();
@@ -1285,10 +1311,11 @@ pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Res
     let mut was_done = false;
     let mut exit_at: Option<f32> = None;
     let mut rx = Vec::new();
-    let finish = |sitl: &Sitl, links: &[Link]| -> std::io::Result<SitlReport> {
+    let finish = |sitl: &Sitl, links: &[Vec<Link>]| -> std::io::Result<SitlReport> {
         let mut r = sitl.report();
         for (vr, l) in r.vehicles.iter_mut().zip(links) {
-            vr.link = Some(l.stats());
+            vr.link = l.first().map(Link::stats);
+            vr.gcs_link = l.get(1).map(Link::stats);
         }
         if let Some(p) = &opts.report {
             write_json_atomic(p, &r)?;
@@ -1296,39 +1323,48 @@ pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Res
         Ok(r)
     };
     loop {
-        for (i, link) in links.iter_mut().enumerate() {
-            rx.clear();
-            link.poll(&mut rx);
-            let raw = link.take_undecodable();
-            if !sitl.link_up(i) {
-                continue; // the radio is down: what arrived is lost
-            }
-            for m in &rx {
-                match sitl.handle(i, m) {
-                    Handled::Acted => {}
-                    Handled::Foreign => link.count_foreign(),
-                    Handled::Unhandled => link.count_unhandled(),
+        for (i, mine) in links.iter_mut().enumerate() {
+            for link in mine.iter_mut() {
+                rx.clear();
+                link.poll(&mut rx);
+                let raw = link.take_undecodable();
+                if !sitl.link_up(i) {
+                    continue; // the radio is down: what arrived is lost
                 }
-            }
-            for f in &raw {
-                if sitl.handle_raw(i, f) == Handled::Foreign {
-                    link.count_foreign();
+                for m in &rx {
+                    match sitl.handle(i, m) {
+                        Handled::Acted => {}
+                        Handled::Foreign => link.count_foreign(),
+                        Handled::Unhandled => link.count_unhandled(),
+                    }
+                }
+                for f in &raw {
+                    if sitl.handle_raw(i, f) == Handled::Foreign {
+                        link.count_foreign();
+                    }
+                }
+                // Answer in the version the ground station speaks (MAVLink 1
+                // stations cannot parse MAVLink 2 frames).
+                if let Some(last) = rx.last() {
+                    link.set_version(last.version);
                 }
             }
         }
         sitl.step();
-        for (i, link) in links.iter_mut().enumerate() {
+        for (i, mine) in links.iter_mut().enumerate() {
             let out = sitl.drain(i);
             if !sitl.link_up(i) {
                 continue;
             }
-            for o in out {
-                match o {
-                    Out::Msg(m) => {
-                        link.send(&m);
-                    }
-                    Out::Raw(id, p) => {
-                        link.send_payload(id, &p);
+            for link in mine.iter_mut() {
+                for o in &out {
+                    match o {
+                        Out::Msg(m) => {
+                            link.send(m);
+                        }
+                        Out::Raw(id, p) => {
+                            link.send_payload(*id, p);
+                        }
                     }
                 }
             }

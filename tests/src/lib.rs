@@ -13,9 +13,41 @@ pub fn swarmpilot_bin() -> PathBuf {
     workspace_bin("swarmpilot", "swarmpilot-trainer")
 }
 
+/// Workspace directories whose sources each package's binaries are built
+/// from.
+fn source_dirs(package: &str) -> &'static [&'static str] {
+    match package {
+        "swarmpilot-trainer" => &["trainer", "sim", "runtime/src"],
+        "swarmpilot-bridge" => &["mavlink-bridge", "sim", "runtime/src"],
+        _ => &[],
+    }
+}
+
+/// Newest modification time of the `.rs` and `.toml` files under `dir`.
+fn newest_source(dir: &std::path::Path) -> Option<std::time::SystemTime> {
+    let mut newest = None;
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let p = e.path();
+        let t = if p.is_dir() {
+            newest_source(&p)
+        } else if p.extension().is_some_and(|x| x == "rs" || x == "toml") {
+            e.metadata().and_then(|m| m.modified()).ok()
+        } else {
+            None
+        };
+        newest = newest.max(t);
+    }
+    newest
+}
+
 /// Binary `name` of workspace package `package`, from the target directory
-/// of this test executable (built on demand, same profile).
+/// of this test executable. It is built (same profile) when missing or
+/// older than its sources; a binary `cargo test --workspace` just built is
+/// used as it is (building it again with one package's features would
+/// relink it for nothing).
 pub fn workspace_bin(name: &str, package: &str) -> PathBuf {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|e| e.into_inner());
     // Test executables live in target/<profile>/deps/.
     let exe = std::env::current_exe().expect("current exe");
     let profile_dir = exe
@@ -24,11 +56,22 @@ pub fn workspace_bin(name: &str, package: &str) -> PathBuf {
         .expect("target/<profile>")
         .to_path_buf();
     let bin = profile_dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
-    if !bin.exists() {
+    let built = std::fs::metadata(&bin).and_then(|m| m.modified()).ok();
+    let root = workspace_root();
+    let sources = source_dirs(package)
+        .iter()
+        .filter_map(|d| newest_source(&root.join(d)))
+        .max();
+    let stale = match (built, sources) {
+        (None, _) => true,
+        (Some(b), Some(s)) => s > b,
+        (Some(_), None) => false,
+    };
+    if stale {
         let release = profile_dir.file_name().is_some_and(|n| n == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args(["build", "-p", package, "--bin", name]);
+        cmd.args(["build", "--quiet", "-p", package, "--bin", name]);
         if release {
             cmd.arg("--release");
         }

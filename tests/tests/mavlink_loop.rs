@@ -322,3 +322,84 @@ fn bad_inputs_are_one_line_errors() {
         assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_mavlink1_ground_station_on_the_gcs_port_sees_every_vehicle() {
+    use swarmpilot_bridge::mavlink::dialects::common::*;
+    use swarmpilot_bridge::mavlink::MavlinkVersion;
+    let gcs_port = 24520u16;
+    let mut gcs = Link::udpin(([127, 0, 0, 1], gcs_port).into(), 255, 190).unwrap();
+    gcs.set_version(MavlinkVersion::V1);
+    let dir = temp_dir("mav-gcs");
+    let mut sitl = Command::new(workspace_bin("swarmpilot-sitl", "swarmpilot-bridge"))
+        .args(["--base-port", "24500", "--gcs-port", &gcs_port.to_string()])
+        .args(["--speedup", "10", "--max-time", "30"])
+        .arg("--report")
+        .arg(dir.join("truth.json"))
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut rx = Vec::new();
+    let mut seen = std::collections::BTreeSet::new();
+    let end = Instant::now() + Duration::from_secs(10);
+    while seen.len() < 3 && Instant::now() < end {
+        gcs.recv_timeout(Duration::from_millis(100), &mut rx);
+        for m in rx.drain(..) {
+            if matches!(m.msg, MavMessage::HEARTBEAT(_)) {
+                seen.insert(m.header.system_id);
+            }
+        }
+    }
+    assert_eq!(seen.into_iter().collect::<Vec<_>>(), [1, 2, 3]);
+    // A MAVLink 1 request, broadcast: the vehicle it reaches answers in
+    // MAVLink 1.
+    let req = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 148.0,
+        command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        target_system: 0,
+        target_component: 0,
+        ..Default::default()
+    });
+    let mut answered = None;
+    let end = Instant::now() + Duration::from_secs(10);
+    while answered.is_none() && Instant::now() < end {
+        gcs.send(&req);
+        gcs.recv_timeout(Duration::from_millis(200), &mut rx);
+        answered = rx
+            .drain(..)
+            .find(|m| matches!(m.msg, MavMessage::AUTOPILOT_VERSION(_)));
+    }
+    let a = answered.expect("AUTOPILOT_VERSION over MAVLink 1");
+    assert_eq!(a.version, MavlinkVersion::V1);
+    let _ = sitl.kill();
+    let _ = sitl.wait();
+}
+
+#[test]
+fn sigterm_writes_the_report_before_exiting() {
+    let dir = temp_dir("mav-term");
+    let report = dir.join("truth.json");
+    let mut sitl = Command::new(workspace_bin("swarmpilot-sitl", "swarmpilot-bridge"))
+        .args(["--base-port", "24540", "--speedup", "5"])
+        .arg("--report")
+        .arg(&report)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(!report.exists(), "nothing flew: no report yet");
+    let st = Command::new("kill")
+        .args(["-TERM", &sitl.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let st = wait_bounded(
+        &mut sitl,
+        Duration::from_secs(10),
+        "swarmpilot-sitl after SIGTERM",
+    );
+    assert!(st.success(), "{st}");
+    let r = read_json(&report);
+    assert_eq!(r["complete"], false);
+    assert!(f64_of(&r, "sim_time_s") > 1.0);
+}

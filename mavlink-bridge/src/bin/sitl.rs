@@ -34,6 +34,10 @@ struct Args {
     /// Vehicle i sends to 127.0.0.1:(base-port + i).
     #[arg(long, default_value_t = 14540)]
     base_port: u16,
+    /// Also talk to a ground station on 127.0.0.1:PORT (all vehicles on one
+    /// link, as PX4's SITL does; QGroundControl and MAVProxy listen on 14550).
+    #[arg(long)]
+    gcs_port: Option<u16>,
     /// Write the ground truth here (JSON) when the mission is done and on exit.
     #[arg(long)]
     report: Option<PathBuf>,
@@ -191,6 +195,7 @@ fn run(a: Args) -> Result<(), String> {
     let opts = RunOptions {
         speedup: a.speedup,
         base_port: a.base_port,
+        gcs_port: a.gcs_port,
         report: a.report.clone(),
         exit_when_done: a.exit_when_done,
         signing_key,
