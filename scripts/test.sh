@@ -48,6 +48,10 @@ cargo fmt --all -- --check
 step "cargo clippy (workspace, all targets, -D warnings)"
 cargo clippy --workspace --all-targets -- -D warnings
 
+step "the bridge with LLM grouping (feature llm)"
+cargo clippy -p swarmpilot-bridge --features llm --all-targets -- -D warnings
+cargo test -p swarmpilot-bridge --features llm --release --lib
+
 step "runtime builds no_std for thumbv7em-none-eabihf (plain, dsp, capi)"
 cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release
 cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release --features dsp,capi

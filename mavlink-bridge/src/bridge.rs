@@ -31,7 +31,7 @@ use std::time::{Duration, Instant};
 use swarmpilot_runtime::policy::{Policy, Scratch};
 use swarmpilot_runtime::{Vec2, OBS_DIM};
 use swarmpilot_sim::baselines::Navigator;
-use swarmpilot_sim::grouping::{Grouping, HeuristicGrouper};
+use swarmpilot_sim::grouping::{Grouper, Grouping};
 use swarmpilot_sim::physics::{assign_inspections, heading_and_speed, PowerModel};
 use swarmpilot_sim::{Scenario, VecEnv};
 
@@ -239,6 +239,11 @@ pub struct BridgeReport {
     pub horizon_s: f32,
     /// Energy of all vehicles as reported (J).
     pub energy_j: f32,
+    /// Where the groups came from (`heuristic`, `llm`, `cache`,
+    /// `fallback`, `single`).
+    pub grouping_source: Option<&'static str>,
+    /// What went wrong on the way to them, if anything.
+    pub grouping_error: Option<String>,
     /// Control ticks run.
     pub control_ticks: u64,
     /// Setpoints sent.
@@ -270,10 +275,28 @@ pub enum BridgeError {
     Report(std::io::Error),
 }
 
-/// Flies the vehicles of `sc` (layout of `seed`) with `policy` until every
-/// vehicle has landed or is lost, `stop` is set, or `max_wall` passes.
+/// The groups of the swarm at mission start: `grouper` (the heuristic one,
+/// or with feature `llm` the LLM one) sees the mission's faults and the
+/// vehicles where telemetry puts them. `None` if a position lies outside
+/// the area or inside a zone.
+pub fn mission_grouping(
+    grouper: &mut dyn Grouper,
+    sc: &Scenario,
+    faults: &[Vec2],
+    positions: &[Vec2],
+) -> Option<Grouping> {
+    let mut env = VecEnv::new(sc, 1, 1).ok()?;
+    env.reset(0);
+    env.place(0, positions, faults).ok()?;
+    Some(grouper.group(&env.view(0)))
+}
+
+/// Flies the vehicles of `sc` (layout of `seed`) with `policy`, grouped by
+/// `grouper` at mission start, until every vehicle has landed or is lost,
+/// `stop` is set, or `max_wall` passes.
 pub fn run(
     policy: &Policy<'_>,
+    grouper: &mut dyn Grouper,
     sc: &Scenario,
     seed: u64,
     cfg: &BridgeConfig,
@@ -338,6 +361,8 @@ pub fn run(
     let tick = Duration::from_secs_f64(1.0 / cfg.rate_hz.max(1e-3));
     let mut next_tick = started;
     let mut groups: Option<Grouping> = None;
+    let mut grouping_source: Option<&'static str> = None;
+    let mut grouping_error: Option<String> = None;
     let mut t0_ms: Option<u32> = None;
     let mut mission_time_s = 0.0f32;
     let mut send_home: Option<&'static str> = None;
@@ -578,8 +603,13 @@ pub fn run(
         if groups.is_none() && !live.is_empty() && live.iter().all(|t| t.phase == Phase::Ready) {
             let positions: Vec<Vec2> = tracks.iter().map(|t| t.pos).collect();
             let g = if uses_groups {
-                HeuristicGrouper::group_points(&positions, &faults)
+                let g = mission_grouping(grouper, sc, &faults, &positions);
+                let outcome = grouper.last_outcome();
+                grouping_source = Some(outcome.source.name());
+                grouping_error = outcome.error;
+                g.unwrap_or_else(|| Grouping::single(tracks.len()))
             } else {
+                grouping_source = Some("single");
                 Grouping::single(tracks.len())
             };
             say(format!("mission start, groups {:?}", g.labels()));
@@ -711,6 +741,8 @@ pub fn run(
             / nf.max(1) as f32,
         horizon_s: horizon,
         energy_j: tracks.iter().filter_map(|t| t.energy_used_j).sum(),
+        grouping_source,
+        grouping_error,
         control_ticks,
         setpoints,
         actor_us: if setpoints > 0 {
@@ -746,4 +778,89 @@ pub fn run(
         write_json_atomic(p, &report).map_err(BridgeError::Report)?;
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarmpilot_sim::grouping::HeuristicGrouper;
+
+    #[test]
+    fn mission_grouping_sees_the_telemetry_positions() {
+        let sc = Scenario::load("5x12").unwrap();
+        let mut env = VecEnv::new(&sc, 1, 1).unwrap();
+        env.reset(3);
+        let v = env.view(0);
+        let uavs: Vec<Vec2> = (0..sc.n_uavs).map(|j| v.uav_pos(j)).collect();
+        let faults: Vec<Vec2> = (0..sc.n_faults).map(|i| v.fault_pos(i)).collect();
+        let g = mission_grouping(&mut HeuristicGrouper, &sc, &faults, &uavs).unwrap();
+        assert_eq!(g, HeuristicGrouper::group_points(&uavs, &faults));
+        // A position in a zone is refused, not grouped.
+        let mut bad = uavs.clone();
+        bad[0] = sc.zone_rects()[0].nearest_point([0.0, 0.0]);
+        bad[0] = [bad[0][0] + 1.0, bad[0][1] + 1.0];
+        assert!(mission_grouping(&mut HeuristicGrouper, &sc, &faults, &bad).is_none());
+    }
+
+    /// The LLM grouper at mission start, against an OpenAI-compatible
+    /// server on 127.0.0.1 that answers one fixed partition.
+    #[cfg(feature = "llm")]
+    #[test]
+    fn llm_grouping_at_mission_start() {
+        use std::io::{Read, Write};
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            let mut req = Vec::new();
+            let mut buf = [0u8; 4096];
+            // Headers, then the body of Content-Length bytes.
+            loop {
+                let n = s.read(&mut buf).unwrap();
+                req.extend_from_slice(&buf[..n]);
+                let text = String::from_utf8_lossy(&req);
+                if let Some(h) = text.find("\r\n\r\n") {
+                    let len = text[..h]
+                        .lines()
+                        .find_map(|l| {
+                            l.to_ascii_lowercase()
+                                .strip_prefix("content-length:")
+                                .map(|v| v.trim().parse::<usize>().unwrap())
+                        })
+                        .unwrap_or(0);
+                    if req.len() >= h + 4 + len || n == 0 {
+                        break;
+                    }
+                }
+            }
+            let content = r#"{\"groups\": [[0, 2], [1]]}"#;
+            let body = format!(
+                r#"{{"choices":[{{"message":{{"role":"assistant","content":"{content}"}}}}]}}"#
+            );
+            write!(
+                s,
+                "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            )
+            .unwrap();
+        });
+        let cfg = swarmpilot_llm::LlmConfig {
+            base_url: format!("http://{addr}/v1"),
+            api_key_env: String::new(),
+            timeout_s: 5.0,
+            ..Default::default()
+        };
+        let mut g = swarmpilot_llm::LlmGrouper::new(cfg).unwrap();
+        let sc = Scenario::load("3x8").unwrap();
+        let mut env = VecEnv::new(&sc, 1, 1).unwrap();
+        env.reset(0);
+        let v = env.view(0);
+        let uavs: Vec<Vec2> = (0..3).map(|j| v.uav_pos(j)).collect();
+        let faults: Vec<Vec2> = (0..8).map(|i| v.fault_pos(i)).collect();
+        let grouping = mission_grouping(&mut g, &sc, &faults, &uavs).unwrap();
+        server.join().unwrap();
+        assert_eq!(grouping.groups(), vec![vec![0, 2], vec![1]]);
+        assert_eq!(g.last_outcome().source.name(), "llm");
+    }
 }

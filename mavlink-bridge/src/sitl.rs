@@ -1242,24 +1242,14 @@ pub struct SitlReport {
     pub vehicles: Vec<VehicleReport>,
 }
 
-/// Writes `value` as pretty JSON to `path` atomically (temporary file in
-/// the same directory, then rename).
+/// Writes `value` as pretty JSON to `path` atomically
+/// ([`swarmpilot_sim::fsutil::write_atomic`]), creating its directory.
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
-    if let Some(d) = dir {
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(d)?;
     }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "report.json".into());
-    let tmp = dir
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| PathBuf::from("."))
-        .join(format!(".{name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, text + "\n")?;
-    std::fs::rename(&tmp, path)
+    swarmpilot_sim::fsutil::write_atomic(path, (text + "\n").as_bytes())
 }
 
 /// How [`run`] is driven.

@@ -13,11 +13,13 @@
 //!   optimal) and the lower bound on inspection delay;
 //! - [`grouping`]: group labels (the partition the actor and critic read),
 //!   the deterministic heuristic grouper and partition validation;
-//! - [`stats`]: means and confidence intervals of episode metrics.
+//! - [`stats`]: means and confidence intervals of episode metrics;
+//! - [`fsutil`]: atomic file writes, for everything the tools write.
 #![warn(missing_docs)]
 
 pub mod baselines;
 pub mod env;
+pub mod fsutil;
 pub mod grouping;
 pub mod physics;
 pub mod scenario;

@@ -10,10 +10,12 @@
 pub mod cli;
 pub mod config;
 pub mod contrastive;
-pub mod fsutil;
+/// Atomic file writes (the simulator crate's, shared with the bridge).
+pub use swarmpilot_sim::fsutil;
 pub mod init;
 pub mod learned;
-pub mod llm;
+/// LLM-guided grouping (the `swarmpilot-llm` crate, shared with the bridge).
+pub use swarmpilot_llm as llm;
 pub mod model;
 pub mod optim;
 pub mod plot;

@@ -15,6 +15,7 @@ use std::time::Duration;
 use swarmpilot_bridge::bridge::{self, BridgeConfig};
 use swarmpilot_bridge::link::read_signing_key;
 use swarmpilot_runtime::policy::Policy;
+use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper};
 use swarmpilot_sim::Scenario;
 
 /// The companion-computer side of a swarmpilot mission.
@@ -56,6 +57,12 @@ struct Args {
     /// MAVLink 2 signing key file (32 bytes, or 64 hex digits).
     #[arg(long)]
     signing_key: Option<PathBuf>,
+    /// Group with an LLM at mission start: a TOML file with an `[llm]` table
+    /// (the trainer's `[llm]` settings: base_url, model, api_key_env, …);
+    /// the heuristic grouper stays the fallback.
+    #[cfg(feature = "llm")]
+    #[arg(long)]
+    llm_config: Option<PathBuf>,
     /// Print phase changes and the vehicles' STATUSTEXTs.
     #[arg(long, short)]
     verbose: bool,
@@ -69,6 +76,26 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// The grouper of the mission start: the heuristic one, or with feature
+/// `llm` and `--llm-config` the LLM one.
+fn grouper(a: &Args) -> Result<Box<dyn Grouper>, String> {
+    #[cfg(feature = "llm")]
+    if let Some(p) = &a.llm_config {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct File {
+            llm: swarmpilot_llm::LlmConfig,
+        }
+        let text =
+            std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?;
+        let f: File = toml::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+        let g = swarmpilot_llm::LlmGrouper::new(f.llm)?;
+        return Ok(Box::new(g));
+    }
+    let _ = a;
+    Ok(Box::new(HeuristicGrouper))
 }
 
 fn seconds(name: &str, v: f64) -> Result<Duration, String> {
@@ -128,7 +155,9 @@ fn run(a: Args) -> Result<(), String> {
         a.base_port,
         a.rate
     );
-    let r = bridge::run(&policy, &sc, a.seed, &cfg, &stop).map_err(|e| e.to_string())?;
+    let mut grouper = grouper(&a)?;
+    let r = bridge::run(&policy, grouper.as_mut(), &sc, a.seed, &cfg, &stop)
+        .map_err(|e| e.to_string())?;
     let lost: Vec<u8> = r
         .vehicles
         .iter()
@@ -136,8 +165,9 @@ fn run(a: Args) -> Result<(), String> {
         .map(|v| v.system_id)
         .collect();
     eprintln!(
-        "swarmpilot-bridge: {} coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step{}",
+        "swarmpilot-bridge: {} groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step{}",
         if r.complete { "done:" } else { "stopped:" },
+        r.grouping_source.unwrap_or("-"),
         r.coverage_rate,
         r.inspected,
         r.n_faults,

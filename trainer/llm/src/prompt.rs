@@ -13,8 +13,8 @@ use std::path::Path;
 use swarmpilot_runtime::actor::G_MAX;
 use swarmpilot_sim::EnvView;
 
-/// The shipped template (`trainer/prompts/grouping.txt`).
-pub const DEFAULT_TEMPLATE: &str = include_str!("../../prompts/grouping.txt");
+/// The shipped template (`trainer/llm/prompts/grouping.txt`).
+pub const DEFAULT_TEMPLATE: &str = include_str!("../prompts/grouping.txt");
 
 /// The placeholders a template may use.
 pub const PLACEHOLDERS: [&str; 8] = [

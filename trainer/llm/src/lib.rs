@@ -13,16 +13,20 @@
 //!   persisted to a JSON file (atomic writes).
 //! - The API key is read from an environment variable at each request and
 //!   is never printed or logged.
+//!
+//! It needs no candle: the trainer groups with it at every episode reset,
+//! the bridge (feature `llm`) once at mission start.
+#![warn(missing_docs)]
 
 pub mod prompt;
 
-use crate::fsutil::write_atomic;
 use prompt::{reply_schema, PromptTemplate};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use swarmpilot_sim::fsutil::write_atomic;
 use swarmpilot_sim::grouping::{
     Grouper, Grouping, GroupingOutcome, GroupingSource, HeuristicGrouper,
 };
