@@ -110,7 +110,9 @@ impl Default for Home {
     }
 }
 
-/// A scheduled fault injection, for tests and demonstrations.
+/// A scheduled fault injection, for tests and demonstrations. Times are
+/// mission time (from the first honoured setpoint), so that "mid-mission"
+/// does not depend on how long the ground side took to take off.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub enum Injection {
     /// Vehicle `sys` dies at time `at_s` (crash: it stops flying and
@@ -411,10 +413,16 @@ impl Sitl {
         !v.killed
             && !self.cfg.injections.iter().any(|inj| match *inj {
                 Injection::Outage { sys, from_s, to_s } => {
-                    sys == v.sys && self.t >= from_s && self.t < to_s
+                    let m = self.mission_time_s();
+                    sys == v.sys && m.is_some_and(|m| m >= from_s && m < to_s)
                 }
                 Injection::Kill { .. } => false,
             })
+    }
+
+    /// Mission time (s since the first honoured setpoint), once started.
+    pub fn mission_time_s(&self) -> Option<f32> {
+        self.mission_start_t.map(|s| self.t - s)
     }
 
     /// Takes the messages vehicle `i` has to send.
@@ -680,11 +688,12 @@ impl Sitl {
         let t0 = self.t;
         self.t = t0 + dt;
         let t = self.t;
-        // Injections.
+        // Injections, on mission time.
+        let mission = self.mission_time_s();
         for inj in self.cfg.injections.clone() {
             if let Injection::Kill { sys, at_s } = inj {
                 if let Some(v) = self.vehicles.iter_mut().find(|v| v.sys == sys) {
-                    if !v.killed && t >= at_s {
+                    if !v.killed && mission.is_some_and(|m| m >= at_s) {
                         v.killed = true;
                         v.armed = false;
                         v.alt = 0.0;

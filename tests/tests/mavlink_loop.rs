@@ -65,7 +65,7 @@ fn fly(tag: &str, seed: u64, base_port: u16, sitl_extra: &[&str], bridge_extra: 
             "--base-port",
             &port_s,
         ])
-        .args(["--rate", RATE, "--connect-timeout", "10"])
+        .args(["--rate", RATE, "--connect-timeout", "10", "--retry", "0.1"])
         .args(default_arg(bridge_extra, "--max-time", "40"))
         .arg("--report")
         .arg(&bridge_p)
@@ -92,6 +92,29 @@ fn default_arg<'a>(extra: &[&str], flag: &'a str, value: &'a str) -> Vec<&'a str
     } else {
         vec![flag, value]
     }
+}
+
+/// Both reports in one line per vehicle, for failure messages.
+fn summary(f: &Flight) -> String {
+    let mut out = format!(
+        "truth complete {} t {} start {:?}; bridge complete {}",
+        f.truth["complete"],
+        f.truth["sim_time_s"],
+        f.truth["mission_start_s"],
+        f.bridge["complete"]
+    );
+    for (t, b) in f.truth["vehicles"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .zip(f.bridge["vehicles"].as_array().into_iter().flatten())
+    {
+        out += &format!(
+            "\n  vehicle {}: {} {} armed {} events {} | bridge {} lost {}",
+            t["system_id"], t["state"], t["mode"], t["armed"], t["events"], b["phase"], b["lost"]
+        );
+    }
+    out
 }
 
 fn f64_of(v: &Value, k: &str) -> f64 {
@@ -124,7 +147,7 @@ fn bridge_flies_the_sitl_mission_as_the_simulator_does() {
         });
         let f = fly("loop", seed, base, &[], &[]);
         spam.join().unwrap();
-        assert!(f.bridge_ok, "bridge failed on seed {seed}");
+        assert!(f.bridge_ok, "bridge failed on seed {seed}: {}", summary(&f));
         let (t, b) = (&f.truth, &f.bridge);
         assert_eq!(t["complete"], true, "seed {seed}: every vehicle landed");
         assert_eq!(b["complete"], true);
@@ -184,12 +207,12 @@ fn a_killed_vehicle_is_reported_lost_and_the_others_finish() {
         "kill",
         1,
         24200,
-        &["--kill", "2@12"],
+        &["--kill", "2@8"],
         &["--lost-after", "0.5"],
     );
-    assert!(f.bridge_ok);
+    assert!(f.bridge_ok, "{}", summary(&f));
     let (t, b) = (&f.truth, &f.bridge);
-    assert_eq!(t["complete"], true);
+    assert_eq!(t["complete"], true, "{}", summary(&f));
     let states: Vec<&str> = t["vehicles"]
         .as_array()
         .unwrap()
@@ -216,10 +239,10 @@ fn a_vehicle_back_from_a_link_outage_rejoins() {
         "outage",
         0,
         24300,
-        &["--outage", "3@8-12"],
+        &["--outage", "3@4-8"],
         &["--lost-after", "0.1"],
     );
-    assert!(f.bridge_ok);
+    assert!(f.bridge_ok, "{}", summary(&f));
     let v3 = &f.bridge["vehicles"][2];
     assert!(v3["lost_events"].as_u64().unwrap() >= 1, "{v3}");
     assert!(v3["rejoins"].as_u64().unwrap() >= 1, "{v3}");
@@ -266,6 +289,7 @@ fn signing_keys_must_match() {
         &["--max-time", "1.5"],
     );
     assert_eq!(f.bridge["complete"], false);
+    assert!(!f.bridge_ok, "an unfinished mission is exit status 1");
     for v in f.truth["vehicles"].as_array().unwrap() {
         assert_eq!(v["state"], "on_ground", "{v}");
         assert!(v["link"]["unsigned_refused"].as_u64().unwrap() > 0, "{v}");

@@ -5,6 +5,8 @@
 //!     [--base-port 14540] [--rate 1] [--report bridge.json]
 //! ```
 //! Vehicle `i` (system `i + 1`) is heard on `127.0.0.1:base-port + i`.
+//! Exit status 0 when every vehicle landed or was lost, 1 when stopped
+//! (signal, `--max-time`) before that, 2 on bad input.
 
 use clap::Parser;
 use std::path::PathBuf;
@@ -70,7 +72,11 @@ struct Args {
 
 fn main() -> ExitCode {
     match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => {
+            eprintln!("swarmpilot-bridge: stopped before every vehicle had landed or was lost");
+            ExitCode::from(1)
+        }
         Err(e) => {
             eprintln!("swarmpilot-bridge: {e}");
             ExitCode::from(2)
@@ -108,7 +114,8 @@ fn seconds(name: &str, v: f64) -> Result<Duration, String> {
     }
 }
 
-fn run(a: Args) -> Result<(), String> {
+/// Flies the mission; `Ok(false)` if it stopped before the end.
+fn run(a: Args) -> Result<bool, String> {
     let sc = Scenario::load(&a.scenario).map_err(|e| e.to_string())?;
     let bytes =
         std::fs::read(&a.blob).map_err(|e| format!("cannot read {}: {e}", a.blob.display()))?;
@@ -181,5 +188,5 @@ fn run(a: Args) -> Result<(), String> {
             format!(", lost vehicles {lost:?}")
         }
     );
-    Ok(())
+    Ok(r.complete)
 }

@@ -59,10 +59,11 @@ struct Args {
     /// MAVLink 2 signing key file (32 bytes, or 64 hex digits).
     #[arg(long)]
     signing_key: Option<PathBuf>,
-    /// Kill vehicle SYS at simulated time T (SYS@T): it crashes and falls silent.
+    /// Kill vehicle SYS at mission time T (SYS@T, seconds from the first
+    /// setpoint): it crashes and falls silent.
     #[arg(long, value_parser = parse_kill)]
     kill: Vec<Injection>,
-    /// Cut vehicle SYS's link from T0 to T1 (SYS@T0-T1); it keeps flying.
+    /// Cut vehicle SYS's link from mission time T0 to T1 (SYS@T0-T1); it keeps flying.
     #[arg(long, value_parser = parse_outage)]
     outage: Vec<Injection>,
     /// Stop after this much simulated time (s).

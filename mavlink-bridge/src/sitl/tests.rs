@@ -385,6 +385,12 @@ fn kill_injection_silences_a_vehicle() {
         ..Default::default()
     };
     let mut s = Sitl::new(&sc, 0, cfg);
+    for _ in 0..30 {
+        s.step();
+    }
+    assert!(s.link_up(1), "mission time runs from the first setpoint");
+    airborne(&mut s, 0);
+    s.handle(0, &velocity(1, 1.0, 0.0));
     for _ in 0..5 {
         s.step();
     }
