@@ -78,6 +78,10 @@ step "Cortex-M4 under QEMU: bit-identical to the host"
 bash scripts/embedded.sh
 
 step "cargo test --workspace"
+# The end-to-end tests run the workspace's binaries (swarmpilot,
+# swarmpilot-sitl, swarmpilot-bridge); cargo test builds only the binaries
+# of packages with integration tests, so build them all first.
+cargo build --workspace --release --bins
 cargo test --workspace --release
 
 step "benches compile"

@@ -37,7 +37,11 @@ fn fly(tag: &str, seed: u64, base_port: u16, sitl_extra: &[&str], bridge_extra: 
     let truth_p = dir.join("truth.json");
     let bridge_p = dir.join("bridge.json");
     let (seed_s, port_s) = (seed.to_string(), base_port.to_string());
-    let mut sitl = Command::new(workspace_bin("swarmpilot-sitl", "swarmpilot-bridge"))
+    // Both binaries first: building one (cargo test does not build another
+    // package's binaries) must not eat into the other's mission time.
+    let sitl_bin = workspace_bin("swarmpilot-sitl", "swarmpilot-bridge");
+    let bridge_bin = workspace_bin("swarmpilot-bridge", "swarmpilot-bridge");
+    let mut sitl = Command::new(sitl_bin)
         .args([
             "--scenario",
             "3x8",
@@ -54,7 +58,7 @@ fn fly(tag: &str, seed: u64, base_port: u16, sitl_extra: &[&str], bridge_extra: 
         .stderr(Stdio::null())
         .spawn()
         .expect("start swarmpilot-sitl");
-    let bridge = Command::new(workspace_bin("swarmpilot-bridge", "swarmpilot-bridge"))
+    let bridge = Command::new(bridge_bin)
         .arg("--blob")
         .arg(blob())
         .args([
