@@ -261,12 +261,14 @@ fn signing_keys_must_match() {
     let key = dir.join("swarm.key");
     std::fs::write(&key, [0x5a; 32]).unwrap();
     let k = key.to_str().unwrap();
-    // Both signed with the same key: the mission flies.
+    // Both signed with the same key: the mission flies. (The vehicles
+    // impersonate PX4 here: the bridge reads the autopilot id from the
+    // heartbeat and uses PX4's mode numbers.)
     let f = fly(
         "signed",
         2,
         24400,
-        &["--signing-key", k],
+        &["--signing-key", k, "--autopilot", "px4"],
         &["--signing-key", k],
     );
     assert!(f.bridge_ok);
