@@ -88,6 +88,22 @@ pub const STREAMS: [(u32, i64); 6] = [
     (30, 100_000),    // ATTITUDE
 ];
 
+/// The parameters a vehicle answers (ArduCopter's names): its system id
+/// (read-only) and the two failsafe timeouts (s), which PARAM_SET changes
+/// per vehicle.
+pub const PARAMS: [(&str, MavParamType); 3] = [
+    ("SYSID_THISMAV", MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("GUID_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("FS_GCS_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
+];
+
+/// Index in [`PARAMS`] of a 16-byte, NUL-padded parameter id.
+fn param_index(id: &[u8]) -> Option<usize> {
+    let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
+    let name = std::str::from_utf8(&id[..end]).ok()?;
+    PARAMS.iter().position(|(n, _)| *n == name)
+}
+
 /// Geodetic position of the area's south-west corner.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Home {
@@ -230,6 +246,10 @@ pub struct Vehicle {
     pub events: Vec<Event>,
     /// Dead (injection).
     pub killed: bool,
+    /// Guided without a setpoint this long: hold (s; parameter GUID_TIMEOUT).
+    pub setpoint_timeout_s: f32,
+    /// No GCS heartbeat this long: RTL (s; parameter FS_GCS_TIMEOUT).
+    pub gcs_timeout_s: f32,
     takeoff_to: Option<f32>,
     hold_alt: f32,
     target: Option<Target>,
@@ -258,8 +278,10 @@ pub enum Out {
 }
 
 impl Vehicle {
-    fn new(sys: u8, pos: Vec2) -> Self {
+    fn new(sys: u8, pos: Vec2, cfg: &SitlConfig) -> Self {
         Vehicle {
+            setpoint_timeout_s: cfg.setpoint_timeout_s,
+            gcs_timeout_s: cfg.gcs_timeout_s,
             sys,
             pos,
             alt: 0.0,
@@ -360,7 +382,7 @@ impl Sitl {
         env.reset(seed);
         let view = env.view(0);
         let vehicles = (0..sc.n_uavs)
-            .map(|j| Vehicle::new((j + 1) as u8, view.uav_pos(j)))
+            .map(|j| Vehicle::new((j + 1) as u8, view.uav_pos(j), &cfg))
             .collect();
         let faults: Vec<Vec2> = (0..sc.n_faults).map(|i| view.fault_pos(i)).collect();
         let n = sc.n_uavs;
@@ -479,6 +501,55 @@ impl Sitl {
                 }
                 let r = self.set_mode_custom(i, m.custom_mode);
                 self.vehicles[i].ack(MavCmd::MAV_CMD_DO_SET_MODE, r);
+                Handled::Acted
+            }
+            MavMessage::PARAM_REQUEST_LIST(r) => {
+                if !for_us(r.target_system, r.target_component) {
+                    return Handled::Foreign;
+                }
+                for k in 0..PARAMS.len() {
+                    let m = self.param_value(i, k);
+                    self.vehicles[i].outbox.push(Out::Msg(m));
+                }
+                Handled::Acted
+            }
+            MavMessage::PARAM_REQUEST_READ(r) => {
+                if !for_us(r.target_system, r.target_component) {
+                    return Handled::Foreign;
+                }
+                let k = if r.param_index >= 0 {
+                    Some(r.param_index as usize).filter(|&k| k < PARAMS.len())
+                } else {
+                    param_index(&r.param_id[..])
+                };
+                match k {
+                    Some(k) => {
+                        let m = self.param_value(i, k);
+                        self.vehicles[i].outbox.push(Out::Msg(m));
+                        Handled::Acted
+                    }
+                    None => Handled::Unhandled,
+                }
+            }
+            MavMessage::PARAM_SET(p) => {
+                if !for_us(p.target_system, p.target_component) {
+                    return Handled::Foreign;
+                }
+                let Some(k) = param_index(&p.param_id[..]) else {
+                    return Handled::Unhandled;
+                };
+                let v = &mut self.vehicles[i];
+                let x = p.param_value;
+                // Read-only or out of range: unchanged, and the reply says so.
+                if x.is_finite() && x > 0.0 && x <= 3600.0 {
+                    match PARAMS[k].0 {
+                        "GUID_TIMEOUT" => v.setpoint_timeout_s = x,
+                        "FS_GCS_TIMEOUT" => v.gcs_timeout_s = x,
+                        _ => {}
+                    }
+                }
+                let m = self.param_value(i, k);
+                self.vehicles[i].outbox.push(Out::Msg(m));
                 Handled::Acted
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => {
@@ -613,6 +684,24 @@ impl Sitl {
         }
     }
 
+    /// PARAM_VALUE of parameter `k` of vehicle `i`.
+    fn param_value(&self, i: usize, k: usize) -> MavMessage {
+        let v = &self.vehicles[i];
+        let (name, ty) = PARAMS[k];
+        let value = match name {
+            "SYSID_THISMAV" => f32::from(v.sys),
+            "GUID_TIMEOUT" => v.setpoint_timeout_s,
+            _ => v.gcs_timeout_s,
+        };
+        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: value,
+            param_count: PARAMS.len() as u16,
+            param_index: k as u16,
+            param_id: name.into(),
+            param_type: ty,
+        })
+    }
+
     fn set_mode_custom(&mut self, i: usize, custom: u32) -> MavResult {
         match self.cfg.autopilot.mode_of(custom) {
             Some(m) => self.set_mode(i, m),
@@ -706,7 +795,6 @@ impl Sitl {
         let vmax = self.sc.uav.v_max_mps;
         let emax = self.sc.uav.e_max_j;
         let size = self.sc.world.size_m;
-        let (setpoint_timeout, gcs_timeout) = (self.cfg.setpoint_timeout_s, self.cfg.gcs_timeout_s);
         for v in &mut self.vehicles {
             if v.killed {
                 continue;
@@ -729,7 +817,7 @@ impl Sitl {
             // Failsafes.
             if let Some(heard) = v.gcs_heard_t {
                 let flying_mode = !matches!(v.mode, FlightMode::ReturnToLaunch | FlightMode::Land);
-                if v.airborne() && !v.gcs_lost && t - heard > gcs_timeout && flying_mode {
+                if v.airborne() && !v.gcs_lost && t - heard > v.gcs_timeout_s && flying_mode {
                     v.gcs_lost = true;
                     v.mode = FlightMode::ReturnToLaunch;
                     v.takeoff_to = None;
@@ -745,7 +833,7 @@ impl Sitl {
             if v.mode == FlightMode::Guided
                 && v.target.is_some()
                 && !v.target_timed_out
-                && t - v.last_target_t > setpoint_timeout
+                && t - v.last_target_t > v.setpoint_timeout_s
             {
                 v.target_timed_out = true;
                 v.target = None;

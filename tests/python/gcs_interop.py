@@ -11,7 +11,8 @@ Checks, and exits non-zero with a message on the first failure:
    2 m/s north) moves its LOCAL_POSITION_NED north, not east;
 4. bogus commands (one in the common dialect, one outside it) get
    COMMAND_ACK MAV_RESULT_UNSUPPORTED;
-5. AUTOPILOT_VERSION comes back for MAV_CMD_REQUEST_MESSAGE.
+5. AUTOPILOT_VERSION comes back for MAV_CMD_REQUEST_MESSAGE;
+6. PARAM_REQUEST_READ by name answers GUID_TIMEOUT = 3 s.
 """
 import os
 import sys
@@ -130,6 +131,13 @@ av = recv(v, "AUTOPILOT_VERSION")
 if av is None or not av.capabilities & mavutil.mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2:
     fail(f"AUTOPILOT_VERSION: {av}")
 print("AUTOPILOT_VERSION capabilities", av.capabilities, flush=True)
+
+# 6. A parameter, by name.
+v.mav.param_request_read_send(SYS, 1, b"GUID_TIMEOUT", -1)
+pv = recv(v, "PARAM_VALUE", lambda m: m.param_id == "GUID_TIMEOUT")
+if pv is None or abs(pv.param_value - 3.0) > 1e-6:
+    fail(f"PARAM_VALUE GUID_TIMEOUT: {pv}")
+print("GUID_TIMEOUT =", pv.param_value, flush=True)
 
 # Land, so that the SITL's mission ends.
 command(mavutil.mavlink.MAV_CMD_NAV_LAND)

@@ -416,3 +416,81 @@ fn layout_is_the_simulators_episode_zero() {
         assert_eq!(*f, view.fault_pos(i));
     }
 }
+
+#[test]
+fn parameters_list_read_and_set() {
+    let mut s = world();
+    s.drain(1);
+    let params = |s: &mut Sitl| -> Vec<(String, f32)> {
+        s.drain(1)
+            .into_iter()
+            .filter_map(|o| match o {
+                Out::Msg(MavMessage::PARAM_VALUE(p)) => Some((
+                    p.param_id
+                        .to_str()
+                        .unwrap()
+                        .trim_end_matches('\0')
+                        .to_string(),
+                    p.param_value,
+                )),
+                _ => None,
+            })
+            .collect()
+    };
+    s.handle(
+        1,
+        &gcs(MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+            target_system: 2,
+            target_component: 1,
+        })),
+    );
+    let all = params(&mut s);
+    assert_eq!(
+        all,
+        vec![
+            ("SYSID_THISMAV".to_string(), 2.0),
+            ("GUID_TIMEOUT".to_string(), 3.0),
+            ("FS_GCS_TIMEOUT".to_string(), 5.0)
+        ]
+    );
+    s.handle(
+        1,
+        &gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 1.5,
+            target_system: 2,
+            target_component: 1,
+            param_id: "GUID_TIMEOUT".into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })),
+    );
+    assert_eq!(params(&mut s), vec![("GUID_TIMEOUT".to_string(), 1.5)]);
+    assert_eq!(s.vehicles[1].setpoint_timeout_s, 1.5);
+    assert_eq!(s.vehicles[0].setpoint_timeout_s, 3.0, "per vehicle");
+    // Read-only and out-of-range values do not change.
+    for (id, x) in [("SYSID_THISMAV", 7.0), ("FS_GCS_TIMEOUT", -1.0)] {
+        s.handle(
+            1,
+            &gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+                param_value: x,
+                target_system: 2,
+                target_component: 1,
+                param_id: id.into(),
+                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+            })),
+        );
+    }
+    assert_eq!(
+        params(&mut s),
+        vec![
+            ("SYSID_THISMAV".to_string(), 2.0),
+            ("FS_GCS_TIMEOUT".to_string(), 5.0)
+        ]
+    );
+    let unknown = gcs(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 2,
+        target_component: 1,
+        param_id: "NOPE".into(),
+    }));
+    assert_eq!(s.handle(1, &unknown), Handled::Unhandled);
+}
