@@ -21,7 +21,7 @@
 use crate::link::{Link, LinkStats, Received};
 use crate::mission::{Mission, VehicleState};
 use crate::modes::{Autopilot, FlightMode};
-use crate::sitl::{write_json_atomic, FaultReport};
+use crate::sitl::{write_json_atomic, FaultReport, ALTITUDE_TOLERANCE_M};
 use mavlink::dialects::common::*;
 use serde::Serialize;
 use std::net::SocketAddr;
@@ -42,8 +42,6 @@ pub const BRIDGE_COMPONENT_ID: u8 = 191;
 /// Velocity-only SET_POSITION_TARGET_LOCAL_NED (position, acceleration and
 /// yaw ignored).
 pub const VELOCITY_TYPE_MASK: u16 = 0x0DC7;
-/// A vehicle within this of mission altitude is at altitude (m).
-pub const ALTITUDE_TOLERANCE_M: f32 = 0.5;
 /// Descent rate the landing reserve assumes (m/s; slower than the SITL's,
 /// so the reserve errs on the safe side).
 pub const RESERVE_DESCENT_MPS: f32 = 1.0;

@@ -310,8 +310,14 @@ impl Link {
             msg,
             self.signing.as_ref(),
         );
+        self.transmit(res.is_ok(), peer)
+    }
+
+    /// Sends the frame encoded into `self.out` (if `encoded`) and counts it;
+    /// the sequence number advances either way, as a lost frame's would.
+    fn transmit(&mut self, encoded: bool, peer: SocketAddr) -> bool {
         self.header.sequence = self.header.sequence.wrapping_add(1);
-        let ok = res.is_ok() && self.socket.send_to(&self.out, peer).is_ok();
+        let ok = encoded && self.socket.send_to(&self.out, peer).is_ok();
         if ok {
             self.stats.sent += 1;
         } else {
@@ -444,14 +450,7 @@ impl Link {
             },
             self.signing.as_ref(),
         );
-        self.header.sequence = self.header.sequence.wrapping_add(1);
-        let ok = res.is_ok() && self.socket.send_to(&self.out, peer).is_ok();
-        if ok {
-            self.stats.sent += 1;
-        } else {
-            self.stats.send_failed += 1;
-        }
-        ok
+        self.transmit(res.is_ok(), peer)
     }
 
     /// Sends raw bytes to the peer (tests of garbage handling).

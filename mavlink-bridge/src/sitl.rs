@@ -55,7 +55,8 @@ pub const CLIMB_MPS: f32 = 2.5;
 pub const DESCENT_MPS: f32 = 1.5;
 /// A takeoff is complete this close to its target altitude (m).
 pub const TAKEOFF_DONE_M: f32 = 0.05;
-/// A vehicle this close to mission altitude inspects (m).
+/// A vehicle this close to mission altitude inspects (m); the bridge
+/// counts inspections with the same tolerance.
 pub const ALTITUDE_TOLERANCE_M: f32 = 0.5;
 /// Armed on the ground without taking off for this long: disarm (s,
 /// ArduPilot's DISARM_DELAY).
