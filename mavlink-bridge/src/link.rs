@@ -452,14 +452,6 @@ impl Link {
         );
         self.transmit(res.is_ok(), peer)
     }
-
-    /// Sends raw bytes to the peer (tests of garbage handling).
-    pub fn send_raw(&mut self, bytes: &[u8]) -> bool {
-        match self.peer {
-            Some(p) => self.socket.send_to(bytes, p).is_ok(),
-            None => false,
-        }
-    }
 }
 
 #[cfg(test)]

@@ -37,7 +37,6 @@
 use crate::link::{Link, RawFrame, Received};
 use crate::modes::{Autopilot, FlightMode};
 use mavlink::dialects::common::*;
-use mavlink::Message;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -780,8 +779,8 @@ impl Sitl {
         let t = self.t;
         // Injections, on mission time.
         let mission = self.mission_time_s();
-        for inj in self.cfg.injections.clone() {
-            if let Injection::Kill { sys, at_s } = inj {
+        for inj in &self.cfg.injections {
+            if let Injection::Kill { sys, at_s } = *inj {
                 if let Some(v) = self.vehicles.iter_mut().find(|v| v.sys == sys) {
                     if !v.killed && mission.is_some_and(|m| m >= at_s) {
                         v.killed = true;
@@ -1478,12 +1477,6 @@ pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Res
             std::thread::sleep(due - now);
         }
     }
-}
-
-/// Checks that a message id is in the common dialect (for `--help` texts
-/// and tests).
-pub fn known_message(id: u32) -> bool {
-    MavMessage::default_message_from_id(id).is_some()
 }
 
 #[cfg(test)]
