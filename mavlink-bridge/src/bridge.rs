@@ -21,7 +21,7 @@
 use crate::link::{Link, LinkStats, Received};
 use crate::mission::{Mission, VehicleState};
 use crate::modes::{Autopilot, FlightMode};
-use crate::sitl::{write_json_atomic, FaultReport, ALTITUDE_TOLERANCE_M};
+use crate::sitl::{fault_outcome, write_json_atomic, FaultReport, ALTITUDE_TOLERANCE_M};
 use mavlink::dialects::common::*;
 use serde::Serialize;
 use std::net::SocketAddr;
@@ -724,20 +724,18 @@ pub fn run(
         std::thread::sleep(wait);
     };
 
-    let nf = sc.n_faults;
-    let inspected = done_t.iter().filter(|t| t.is_finite()).count();
+    let o = fault_outcome(&faults, &done_t, &done_by, horizon);
     let report = BridgeReport {
         scenario: sc.name.clone(),
         seed,
         blob_crc32: policy.info().crc32,
         complete,
         mission_time_s,
-        n_faults: nf,
-        inspected,
-        coverage_rate: swarmpilot_sim::physics::coverage_rate(inspected, nf),
-        mean_inspection_delay_s: done_t.iter().map(|&t| t.min(horizon)).sum::<f32>()
-            / nf.max(1) as f32,
-        horizon_s: horizon,
+        n_faults: faults.len(),
+        inspected: o.inspected,
+        coverage_rate: o.coverage_rate,
+        mean_inspection_delay_s: o.mean_inspection_delay_s,
+        horizon_s: o.horizon_s,
         energy_j: tracks.iter().filter_map(|t| t.energy_used_j).sum(),
         grouping_source,
         grouping_error,
@@ -748,13 +746,7 @@ pub fn run(
         } else {
             0.0
         },
-        faults: (0..nf)
-            .map(|f| FaultReport {
-                pos: faults[f],
-                inspected_by: done_by[f],
-                done_s: done_t[f].is_finite().then_some(done_t[f]),
-            })
-            .collect(),
+        faults: o.faults,
         vehicles: tracks
             .iter()
             .enumerate()

@@ -1203,30 +1203,22 @@ impl Sitl {
 
     /// The ground truth so far.
     pub fn report(&self) -> SitlReport {
-        let nf = self.fx.len();
-        let horizon = self.sc.episode_s();
-        let inspected = self.done_t.iter().filter(|t| t.is_finite()).count();
-        let delay = self.done_t.iter().map(|&t| t.min(horizon)).sum::<f32>() / nf.max(1) as f32;
+        let faults = self.faults();
+        let o = fault_outcome(&faults, &self.done_t, &self.done_by, self.sc.episode_s());
         SitlReport {
             scenario: self.sc.name.clone(),
             seed: self.seed,
             sim_time_s: self.t,
             mission_start_s: self.mission_start_t,
             complete: self.done(),
-            n_faults: nf,
-            inspected,
-            coverage_rate: swarmpilot_sim::physics::coverage_rate(inspected, nf),
-            mean_inspection_delay_s: delay,
-            horizon_s: horizon,
+            n_faults: faults.len(),
+            inspected: o.inspected,
+            coverage_rate: o.coverage_rate,
+            mean_inspection_delay_s: o.mean_inspection_delay_s,
+            horizon_s: o.horizon_s,
             energy_j: self.vehicles.iter().map(|v| v.energy_used_j).sum(),
             collisions: self.collisions,
-            faults: (0..nf)
-                .map(|f| FaultReport {
-                    pos: [self.fx[f], self.fy[f]],
-                    inspected_by: self.done_by[f],
-                    done_s: self.done_t[f].is_finite().then_some(self.done_t[f]),
-                })
-                .collect(),
+            faults: o.faults,
             vehicles: self
                 .vehicles
                 .iter()
@@ -1256,6 +1248,47 @@ impl Sitl {
                 })
                 .collect(),
         }
+    }
+}
+
+/// The mission's outcome over its faults, as both reports state it.
+pub struct FaultOutcome {
+    /// Faults inspected.
+    pub inspected: usize,
+    /// Inspected / faults, (9g).
+    pub coverage_rate: f32,
+    /// Mean over faults of the completion time, a fault never inspected
+    /// counting as `horizon_s` (as the simulator counts it).
+    pub mean_inspection_delay_s: f32,
+    /// `T·Δt` (s).
+    pub horizon_s: f32,
+    /// Per fault.
+    pub faults: Vec<FaultReport>,
+}
+
+/// The outcome of faults at `pos` with completion times `done_t` (infinite:
+/// not inspected) by `done_by`; used by the SITL's and the bridge's reports.
+pub fn fault_outcome(
+    pos: &[Vec2],
+    done_t: &[f32],
+    done_by: &[Option<u8>],
+    horizon_s: f32,
+) -> FaultOutcome {
+    let nf = pos.len();
+    let inspected = done_t.iter().filter(|t| t.is_finite()).count();
+    FaultOutcome {
+        inspected,
+        coverage_rate: swarmpilot_sim::physics::coverage_rate(inspected, nf),
+        mean_inspection_delay_s: done_t.iter().map(|&t| t.min(horizon_s)).sum::<f32>()
+            / nf.max(1) as f32,
+        horizon_s,
+        faults: (0..nf)
+            .map(|f| FaultReport {
+                pos: pos[f],
+                inspected_by: done_by[f],
+                done_s: done_t[f].is_finite().then_some(done_t[f]),
+            })
+            .collect(),
     }
 }
 
