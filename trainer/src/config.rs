@@ -20,6 +20,35 @@ pub enum Algo {
     /// Shared-parameter MAPPO: one group, no contrastive loss, the base
     /// critic, no GCN message.
     Mappo,
+    /// QMIX (Rashid et al. 2018): shared agent Q-networks on a discretised
+    /// action set, a monotonic mixing hypernetwork on the global state,
+    /// replay, target networks, double Q, ε-greedy ([`QmixConfig`]).
+    Qmix,
+    /// MADDPG (Lowe et al. 2017): deterministic shared actor (the runtime's
+    /// actor, no groups, no message), centralised critic on the state and
+    /// every agent's action, replay, soft target updates, Gaussian
+    /// exploration noise ([`MaddpgConfig`]).
+    Maddpg,
+}
+
+impl Algo {
+    /// Every algorithm, in the order reports list them.
+    pub const ALL: [Algo; 4] = [Algo::MappoLlm, Algo::Mappo, Algo::Qmix, Algo::Maddpg];
+
+    /// The name on the command line and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::MappoLlm => "mappo-llm",
+            Algo::Mappo => "mappo",
+            Algo::Qmix => "qmix",
+            Algo::Maddpg => "maddpg",
+        }
+    }
+
+    /// Whether this is an off-policy algorithm with a replay buffer.
+    pub fn off_policy(self) -> bool {
+        matches!(self, Algo::Qmix | Algo::Maddpg)
+    }
 }
 
 /// Which grouper labels the swarm at every episode start.
@@ -67,6 +96,141 @@ impl Features {
         group_critic: false,
         gcn_message: false,
     };
+}
+
+/// What QMIX and MADDPG share: the replay buffer and the update schedule.
+///
+/// An iteration collects one episode in each of the `envs` envs (from
+/// fresh resets, as MAPPO's rollouts), stores them, then takes
+/// `updates_per_iteration` gradient steps on minibatches of `batch_size`
+/// transitions drawn uniformly from the buffer. With the defaults (32 envs
+/// × 80 steps per iteration) each stored transition is replayed about
+/// 3.2 times, close to pymarl's QMIX (batches of 32 episodes, one update
+/// per 8 new episodes: ≈ 4).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OffPolicyConfig {
+    /// Episodes the replay buffer holds (the oldest are overwritten).
+    /// pymarl keeps 5000; 1000 of our 80-step episodes are 80 000
+    /// transitions (≈ 60 MB on 3×8, ≈ 180 MB on 8×20, and the checkpoint
+    /// holds the buffer: `--resume` is bit-for-bit).
+    pub buffer_episodes: usize,
+    /// Transitions per minibatch.
+    pub batch_size: usize,
+    /// Gradient steps per iteration.
+    pub updates_per_iteration: usize,
+    /// Episodes in the buffer before the first update.
+    pub learning_starts: u64,
+}
+
+impl Default for OffPolicyConfig {
+    fn default() -> Self {
+        OffPolicyConfig {
+            buffer_episodes: 1000,
+            batch_size: 1024,
+            updates_per_iteration: 8,
+            learning_starts: 32,
+        }
+    }
+}
+
+/// QMIX's hyperparameters (pymarl's defaults where they apply).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QmixConfig {
+    /// Adam learning rate (pymarl: 5e-4).
+    pub lr: f64,
+    /// ε at the start of training.
+    pub epsilon_start: f64,
+    /// ε after the anneal.
+    pub epsilon_finish: f64,
+    /// Env steps over which ε falls linearly (pymarl: 50 000).
+    pub epsilon_anneal_steps: u64,
+    /// Gradient steps between hard copies into the target networks.
+    pub target_update_interval: u64,
+    /// Double Q: the online network picks the next action, the target
+    /// network values it.
+    pub double_q: bool,
+    /// Hidden width of the agent Q-network (two ReLU layers).
+    pub agent_hidden: usize,
+    /// Width of the mixing network's hidden layer (pymarl: 32).
+    pub mixing_embed: usize,
+    /// Hidden width of the hypernetworks (pymarl's two-layer: 64).
+    pub hypernet_hidden: usize,
+    /// Headings of the discrete action set, evenly spaced from east
+    /// (θ = 2πk/headings, σ¹ = θ/π − 1).
+    pub headings: usize,
+    /// Speeds of the discrete action set as fractions of v_max (σ²); each
+    /// is combined with every heading, and hover (σ² = 0) is added.
+    pub speeds: Vec<f32>,
+}
+
+impl Default for QmixConfig {
+    fn default() -> Self {
+        QmixConfig {
+            lr: 5e-4,
+            epsilon_start: 1.0,
+            epsilon_finish: 0.05,
+            epsilon_anneal_steps: 50_000,
+            target_update_interval: 200,
+            double_q: true,
+            agent_hidden: 64,
+            mixing_embed: 32,
+            hypernet_hidden: 64,
+            headings: 8,
+            speeds: vec![0.5, 1.0],
+        }
+    }
+}
+
+impl QmixConfig {
+    /// The discrete action set: `(σ¹, σ²)` per action, hover first.
+    pub fn action_table(&self) -> Vec<[f32; 2]> {
+        let mut t = vec![[0.0, 0.0]];
+        for &v in &self.speeds {
+            for k in 0..self.headings {
+                let theta_over_pi = 2.0 * k as f32 / self.headings as f32;
+                t.push([theta_over_pi - 1.0, v]);
+            }
+        }
+        t
+    }
+}
+
+/// MADDPG's hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MaddpgConfig {
+    /// Actor learning rate.
+    pub actor_lr: f64,
+    /// Critic learning rate.
+    pub critic_lr: f64,
+    /// Soft target update rate τ: θ' ← τ·θ + (1 − τ)·θ' after every step.
+    pub tau: f64,
+    /// Standard deviation of the Gaussian exploration noise, as a fraction
+    /// of each action component's half range (σ¹: 1, σ²: 0.5).
+    pub noise_std: f32,
+    /// Weight of the penalty on the actor's pre-squash output (MADDPG's
+    /// 1e-3 regulariser; keeps tanh out of saturation).
+    pub action_reg: f64,
+    /// Hidden width of the centralised critic (two ReLU layers).
+    pub critic_hidden: usize,
+    /// Global gradient-norm clip of both networks (MADDPG: 0.5).
+    pub max_grad_norm: f64,
+}
+
+impl Default for MaddpgConfig {
+    fn default() -> Self {
+        MaddpgConfig {
+            actor_lr: 5e-4,
+            critic_lr: 1e-3,
+            tau: 0.01,
+            noise_std: 0.1,
+            action_reg: 1e-3,
+            critic_hidden: 64,
+            max_grad_norm: 0.5,
+        }
+    }
 }
 
 /// A training run's configuration.
@@ -135,6 +299,12 @@ pub struct TrainConfig {
     pub features: Features,
     /// The LLM endpoint (used with `grouper = "llm"`).
     pub llm: crate::llm::LlmConfig,
+    /// Replay and update schedule of QMIX and MADDPG.
+    pub off_policy: OffPolicyConfig,
+    /// QMIX's own hyperparameters.
+    pub qmix: QmixConfig,
+    /// MADDPG's own hyperparameters.
+    pub maddpg: MaddpgConfig,
 }
 
 impl Default for TrainConfig {
@@ -167,24 +337,28 @@ impl Default for TrainConfig {
             grouper: GrouperKind::Heuristic,
             features: Features::default(),
             llm: crate::llm::LlmConfig::default(),
+            off_policy: OffPolicyConfig::default(),
+            qmix: QmixConfig::default(),
+            maddpg: MaddpgConfig::default(),
         }
     }
 }
 
 impl TrainConfig {
-    /// The features in force (`mappo` switches all off).
+    /// The features in force (`mappo` and the off-policy baselines switch
+    /// all off).
     pub fn effective_features(&self) -> Features {
         match self.algo {
             Algo::MappoLlm => self.features,
-            Algo::Mappo => Features::NONE,
+            Algo::Mappo | Algo::Qmix | Algo::Maddpg => Features::NONE,
         }
     }
 
     /// A short label naming the algorithm and its ablations, for plots.
     pub fn label(&self) -> String {
         let f = self.effective_features();
-        if self.algo == Algo::Mappo {
-            return "mappo".into();
+        if self.algo != Algo::MappoLlm {
+            return self.algo.name().into();
         }
         let mut s = String::from("mappo-llm");
         for (on, name) in [
@@ -264,6 +438,67 @@ impl TrainConfig {
             return Err("config: checkpoint_every must be ≥ 1".into());
         }
         self.llm.validate().map_err(|e| format!("config: {e}"))?;
+        let o = &self.off_policy;
+        for (v, name, max) in [
+            (
+                o.buffer_episodes,
+                "off_policy.buffer_episodes",
+                1_000_000usize,
+            ),
+            (o.batch_size, "off_policy.batch_size", 1 << 20),
+            (
+                o.updates_per_iteration,
+                "off_policy.updates_per_iteration",
+                100_000,
+            ),
+            (self.qmix.agent_hidden, "qmix.agent_hidden", 4096),
+            (self.qmix.mixing_embed, "qmix.mixing_embed", 4096),
+            (self.qmix.hypernet_hidden, "qmix.hypernet_hidden", 4096),
+            (self.qmix.headings, "qmix.headings", 360),
+            (self.maddpg.critic_hidden, "maddpg.critic_hidden", 4096),
+        ] {
+            if v == 0 || v > max {
+                return Err(format!("config: {name} must be in 1..={max}, got {v}"));
+            }
+        }
+        let q = &self.qmix;
+        pos(q.lr, "qmix.lr")?;
+        for (v, name) in [
+            (q.epsilon_start, "qmix.epsilon_start"),
+            (q.epsilon_finish, "qmix.epsilon_finish"),
+        ] {
+            unit(v as f32, name)?;
+        }
+        if q.target_update_interval == 0 {
+            return Err("config: qmix.target_update_interval must be ≥ 1".into());
+        }
+        if q.speeds.is_empty() || q.speeds.len() > 16 {
+            return Err("config: qmix.speeds must list 1 to 16 speeds".into());
+        }
+        for &v in &q.speeds {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(format!(
+                    "config: qmix.speeds are fractions of v_max in (0, 1], got {v}"
+                ));
+            }
+        }
+        let m = &self.maddpg;
+        pos(m.actor_lr, "maddpg.actor_lr")?;
+        pos(m.critic_lr, "maddpg.critic_lr")?;
+        pos(m.max_grad_norm, "maddpg.max_grad_norm")?;
+        nonneg(m.action_reg, "maddpg.action_reg")?;
+        if !(m.tau > 0.0 && m.tau <= 1.0) {
+            return Err(format!(
+                "config: maddpg.tau must be in (0, 1], got {}",
+                m.tau
+            ));
+        }
+        if !(m.noise_std.is_finite() && m.noise_std >= 0.0 && m.noise_std <= 10.0) {
+            return Err(format!(
+                "config: maddpg.noise_std must be in [0, 10], got {}",
+                m.noise_std
+            ));
+        }
         Ok(())
     }
 

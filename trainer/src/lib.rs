@@ -7,6 +7,7 @@
 //! here next (see README).
 #![warn(missing_docs)]
 
+pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod contrastive;
@@ -14,11 +15,15 @@ pub mod contrastive;
 pub use swarmpilot_sim::fsutil;
 pub mod init;
 pub mod learned;
+pub mod learner;
 /// LLM-guided grouping (the `swarmpilot-llm` crate, shared with the bridge).
 pub use swarmpilot_llm as llm;
+pub mod maddpg;
 pub mod model;
 pub mod optim;
 pub mod plot;
 pub mod ppo;
+pub mod qmix;
+pub mod replay;
 pub mod rollout;
 pub mod train;

@@ -19,9 +19,12 @@
 //! [`Trainer::save_checkpoint`] writes, so `--resume` continues
 //! bit-for-bit.
 
+use crate::checkpoint::{
+    ckpt_err, load_vars, read_checkpoint, read_config, sorted_vars, var_tensors, write_checkpoint,
+    Loaded, RngState,
+};
 use crate::config::{GrouperKind, TrainConfig};
 use crate::contrastive::{advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks};
-use crate::fsutil::write_atomic;
 use crate::init::orthogonal_init;
 use crate::llm::LlmGrouper;
 use crate::model::actor::{CandleActor, GraphBatch};
@@ -38,7 +41,6 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::actor::{ActorF32, ActorFlags, ACTION_DIM};
@@ -113,6 +115,14 @@ pub struct IterationMetrics {
     /// distinct errors).
     #[serde(default)]
     pub grouping: crate::rollout::GroupingTally,
+    /// Exploration in force: QMIX's ε, MADDPG's noise σ (0 for the PPO
+    /// family, whose exploration is the entropy above).
+    #[serde(default)]
+    pub exploration: f64,
+    /// Mean value estimate on the update's minibatches: Q_tot (QMIX),
+    /// Q(s, a) (MADDPG), V(s) normalised (PPO family: 0, not recorded).
+    #[serde(default)]
+    pub q_mean: f64,
 }
 
 /// The run's counters, saved with the checkpoint.
@@ -129,12 +139,7 @@ struct Counters {
     rng_word_pos: String,
 }
 
-/// Magic of the checkpoint metadata.
-pub const CHECKPOINT_FORMAT: &str = "swarmpilot-checkpoint-1";
-
-/// The safetensors metadata key under which a checkpoint keeps its format,
-/// state and config.
-const META_KEY: &str = "swarmpilot";
+pub use crate::checkpoint::CHECKPOINT_FORMAT;
 
 /// A training run in memory.
 pub struct Trainer {
@@ -168,18 +173,11 @@ impl std::fmt::Debug for Trainer {
 }
 
 /// A SplitMix64 finaliser: the env seed of iteration `i` of run `seed`.
-fn iteration_seed(seed: u64, i: u64) -> u64 {
+pub(crate) fn iteration_seed(seed: u64, i: u64) -> u64 {
     let mut z = seed ^ i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
-}
-
-fn sorted_vars(vm: &VarMap) -> Vec<(String, Var)> {
-    let data = vm.data().lock().expect("var map lock");
-    let mut v: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0));
-    v
 }
 
 /// The grouper a config asks for; an LLM grouper persists its cache in
@@ -638,6 +636,8 @@ impl Trainer {
             steps_per_s: (t_len * e_n * nu) as f64 / secs,
             wall_s: self.started.elapsed().as_secs_f64(),
             grouping: r.grouping.clone(),
+            exploration: 0.0,
+            q_mean: 0.0,
         })
     }
 
@@ -645,94 +645,40 @@ impl Trainer {
     /// moments, and in the metadata the counters, ValueNorm statistics, RNG
     /// position and the config.
     pub fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
-        let mut tensors: Vec<(String, Tensor)> = Vec::new();
-        for (name, var) in sorted_vars(&self.actor_vars)
-            .into_iter()
-            .chain(sorted_vars(&self.critic_vars))
-        {
-            tensors.push((name, var.as_tensor().clone()));
-        }
+        let mut tensors = var_tensors(&self.actor_vars, "");
+        tensors.extend(var_tensors(&self.critic_vars, ""));
         tensors.extend(self.opt_actor.state("opt_actor"));
         tensors.extend(self.opt_critic.state("opt_critic"));
         let mut c = self.counters.clone();
         c.value_norm = self.value_norm.state();
-        c.rng_seed = self
-            .rng
-            .get_seed()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect();
-        c.rng_stream = self.rng.get_stream();
-        c.rng_word_pos = self.rng.get_word_pos().to_string();
-        // One metadata entry holding a JSON object (sorted keys): the
-        // safetensors header serialises a HashMap, whose order would vary
-        // from process to process, and the same state must give the same
-        // bytes.
-        let fields: std::collections::BTreeMap<&str, String> = [
-            ("format", CHECKPOINT_FORMAT.to_string()),
-            (
-                "state",
-                serde_json::to_string(&c).expect("counters serialise"),
-            ),
-            ("config", self.cfg.to_toml()),
-        ]
-        .into_iter()
-        .collect();
-        let meta = HashMap::from([(
-            META_KEY.to_string(),
-            serde_json::to_string(&fields).expect("metadata serialises"),
-        )]);
-        let bytes = safetensors::tensor::serialize(
-            tensors.iter().map(|(n, t)| (n.as_str(), t)),
-            Some(meta),
-        )
-        .map_err(|e| TrainError::Io(format!("serialising the checkpoint: {e}")))?;
-        write_atomic(path, &bytes).map_err(|e| TrainError::Io(format!("{}: {e}", path.display())))
+        let r = RngState::of(&self.rng);
+        (c.rng_seed, c.rng_stream, c.rng_word_pos) = (r.seed, r.stream, r.word_pos);
+        let state = serde_json::to_string(&c).expect("counters serialise");
+        write_checkpoint(path, &tensors, state, &self.cfg)
     }
 
     /// Reads a checkpoint's config (without building a run).
     pub fn checkpoint_config(path: &Path) -> Result<TrainConfig, TrainError> {
-        let bytes = read(path)?;
-        let meta = metadata(path, &bytes)?;
-        let text = meta_get(path, &meta, "config")?;
-        TrainConfig::from_toml(text, &path.display().to_string())
-            .map_err(|reason| ckpt_err(path, reason))
+        read_config(path)
     }
 
     /// Restores a run from a checkpoint written by [`Trainer::save_checkpoint`].
     /// The checkpoint's config is used except for `episodes` (so a resumed
     /// run may be extended).
     pub fn resume(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
-        let bytes = read(path)?;
-        let meta = metadata(path, &bytes)?;
-        let mut cfg = TrainConfig::from_toml(
-            meta_get(path, &meta, "config")?,
-            &path.display().to_string(),
-        )
-        .map_err(|reason| ckpt_err(path, reason))?;
+        let Loaded {
+            mut cfg,
+            state,
+            tensors,
+        } = read_checkpoint(path)?;
         if let Some(e) = episodes {
             cfg.episodes = e;
         }
         let mut t = Trainer::new(cfg)?;
-        let c: Counters = serde_json::from_str(meta_get(path, &meta, "state")?)
-            .map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
-        let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-            .map_err(|e| ckpt_err(path, e.to_string()))?;
-        for (name, var) in sorted_vars(&t.actor_vars)
-            .into_iter()
-            .chain(sorted_vars(&t.critic_vars))
-        {
-            let v = tensors
-                .get(&name)
-                .ok_or_else(|| ckpt_err(path, format!("lacks {name}")))?;
-            if v.shape() != var.shape() || v.dtype() != DType::F32 {
-                return Err(ckpt_err(
-                    path,
-                    format!("{name}: shape {:?}, expected {:?}", v.shape(), var.shape()),
-                ));
-            }
-            var.set(v)?;
-        }
+        let c: Counters =
+            serde_json::from_str(&state).map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
+        load_vars(path, &t.actor_vars, &tensors, "")?;
+        load_vars(path, &t.critic_vars, &tensors, "")?;
         t.opt_actor
             .load_state("opt_actor", &tensors, c.actor_steps)
             .map_err(|r| ckpt_err(path, r))?;
@@ -740,88 +686,35 @@ impl Trainer {
             .load_state("opt_critic", &tensors, c.critic_steps)
             .map_err(|r| ckpt_err(path, r))?;
         t.value_norm.set_state(c.value_norm);
-        let seed = parse_seed(&c.rng_seed).ok_or_else(|| ckpt_err(path, "bad rng_seed".into()))?;
-        let word: u128 = c
-            .rng_word_pos
-            .parse()
-            .map_err(|_| ckpt_err(path, "bad rng_word_pos".into()))?;
-        t.rng = ChaCha8Rng::from_seed(seed);
-        t.rng.set_stream(c.rng_stream);
-        t.rng.set_word_pos(word);
+        t.rng = RngState {
+            seed: c.rng_seed.clone(),
+            stream: c.rng_stream,
+            word_pos: c.rng_word_pos.clone(),
+        }
+        .restore(path)?;
         t.counters = c;
         Ok(t)
     }
 }
 
 /// The float actor of a checkpoint and the config it was trained with,
-/// without building a run.
+/// without building a run. MAPPO-LLM, MAPPO and MADDPG have one (the
+/// runtime's actor); a QMIX run is an error (its policy is greedy over
+/// Q-values: see [`crate::qmix`]).
 pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
-    let bytes = read(path)?;
-    let meta = metadata(path, &bytes)?;
-    let cfg = TrainConfig::from_toml(
-        meta_get(path, &meta, "config")?,
-        &path.display().to_string(),
-    )
-    .map_err(|reason| ckpt_err(path, reason))?;
-    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
-        .map_err(|e| ckpt_err(path, e.to_string()))?;
-    let mut vm = VarMap::new();
+    let Loaded { cfg, tensors, .. } = read_checkpoint(path)?;
+    if cfg.algo == crate::config::Algo::Qmix {
+        return Err(ckpt_err(
+            path,
+            "a QMIX run has no actor network: its policy is the argmax of Q-values over a \
+             discrete action set, which the runtime's continuous actor head cannot hold"
+                .into(),
+        ));
+    }
+    let vm = VarMap::new();
     let actor = CandleActor::new(&vm, actor_flags(&cfg), &Device::Cpu)?;
-    let names: Vec<String> = sorted_vars(&vm).into_iter().map(|(n, _)| n).collect();
-    for name in names {
-        let t = tensors
-            .get(&name)
-            .ok_or_else(|| ckpt_err(path, format!("lacks {name}")))?;
-        vm.set_one(&name, t)
-            .map_err(|e| ckpt_err(path, format!("{name}: {e}")))?;
-    }
+    load_vars(path, &vm, &tensors, "")?;
     Ok((cfg, actor.to_runtime()?))
-}
-
-fn ckpt_err(path: &Path, reason: String) -> TrainError {
-    TrainError::Checkpoint {
-        path: path.display().to_string(),
-        reason,
-    }
-}
-
-fn read(path: &Path) -> Result<Vec<u8>, TrainError> {
-    std::fs::read(path).map_err(|e| ckpt_err(path, e.to_string()))
-}
-
-fn metadata(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, TrainError> {
-    let (_, m) = safetensors::SafeTensors::read_metadata(bytes)
-        .map_err(|e| ckpt_err(path, format!("not a safetensors file: {e}")))?;
-    let outer = m.metadata().clone().unwrap_or_default();
-    let meta: HashMap<String, String> = outer
-        .get(META_KEY)
-        .and_then(|j| serde_json::from_str(j).ok())
-        .unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
-        return Err(ckpt_err(path, format!("not a {CHECKPOINT_FORMAT} file")));
-    }
-    Ok(meta)
-}
-
-fn meta_get<'a>(
-    path: &Path,
-    meta: &'a HashMap<String, String>,
-    key: &str,
-) -> Result<&'a str, TrainError> {
-    meta.get(key)
-        .map(String::as_str)
-        .ok_or_else(|| ckpt_err(path, format!("metadata lacks {key}")))
-}
-
-fn parse_seed(s: &str) -> Option<[u8; 32]> {
-    if s.len() != 64 {
-        return None;
-    }
-    let mut out = [0u8; 32];
-    for (i, b) in out.iter_mut().enumerate() {
-        *b = u8::from_str_radix(s.get(2 * i..2 * i + 2)?, 16).ok()?;
-    }
-    Some(out)
 }
 
 #[cfg(test)]

@@ -13,6 +13,7 @@ use super::train::{checkpoint_path, read_metrics, resume_run, run_training};
 use super::CliError;
 use crate::config::TrainConfig;
 use crate::fsutil::write_atomic;
+use crate::learner::Learner;
 use crate::train::{IterationMetrics, Trainer};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -80,7 +81,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
             episodes: a.episodes,
             ..TrainConfig::default()
         };
-        let t = Trainer::new(cfg)?;
+        let t: Box<dyn Learner> = Box::new(Trainer::new(cfg)?);
         std::fs::create_dir_all(&dir)
             .map_err(|e| CliError::Runtime(format!("{}: {e}", dir.display())))?;
         let mpath = dir.join("metrics.jsonl");
@@ -92,13 +93,14 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         t
     };
     let cpath = dir.join("config.toml");
-    write_atomic(&cpath, t.cfg.to_toml().as_bytes())
+    let cfg = t.config().clone();
+    write_atomic(&cpath, cfg.to_toml().as_bytes())
         .map_err(|e| CliError::Runtime(format!("{}: {e}", cpath.display())))?;
     // Train.
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(t.cfg.episodes)
+        ProgressBar::new(cfg.episodes)
     };
     bar.set_style(
         ProgressStyle::with_template(
@@ -107,9 +109,9 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         .expect("progress template")
         .progress_chars("=> "),
     );
-    bar.set_position(t.episodes().min(t.cfg.episodes));
-    run_training(&mut t, &dir, |t, m| {
-        bar.set_position(m.episodes.min(t.cfg.episodes));
+    bar.set_position(t.episodes().min(cfg.episodes));
+    run_training(t.as_mut(), &dir, |_, m| {
+        bar.set_position(m.episodes.min(cfg.episodes));
         bar.set_message(format!(
             "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
             m.iteration, m.steps_per_s, m.coverage, m.reward
@@ -118,7 +120,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     bar.finish_and_clear();
     let metrics = read_metrics(&dir)?;
     let curves = dir.join("curves.png");
-    crate::plot::training_curves(&metrics, &t.cfg.label(), &curves).map_err(CliError::Runtime)?;
+    crate::plot::training_curves(&metrics, &cfg.label(), &curves).map_err(CliError::Runtime)?;
     let train_s = metrics.last().map(|m| m.wall_s).unwrap_or(0.0);
     // Export.
     let blob = dir.join("policy.blob");
@@ -131,7 +133,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         scenario: None,
     })?;
     // Evaluate side by side.
-    let sc = Scenario::load(&t.cfg.scenario)?;
+    let sc = Scenario::load(&cfg.scenario)?;
     let n = a.eval_episodes as usize;
     let specs = [
         ("MAPPO-LLM, float", dir.display().to_string()),
@@ -154,7 +156,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         "Trained with `swarmpilot demo` (seed {}, {} episodes, {} iterations, {:.0} s of training) \
          on this machine: {} ({} logical CPUs), one network thread. Every figure below comes from \
          this run.\n\n",
-        t.cfg.seed,
+        cfg.seed,
         metrics.last().map(|m| m.episodes).unwrap_or(0),
         t.iteration(),
         train_s,

@@ -39,6 +39,10 @@ pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Polic
     let path = Path::new(spec);
     if path.is_dir() {
         let ckpt = super::train::checkpoint_path(path);
+        if crate::checkpoint::read_config(&ckpt)?.algo == crate::config::Algo::Qmix {
+            let p = crate::qmix::QmixPolicy::load(&ckpt, format!("{spec} (qmix, greedy)"))?;
+            return Ok(Box::new(p));
+        }
         let (_, actor) = load_actor(&ckpt)?;
         let grouper = LearnedPolicy::default_grouper(actor.flags.group_embedding);
         return Ok(Box::new(LearnedPolicy::float(

@@ -1,4 +1,5 @@
-//! `swarmpilot train`: a MAPPO-LLM or MAPPO run into a directory.
+//! `swarmpilot train`: a MAPPO-LLM, MAPPO, QMIX or MADDPG run into a
+//! directory.
 //!
 //! `DIR/config.toml` (every hyperparameter), `DIR/metrics.jsonl` (one line
 //! per iteration), `DIR/checkpoint.safetensors` (atomic, every
@@ -7,8 +8,9 @@
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
 use crate::fsutil::write_atomic;
+use crate::learner::{new_learner, resume_learner, Learner};
 use crate::train::make_grouper;
-use crate::train::{IterationMetrics, TrainError, Trainer};
+use crate::train::{IterationMetrics, TrainError};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;
@@ -132,9 +134,9 @@ fn metrics_line(m: &IterationMetrics) -> String {
 /// Runs a training loop to the end of its budget, appending to
 /// `metrics.jsonl` and checkpointing; `on_iter` sees every record.
 pub fn run_training(
-    t: &mut Trainer,
+    t: &mut dyn Learner,
     dir: &Path,
-    mut on_iter: impl FnMut(&Trainer, &IterationMetrics),
+    mut on_iter: impl FnMut(&dyn Learner, &IterationMetrics),
 ) -> Result<Vec<IterationMetrics>, CliError> {
     let mpath = dir.join("metrics.jsonl");
     let mut log = std::fs::OpenOptions::new()
@@ -148,10 +150,10 @@ pub fn run_training(
         let m = t.step()?;
         writeln!(log, "{}", metrics_line(&m)).map_err(io(&mpath))?;
         log.flush().map_err(io(&mpath))?;
-        if t.iteration() % t.cfg.checkpoint_every == 0 || t.done() {
+        if t.iteration() % t.config().checkpoint_every == 0 || t.done() {
             t.save_checkpoint(&ckpt)?;
         }
-        on_iter(t, &m);
+        on_iter(&*t, &m);
         out.push(m);
     }
     Ok(out)
@@ -161,8 +163,8 @@ pub fn run_training(
 /// the budget). Metrics lines written after the checkpoint will be
 /// replayed bit for bit, so they are dropped: the log keeps each iteration
 /// once.
-pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Trainer, CliError> {
-    let t = Trainer::resume(&checkpoint_path(dir), episodes)?;
+pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, CliError> {
+    let t = resume_learner(&checkpoint_path(dir), episodes)?;
     let mpath = dir.join("metrics.jsonl");
     let kept: Vec<String> = if mpath.exists() {
         read_metrics(dir)?
@@ -175,7 +177,7 @@ pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Trainer, CliError
     };
     write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
     let cpath = dir.join("config.toml");
-    write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
+    write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
     Ok(t)
 }
 
@@ -199,36 +201,37 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
                 dir.display()
             )));
         }
-        let t = Trainer::new(cfg)?;
+        let t = new_learner(cfg)?;
         std::fs::create_dir_all(&dir).map_err(io(&dir))?;
         let cpath = dir.join("config.toml");
-        write_atomic(&cpath, t.cfg.to_toml().as_bytes()).map_err(io(&cpath))?;
+        write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
         t
     };
-    if t.cfg.grouper == GrouperKind::Llm {
+    let cfg = t.config().clone();
+    if cfg.grouper == GrouperKind::Llm && cfg.effective_features().llm_groups {
         // The LLM grouper keeps its cache in the run directory.
-        let g = make_grouper(&t.cfg, Some(&dir.join("grouping_cache.json")))?;
+        let g = make_grouper(&cfg, Some(&dir.join("grouping_cache.json")))?;
         t.set_grouper(g);
     }
-    let budget = t.cfg.episodes;
+    let budget = cfg.episodes;
     let bar = if a.quiet {
         ProgressBar::hidden()
     } else {
-        ProgressBar::new(t.cfg.episodes)
+        ProgressBar::new(cfg.episodes)
     };
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] episodes {pos}/{len} {msg}")
             .expect("progress template")
             .progress_chars("=> "),
     );
-    bar.set_position(t.episodes().min(t.cfg.episodes));
+    bar.set_position(t.episodes().min(cfg.episodes));
     let quiet = a.quiet;
-    run_training(&mut t, &dir, |t, m| {
+    run_training(t.as_mut(), &dir, |t, m| {
         let mut msg = format!(
             "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
             m.iteration, m.steps_per_s, m.coverage, m.reward
         );
-        if t.cfg.grouper == GrouperKind::Llm {
+        if t.config().grouper == GrouperKind::Llm {
             let g = &m.grouping;
             msg.push_str(&format!(
                 " | groups: llm {} retry {} cache {} fallback {}",
@@ -238,16 +241,16 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
                 g.count("fallback")
             ));
         }
-        bar.set_position(m.episodes.min(t.cfg.episodes));
+        bar.set_position(m.episodes.min(t.config().episodes));
         bar.set_message(msg.clone());
-        if quiet && m.iteration % t.cfg.checkpoint_every == 0 {
+        if quiet && m.iteration % t.config().checkpoint_every == 0 {
             eprintln!("it {} (budget {budget} episodes) {msg}", m.iteration);
         }
     })?;
     bar.finish();
     let all = read_metrics(&dir)?;
     let png = dir.join("curves.png");
-    crate::plot::training_curves(&all, &t.cfg.label(), &png).map_err(CliError::Runtime)?;
+    crate::plot::training_curves(&all, &cfg.label(), &png).map_err(CliError::Runtime)?;
     eprintln!(
         "swarmpilot: {} iterations, {} episodes; wrote {}, {}, {}",
         t.iteration(),

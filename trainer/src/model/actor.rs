@@ -59,6 +59,25 @@ impl GraphBatch {
     }
 }
 
+impl GraphBatch {
+    /// The graph inputs an actor with `flags` reads: the ego graphs when it
+    /// computes the GCN message; without the message only the batch size
+    /// is read (the message is zero), so no graph is built.
+    pub fn for_flags(obs: &[f32], flags: ActorFlags, device: &Device) -> Result<Self> {
+        if flags.gcn_message {
+            return Self::from_obs(obs, device);
+        }
+        let b = obs.len() / OBS_DIM;
+        let z = |shape: (usize, usize, usize)| Tensor::zeros(shape, DType::F32, device);
+        Ok(GraphBatch {
+            x: z((b, 1, 1))?,
+            a_hat: z((b, 1, 1))?,
+            present: z((b, 1, 1))?,
+            neighbours: Tensor::zeros((b, 1), DType::F32, device)?,
+        })
+    }
+}
+
 /// What one forward pass of a batch gives.
 #[derive(Debug)]
 pub struct ActorForward {

@@ -1,0 +1,505 @@
+//! MADDPG (Lowe et al., NeurIPS 2017), the paper's actor-critic baseline
+//! with deterministic policies, on the same simulator, budget and metrics.
+//!
+//! - Actor: the runtime's actor itself ([`CandleActor`], no group
+//!   embedding, no GCN message: MAPPO's actor), shared by every UAV; the
+//!   deterministic action is `squash(μ(o_j))`, exactly what the runtime
+//!   computes, so a MADDPG policy exports to a blob like MAPPO's.
+//! - Critic: centralised, `Q(s, a₁ … a_N)` on the global state and every
+//!   agent's action, an MLP with two ReLU layers. The reward is the team's,
+//!   so MADDPG's per-agent critics all estimate the same return; with
+//!   parameter sharing they are one network.
+//! - Critic target `y = r + γ·(1 − terminal)·Q̄(s', squash(μ̄(o'₁)) …)` with
+//!   target networks updated softly (`θ̄ ← τ·θ + (1 − τ)·θ̄`) after every
+//!   step; loss `mean((Q − y)²)`.
+//! - Actor loss, per agent `i`: `−Q(s, a₁ … squash(μ(o_i)) … a_N)` with the
+//!   other agents' actions from the replay (the original algorithm), plus
+//!   `action_reg · mean(μ²)` on the pre-squash output.
+//! - Behaviour: `squash(μ(o)) + 𝒩(0, σ²)` per component (σ scaled to each
+//!   component's half range), clamped into the action ranges.
+
+use crate::checkpoint::{
+    ckpt_err, load_vars, read_checkpoint, sorted_vars, var_tensors, write_checkpoint, Loaded,
+    RngState,
+};
+use crate::config::{Algo, TrainConfig};
+use crate::init::orthogonal_init;
+use crate::model::actor::{CandleActor, GraphBatch};
+use crate::model::linear;
+use crate::optim::{Adam, AdamParams};
+use crate::replay::{
+    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
+};
+use crate::train::{actor_flags, iteration_seed, IterationMetrics, TrainError};
+use candle_core::{DType, Device, Module, Result, Tensor};
+use candle_nn::{Linear, VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use std::path::Path;
+use std::time::Instant;
+use swarmpilot_runtime::actor::{squash, ActorF32, ACTION_DIM};
+use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_sim::{Scenario, VecEnv};
+
+/// The centralised critic `Q(s, a)`.
+#[derive(Debug)]
+struct Critic {
+    l1: Linear,
+    l2: Linear,
+    out: Linear,
+}
+
+impl Critic {
+    fn new(vb: &VarBuilder<'_>, input: usize, hidden: usize) -> Result<Self> {
+        Ok(Critic {
+            l1: linear(vb, "l1", input, hidden)?,
+            l2: linear(vb, "l2", hidden, hidden)?,
+            out: linear(vb, "out", hidden, 1)?,
+        })
+    }
+
+    /// `Q` `[B]` of states `[B, sd]` and joint actions `[B, N_u·2]`.
+    fn forward(&self, s: &Tensor, a: &Tensor) -> Result<Tensor> {
+        let x = Tensor::cat(&[s, a], 1)?;
+        let h = self.l2.forward(&self.l1.forward(&x)?.relu()?)?.relu()?;
+        self.out.forward(&h)?.squeeze(1)
+    }
+}
+
+/// The runtime's squash in tensors: `[tanh u₁, (tanh u₂ + 1)/2]`, `[R, 2]`.
+pub fn squash_tensor(u: &Tensor) -> Result<Tensor> {
+    let dev = u.device();
+    let scale = Tensor::new(&[[1.0f32, 0.5]], dev)?;
+    let shift = Tensor::new(&[[0.0f32, 0.5]], dev)?;
+    u.tanh()?.broadcast_mul(&scale)?.broadcast_add(&shift)
+}
+
+/// Actor and critic (online or target).
+struct Nets {
+    actor_vars: VarMap,
+    critic_vars: VarMap,
+    actor: CandleActor,
+    critic: Critic,
+}
+
+impl Nets {
+    fn new(cfg: &TrainConfig, nu: usize, sd: usize) -> Result<Self> {
+        let dev = Device::Cpu;
+        let actor_vars = VarMap::new();
+        let actor = CandleActor::new(&actor_vars, actor_flags(cfg), &dev)?;
+        let critic_vars = VarMap::new();
+        let vb = VarBuilder::from_varmap(&critic_vars, DType::F32, &dev).pp("critic");
+        let critic = Critic::new(&vb, sd + nu * ACTION_DIM, cfg.maddpg.critic_hidden)?;
+        Ok(Nets {
+            actor_vars,
+            critic_vars,
+            actor,
+            critic,
+        })
+    }
+
+    fn vars(&self) -> Vec<(String, candle_core::Var)> {
+        let mut v = sorted_vars(&self.actor_vars);
+        v.extend(sorted_vars(&self.critic_vars));
+        v
+    }
+
+    /// `θ ← τ·θ_src + (1 − τ)·θ` for every variable.
+    fn soft_update(&self, src: &Nets, tau: f64) -> Result<()> {
+        for ((_, dst), (_, s)) in self.vars().iter().zip(src.vars()) {
+            let t = s
+                .as_tensor()
+                .affine(tau, 0.0)?
+                .add(&dst.as_tensor().affine(1.0 - tau, 0.0)?)?;
+            dst.set(&t)?;
+        }
+        Ok(())
+    }
+
+    /// Pre-squash actions `[R, 2]` of observations `[R·OBS_DIM]`.
+    fn act_raw(&self, obs: &Tensor, obs_host: Option<&[f32]>) -> Result<Tensor> {
+        let rows = obs.dim(0)?;
+        let dev = Device::Cpu;
+        let graph = match obs_host {
+            Some(o) => GraphBatch::for_flags(o, self.actor.flags, &dev)?,
+            None => GraphBatch::for_flags(
+                &obs.flatten_all()?.to_vec1::<f32>()?,
+                self.actor.flags,
+                &dev,
+            )?,
+        };
+        let groups = Tensor::zeros(rows, DType::U32, &dev)?;
+        Ok(self.actor.forward(obs, &graph, &groups)?.mean)
+    }
+}
+
+struct Noisy<'a> {
+    nets: &'a Nets,
+    std: [f32; 2],
+    rng: &'a mut ChaCha8Rng,
+}
+
+impl Behaviour for Noisy<'_> {
+    fn act(&mut self, obs: &[f32], env_actions: &mut [f32], stored: &mut [f32]) -> Result<()> {
+        let rows = obs.len() / OBS_DIM;
+        let o = Tensor::from_slice(obs, (rows, OBS_DIM), &Device::Cpu)?;
+        let u: Vec<f32> = self.nets.act_raw(&o, Some(obs))?.flatten_all()?.to_vec1()?;
+        for (j, pair) in u.chunks_exact(ACTION_DIM).enumerate() {
+            let a = squash(&[pair[0], pair[1]]);
+            let n0: f32 = self.rng.sample(StandardNormal);
+            let n1: f32 = self.rng.sample(StandardNormal);
+            let a0 = (a[0] + self.std[0] * n0).clamp(-1.0, 1.0);
+            let a1 = (a[1] + self.std[1] * n1).clamp(0.0, 1.0);
+            env_actions[2 * j..2 * j + 2].copy_from_slice(&[a0, a1]);
+            stored[2 * j..2 * j + 2].copy_from_slice(&[a0, a1]);
+        }
+        Ok(())
+    }
+}
+
+/// A MADDPG training run.
+pub struct MaddpgTrainer {
+    /// The configuration.
+    pub cfg: TrainConfig,
+    env: VecEnv,
+    online: Nets,
+    target: Nets,
+    opt_actor: Adam,
+    opt_critic: Adam,
+    buf: EpisodeReplay,
+    rng: ChaCha8Rng,
+    state: OffPolicyState,
+    /// `[1, N_u, N_u, 1]`: 1 where the row's agent is the slot's agent.
+    eye: Tensor,
+    started: Instant,
+}
+
+impl std::fmt::Debug for MaddpgTrainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MaddpgTrainer")
+            .field("iteration", &self.state.iteration)
+            .finish_non_exhaustive()
+    }
+}
+
+fn adam(vars: Vec<(String, candle_core::Var)>, lr: f64, eps: f64) -> Result<Adam> {
+    Adam::new(
+        vars,
+        AdamParams {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps,
+        },
+    )
+}
+
+impl MaddpgTrainer {
+    /// A fresh run.
+    pub fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
+        cfg.validate().map_err(TrainError::Config)?;
+        if cfg.algo != Algo::Maddpg {
+            return Err(TrainError::Config(
+                "MaddpgTrainer needs algo = \"maddpg\"".into(),
+            ));
+        }
+        let sc = Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
+        let env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let (nu, sd) = (env.n_agents(), env.state_dim());
+        let online = Nets::new(&cfg, nu, sd)?;
+        let target = Nets::new(&cfg, nu, sd)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        orthogonal_init(&online.actor_vars, &mut rng)?;
+        orthogonal_init(&online.critic_vars, &mut rng)?;
+        target.soft_update(&online, 1.0)?;
+        let opt_actor = adam(
+            sorted_vars(&online.actor_vars),
+            cfg.maddpg.actor_lr,
+            cfg.adam_eps,
+        )?;
+        let opt_critic = adam(
+            sorted_vars(&online.critic_vars),
+            cfg.maddpg.critic_lr,
+            cfg.adam_eps,
+        )?;
+        let buf = EpisodeReplay::new(
+            cfg.off_policy.buffer_episodes,
+            sc.world.episode_steps as usize,
+            nu,
+            sd,
+            ACTION_DIM,
+        );
+        let mut eye = vec![0.0f32; nu * nu];
+        for i in 0..nu {
+            eye[i * nu + i] = 1.0;
+        }
+        let eye = Tensor::from_vec(eye, (1, nu, nu, 1), &Device::Cpu)?;
+        Ok(MaddpgTrainer {
+            env,
+            online,
+            target,
+            opt_actor,
+            opt_critic,
+            buf,
+            rng,
+            state: OffPolicyState::default(),
+            eye,
+            started: Instant::now(),
+            cfg,
+        })
+    }
+
+    /// The actor as the runtime's reference actor.
+    pub fn runtime_actor(&self) -> std::result::Result<ActorF32, TrainError> {
+        Ok(self.online.actor.to_runtime()?)
+    }
+
+    fn noise_std(&self) -> [f32; 2] {
+        let s = self.cfg.maddpg.noise_std;
+        [s, 0.5 * s]
+    }
+
+    /// One critic and one actor step on a minibatch.
+    fn update(&mut self) -> std::result::Result<UpdateMeans, TrainError> {
+        let cfg = self.cfg.clone();
+        let m = &cfg.maddpg;
+        let b = cfg.off_policy.batch_size;
+        let nu = self.env.n_agents();
+        let sd = self.env.state_dim();
+        let dev = Device::Cpu;
+        let mb = self.buf.sample(b, &mut self.rng)?;
+        let a_buf = Tensor::from_slice(&mb.actions, (b, nu * ACTION_DIM), &dev)?;
+        // Critic: (Q − y)².
+        let a_next = squash_tensor(&self.target.act_raw(&mb.next_obs, None)?)?
+            .reshape((b, nu * ACTION_DIM))?;
+        let q_next = self.target.critic.forward(&mb.next_state, &a_next)?;
+        let y = mb
+            .reward
+            .add(
+                &q_next
+                    .mul(&mb.not_terminal)?
+                    .affine(cfg.gamma as f64, 0.0)?,
+            )?
+            .detach();
+        let q = self.online.critic.forward(&mb.state, &a_buf)?;
+        let closs = q.sub(&y)?.sqr()?.mean_all()?;
+        let grads = closs.backward()?;
+        self.opt_critic.step(&grads, m.max_grad_norm)?;
+        // Actor: every agent's own action from μ, the others' from replay.
+        let u = self.online.act_raw(&mb.obs, None)?; // [B·N_u, 2]
+        let mu = squash_tensor(&u)?.reshape((b, 1, nu, ACTION_DIM))?;
+        let a_rep = a_buf.reshape((b, 1, nu, ACTION_DIM))?;
+        let shape = (b, nu, nu, ACTION_DIM);
+        let a_exp = a_rep.broadcast_as(shape)?;
+        let joint = a_exp
+            .add(
+                &mu.broadcast_as(shape)?
+                    .sub(&a_exp)?
+                    .broadcast_mul(&self.eye)?,
+            )?
+            .reshape((b * nu, nu * ACTION_DIM))?;
+        let s_rep = mb
+            .state
+            .reshape((b, 1, sd))?
+            .broadcast_as((b, nu, sd))?
+            .reshape((b * nu, sd))?;
+        let q_pi = self.online.critic.forward(&s_rep, &joint)?;
+        let aloss = q_pi
+            .mean_all()?
+            .neg()?
+            .add(&u.sqr()?.mean_all()?.affine(m.action_reg, 0.0)?)?;
+        let grads = aloss.backward()?;
+        let gn = self.opt_actor.step(&grads, m.max_grad_norm)?;
+        self.target.soft_update(&self.online, m.tau)?;
+        self.state.updates += 1;
+        let qv: Vec<f32> = q.to_vec1()?;
+        let yv: Vec<f32> = y.to_vec1()?;
+        Ok(UpdateMeans {
+            policy_loss: aloss.to_scalar::<f32>()? as f64,
+            td_loss: closs.to_scalar::<f32>()? as f64,
+            q_mean: qv.iter().map(|&x| x as f64).sum::<f64>() / qv.len().max(1) as f64,
+            explained_variance: crate::ppo::explained_variance(&qv, &yv),
+            grad_norm: gn,
+        })
+    }
+
+    /// Runs one iteration: an episode per env under the noisy policy, then
+    /// the updates.
+    pub fn step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
+        let t0 = Instant::now();
+        let seed = iteration_seed(self.cfg.seed, self.state.iteration);
+        let std = self.noise_std();
+        let mut beh = Noisy {
+            nets: &self.online,
+            std,
+            rng: &mut self.rng,
+        };
+        let c = collect_episodes(&mut self.env, seed, &mut self.buf, &mut beh)?;
+        self.state.iteration += 1;
+        self.state.episodes += c.finished.len() as u64;
+        self.state.env_steps += c.env_steps;
+        let mut u = UpdateMeans::default();
+        let mut k = 0usize;
+        if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
+            for _ in 0..self.cfg.off_policy.updates_per_iteration {
+                let s = self.update()?;
+                u.policy_loss += s.policy_loss;
+                u.td_loss += s.td_loss;
+                u.q_mean += s.q_mean;
+                u.explained_variance += s.explained_variance;
+                u.grad_norm += s.grad_norm;
+                k += 1;
+            }
+        }
+        let kf = k.max(1) as f64;
+        for v in [
+            &mut u.policy_loss,
+            &mut u.td_loss,
+            &mut u.q_mean,
+            &mut u.explained_variance,
+            &mut u.grad_norm,
+        ] {
+            *v /= kf;
+        }
+        Ok(iteration_record(
+            &self.state,
+            self.env.n_agents(),
+            &c,
+            u,
+            self.cfg.maddpg.noise_std as f64,
+            t0.elapsed().as_secs_f64(),
+            self.started.elapsed().as_secs_f64(),
+        ))
+    }
+
+    /// Writes the checkpoint: online (`actor.*`, `critic.*`, the names the
+    /// exporter reads) and target (`target.*`) networks, Adam moments, the
+    /// replay buffer, counters and RNG position.
+    pub fn save_checkpoint(&self, path: &Path) -> std::result::Result<(), TrainError> {
+        let mut t = var_tensors(&self.online.actor_vars, "");
+        t.extend(var_tensors(&self.online.critic_vars, ""));
+        t.extend(var_tensors(&self.target.actor_vars, "target."));
+        t.extend(var_tensors(&self.target.critic_vars, "target."));
+        t.extend(self.opt_actor.state("opt_actor"));
+        t.extend(self.opt_critic.state("opt_critic"));
+        t.extend(self.buf.tensors()?);
+        let mut s = self.state.clone();
+        s.rng = RngState::of(&self.rng);
+        s.replay = self.buf.position();
+        let json = serde_json::to_string(&s).expect("state serialises");
+        write_checkpoint(path, &t, json, &self.cfg)
+    }
+
+    /// Restores a run from its checkpoint (`episodes` may extend it).
+    pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
+        let Loaded {
+            mut cfg,
+            state,
+            tensors,
+        } = read_checkpoint(path)?;
+        if let Some(e) = episodes {
+            cfg.episodes = e;
+        }
+        let mut t = MaddpgTrainer::new(cfg)?;
+        let s: OffPolicyState =
+            serde_json::from_str(&state).map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
+        load_vars(path, &t.online.actor_vars, &tensors, "")?;
+        load_vars(path, &t.online.critic_vars, &tensors, "")?;
+        load_vars(path, &t.target.actor_vars, &tensors, "target.")?;
+        load_vars(path, &t.target.critic_vars, &tensors, "target.")?;
+        t.opt_actor
+            .load_state("opt_actor", &tensors, s.updates)
+            .map_err(|r| ckpt_err(path, r))?;
+        t.opt_critic
+            .load_state("opt_critic", &tensors, s.updates)
+            .map_err(|r| ckpt_err(path, r))?;
+        t.buf.load(path, &tensors, s.replay)?;
+        t.rng = s.rng.restore(path)?;
+        t.state = s;
+        Ok(t)
+    }
+}
+
+impl crate::learner::Learner for MaddpgTrainer {
+    fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+    fn step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
+        MaddpgTrainer::step(self)
+    }
+    fn save_checkpoint(&self, path: &Path) -> std::result::Result<(), TrainError> {
+        MaddpgTrainer::save_checkpoint(self, path)
+    }
+    fn episodes(&self) -> u64 {
+        self.state.episodes
+    }
+    fn iteration(&self) -> u64 {
+        self.state.iteration
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> TrainConfig {
+        let mut c = TrainConfig {
+            algo: Algo::Maddpg,
+            envs: 4,
+            episodes: 8,
+            ..TrainConfig::default()
+        };
+        c.off_policy.batch_size = 64;
+        c.off_policy.updates_per_iteration = 3;
+        c.off_policy.learning_starts = 4;
+        c.off_policy.buffer_episodes = 6;
+        c
+    }
+
+    #[test]
+    fn squash_tensor_is_the_runtimes_squash() {
+        let u = [[0.3f32, -1.2], [2.0, 0.7], [-4.0, 3.0]];
+        let t = Tensor::new(&u, &Device::Cpu).unwrap();
+        let got: Vec<Vec<f32>> = squash_tensor(&t).unwrap().to_vec2().unwrap();
+        for (row, g) in u.iter().zip(&got) {
+            let want = squash(row);
+            assert!((want[0] - g[0]).abs() < 1e-6 && (want[1] - g[1]).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn trains_resumes_bit_for_bit_and_the_actor_is_the_runtimes() {
+        let dir = std::env::temp_dir().join(format!("swp-maddpg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("checkpoint.safetensors");
+        let mut a = MaddpgTrainer::new(tiny()).unwrap();
+        let before = a.runtime_actor().unwrap();
+        let m1 = a.step().unwrap();
+        assert_eq!((m1.iteration, m1.episodes), (1, 4));
+        assert!(m1.value_loss.is_finite() && m1.policy_loss.is_finite());
+        assert_ne!(a.runtime_actor().unwrap(), before, "the actor moved");
+        a.save_checkpoint(&p).unwrap();
+        let m2 = a.step().unwrap();
+        let mut b = MaddpgTrainer::resume(&p, None).unwrap();
+        let m2b = b.step().unwrap();
+        let strip = |m: IterationMetrics| {
+            serde_json::to_string(&IterationMetrics {
+                steps_per_s: 0.0,
+                wall_s: 0.0,
+                ..m
+            })
+            .unwrap()
+        };
+        assert_eq!(strip(m2), strip(m2b));
+        // The exporter's loader reads the online actor out of the
+        // checkpoint: the same weights the trainer had.
+        a.save_checkpoint(&p).unwrap();
+        let (cfg, actor) = crate::train::load_actor(&p).unwrap();
+        assert_eq!(cfg.algo, Algo::Maddpg);
+        assert_eq!(actor, a.runtime_actor().unwrap());
+        assert!(!actor.flags.gcn_message && !actor.flags.group_embedding);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
