@@ -108,13 +108,14 @@ fn axes<'a, 'b>(
     y: (f64, f64),
     metric: Metric,
     font: u32,
+    x_desc: &str,
 ) -> Result<Chart<'a, 'b>, String> {
     let mut chart = builder
         .build_cartesian_2d(x.0..x.1, y.0..y.1)
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("episodes")
+        .x_desc(x_desc)
         .y_desc(metric.caption())
         .x_label_formatter(&tick)
         .y_label_formatter(&tick)
@@ -173,7 +174,7 @@ fn draw_training_curves(
             .margin(12)
             .x_label_area_size(36)
             .y_label_area_size(75);
-        let mut chart = axes(&mut builder, xr, yr, metric, 13)?;
+        let mut chart = axes(&mut builder, xr, yr, metric, 13, "episodes")?;
         chart
             .draw_series(LineSeries::new(s.iter().copied(), BLUE.stroke_width(2)))
             .map_err(err)?;
@@ -191,16 +192,70 @@ pub struct RunSet {
     pub runs: Vec<Vec<IterationMetrics>>,
 }
 
+/// What the x axis of a comparison counts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum XAxis {
+    /// Episodes finished.
+    Episodes,
+    /// Env steps taken (samples; the unit of Table II).
+    EnvSteps,
+}
+
+impl XAxis {
+    fn of(self, m: &IterationMetrics) -> f64 {
+        match self {
+            XAxis::Episodes => m.episodes as f64,
+            XAxis::EnvSteps => m.env_steps as f64,
+        }
+    }
+
+    fn caption(self) -> &'static str {
+        match self {
+            XAxis::Episodes => "episodes",
+            XAxis::EnvSteps => "env steps (samples)",
+        }
+    }
+}
+
+/// The band drawn around a mean curve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Band {
+    /// ± one standard deviation over runs.
+    Sd,
+    /// The 95 % confidence interval of the mean over runs (Student's t).
+    Ci95,
+}
+
+/// A horizontal reference line (a planner's value, the optimum).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Reference {
+    /// Legend entry.
+    pub label: String,
+    /// Its value on the metric's axis.
+    pub value: f64,
+}
+
 /// Mean and standard deviation across runs at each iteration index
 /// (`x` = mean episodes at that index), over the runs that reached it.
 pub fn mean_band(runs: &[Vec<IterationMetrics>], metric: Metric) -> Vec<(f64, f64, f64)> {
+    band(runs, metric, XAxis::Episodes, Band::Sd)
+}
+
+/// Mean and half-width of `kind` across runs at each iteration index
+/// (`x` = mean of `x_axis` at that index), over the runs that reached it.
+pub fn band(
+    runs: &[Vec<IterationMetrics>],
+    metric: Metric,
+    x_axis: XAxis,
+    kind: Band,
+) -> Vec<(f64, f64, f64)> {
     let len = runs.iter().map(Vec::len).max().unwrap_or(0);
     let mut out = Vec::with_capacity(len);
     for i in 0..len {
         let pts: Vec<(f64, f64)> = runs
             .iter()
             .filter_map(|r| r.get(i))
-            .map(|m| (m.episodes as f64, metric.of(m)))
+            .map(|m| (x_axis.of(m), metric.of(m)))
             .filter(|(_, y)| y.is_finite())
             .collect();
         if pts.is_empty() {
@@ -208,9 +263,19 @@ pub fn mean_band(runs: &[Vec<IterationMetrics>], metric: Metric) -> Vec<(f64, f6
         }
         let n = pts.len() as f64;
         let x = pts.iter().map(|p| p.0).sum::<f64>() / n;
-        let mean = pts.iter().map(|p| p.1).sum::<f64>() / n;
-        let sd = (pts.iter().map(|p| (p.1 - mean).powi(2)).sum::<f64>() / n).sqrt();
-        out.push((x, mean, sd));
+        let ys: Vec<f64> = pts.iter().map(|p| p.1).collect();
+        let (mean, half) = match kind {
+            Band::Sd => {
+                let mean = ys.iter().sum::<f64>() / n;
+                let sd = (ys.iter().map(|y| (y - mean).powi(2)).sum::<f64>() / n).sqrt();
+                (mean, sd)
+            }
+            Band::Ci95 => {
+                let m = swarmpilot_sim::stats::MeanCi::of(&ys);
+                (m.mean, if m.ci95.is_finite() { m.ci95 } else { 0.0 })
+            }
+        };
+        out.push((x, mean, half));
     }
     out
 }
@@ -218,13 +283,50 @@ pub fn mean_band(runs: &[Vec<IterationMetrics>], metric: Metric) -> Vec<(f64, f6
 /// Mean curve and ±1 s.d. band of each run set for one metric.
 pub fn compare_runs(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), String> {
     register_font();
-    atomic_png(out, |p| draw_compare(sets, metric, p))
+    let style = Comparison {
+        title: metric.caption().to_string(),
+        x_axis: XAxis::Episodes,
+        band: Band::Sd,
+        references: Vec::new(),
+    };
+    atomic_png(out, |p| draw_compare(sets, metric, &style, p))
 }
 
-fn draw_compare(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), String> {
-    let bands: Vec<Vec<(f64, f64, f64)>> =
-        sets.iter().map(|s| mean_band(&s.runs, metric)).collect();
-    let envelope: Vec<Series> = bands
+/// How [`compare_with`] draws: title, x axis, band and reference lines.
+#[derive(Clone, Debug)]
+pub struct Comparison {
+    /// Chart title.
+    pub title: String,
+    /// What x counts.
+    pub x_axis: XAxis,
+    /// The band around each mean.
+    pub band: Band,
+    /// Horizontal reference lines.
+    pub references: Vec<Reference>,
+}
+
+/// Mean curve and band of each run set, with reference lines.
+pub fn compare_with(
+    sets: &[RunSet],
+    metric: Metric,
+    style: &Comparison,
+    out: &Path,
+) -> Result<(), String> {
+    register_font();
+    atomic_png(out, |p| draw_compare(sets, metric, style, p))
+}
+
+fn draw_compare(
+    sets: &[RunSet],
+    metric: Metric,
+    style: &Comparison,
+    out: &Path,
+) -> Result<(), String> {
+    let bands: Vec<Vec<(f64, f64, f64)>> = sets
+        .iter()
+        .map(|s| band(&s.runs, metric, style.x_axis, style.band))
+        .collect();
+    let mut envelope: Vec<Series> = bands
         .iter()
         .map(|b| {
             b.iter()
@@ -232,6 +334,21 @@ fn draw_compare(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), Strin
                 .collect()
         })
         .collect();
+    let x_lo = envelope
+        .iter()
+        .flatten()
+        .map(|p| p.0)
+        .fold(f64::MAX, f64::min);
+    let x_lo = if x_lo.is_finite() && x_lo < f64::MAX {
+        x_lo
+    } else {
+        0.0
+    };
+    for r in &style.references {
+        if r.value.is_finite() {
+            envelope.push(vec![(x_lo, r.value)]);
+        }
+    }
     let refs: Vec<&Series> = envelope.iter().collect();
     let (xr, yr) = bounds(&refs);
     let root = BitMapBackend::new(out, (1000, 650)).into_drawing_area();
@@ -239,10 +356,10 @@ fn draw_compare(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), Strin
     let mut builder = ChartBuilder::on(&root);
     builder
         .margin(16)
-        .caption(metric.caption(), ("sans-serif", 22))
+        .caption(&style.title, ("sans-serif", 22))
         .x_label_area_size(40)
         .y_label_area_size(80);
-    let mut chart = axes(&mut builder, xr, yr, metric, 14)?;
+    let mut chart = axes(&mut builder, xr, yr, metric, 14, style.x_axis.caption())?;
     for (i, (set, band)) in sets.iter().zip(&bands).enumerate() {
         let colour = Palette99::pick(i).to_rgba();
         let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, m, s)| (x, m + s)).collect();
@@ -268,6 +385,145 @@ fn draw_compare(sets: &[RunSet], metric: Metric, out: &Path) -> Result<(), Strin
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
+    }
+    for (k, r) in style.references.iter().enumerate() {
+        if !r.value.is_finite() {
+            continue;
+        }
+        let colour = if k == 0 {
+            BLACK
+        } else {
+            RGBColor(120, 120, 120)
+        };
+        let dashed = DashedLineSeries::new(
+            [(xr.0, r.value), (xr.1, r.value)],
+            8,
+            6,
+            colour.stroke_width(2),
+        );
+        chart
+            .draw_series(dashed)
+            .map_err(err)?
+            .label(format!("{} ({})", r.label, tick(&r.value)))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// One bar of [`grouped_bars`]: a label, a mean and its 95 % half-width.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bar {
+    /// Legend entry (the same labels in every group share a colour).
+    pub label: String,
+    /// Height.
+    pub mean: f64,
+    /// Whisker half-width (0 for none).
+    pub ci95: f64,
+}
+
+/// Grouped bars with 95 % whiskers: one group per entry of `groups`
+/// (for example one per scenario), one bar per label in it.
+pub fn grouped_bars(
+    groups: &[(String, Vec<Bar>)],
+    y_desc: &str,
+    title: &str,
+    out: &Path,
+) -> Result<(), String> {
+    register_font();
+    atomic_png(out, |p| draw_bars(groups, y_desc, title, p))
+}
+
+fn draw_bars(
+    groups: &[(String, Vec<Bar>)],
+    y_desc: &str,
+    title: &str,
+    out: &Path,
+) -> Result<(), String> {
+    let mut labels: Vec<String> = Vec::new();
+    for (_, bars) in groups {
+        for b in bars {
+            if !labels.contains(&b.label) {
+                labels.push(b.label.clone());
+            }
+        }
+    }
+    let per = labels.len().max(1) as f64;
+    let y_max = groups
+        .iter()
+        .flat_map(|(_, b)| b.iter())
+        .map(|b| b.mean + b.ci95.max(0.0))
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        .max(1e-9)
+        * 1.1;
+    let root = BitMapBackend::new(out, (1000, 650)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .margin(16)
+        .caption(title, ("sans-serif", 22))
+        .x_label_area_size(40)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..groups.len().max(1) as f64, 0.0..y_max)
+        .map_err(err)?;
+    let names: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(groups.len().max(1) * 2 + 1)
+        .x_label_formatter(&|x: &f64| {
+            let i = x.floor() as usize;
+            if (x - i as f64 - 0.5).abs() < 0.26 {
+                names.get(i).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(y_desc)
+        .y_label_formatter(&tick)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+    let width = 0.8 / per;
+    for (li, label) in labels.iter().enumerate() {
+        let colour = Palette99::pick(li).to_rgba();
+        let mut rects = Vec::new();
+        let mut whiskers = Vec::new();
+        for (gi, (_, bars)) in groups.iter().enumerate() {
+            let Some(b) = bars.iter().find(|b| &b.label == label) else {
+                continue;
+            };
+            if !b.mean.is_finite() {
+                continue;
+            }
+            let x0 = gi as f64 + 0.1 + li as f64 * width;
+            rects.push(Rectangle::new(
+                [(x0, 0.0), (x0 + width * 0.9, b.mean)],
+                colour.filled(),
+            ));
+            if b.ci95.is_finite() && b.ci95 > 0.0 {
+                let xc = x0 + width * 0.45;
+                whiskers.push(PathElement::new(
+                    vec![(xc, b.mean - b.ci95), (xc, b.mean + b.ci95)],
+                    BLACK.stroke_width(2),
+                ));
+            }
+        }
+        chart
+            .draw_series(rects)
+            .map_err(err)?
+            .label(label.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.filled()));
+        chart.draw_series(whiskers).map_err(err)?;
     }
     chart
         .configure_series_labels()
@@ -321,7 +577,39 @@ mod tests {
             &dir.join("b.png"),
         )
         .unwrap();
-        for f in ["a.png", "b.png"] {
+        compare_with(
+            &[RunSet {
+                label: "x".into(),
+                runs: vec![runs.clone()],
+            }],
+            Metric::Coverage,
+            &Comparison {
+                title: "t".into(),
+                x_axis: XAxis::EnvSteps,
+                band: Band::Ci95,
+                references: vec![Reference {
+                    label: "greedy".into(),
+                    value: 0.9,
+                }],
+            },
+            &dir.join("c.png"),
+        )
+        .unwrap();
+        grouped_bars(
+            &[(
+                "3x8".into(),
+                vec![Bar {
+                    label: "a".into(),
+                    mean: 3.0,
+                    ci95: 0.5,
+                }],
+            )],
+            "J",
+            "energy",
+            &dir.join("d.png"),
+        )
+        .unwrap();
+        for f in ["a.png", "b.png", "c.png", "d.png"] {
             let bytes = std::fs::read(dir.join(f)).unwrap();
             assert_eq!(&bytes[1..4], b"PNG", "{f}");
         }

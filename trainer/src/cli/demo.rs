@@ -55,7 +55,7 @@ pub fn episodes_to(metrics: &[IterationMetrics], level: f64) -> Option<(u64, f64
         .map(|m| (m.episodes, m.wall_s))
 }
 
-fn cpu_model() -> String {
+pub(crate) fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|s| {

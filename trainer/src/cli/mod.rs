@@ -10,6 +10,7 @@ use std::process::ExitCode;
 mod bench;
 mod demo;
 pub mod eval;
+pub mod experiment;
 pub mod export;
 pub mod group;
 mod inspect;
@@ -68,6 +69,10 @@ enum Command {
     Export(export::ExportArgs),
     /// Plot learning curves of runs (mean and band per configuration).
     Plot(plot::PlotArgs),
+    /// The paper's evaluation: every scenario × algorithm × seed, the
+    /// ablations and the transfer study, trained, evaluated and reported
+    /// (here, or planned for a cluster: --plan, --collect).
+    Experiment(experiment::ExperimentArgs),
     /// Group one initial state (heuristic or LLM); show the prompt sent.
     Group(group::GroupArgs),
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
@@ -87,6 +92,7 @@ pub fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Experiment(a) => experiment::run(a),
         Command::Export(a) => export::run(a),
         Command::Group(a) => group::run(a),
         Command::Plot(a) => plot::run(a),
