@@ -304,15 +304,16 @@ fn build(a: &ExperimentArgs) -> Result<(Experiment, Vec<TrainConfig>), CliError>
         });
         configs.push(cfg);
     };
-    for sc in &a.scenarios {
-        for seed in 0..seeds {
+    // Seed-major: the runs of seed 0 of every study come first, so an
+    // experiment cut short (or collected early) covers everything with
+    // fewer seeds rather than some scenarios with all of them.
+    for seed in 0..seeds {
+        for sc in &a.scenarios {
             for &algo in &a.algos {
                 add("main", sc, algo, None, seed);
             }
         }
-    }
-    if !ablations_on.is_empty() {
-        for seed in 0..seeds {
+        if !ablations_on.is_empty() {
             for x in ABLATIONS {
                 add("ablation", &ablations_on, Algo::MappoLlm, Some(x), seed);
             }
