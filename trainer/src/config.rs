@@ -101,12 +101,9 @@ impl Features {
 /// What QMIX and MADDPG share: the replay buffer and the update schedule.
 ///
 /// An iteration collects one episode in each of the `envs` envs (from
-/// fresh resets, as MAPPO's rollouts), stores them, then takes
-/// `updates_per_iteration` gradient steps on minibatches of `batch_size`
-/// transitions drawn uniformly from the buffer. With the defaults (32 envs
-/// × 80 steps per iteration) each stored transition is replayed about
-/// 3.2 times, close to pymarl's QMIX (batches of 32 episodes, one update
-/// per 8 new episodes: ≈ 4).
+/// fresh resets, as MAPPO's rollouts), stores them, then takes each
+/// algorithm's `updates_per_iteration` gradient steps on minibatches of
+/// `batch_size` transitions drawn uniformly from the buffer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OffPolicyConfig {
@@ -117,8 +114,6 @@ pub struct OffPolicyConfig {
     pub buffer_episodes: usize,
     /// Transitions per minibatch.
     pub batch_size: usize,
-    /// Gradient steps per iteration.
-    pub updates_per_iteration: usize,
     /// Episodes in the buffer before the first update.
     pub learning_starts: u64,
 }
@@ -128,7 +123,6 @@ impl Default for OffPolicyConfig {
         OffPolicyConfig {
             buffer_episodes: 1000,
             batch_size: 1024,
-            updates_per_iteration: 8,
             learning_starts: 32,
         }
     }
@@ -146,7 +140,16 @@ pub struct QmixConfig {
     pub epsilon_finish: f64,
     /// Env steps over which ε falls linearly (pymarl: 50 000).
     pub epsilon_anneal_steps: u64,
+    /// Gradient steps per iteration. With 32 envs × 80 steps per
+    /// iteration, 8 replays each transition ≈ 3.2 times, close to
+    /// pymarl's QMIX (batches of 32 episodes, one update per 8 new
+    /// episodes: ≈ 4). 32 learnt worse on 3×8 (seed 1, 1600 episodes:
+    /// coverage 0.27 against 0.65).
+    pub updates_per_iteration: usize,
     /// Gradient steps between hard copies into the target networks.
+    /// pymarl copies every 200 episodes at one update per 8 new episodes,
+    /// every 25 updates; at 200 updates (every 800 of our episodes) 3×8
+    /// learnt markedly slower on seeds 1 and 3 (1600 episodes).
     pub target_update_interval: u64,
     /// Double Q: the online network picks the next action, the target
     /// network values it.
@@ -172,7 +175,8 @@ impl Default for QmixConfig {
             epsilon_start: 1.0,
             epsilon_finish: 0.05,
             epsilon_anneal_steps: 50_000,
-            target_update_interval: 200,
+            updates_per_iteration: 8,
+            target_update_interval: 25,
             double_q: true,
             agent_hidden: 64,
             mixing_embed: 32,
@@ -210,6 +214,15 @@ pub struct MaddpgConfig {
     /// Standard deviation of the Gaussian exploration noise, as a fraction
     /// of each action component's half range (σ¹: 1, σ²: 0.5).
     pub noise_std: f32,
+    /// Gradient steps per iteration (each a critic and an actor step). 32
+    /// (each transition replayed ≈ 13 times) against 8: coverage 0.77
+    /// against 0.52 on 3×8 (seed 1, 1600 episodes); DDPG practice is far
+    /// more (one batch of 256 per env step).
+    pub updates_per_iteration: usize,
+    /// Episodes at the start acted uniformly at random (the `start_steps`
+    /// of DDPG/TD3 practice): the initial actor sends every UAV the same
+    /// way, and small noise around it explores little.
+    pub random_episodes: u64,
     /// Weight of the penalty on the actor's pre-squash output (MADDPG's
     /// 1e-3 regulariser; keeps tanh out of saturation).
     pub action_reg: f64,
@@ -226,6 +239,8 @@ impl Default for MaddpgConfig {
             critic_lr: 1e-3,
             tau: 0.01,
             noise_std: 0.1,
+            updates_per_iteration: 32,
+            random_episodes: 64,
             action_reg: 1e-3,
             critic_hidden: 64,
             max_grad_norm: 0.5,
@@ -447,8 +462,13 @@ impl TrainConfig {
             ),
             (o.batch_size, "off_policy.batch_size", 1 << 20),
             (
-                o.updates_per_iteration,
-                "off_policy.updates_per_iteration",
+                self.qmix.updates_per_iteration,
+                "qmix.updates_per_iteration",
+                100_000,
+            ),
+            (
+                self.maddpg.updates_per_iteration,
+                "maddpg.updates_per_iteration",
                 100_000,
             ),
             (self.qmix.agent_hidden, "qmix.agent_hidden", 4096),

@@ -15,8 +15,9 @@
 //! - Actor loss, per agent `i`: `−Q(s, a₁ … squash(μ(o_i)) … a_N)` with the
 //!   other agents' actions from the replay (the original algorithm), plus
 //!   `action_reg · mean(μ²)` on the pre-squash output.
-//! - Behaviour: `squash(μ(o)) + 𝒩(0, σ²)` per component (σ scaled to each
-//!   component's half range), clamped into the action ranges.
+//! - Behaviour: uniform random actions for the first `random_episodes`
+//!   episodes, then `squash(μ(o)) + 𝒩(0, σ²)` per component (σ scaled to
+//!   each component's half range), clamped into the action ranges.
 
 use crate::checkpoint::{
     ckpt_err, load_vars, read_checkpoint, sorted_vars, var_tensors, write_checkpoint, Loaded,
@@ -137,12 +138,25 @@ impl Nets {
 struct Noisy<'a> {
     nets: &'a Nets,
     std: [f32; 2],
+    /// Uniform random actions instead (the warm-up episodes).
+    uniform: bool,
     rng: &'a mut ChaCha8Rng,
 }
 
 impl Behaviour for Noisy<'_> {
     fn act(&mut self, obs: &[f32], env_actions: &mut [f32], stored: &mut [f32]) -> Result<()> {
         let rows = obs.len() / OBS_DIM;
+        if self.uniform {
+            for j in 0..rows {
+                let a = [
+                    self.rng.gen_range(-1.0f32..=1.0),
+                    self.rng.gen_range(0.0f32..=1.0),
+                ];
+                env_actions[2 * j..2 * j + 2].copy_from_slice(&a);
+                stored[2 * j..2 * j + 2].copy_from_slice(&a);
+            }
+            return Ok(());
+        }
         let o = Tensor::from_slice(obs, (rows, OBS_DIM), &Device::Cpu)?;
         let u: Vec<f32> = self.nets.act_raw(&o, Some(obs))?.flatten_all()?.to_vec1()?;
         for (j, pair) in u.chunks_exact(ACTION_DIM).enumerate() {
@@ -334,6 +348,7 @@ impl MaddpgTrainer {
         let mut beh = Noisy {
             nets: &self.online,
             std,
+            uniform: self.state.episodes < self.cfg.maddpg.random_episodes,
             rng: &mut self.rng,
         };
         let c = collect_episodes(&mut self.env, seed, &mut self.buf, &mut beh)?;
@@ -343,7 +358,7 @@ impl MaddpgTrainer {
         let mut u = UpdateMeans::default();
         let mut k = 0usize;
         if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
-            for _ in 0..self.cfg.off_policy.updates_per_iteration {
+            for _ in 0..self.cfg.maddpg.updates_per_iteration {
                 let s = self.update()?;
                 u.policy_loss += s.policy_loss;
                 u.td_loss += s.td_loss;
@@ -452,7 +467,7 @@ mod tests {
             ..TrainConfig::default()
         };
         c.off_policy.batch_size = 64;
-        c.off_policy.updates_per_iteration = 3;
+        c.maddpg.updates_per_iteration = 3;
         c.off_policy.learning_starts = 4;
         c.off_policy.buffer_episodes = 6;
         c

@@ -571,7 +571,7 @@ mod tests {
         compare_runs(
             &[RunSet {
                 label: "x".into(),
-                runs: vec![runs.clone(), runs],
+                runs: vec![runs.clone(), runs.clone()],
             }],
             Metric::Coverage,
             &dir.join("b.png"),

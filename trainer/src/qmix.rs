@@ -348,7 +348,7 @@ impl QmixTrainer {
         let mut u = UpdateMeans::default();
         let mut k = 0usize;
         if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
-            for _ in 0..self.cfg.off_policy.updates_per_iteration {
+            for _ in 0..self.cfg.qmix.updates_per_iteration {
                 let (l, q, ev, gn) = self.update()?;
                 u.td_loss += l;
                 u.q_mean += q;
@@ -500,7 +500,7 @@ mod tests {
             ..TrainConfig::default()
         };
         c.off_policy.batch_size = 64;
-        c.off_policy.updates_per_iteration = 3;
+        c.qmix.updates_per_iteration = 3;
         c.off_policy.learning_starts = 4;
         c.off_policy.buffer_episodes = 6;
         c.qmix.target_update_interval = 2;

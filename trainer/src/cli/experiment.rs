@@ -203,7 +203,8 @@ fn run_config(
             c.minibatches = 2;
             c.checkpoint_every = 1;
             c.off_policy.batch_size = 128;
-            c.off_policy.updates_per_iteration = 2;
+            c.qmix.updates_per_iteration = 2;
+            c.maddpg.updates_per_iteration = 2;
             c.off_policy.buffer_episodes = 16;
             c.off_policy.learning_starts = 4;
         }
