@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The embedded path, end to end: builds the Cortex-M4 test firmware, runs it
-# under QEMU (mps2-an386, semihosting) and checks that the actions it prints
-# are bit-identical to the host's golden ones (runtime/tests/golden/).
+# under QEMU (mps2-an386, semihosting), checks the Arm int8 kernel against its
+# definition on 420 shapes (bin kernel_check), and that the actions the
+# firmware prints are bit-identical to the host's golden ones
+# (runtime/tests/golden/).
 #
 # Usage: scripts/embedded.sh        (called by scripts/test.sh)
 set -euo pipefail
@@ -12,6 +14,14 @@ elf=runtime/firmware/target/thumbv7em-none-eabihf/release/swarmpilot-firmware
 (cd runtime/firmware && cargo build --release --quiet)
 out=$(mktemp)
 trap 'rm -f "$out"' EXIT
+kelf=runtime/firmware/target/thumbv7em-none-eabihf/release/kernel_check
+if ! timeout "$timeout_s" qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
+    -semihosting-config enable=on,target=native -kernel "$kelf" >"$out"; then
+  echo "embedded: the Arm int8 kernel differs from its definition:" >&2
+  cat "$out" >&2
+  exit 1
+fi
+echo "embedded: Arm int8 kernel equal to its definition on $(awk '$1 == "kernel_shapes_checked" { print $2 }' "$out") shapes"
 if ! timeout "$timeout_s" qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
     -semihosting-config enable=on,target=native -kernel "$elf" >"$out"; then
   echo "embedded: firmware failed or timed out under QEMU:" >&2

@@ -5,11 +5,11 @@
 //! summed in int32. Integer sums are exact, so every implementation gives
 //! the same result. With the `dsp` feature on an Arm target (Cortex-M4/M7,
 //! Armv7E-M) the input is expanded once into sign-extended 16-bit pairs and
-//! two rows at a time go through `SXTB16` + `SMLAD` (CMSIS-NN's scheme, about
-//! 1.75 instructions per MAC in the inner loop); elsewhere it is plain Rust.
+//! two rows at a time go through `SXTB16` + `SMLAD` (CMSIS-NN's scheme, 1.5
+//! instructions per MAC in the inner loop); elsewhere it is plain Rust.
 
 /// Columns processed per block by the Arm kernel (its expanded-input buffer
-/// is `COL_BLOCK / 2` words, 128 bytes of stack).
+/// is `COL_BLOCK / 2 + 2` words, 136 bytes of stack).
 pub const COL_BLOCK: usize = 64;
 
 /// `Σ w[i]·x[i]` over `min(w.len(), x.len())` elements, in int32.
@@ -68,27 +68,43 @@ mod dsp {
     use super::COL_BLOCK;
     use core::arch::asm;
 
-    /// Expands `x[0..4k]` into `(x0, x2), (x1, x3)` sign-extended 16-bit
-    /// pairs, the lane order `SXTB16` gives the weights. Returns `k`; only
-    /// the first `2k` words of `buf` are written (the rest stays
+    /// Words of the expanded-input buffer: a block, plus one zero-padded
+    /// group.
+    const BUF_WORDS: usize = COL_BLOCK / 2 + 2;
+
+    /// Expands `x` into `(x0, x2), (x1, x3)` sign-extended 16-bit pairs per
+    /// group of four, the lane order `SXTB16` gives the weights; a last
+    /// partial group is padded with zeros. Returns the number of groups
+    /// written (`⌈len/4⌉`, two words each; the rest of `buf` stays
     /// uninitialised and is never read).
     #[inline(always)]
-    fn expand(x: &[i8], buf: &mut [core::mem::MaybeUninit<u32>; COL_BLOCK / 2]) -> usize {
-        let groups = x.len() / 4;
-        for g in 0..groups {
-            let e = |v: i8| v as i16 as u16 as u32;
-            let q = &x[4 * g..4 * g + 4];
+    fn expand(x: &[i8], buf: &mut [core::mem::MaybeUninit<u32>; BUF_WORDS]) -> usize {
+        let e = |v: i8| v as i16 as u16 as u32;
+        let mut chunks = x.chunks_exact(4);
+        let mut g = 0;
+        for q in &mut chunks {
             buf[2 * g].write(e(q[0]) | (e(q[2]) << 16));
             buf[2 * g + 1].write(e(q[1]) | (e(q[3]) << 16));
+            g += 1;
         }
-        groups
+        let r = chunks.remainder();
+        if !r.is_empty() {
+            let at = |i: usize| r.get(i).copied().unwrap_or(0);
+            buf[2 * g].write(e(at(0)) | (e(at(2)) << 16));
+            buf[2 * g + 1].write(e(at(1)) | (e(at(3)) << 16));
+            g += 1;
+        }
+        g
     }
 
-    /// Two rows over `groups` groups of four columns.
+    /// Two rows over `groups ≥ 1` groups of four columns, added to `a0`,
+    /// `a1`: per group one `LDRD` of the expanded input, per row one `LDR`
+    /// of four weights, two `SXTB16` and two `SMLAD`; two groups per loop
+    /// iteration (≈ 1.5 instructions per MAC).
     ///
     /// # Safety
-    /// `w0` and `w1` must be readable for `4·groups` bytes, `xp` for
-    /// `2·groups` words, `groups ≥ 1`.
+    /// `w0` and `w1` must be readable for `4·groups` bytes, `xp` (word
+    /// aligned) for `2·groups` words.
     #[inline(always)]
     unsafe fn two_rows(
         w0: *const u8,
@@ -99,12 +115,13 @@ mod dsp {
         a1: i32,
     ) -> (i32, i32) {
         let (mut acc0, mut acc1) = (a0, a1);
-        // SAFETY: per the contract; Armv7E-M allows unaligned LDR.
+        // SAFETY: per the contract; Armv7E-M allows unaligned LDR (not
+        // LDRD, which only reads the aligned input buffer).
         unsafe {
             asm!(
-                "2:",
-                "ldr {xa}, [{xp}], #4",
-                "ldr {xb}, [{xp}], #4",
+                "tst {n}, #1",
+                "beq 3f",
+                "ldrd {xa}, {xb}, [{xp}], #8",
                 "ldr {w}, [{w0}], #4",
                 "sxtb16 {t}, {w}",
                 "sxtb16 {w}, {w}, ror #8",
@@ -116,7 +133,33 @@ mod dsp {
                 "smlad {acc1}, {t}, {xa}, {acc1}",
                 "smlad {acc1}, {w}, {xb}, {acc1}",
                 "subs {n}, {n}, #1",
-                "bne 2b",
+                "beq 4f",
+                "3:",
+                "ldrd {xa}, {xb}, [{xp}], #8",
+                "ldr {w}, [{w0}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc0}, {t}, {xa}, {acc0}",
+                "smlad {acc0}, {w}, {xb}, {acc0}",
+                "ldr {w}, [{w1}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc1}, {t}, {xa}, {acc1}",
+                "smlad {acc1}, {w}, {xb}, {acc1}",
+                "ldrd {xa}, {xb}, [{xp}], #8",
+                "ldr {w}, [{w0}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc0}, {t}, {xa}, {acc0}",
+                "smlad {acc0}, {w}, {xb}, {acc0}",
+                "ldr {w}, [{w1}], #4",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {acc1}, {t}, {xa}, {acc1}",
+                "smlad {acc1}, {w}, {xb}, {acc1}",
+                "subs {n}, {n}, #2",
+                "bne 3b",
+                "4:",
                 xp = inout(reg) xp => _,
                 w0 = inout(reg) w0 => _,
                 w1 = inout(reg) w1 => _,
@@ -150,52 +193,76 @@ mod dsp {
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
         // The caller checked w.len() ≥ out.len()·cols and x.len() ≥ cols.
         let rows = out.len();
-        let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); COL_BLOCK / 2];
+        if cols == 0 {
+            out.fill(0);
+            return;
+        }
+        let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); BUF_WORDS];
+        let wp = w.as_ptr();
         let mut c0 = 0;
         while c0 < cols {
             let c1 = (c0 + COL_BLOCK).min(cols);
-            let groups = expand(&x[c0..c1], &mut buf);
-            let xp = buf.as_ptr() as *const u32;
-            let t0 = c0 + 4 * groups;
+            let padded = expand(&x[c0..c1], &mut buf);
+            let exact = (c1 - c0) / 4;
+            let t0 = c0 + 4 * exact;
             let nt = c1 - t0;
-            let wp = w.as_ptr();
+            let xp = buf.as_ptr() as *const u32;
             // SAFETY: x holds ≥ c1 values.
             let xt = unsafe { x.as_ptr().add(t0) };
             let first = c0 == 0;
+            // Reading a padded last group runs up to three bytes past a
+            // row's block, into the next row's bytes (they meet zeros in
+            // the expanded input and add nothing): allowed while it stays
+            // inside `w`, that is for every pair but, possibly, the last.
+            let safe_end = |r: usize| (r * cols + c0 + 4 * padded) <= w.len();
             let mut r = 0;
             while r + 1 < rows {
                 // SAFETY: rows r and r + 1 lie within w (checked by the
-                // caller); the first 2·groups words of `buf` are written.
+                // caller), the padded reads within w by `safe_end`; the
+                // first 2·padded words of `buf` are written.
                 unsafe {
-                    let r0 = wp.add(r * cols);
-                    let r1 = wp.add((r + 1) * cols);
-                    let (mut a, mut b) = if first { (0, 0) } else { (out[r], out[r + 1]) };
-                    if groups > 0 {
-                        (a, b) = two_rows(r0.add(c0), r1.add(c0), xp, groups, a, b);
-                    }
-                    out[r] = a + tail(r0.add(t0), xt, nt);
-                    out[r + 1] = b + tail(r1.add(t0), xt, nt);
+                    let r0 = wp.add(r * cols + c0);
+                    let r1 = wp.add((r + 1) * cols + c0);
+                    let (a, b) = if first { (0, 0) } else { (out[r], out[r + 1]) };
+                    let (a, b) = if nt == 0 || safe_end(r + 1) {
+                        two_rows(r0, r1, xp, padded, a, b)
+                    } else {
+                        let (a, b) = if exact > 0 {
+                            two_rows(r0, r1, xp, exact, a, b)
+                        } else {
+                            (a, b)
+                        };
+                        (
+                            a + tail(r0.add(4 * exact), xt, nt),
+                            b + tail(r1.add(4 * exact), xt, nt),
+                        )
+                    };
+                    out[r] = a;
+                    out[r + 1] = b;
                 }
                 r += 2;
             }
             if r < rows {
-                // SAFETY: as above, one row.
+                // SAFETY: as above, one row (an odd last row runs through
+                // the two-row loop paired with itself: no layer of the
+                // actor has an odd row count; this keeps one kernel).
                 unsafe {
-                    let r0 = wp.add(r * cols);
-                    let mut a = if first { 0 } else { out[r] };
-                    if groups > 0 {
-                        // An odd last row runs through the two-row loop
-                        // paired with itself (no layer of the actor has an
-                        // odd row count; this keeps one kernel).
-                        (a, _) = two_rows(r0.add(c0), r0.add(c0), xp, groups, a, 0);
-                    }
-                    out[r] = a + tail(r0.add(t0), xt, nt);
+                    let r0 = wp.add(r * cols + c0);
+                    let a = if first { 0 } else { out[r] };
+                    let a = if nt == 0 || safe_end(r) {
+                        two_rows(r0, r0, xp, padded, a, 0).0
+                    } else {
+                        let a = if exact > 0 {
+                            two_rows(r0, r0, xp, exact, a, 0).0
+                        } else {
+                            a
+                        };
+                        a + tail(r0.add(4 * exact), xt, nt)
+                    };
+                    out[r] = a;
                 }
             }
             c0 = c1;
-        }
-        if cols == 0 {
-            out.fill(0);
         }
     }
 }

@@ -233,13 +233,13 @@ pub fn quantize(x: f32, inv_s: f32) -> i8 {
 pub fn requantize_relu(acc: i32, m: i32, t: u32) -> i8 {
     let p = acc as i64 * m as i64 + (1i64 << (t - 1));
     // For t ≥ 32 (every layer of a normal policy) this is the high word
-    // shifted: one 32-bit shift instead of a 64-bit one on 32-bit cores.
-    let y = if t >= 32 {
-        ((p >> 32) as i32 >> (t - 32)) as i64
+    // shifted: one 32-bit shift instead of a 64-bit one on 32-bit cores,
+    // and the clamp is a 32-bit one (one USAT on Armv7E-M).
+    if t >= 32 {
+        ((p >> 32) as i32 >> (t - 32)).clamp(0, 127) as i8
     } else {
-        p >> t
-    };
-    y.clamp(0, 127) as i8
+        (p >> t).clamp(0, 127) as i8
+    }
 }
 
 fn check_len(b: &[u8], n: usize, field: &'static str) -> Result<(), BlobError> {

@@ -1,0 +1,72 @@
+//! The Arm int8 kernel (`SXTB16` + `SMLAD`, feature `dsp`) against its
+//! definition on the Cortex-M4 (QEMU), for the shapes the host tests cover
+//! and more; a separate binary, so the benchmarked firmware's code stays
+//! exactly what it is. Prints `kernel_shapes_checked N` and exits 0, or 1
+//! on the first mismatch.
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hprintln};
+
+fn fail() -> ! {
+    debug::exit(debug::EXIT_FAILURE);
+    #[allow(clippy::empty_loop)]
+    loop {}
+}
+
+/// The Arm kernel against the definition `Σ w·x` on pseudo-random
+/// matrices of every column count 1–70 (blocks, padded groups and tails)
+/// and row counts 1–4, 16 and 64 (pairs, the odd last row). Returns the
+/// shapes checked; a mismatch fails the run.
+fn kernel_self_test() -> usize {
+    const MAX_ROWS: usize = 64;
+    const MAX_COLS: usize = 70;
+    static mut W: [u8; MAX_ROWS * MAX_COLS] = [0; MAX_ROWS * MAX_COLS];
+    let mut seed = 0x1234_5678u32;
+    let mut next = move || {
+        seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        (seed >> 24) as u8
+    };
+    // SAFETY: single-threaded firmware; the only reference to W.
+    let w = unsafe { &mut *core::ptr::addr_of_mut!(W) };
+    for b in w.iter_mut() {
+        *b = next();
+    }
+    let mut x = [0i8; MAX_COLS];
+    let mut checked = 0;
+    for cols in 1..=MAX_COLS {
+        for v in x.iter_mut() {
+            *v = next() as i8;
+        }
+        for rows in [1usize, 2, 3, 4, 16, 64] {
+            let wm = &w[..rows * cols];
+            let mut out = [0i32; MAX_ROWS];
+            swarmpilot_runtime::kernel::matvec_i8(wm, cols, &x[..cols], &mut out[..rows]);
+            for (r, &o) in out[..rows].iter().enumerate() {
+                let want: i32 = (0..cols)
+                    .map(|c| wm[r * cols + c] as i8 as i32 * x[c] as i32)
+                    .sum();
+                if o != want {
+                    hprintln!("kernel mismatch: rows {} cols {} row {}", rows, cols, r);
+                    fail()
+                }
+            }
+            checked += 1;
+        }
+    }
+    checked
+}
+
+#[entry]
+fn main() -> ! {
+    let shapes = kernel_self_test();
+    hprintln!("kernel_shapes_checked {}", shapes);
+    debug::exit(debug::EXIT_SUCCESS);
+    fail()
+}
+
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo) -> ! {
+    fail()
+}
