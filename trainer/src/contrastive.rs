@@ -85,11 +85,15 @@ pub fn advantage_weighted_contrastive_loss(
     let h = latent.dim(1)?;
     let z = latent.reshape((m, n, h))?;
     // (23): cosine similarities.
+    // The floor is applied to the squared norm, before the square root:
+    // a latent of zeros (every ReLU of an agent off) would otherwise send
+    // the root's infinite derivative at 0 through a clamp's zero one, and
+    // 0·∞ is NaN (seen on 8×20). Norms ≥ ε are unchanged.
     let norm = z
         .sqr()?
         .sum_keepdim(D::Minus1)?
-        .sqrt()?
-        .clamp(EPS, f64::MAX)?;
+        .clamp(EPS * EPS, f64::MAX)?
+        .sqrt()?;
     let zn = z.broadcast_div(&norm)?;
     let sim = zn
         .matmul(&zn.transpose(1, 2)?.contiguous()?)?
@@ -198,6 +202,23 @@ mod tests {
             .unwrap();
         let l1: f32 = loss(&stepped).to_scalar().unwrap();
         assert!(l1 < l0, "{l1} ≥ {l0}");
+    }
+
+    #[test]
+    fn a_latent_of_zeros_gives_finite_gradients() {
+        // An agent whose every ReLU is off has h = 0 (seen on 8×20, where
+        // it turned the whole actor into NaN before the floor moved under
+        // the square root).
+        let dev = Device::Cpu;
+        let h0 = [[0.0f32, 0.0, 0.0], [0.0, 1.0, 0.3], [0.5, 0.0, 1.0]];
+        let masks = ContrastMasks::new(&[0u32, 0, 1], 3, &dev).unwrap();
+        let w = Tensor::ones((1, 3), candle_core::DType::F32, &dev).unwrap();
+        let var = candle_core::Var::new(&h0, &dev).unwrap();
+        let loss = advantage_weighted_contrastive_loss(var.as_tensor(), &masks, &w, 0.5).unwrap();
+        assert!(loss.to_scalar::<f32>().unwrap().is_finite());
+        let g = loss.backward().unwrap();
+        let grad: Vec<Vec<f32>> = g.get(var.as_tensor()).unwrap().to_vec2().unwrap();
+        assert!(grad.iter().flatten().all(|v| v.is_finite()), "{grad:?}");
     }
 
     #[test]

@@ -81,8 +81,15 @@ impl Adam {
     /// One Adam step; gradients are scaled so that their global norm is at
     /// most `max_norm` (PyTorch's `clip_grad_norm_`). Returns the norm
     /// before clipping. Variables without a gradient are left as they are.
+    /// A step whose gradients are not finite is skipped (nothing changes,
+    /// the step count included; the returned norm says so), as mixed-
+    /// precision trainers skip overflowing steps: one bad minibatch must not
+    /// turn every weight into NaN.
     pub fn step(&mut self, grads: &GradStore, max_norm: f64) -> Result<f64> {
         let norm = self.grad_norm(grads)?;
+        if !norm.is_finite() {
+            return Ok(norm);
+        }
         let scale = if norm > max_norm {
             max_norm / (norm + 1e-6)
         } else {
@@ -155,6 +162,36 @@ impl Adam {
 mod tests {
     use super::*;
     use candle_core::Device;
+
+    #[test]
+    fn a_non_finite_gradient_is_skipped() {
+        let dev = Device::Cpu;
+        let v = Var::new(&[1.0f32, 2.0], &dev).unwrap();
+        let mut opt = Adam::new(
+            vec![("v".into(), v.clone())],
+            AdamParams {
+                lr: 0.1,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+            },
+        )
+        .unwrap();
+        // d/dv of sqrt(v − 1) at v₀ = 1 is +∞.
+        let loss = v
+            .as_tensor()
+            .affine(1.0, -1.0)
+            .unwrap()
+            .sqrt()
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let g = loss.backward().unwrap();
+        let norm = opt.step(&g, 10.0).unwrap();
+        assert!(!norm.is_finite());
+        assert_eq!(opt.steps(), 0);
+        assert_eq!(v.as_tensor().to_vec1::<f32>().unwrap(), vec![1.0, 2.0]);
+    }
 
     #[test]
     fn first_step_moves_by_lr_and_clipping_bounds_the_norm() {

@@ -70,6 +70,13 @@ pub enum TrainError {
     Io(String),
 }
 
+/// An `f64` that JSON may hold as `null`: serde_json writes NaN (a mean
+/// over no episodes, a non-finite gradient norm) as `null`, and reads it
+/// back here as NaN.
+fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// One iteration's record in `metrics.jsonl`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct IterationMetrics {
@@ -82,34 +89,48 @@ pub struct IterationMetrics {
     /// Agent steps so far (env steps × N_u).
     pub agent_steps: u64,
     /// Mean return of the episodes finished in this iteration.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub reward: f64,
     /// Their mean coverage rate.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub coverage: f64,
     /// Their mean inspection delay (s).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub delay: f64,
     /// Their mean energy (J).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub energy: f64,
     /// Episodes finished in this iteration.
     pub iteration_episodes: u64,
     /// Mean clipped-surrogate loss.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub policy_loss: f64,
     /// Mean value loss (normalised targets).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub value_loss: f64,
     /// Mean contrastive loss (0 when off).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub contrastive_loss: f64,
     /// Entropy of the policy.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub entropy: f64,
     /// Mean approximate KL (k3) between behaviour and updated policy.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub approx_kl: f64,
     /// Mean fraction of clipped ratios.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub clip_fraction: f64,
     /// Explained variance of the critic on this rollout's returns.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub explained_variance: f64,
     /// Mean actor gradient norm before clipping.
+    #[serde(deserialize_with = "f64_or_nan")]
     pub actor_grad_norm: f64,
     /// Agent steps per second of this iteration (rollout + update).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub steps_per_s: f64,
     /// Wall time of the run so far (s; resumed runs count from the resume).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub wall_s: f64,
     /// How this iteration's groupings were obtained (counts per source,
     /// distinct errors).
@@ -729,6 +750,22 @@ mod tests {
             minibatches: 2,
             ..TrainConfig::default()
         }
+    }
+
+    #[test]
+    fn metrics_lines_read_null_as_nan() {
+        let m = IterationMetrics {
+            iteration: 3,
+            reward: f64::NAN,
+            actor_grad_norm: f64::NAN,
+            coverage: 0.5,
+            ..Default::default()
+        };
+        let line = serde_json::to_string(&m).unwrap();
+        assert!(line.contains("\"reward\":null"), "{line}");
+        let back: IterationMetrics = serde_json::from_str(&line).unwrap();
+        assert!(back.reward.is_nan() && back.actor_grad_norm.is_nan());
+        assert_eq!((back.iteration, back.coverage), (3, 0.5));
     }
 
     #[test]
