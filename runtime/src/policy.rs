@@ -223,7 +223,8 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
 pub fn quantize(x: f32, inv_s: f32) -> i8 {
     let t = x * inv_s;
     let half = if t < 0.0 { -0.5 } else { 0.5 };
-    ((t + half) as i32).clamp(-127, 127) as i8
+    // clamp(−128, 127) is one SSAT on Armv7E-M; then −128 → −127.
+    ((t + half) as i32).clamp(-128, 127).max(-127) as i8
 }
 
 /// Fixed-point requantisation with ReLU: `clamp(round(acc · m / 2^t), 0,
@@ -231,14 +232,17 @@ pub fn quantize(x: f32, inv_s: f32) -> i8 {
 /// target; branch-free, as half the inputs of a ReLU are negative).
 #[inline(always)]
 pub fn requantize_relu(acc: i32, m: i32, t: u32) -> i8 {
-    let p = acc as i64 * m as i64 + (1i64 << (t - 1));
-    // For t ≥ 32 (every layer of a normal policy) this is the high word
-    // shifted: one 32-bit shift instead of a 64-bit one on 32-bit cores,
-    // and the clamp is a 32-bit one (one USAT on Armv7E-M).
-    if t >= 32 {
-        ((p >> 32) as i32 >> (t - 32)).clamp(0, 127) as i8
+    let p = acc as i64 * m as i64;
+    if t >= 33 {
+        // Every layer of a normal policy: 2^(t−1) lies wholly in the high
+        // word, so it is added there and the high word is shifted (exact:
+        // the low word of the sum is the product's, nothing carries out of
+        // it, and it is below the result's least significant bit). One
+        // SMULL, an add, a shift and a USAT on Armv7E-M.
+        let hi = (p >> 32) as i32 + (1i32 << (t - 33));
+        (hi >> (t - 32)).clamp(0, 127) as i8
     } else {
-        (p >> t).clamp(0, 127) as i8
+        ((p + (1i64 << (t - 1))) >> t).clamp(0, 127) as i8
     }
 }
 
@@ -641,5 +645,59 @@ impl<'a> Policy<'a> {
     /// The int8 latent of the last [`Policy::mean`] call on `s`.
     pub fn latent(s: &Scratch) -> &[i8; MLP_HIDDEN] {
         &s.h2
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `clamp(⌊(acc·m + 2^(t−1)) / 2^t⌋, 0, 127)` in 128-bit arithmetic.
+    fn requantize_reference(acc: i32, m: i32, t: u32) -> i8 {
+        let p = acc as i128 * m as i128 + (1i128 << (t - 1));
+        p.div_euclid(1i128 << t).clamp(0, 127) as i8
+    }
+
+    #[test]
+    fn requantisation_is_the_exact_rounded_product() {
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 33) as u32
+        };
+        // The ranges `from_bytes` admits: |acc| ≤ 2³⁰ + 64·127², m in
+        // [2³⁰, 2³¹), t in 1..=62.
+        let bound = (1i64 << 30) + 64 * 127 * 127;
+        for _ in 0..200_000 {
+            let acc = (next() as i64 % (2 * bound + 1) - bound) as i32;
+            let m = (1 << 30) + (next() % (1 << 30)) as i32;
+            let t = 1 + next() % 62;
+            assert_eq!(
+                requantize_relu(acc, m, t),
+                requantize_reference(acc, m, t),
+                "acc {acc} m {m} t {t}"
+            );
+        }
+        for t in 1..=62u32 {
+            for acc in [-(bound as i32), -1, 0, 1, bound as i32] {
+                for m in [1 << 30, i32::MAX] {
+                    assert_eq!(requantize_relu(acc, m, t), requantize_reference(acc, m, t));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn quantisation_rounds_half_away_and_saturates_symmetrically() {
+        assert_eq!(quantize(0.5, 1.0), 1);
+        assert_eq!(quantize(-0.5, 1.0), -1);
+        assert_eq!(quantize(0.49, 1.0), 0);
+        assert_eq!(quantize(1e9, 1.0), 127);
+        assert_eq!(quantize(-1e9, 1.0), -127);
+        assert_eq!(quantize(-127.6, 1.0), -127);
+        assert_eq!(quantize(f32::NAN, 1.0), 0);
+        assert_eq!(quantize(f32::NEG_INFINITY, 1.0), -127);
     }
 }
