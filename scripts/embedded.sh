@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The embedded path, end to end: builds the Cortex-M4 test firmware, runs it
 # under QEMU (mps2-an386, semihosting), checks the Arm int8 kernel against its
-# definition on 420 shapes (bin kernel_check), and that the actions the
+# definition on 770 shapes (bin kernel_check), and that the actions the
 # firmware prints are bit-identical to the host's golden ones
 # (runtime/tests/golden/).
 #

@@ -62,6 +62,30 @@ pub fn matvec_i8(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
     }
 }
 
+/// `W·x` for a matrix of `R` rows, returned as a new array: the same sums
+/// as [`matvec_i8`], without zeroing an output first (on the M4 that was a
+/// `memset` call per layer).
+#[inline]
+pub fn matvec_i8_rows<const R: usize>(w: &[u8], cols: usize, x: &[i8]) -> [i32; R] {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        if cols > 0 && w.len() >= R * cols && x.len() >= cols {
+            let mut out = core::mem::MaybeUninit::<[i32; R]>::uninit();
+            // SAFETY: with cols > 0, `matvec_raw`'s first column block
+            // stores every one of the R elements before any is read, and
+            // its preconditions are the ones checked here.
+            #[allow(unsafe_code)]
+            unsafe {
+                dsp::matvec_raw(w, cols, x, out.as_mut_ptr() as *mut i32, R);
+                return out.assume_init();
+            }
+        }
+    }
+    let mut out = [0i32; R];
+    matvec_i8(w, cols, x, &mut out);
+    out
+}
+
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 #[allow(unsafe_code)]
 mod dsp {
@@ -192,11 +216,21 @@ mod dsp {
 
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
         // The caller checked w.len() ≥ out.len()·cols and x.len() ≥ cols.
-        let rows = out.len();
         if cols == 0 {
             out.fill(0);
             return;
         }
+        // SAFETY: `out` is valid for its length; the rest as checked.
+        unsafe { matvec_raw(w, cols, x, out.as_mut_ptr(), out.len()) }
+    }
+
+    /// The kernel on `rows` outputs at `out`. Every output is stored in
+    /// the first column block before later blocks read it back.
+    ///
+    /// # Safety
+    /// `out` valid for writes (and reads after them) of `rows` values;
+    /// `cols > 0`, `w.len() ≥ rows·cols`, `x.len() ≥ cols`.
+    pub unsafe fn matvec_raw(w: &[u8], cols: usize, x: &[i8], out: *mut i32, rows: usize) {
         let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); BUF_WORDS];
         let wp = w.as_ptr();
         let mut c0 = 0;
@@ -223,7 +257,11 @@ mod dsp {
                 unsafe {
                     let r0 = wp.add(r * cols + c0);
                     let r1 = wp.add((r + 1) * cols + c0);
-                    let (a, b) = if first { (0, 0) } else { (out[r], out[r + 1]) };
+                    let (a, b) = if first {
+                        (0, 0)
+                    } else {
+                        (*out.add(r), *out.add(r + 1))
+                    };
                     let (a, b) = if nt == 0 || safe_end(r + 1) {
                         two_rows(r0, r1, xp, padded, a, b)
                     } else {
@@ -237,8 +275,8 @@ mod dsp {
                             b + tail(r1.add(4 * exact), xt, nt),
                         )
                     };
-                    out[r] = a;
-                    out[r + 1] = b;
+                    *out.add(r) = a;
+                    *out.add(r + 1) = b;
                 }
                 r += 2;
             }
@@ -248,7 +286,7 @@ mod dsp {
                 // actor has an odd row count; this keeps one kernel).
                 unsafe {
                     let r0 = wp.add(r * cols + c0);
-                    let a = if first { 0 } else { out[r] };
+                    let a = if first { 0 } else { *out.add(r) };
                     let a = if nt == 0 || safe_end(r) {
                         two_rows(r0, r0, xp, padded, a, 0).0
                     } else {
@@ -259,7 +297,7 @@ mod dsp {
                         };
                         a + tail(r0.add(4 * exact), xt, nt)
                     };
-                    out[r] = a;
+                    *out.add(r) = a;
                 }
             }
             c0 = c1;

@@ -21,7 +21,7 @@ use crate::actor::{
     EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
     NODE_FEAT,
 };
-use crate::kernel::matvec_i8;
+use crate::kernel::matvec_i8_rows;
 use crate::obs::{K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use serde::{Deserialize, Serialize};
 
@@ -546,8 +546,7 @@ impl<'a> Policy<'a> {
         for (q, v) in xq.iter_mut().zip(row) {
             *q = quantize(*v, inv);
         }
-        let mut acc = [0i32; O];
-        matvec_i8(l.weight, I, &xq, &mut acc);
+        let acc: [i32; O] = matvec_i8_rows(l.weight, I, &xq);
         let mut y = [0.0f32; O];
         let params = l.dequant.chunks_exact(4).zip(l.bias.chunks_exact(4));
         for ((yo, a), (d, b)) in y.iter_mut().zip(&acc).zip(params) {
@@ -577,8 +576,7 @@ impl<'a> Policy<'a> {
 
     /// A hidden layer: `requantize_relu(b + W·x)`.
     fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8; MLP_HIDDEN]) {
-        let mut acc = [0i32; MLP_HIDDEN];
-        matvec_i8(l.weight, x.len(), x, &mut acc);
+        let acc: [i32; MLP_HIDDEN] = matvec_i8_rows(l.weight, x.len(), x);
         let params = l
             .bias
             .chunks_exact(4)
@@ -628,8 +626,7 @@ impl<'a> Policy<'a> {
         }
         Self::hidden(&self.p.l1, &s.xq, &mut s.h1);
         Self::hidden(&self.p.l2, &s.h1, &mut s.h2);
-        let mut acc = [0i32; ACTION_DIM];
-        matvec_i8(self.p.head.weight, MLP_HIDDEN, &s.h2, &mut acc);
+        let acc: [i32; ACTION_DIM] = matvec_i8_rows(self.p.head.weight, MLP_HIDDEN, &s.h2);
         let mut mu = [0.0f32; ACTION_DIM];
         for (o, m) in mu.iter_mut().enumerate() {
             *m = (acc[o] + i32_at(self.p.head.bias, o)) as f32 * f32_at(self.p.head.dequant, o);

@@ -18,7 +18,8 @@ fn fail() -> ! {
 /// The Arm kernel against the definition `Σ w·x` on pseudo-random
 /// matrices of every column count 1–70 (blocks, padded groups and tails)
 /// and row counts 1–4, 16 and 64 (pairs, the odd last row). Returns the
-/// shapes checked; a mismatch fails the run.
+/// shapes checked (each through both entries, `matvec_i8` and
+/// `matvec_i8_rows`); a mismatch fails the run.
 fn kernel_self_test() -> usize {
     const MAX_ROWS: usize = 64;
     const MAX_COLS: usize = 70;
@@ -54,8 +55,36 @@ fn kernel_self_test() -> usize {
             }
             checked += 1;
         }
+        // The array-returning entry (no zeroed output) on the row counts
+        // the actor uses, and odd ones.
+        checked += rows_check::<1>(w, cols, &x[..cols]);
+        checked += rows_check::<2>(w, cols, &x[..cols]);
+        checked += rows_check::<3>(w, cols, &x[..cols]);
+        checked += rows_check::<16>(w, cols, &x[..cols]);
+        checked += rows_check::<64>(w, cols, &x[..cols]);
     }
     checked
+}
+
+/// `matvec_i8_rows::<R>` against the definition; returns 1 (one shape).
+fn rows_check<const R: usize>(w: &[u8], cols: usize, x: &[i8]) -> usize {
+    let wm = &w[..R * cols];
+    let out: [i32; R] = swarmpilot_runtime::kernel::matvec_i8_rows(wm, cols, x);
+    for (r, &o) in out.iter().enumerate() {
+        let want: i32 = (0..cols)
+            .map(|c| wm[r * cols + c] as i8 as i32 * x[c] as i32)
+            .sum();
+        if o != want {
+            hprintln!(
+                "kernel mismatch (rows entry): rows {} cols {} row {}",
+                R,
+                cols,
+                r
+            );
+            fail()
+        }
+    }
+    1
 }
 
 #[entry]
