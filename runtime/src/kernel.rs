@@ -247,56 +247,67 @@ mod dsp {
             // Reading a padded last group runs up to three bytes past a
             // row's block, into the next row's bytes (they meet zeros in
             // the expanded input and add nothing): allowed while it stays
-            // inside `w`, that is for every pair but, possibly, the last.
-            let safe_end = |r: usize| (r * cols + c0 + 4 * padded) <= w.len();
+            // inside `w`. Rows below `safe_rows` may read padded groups.
+            let reach = c0 + 4 * padded;
+            let safe_rows = if nt == 0 {
+                rows
+            } else if w.len() >= reach {
+                ((w.len() - reach) / cols + 1).min(rows)
+            } else {
+                0
+            };
             let mut r = 0;
-            while r + 1 < rows {
-                // SAFETY: rows r and r + 1 lie within w (checked by the
-                // caller), the padded reads within w by `safe_end`; the
-                // first 2·padded words of `buf` are written.
+            // SAFETY (every block below): rows r, r + 1 lie within w
+            // (checked by the caller), padded reads only for rows below
+            // `safe_rows`; the first 2·padded words of `buf` are written;
+            // `out` is valid for `rows` values, each stored in the first
+            // block before a later one reads it.
+            while r + 1 < safe_rows {
                 unsafe {
                     let r0 = wp.add(r * cols + c0);
-                    let r1 = wp.add((r + 1) * cols + c0);
                     let (a, b) = if first {
                         (0, 0)
                     } else {
                         (*out.add(r), *out.add(r + 1))
                     };
-                    let (a, b) = if nt == 0 || safe_end(r + 1) {
-                        two_rows(r0, r1, xp, padded, a, b)
-                    } else {
-                        let (a, b) = if exact > 0 {
-                            two_rows(r0, r1, xp, exact, a, b)
-                        } else {
-                            (a, b)
-                        };
-                        (
-                            a + tail(r0.add(4 * exact), xt, nt),
-                            b + tail(r1.add(4 * exact), xt, nt),
-                        )
-                    };
+                    let (a, b) = two_rows(r0, r0.add(cols), xp, padded, a, b);
                     *out.add(r) = a;
                     *out.add(r + 1) = b;
                 }
                 r += 2;
             }
-            if r < rows {
-                // SAFETY: as above, one row (an odd last row runs through
-                // the two-row loop paired with itself: no layer of the
-                // actor has an odd row count; this keeps one kernel).
+            while r + 1 < rows {
                 unsafe {
                     let r0 = wp.add(r * cols + c0);
-                    let a = if first { 0 } else { *out.add(r) };
-                    let a = if nt == 0 || safe_end(r) {
-                        two_rows(r0, r0, xp, padded, a, 0).0
+                    let r1 = r0.add(cols);
+                    let (mut a, mut b) = if first {
+                        (0, 0)
                     } else {
-                        let a = if exact > 0 {
-                            two_rows(r0, r0, xp, exact, a, 0).0
-                        } else {
-                            a
-                        };
-                        a + tail(r0.add(4 * exact), xt, nt)
+                        (*out.add(r), *out.add(r + 1))
                     };
+                    if exact > 0 {
+                        (a, b) = two_rows(r0, r1, xp, exact, a, b);
+                    }
+                    *out.add(r) = a + tail(r0.add(4 * exact), xt, nt);
+                    *out.add(r + 1) = b + tail(r1.add(4 * exact), xt, nt);
+                }
+                r += 2;
+            }
+            if r < rows {
+                // An odd last row runs through the two-row loop paired
+                // with itself (no layer of the actor has an odd row count;
+                // this keeps one kernel).
+                unsafe {
+                    let r0 = wp.add(r * cols + c0);
+                    let mut a = if first { 0 } else { *out.add(r) };
+                    if r < safe_rows {
+                        a = two_rows(r0, r0, xp, padded, a, 0).0;
+                    } else {
+                        if exact > 0 {
+                            a = two_rows(r0, r0, xp, exact, a, 0).0;
+                        }
+                        a += tail(r0.add(4 * exact), xt, nt);
+                    }
                     *out.add(r) = a;
                 }
             }

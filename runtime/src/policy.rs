@@ -223,8 +223,7 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
 pub fn quantize(x: f32, inv_s: f32) -> i8 {
     let t = x * inv_s;
     let half = if t < 0.0 { -0.5 } else { 0.5 };
-    // clamp(−128, 127) is one SSAT on Armv7E-M; then −128 → −127.
-    ((t + half) as i32).clamp(-128, 127).max(-127) as i8
+    ((t + half) as i32).clamp(-127, 127) as i8
 }
 
 /// Fixed-point requantisation with ReLU: `clamp(round(acc · m / 2^t), 0,
