@@ -26,14 +26,14 @@ use crate::checkpoint::{
 use crate::config::{Algo, TrainConfig};
 use crate::init::orthogonal_init;
 use crate::model::actor::{CandleActor, GraphBatch};
-use crate::model::linear;
+use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
 use crate::replay::{
     collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
 };
 use crate::train::{actor_flags, iteration_seed, IterationMetrics, TrainError};
 use candle_core::{DType, Device, Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, VarMap};
+use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -46,9 +46,9 @@ use swarmpilot_sim::{Scenario, VecEnv};
 /// The centralised critic `Q(s, a)`.
 #[derive(Debug)]
 struct Critic {
-    l1: Linear,
-    l2: Linear,
-    out: Linear,
+    l1: Dense,
+    l2: Dense,
+    out: Dense,
 }
 
 impl Critic {

@@ -26,14 +26,14 @@ use crate::checkpoint::{
 };
 use crate::config::{Algo, QmixConfig, TrainConfig};
 use crate::init::orthogonal_init;
-use crate::model::linear;
+use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
 use crate::replay::{
     collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
 };
 use crate::train::{iteration_seed, IterationMetrics, TrainError};
 use candle_core::{DType, Device, Module, Result, Tensor, D};
-use candle_nn::{Linear, VarBuilder, VarMap};
+use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
@@ -45,9 +45,9 @@ use swarmpilot_sim::{EnvView, Scenario, VecEnv};
 /// The shared agent Q-network.
 #[derive(Debug)]
 pub struct AgentQ {
-    l1: Linear,
-    l2: Linear,
-    out: Linear,
+    l1: Dense,
+    l2: Dense,
+    out: Dense,
 }
 
 impl AgentQ {
@@ -76,13 +76,13 @@ impl AgentQ {
 struct Mixer {
     nu: usize,
     embed: usize,
-    w1_a: Linear,
-    w1_b: Linear,
-    b1: Linear,
-    w2_a: Linear,
-    w2_b: Linear,
-    v1: Linear,
-    v2: Linear,
+    w1_a: Dense,
+    w1_b: Dense,
+    b1: Dense,
+    w2_a: Dense,
+    w2_b: Dense,
+    v1: Dense,
+    v2: Dense,
 }
 
 impl Mixer {

@@ -9,9 +9,9 @@
 //! Shapes: `B` agents, `N = NODES`, `F = NODE_FEAT`, `H = GCN_HIDDEN`,
 //! `D = GCN_OUT`.
 
-use super::linear;
+use super::{linear, Dense};
 use candle_core::{DType, Device, Module, Result, Tensor, D};
-use candle_nn::{Linear, VarBuilder, VarMap};
+use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::{
     ego_graph, ActorF32, ActorFlags, Linear as RtLinear, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT,
     G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
@@ -92,14 +92,14 @@ pub struct ActorForward {
 pub struct CandleActor {
     /// Feature switches (the ablations).
     pub flags: ActorFlags,
-    q1: Linear,
-    q2: Linear,
-    k1: Linear,
-    k2: Linear,
+    q1: Dense,
+    q2: Dense,
+    k1: Dense,
+    k2: Dense,
     emb: Tensor,
-    l1: Linear,
-    l2: Linear,
-    head: Linear,
+    l1: Dense,
+    l2: Dense,
+    head: Dense,
 }
 
 impl CandleActor {
@@ -178,9 +178,9 @@ impl CandleActor {
 
     /// The weights as the runtime's reference actor.
     pub fn to_runtime(&self) -> Result<ActorF32> {
-        fn lin<const I: usize, const O: usize>(l: &Linear) -> Result<RtLinear<I, O>> {
+        fn lin<const I: usize, const O: usize>(l: &Dense) -> Result<RtLinear<I, O>> {
             let w: Vec<Vec<f32>> = l.weight().to_vec2()?;
-            let b: Vec<f32> = l.bias().expect("bias").to_vec1()?;
+            let b: Vec<f32> = l.bias().to_vec1()?;
             let mut out = RtLinear::<I, O>::zeros();
             for (o, row) in w.iter().enumerate() {
                 out.w[o].copy_from_slice(row);

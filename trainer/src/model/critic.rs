@@ -19,9 +19,9 @@
 //! the batch), not once per agent. With the group branch off
 //! (`--no-group-critic`, MAPPO) the critic is `V_base` alone.
 
-use super::linear;
+use super::{linear, Dense};
 use candle_core::{DType, Device, Module, Result, Tensor, D};
-use candle_nn::{Linear, VarBuilder, VarMap};
+use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::G_MAX;
 use swarmpilot_runtime::OBS_DIM;
 
@@ -31,9 +31,9 @@ pub const CRITIC_HIDDEN: usize = 64;
 /// An MLP with two ReLU hidden layers.
 #[derive(Debug)]
 struct Mlp2 {
-    l1: Linear,
-    l2: Linear,
-    out: Option<Linear>,
+    l1: Dense,
+    l2: Dense,
+    out: Option<Dense>,
 }
 
 impl Mlp2 {
@@ -112,9 +112,9 @@ pub struct GroupCritic {
     pub group_branch: bool,
     base: Mlp2,
     phi: Mlp2,
-    refine: Linear,
+    refine: Dense,
     f_grp: Mlp2,
-    gate: Linear,
+    gate: Dense,
 }
 
 impl GroupCritic {
