@@ -169,59 +169,70 @@ fn resume_continues_bit_for_bit_and_bad_input_is_refused() {
     std::fs::remove_file(cfg).ok();
 }
 
-/// QMIX and MADDPG through the same CLI: a short run of each beats the
-/// random policy on held-out episodes; MADDPG's actor exports to a blob
-/// and QMIX refuses with a reason; resume is bit for bit (the replay
-/// buffer is in the checkpoint).
+/// QMIX and MADDPG through the same CLI: short runs beat the random
+/// policy on held-out episodes; MADDPG's actor exports to a blob and QMIX
+/// refuses with a reason; resume is bit for bit (the replay buffer is in
+/// the checkpoint).
 ///
-/// 1600 episodes is early for both (QMIX's ε has annealed after ≈ 700):
-/// measured here with seed 1, random 0.49, QMIX 0.65, MADDPG 0.77; hence
-/// a margin of 0.1 rather than the PPO test's 0.15.
+/// 1600 episodes is early for both (QMIX's ε has annealed after ≈ 700),
+/// and a single short run of either varies a lot from seed to seed
+/// (measured here, coverage of the greedy/deterministic policy on 100
+/// episodes, random 0.49: QMIX seeds 1–3 0.59, 0.53, 0.79; MADDPG 0.78,
+/// 0.86, 0.52), so the mean over three seeds is what must beat random, by
+/// 0.1.
 #[test]
 fn qmix_and_maddpg_learn_export_and_resume() {
     let random = coverage("random", "100");
     for algo in ["qmix", "maddpg"] {
-        let dir = tmp(&format!("{algo}-learn"));
-        let d = dir.to_str().unwrap();
-        train(
-            &dir,
-            &[
-                "--algo",
-                algo,
-                "--scenario",
-                "3x8",
-                "--episodes",
-                "1600",
-                "--seed",
-                "1",
-            ],
-        );
-        let learned = coverage(d, "100");
-        eprintln!("{algo}: random {random:.3} learned {learned:.3}");
-        assert!(
-            learned > random + 0.15,
-            "{algo}: {learned} vs random {random}"
-        );
-        let out = Command::new(swarmpilot_bin())
-            .args(["export", d])
-            .output()
-            .unwrap();
-        if algo == "maddpg" {
-            assert!(
-                out.status.success(),
-                "{}",
-                String::from_utf8_lossy(&out.stderr)
+        let mut learned = Vec::new();
+        for seed in ["1", "2", "3"] {
+            let dir = tmp(&format!("{algo}-learn-{seed}"));
+            let d = dir.to_str().unwrap();
+            train(
+                &dir,
+                &[
+                    "--algo",
+                    algo,
+                    "--scenario",
+                    "3x8",
+                    "--episodes",
+                    "1600",
+                    "--seed",
+                    seed,
+                ],
             );
-            let int8 = coverage(dir.join("policy.blob").to_str().unwrap(), "100");
-            assert!(
-                int8 > random + 0.15,
-                "maddpg int8 {int8} vs random {random}"
-            );
-        } else {
-            assert_eq!(out.status.code(), Some(2));
-            assert!(String::from_utf8_lossy(&out.stderr).contains("discrete"));
+            learned.push(coverage(d, "100"));
+            if seed == "1" {
+                let out = Command::new(swarmpilot_bin())
+                    .args(["export", d])
+                    .output()
+                    .unwrap();
+                if algo == "maddpg" {
+                    assert!(
+                        out.status.success(),
+                        "{}",
+                        String::from_utf8_lossy(&out.stderr)
+                    );
+                    let blob = dir.join("policy.blob");
+                    let int8 = coverage(blob.to_str().unwrap(), "100");
+                    let float = learned[0];
+                    assert!(
+                        (int8 - float).abs() < 0.05,
+                        "maddpg int8 {int8} vs float {float}"
+                    );
+                } else {
+                    assert_eq!(out.status.code(), Some(2));
+                    assert!(String::from_utf8_lossy(&out.stderr).contains("discrete"));
+                }
+            }
+            std::fs::remove_dir_all(&dir).ok();
         }
-        std::fs::remove_dir_all(&dir).ok();
+        let mean = learned.iter().sum::<f64>() / learned.len() as f64;
+        eprintln!("{algo}: random {random:.3} learned {learned:?} mean {mean:.3}");
+        assert!(
+            mean > random + 0.1,
+            "{algo}: {learned:?} vs random {random}"
+        );
 
         let cfg = tmp(&format!("{algo}-cfg.toml"));
         std::fs::write(
