@@ -176,6 +176,26 @@ pub fn read_checkpoint(path: &Path) -> Result<Loaded, TrainError> {
     })
 }
 
+/// What a trainer's `resume` starts from: the checkpoint's config (with
+/// `episodes` replacing the budget when given, so a resumed run may be
+/// extended), its state parsed as `S`, and its tensors.
+pub fn read_for_resume<S: serde::de::DeserializeOwned>(
+    path: &Path,
+    episodes: Option<u64>,
+) -> Result<(TrainConfig, S, HashMap<String, Tensor>), TrainError> {
+    let Loaded {
+        mut cfg,
+        state,
+        tensors,
+    } = read_checkpoint(path)?;
+    if let Some(e) = episodes {
+        cfg.episodes = e;
+    }
+    let s: S =
+        serde_json::from_str(&state).map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
+    Ok((cfg, s, tensors))
+}
+
 /// The error for a checkpoint that cannot be used.
 pub fn ckpt_err(path: &Path, reason: String) -> TrainError {
     TrainError::Checkpoint {

@@ -20,8 +20,7 @@
 //!   each component's half range), clamped into the action ranges.
 
 use crate::checkpoint::{
-    ckpt_err, load_vars, read_checkpoint, sorted_vars, var_tensors, write_checkpoint, Loaded,
-    RngState,
+    ckpt_err, load_vars, read_for_resume, sorted_vars, var_tensors, write_checkpoint, RngState,
 };
 use crate::config::{Algo, TrainConfig};
 use crate::init::orthogonal_init;
@@ -409,17 +408,8 @@ impl MaddpgTrainer {
 
     /// Restores a run from its checkpoint (`episodes` may extend it).
     pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
-        let Loaded {
-            mut cfg,
-            state,
-            tensors,
-        } = read_checkpoint(path)?;
-        if let Some(e) = episodes {
-            cfg.episodes = e;
-        }
+        let (cfg, s, tensors) = read_for_resume::<OffPolicyState>(path, episodes)?;
         let mut t = MaddpgTrainer::new(cfg)?;
-        let s: OffPolicyState =
-            serde_json::from_str(&state).map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
         load_vars(path, &t.online.actor_vars, &tensors, "")?;
         load_vars(path, &t.online.critic_vars, &tensors, "")?;
         load_vars(path, &t.target.actor_vars, &tensors, "target.")?;

@@ -21,8 +21,8 @@
 //! discrete head in the blob format: `|A|` outputs and an argmax).
 
 use crate::checkpoint::{
-    ckpt_err, load_vars, read_checkpoint, sorted_vars, var_tensors, write_checkpoint, Loaded,
-    RngState,
+    ckpt_err, load_vars, read_checkpoint, read_for_resume, sorted_vars, var_tensors,
+    write_checkpoint, Loaded, RngState,
 };
 use crate::config::{Algo, QmixConfig, TrainConfig};
 use crate::init::orthogonal_init;
@@ -389,17 +389,8 @@ impl QmixTrainer {
 
     /// Restores a run from its checkpoint (`episodes` may extend it).
     pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
-        let Loaded {
-            mut cfg,
-            state,
-            tensors,
-        } = read_checkpoint(path)?;
-        if let Some(e) = episodes {
-            cfg.episodes = e;
-        }
+        let (cfg, s, tensors) = read_for_resume::<OffPolicyState>(path, episodes)?;
         let mut t = QmixTrainer::new(cfg)?;
-        let s: OffPolicyState =
-            serde_json::from_str(&state).map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
         load_vars(path, &t.online.vars, &tensors, "")?;
         load_vars(path, &t.target.vars, &tensors, "target.")?;
         t.opt

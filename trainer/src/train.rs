@@ -20,8 +20,8 @@
 //! bit-for-bit.
 
 use crate::checkpoint::{
-    ckpt_err, load_vars, read_checkpoint, read_config, sorted_vars, var_tensors, write_checkpoint,
-    Loaded, RngState,
+    ckpt_err, load_vars, read_checkpoint, read_config, read_for_resume, sorted_vars, var_tensors,
+    write_checkpoint, Loaded, RngState,
 };
 use crate::config::{GrouperKind, TrainConfig};
 use crate::contrastive::{advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks};
@@ -687,17 +687,8 @@ impl Trainer {
     /// The checkpoint's config is used except for `episodes` (so a resumed
     /// run may be extended).
     pub fn resume(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
-        let Loaded {
-            mut cfg,
-            state,
-            tensors,
-        } = read_checkpoint(path)?;
-        if let Some(e) = episodes {
-            cfg.episodes = e;
-        }
+        let (cfg, c, tensors) = read_for_resume::<Counters>(path, episodes)?;
         let mut t = Trainer::new(cfg)?;
-        let c: Counters =
-            serde_json::from_str(&state).map_err(|e| ckpt_err(path, format!("bad state: {e}")))?;
         load_vars(path, &t.actor_vars, &tensors, "")?;
         load_vars(path, &t.critic_vars, &tensors, "")?;
         t.opt_actor
