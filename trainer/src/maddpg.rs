@@ -489,14 +489,8 @@ mod tests {
         let m2 = a.step().unwrap();
         let mut b = MaddpgTrainer::resume(&p, None).unwrap();
         let m2b = b.step().unwrap();
-        let strip = |m: IterationMetrics| {
-            serde_json::to_string(&IterationMetrics {
-                steps_per_s: 0.0,
-                wall_s: 0.0,
-                ..m
-            })
-            .unwrap()
-        };
+        // Compared as JSON (NaN, for no finished episode, is null there).
+        let strip = crate::train::without_timing;
         assert_eq!(strip(m2), strip(m2b));
         // The exporter's loader reads the online actor out of the
         // checkpoint: the same weights the trainer had.

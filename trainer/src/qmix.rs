@@ -556,14 +556,8 @@ mod tests {
         let m2 = a.step().unwrap();
         let mut b = QmixTrainer::resume(&p, None).unwrap();
         let m2b = b.step().unwrap();
-        let strip = |m: IterationMetrics| {
-            serde_json::to_string(&IterationMetrics {
-                steps_per_s: 0.0,
-                wall_s: 0.0,
-                ..m
-            })
-            .unwrap()
-        };
+        // Compared as JSON (NaN, for no finished episode, is null there).
+        let strip = crate::train::without_timing;
         assert_eq!(strip(m2), strip(m2b));
         assert!(b.step().is_ok(), "the ring wraps (6 slots, 12 episodes)");
         // The greedy policy loads from the checkpoint and acts in range.

@@ -422,22 +422,16 @@ pub fn iteration_record(
     wall_s: f64,
 ) -> crate::train::IterationMetrics {
     let fin = &c.finished;
-    let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
-        if fin.is_empty() {
-            f64::NAN
-        } else {
-            fin.iter().map(f).sum::<f64>() / fin.len() as f64
-        }
-    };
+    let [reward, coverage, delay, energy] = crate::train::episode_means(fin);
     crate::train::IterationMetrics {
         iteration: s.iteration,
         episodes: s.episodes,
         env_steps: s.env_steps,
         agent_steps: s.env_steps * nu as u64,
-        reward: mean(&|m| m.episode_return as f64),
-        coverage: mean(&|m| m.coverage_rate as f64),
-        delay: mean(&|m| m.mean_inspection_delay_s as f64),
-        energy: mean(&|m| m.energy_j as f64),
+        reward,
+        coverage,
+        delay,
+        energy,
         iteration_episodes: fin.len() as u64,
         policy_loss: u.policy_loss,
         value_loss: u.td_loss,

@@ -146,6 +146,36 @@ pub struct IterationMetrics {
     pub q_mean: f64,
 }
 
+/// Mean return, coverage, delay and energy of the episodes that finished in
+/// an iteration (NaN for none), as every algorithm's record reports them.
+pub(crate) fn episode_means(fin: &[swarmpilot_sim::EpisodeMetrics]) -> [f64; 4] {
+    let mean = |f: &dyn Fn(&swarmpilot_sim::EpisodeMetrics) -> f64| {
+        if fin.is_empty() {
+            f64::NAN
+        } else {
+            fin.iter().map(f).sum::<f64>() / fin.len() as f64
+        }
+    };
+    [
+        mean(&|m| m.episode_return as f64),
+        mean(&|m| m.coverage_rate as f64),
+        mean(&|m| m.mean_inspection_delay_s as f64),
+        mean(&|m| m.energy_j as f64),
+    ]
+}
+
+/// A record as JSON without its timing fields (which differ between two
+/// runs of the same iteration): what the bit-for-bit resume tests compare.
+#[cfg(test)]
+pub(crate) fn without_timing(m: IterationMetrics) -> String {
+    serde_json::to_string(&IterationMetrics {
+        steps_per_s: 0.0,
+        wall_s: 0.0,
+        ..m
+    })
+    .expect("metrics serialise")
+}
+
 /// The run's counters, saved with the checkpoint.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 struct Counters {
@@ -628,23 +658,17 @@ impl Trainer {
         c.actor_steps = self.opt_actor.steps();
         c.critic_steps = self.opt_critic.steps();
         let fin = &r.finished;
-        let mean = |f: &dyn Fn(&swarmpilot_sim::EpisodeMetrics) -> f64| {
-            if fin.is_empty() {
-                f64::NAN
-            } else {
-                fin.iter().map(f).sum::<f64>() / fin.len() as f64
-            }
-        };
+        let [reward, coverage, delay, energy] = episode_means(fin);
         let secs = t0.elapsed().as_secs_f64();
         Ok(IterationMetrics {
             iteration: c.iteration,
             episodes: c.episodes,
             env_steps: c.env_steps,
             agent_steps: c.env_steps * nu as u64,
-            reward: mean(&|m| m.episode_return as f64),
-            coverage: mean(&|m| m.coverage_rate as f64),
-            delay: mean(&|m| m.mean_inspection_delay_s as f64),
-            energy: mean(&|m| m.energy_j as f64),
+            reward,
+            coverage,
+            delay,
+            energy,
             iteration_episodes: fin.len() as u64,
             policy_loss: pl / kf,
             value_loss: vl / kf,
@@ -796,14 +820,7 @@ mod tests {
         assert_eq!(b.iteration(), 1);
         let mb = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
-        let strip = |m: IterationMetrics| {
-            serde_json::to_string(&IterationMetrics {
-                steps_per_s: 0.0,
-                wall_s: 0.0,
-                ..m
-            })
-            .unwrap()
-        };
+        let strip = crate::train::without_timing;
         assert_eq!(strip(ma), strip(mb));
         assert_eq!(a.runtime_actor().unwrap(), b.runtime_actor().unwrap());
         // A corrupt file is an error naming the file, not a panic.
