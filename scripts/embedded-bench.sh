@@ -26,7 +26,10 @@ timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
   -plugin "$plugin,start=0x$start,end=0x$end,out=$counts" -kernel "$elf" >"$log"
 insns=$(awk '$1 == "instructions" { print $2 }' "$counts")
 windows=$(awk '$1 == "windows" { print $2 }' "$counts")
-macs=$(awk '$1 == "macs" { print $2 }' "$log")
+macs_done=$(awk '$1 == "macs_performed" { print $2 }' "$log")
+macs_most=$(awk '$1 == "macs_most" { print $2 }' "$log")
+records=$(awk '$1 == "inferences" { print $2 }' "$log")
+[ "$records" = "$windows" ] || { echo "firmware ran $records inferences, plugin saw $windows windows" >&2; exit 1; }
 stack=$(awk '$1 == "stack_bytes" { print $2 }' "$log")
 # Flash: what is loaded from ROM (.vector_table, .text, .rodata, .data's
 # load image); RAM: .data + .bss + .uninit (the stack comes on top).
@@ -42,7 +45,10 @@ while read -r name size; do
 done < <(readelf -SW "$elf" | sed -n 's/^ *\[ *[0-9]*\] *\(\.[^ ]*\) *[A-Z_]* *[0-9a-f]* *[0-9a-f]* *\([0-9a-f]*\).*/\1 \2/p')
 blob=$(stat -c %s runtime/tests/golden/policy.blob)
 per=$((insns / windows))
-ipm=$(awk -v a="$per" -v b="$macs" 'BEGIN { printf "%.2f", a / b }')
+macs=$((macs_done / windows))
+# Instructions over the MACs these inferences really performed (the golden
+# records have between 0 and 4 neighbours; absent ones cost nothing).
+ipm=$(awk -v a="$insns" -v b="$macs_done" 'BEGIN { printf "%.2f", a / b }')
 cat <<JSON
-{"target": "cortex-m4 (qemu mps2-an386)", "inferences": $windows, "instructions_per_inference": $per, "macs": $macs, "instructions_per_mac": $ipm, "stack_bytes": $stack, "flash_bytes": $flash, "ram_bytes": $ram, "blob_bytes": $blob}
+{"target": "cortex-m4 (qemu mps2-an386)", "inferences": $windows, "instructions_per_inference": $per, "macs": $macs, "macs_most": $macs_most, "instructions_per_mac": $ipm, "stack_bytes": $stack, "flash_bytes": $flash, "ram_bytes": $ram, "blob_bytes": $blob}
 JSON

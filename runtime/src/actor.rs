@@ -19,7 +19,7 @@
 //! same attention and the same squashing functions of this module; only the
 //! dense products differ. The trainer's float actor is this computation.
 
-use crate::obs::{K_NEIGHBOURS, NEIGHBOURS_AT, NEIGHBOUR_SLOT, OBS_DIM};
+use crate::obs::{neighbour_present, K_NEIGHBOURS, NEIGHBOURS_AT, NEIGHBOUR_SLOT, OBS_DIM};
 
 /// Nodes of the ego graph: the UAV and its neighbour slots.
 pub const NODES: usize = 1 + K_NEIGHBOURS;
@@ -130,8 +130,8 @@ pub fn ego_graph(obs: &[f32; OBS_DIM]) -> EgoGraph {
     x[0][0] = 1.0;
     present[0] = true;
     for k in 0..K_NEIGHBOURS {
-        let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
-        if obs[s] > 0.5 {
+        if neighbour_present(obs, k) {
+            let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
             present[k + 1] = true;
             x[k + 1].copy_from_slice(&obs[s..s + NEIGHBOUR_SLOT]);
         }

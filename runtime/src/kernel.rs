@@ -86,6 +86,31 @@ pub fn matvec_i8_rows<const R: usize>(w: &[u8], cols: usize, x: &[i8]) -> [i32; 
     out
 }
 
+/// `W·x` for an `R × C` matrix whose shape is known when compiled (every
+/// layer of the actor's is), returned as a new array: the same sums as
+/// [`matvec_i8`]. `w` must hold `R·C` bytes; a shorter one is treated as
+/// zero-padded (no panic).
+///
+/// On the M4 (`dsp`), with `R` a multiple of four and `4 ≤ C ≤ COL_BLOCK`,
+/// four rows at a time go through one fully unrolled block of `SXTB16` +
+/// `SMLAD` whose offsets are constants: no loop over columns, no per-row
+/// set-up, the tail columns read byte by byte (nothing past a row), ≈ 1.3
+/// instructions per MAC at `C = 64`. Other shapes take [`matvec_i8_rows`].
+#[inline]
+pub fn matvec_i8_fixed<const R: usize, const C: usize>(w: &[u8], x: &[i8; C]) -> [i32; R] {
+    #[cfg(all(target_arch = "arm", feature = "dsp"))]
+    {
+        if R % 4 == 0 && R > 0 && C >= 4 && C <= COL_BLOCK && w.len() >= R * C {
+            // SAFETY: the shape conditions just checked are the kernel's.
+            #[allow(unsafe_code)]
+            unsafe {
+                return dsp::quad_rows::<R, C>(w.as_ptr(), x);
+            }
+        }
+    }
+    matvec_i8_rows::<R>(w, C, x)
+}
+
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
 #[allow(unsafe_code)]
 mod dsp {
@@ -212,6 +237,137 @@ mod dsp {
             acc += unsafe { (*w.add(c) as i8 as i32) * (*x.add(c) as i32) };
         }
         acc
+    }
+
+    /// `W·x` for `R` rows (a multiple of four) of `C` columns (`4 ≤ C ≤
+    /// COL_BLOCK`), four rows per pass of one unrolled block: per group of
+    /// four columns one `LDRD` of the expanded input and per row one `LDR`,
+    /// two `SXTB16`, two `SMLAD` (the first group `SMUAD`, which starts the
+    /// sums); the `C mod 4` tail columns per row one `LDRSB` and one
+    /// `SMLAxy` each, so no byte past a row is read. Every offset is a
+    /// constant of the shape (`.rept` over the groups).
+    ///
+    /// # Safety
+    /// `w` readable for `R·C` bytes.
+    pub unsafe fn quad_rows<const R: usize, const C: usize>(w: *const u8, x: &[i8; C]) -> [i32; R] {
+        let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); BUF_WORDS];
+        expand(x, &mut buf);
+        let mut out = core::mem::MaybeUninit::<[i32; R]>::uninit();
+        let op = out.as_mut_ptr() as *mut i32;
+        // SAFETY: per the contract, rows `4k .. 4k + 3` lie within `w`
+        // (`w0` steps by `4·C` bytes, `R / 4` times), the expanded input
+        // holds `⌈C/4⌉` groups, the tail loads stay inside each row, and
+        // the stores cover exactly the `R` outputs before they are read.
+        unsafe {
+            asm!(
+                "2:",
+                "ldrd {xa}, {xb}, [{xp}]",
+                "ldr {w}, [{w0}]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smuad {a0}, {t}, {xa}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldr {w}, [{w0}, #{c1}]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smuad {a1}, {t}, {xa}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldr {w}, [{w0}, #{c2}]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smuad {a2}, {t}, {xa}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldr {w}, [{w0}, #{c3}]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smuad {a3}, {t}, {xa}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                ".set swp_g, 1",
+                ".rept {groups} - 1",
+                "ldrd {xa}, {xb}, [{xp}, #(8 * swp_g)]",
+                "ldr {w}, [{w0}, #(4 * swp_g)]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a0}, {t}, {xa}, {a0}",
+                "smlad {a0}, {w}, {xb}, {a0}",
+                "ldr {w}, [{w0}, #({c1} + 4 * swp_g)]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a1}, {t}, {xa}, {a1}",
+                "smlad {a1}, {w}, {xb}, {a1}",
+                "ldr {w}, [{w0}, #({c2} + 4 * swp_g)]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a2}, {t}, {xa}, {a2}",
+                "smlad {a2}, {w}, {xb}, {a2}",
+                "ldr {w}, [{w0}, #({c3} + 4 * swp_g)]",
+                "sxtb16 {t}, {w}",
+                "sxtb16 {w}, {w}, ror #8",
+                "smlad {a3}, {t}, {xa}, {a3}",
+                "smlad {a3}, {w}, {xb}, {a3}",
+                ".set swp_g, swp_g + 1",
+                ".endr",
+                // Tail columns 4G, 4G + 1, 4G + 2 meet the low half of the
+                // padded group's first word, the low half of its second,
+                // the high half of its first.
+                ".if {tail} >= 1",
+                "ldrd {xa}, {xb}, [{xp}, #(8 * {groups})]",
+                "ldrsb {w}, [{w0}, #(4 * {groups})]",
+                "smlabb {a0}, {w}, {xa}, {a0}",
+                "ldrsb {w}, [{w0}, #({c1} + 4 * {groups})]",
+                "smlabb {a1}, {w}, {xa}, {a1}",
+                "ldrsb {w}, [{w0}, #({c2} + 4 * {groups})]",
+                "smlabb {a2}, {w}, {xa}, {a2}",
+                "ldrsb {w}, [{w0}, #({c3} + 4 * {groups})]",
+                "smlabb {a3}, {w}, {xa}, {a3}",
+                ".endif",
+                ".if {tail} >= 2",
+                "ldrsb {w}, [{w0}, #(4 * {groups} + 1)]",
+                "smlabb {a0}, {w}, {xb}, {a0}",
+                "ldrsb {w}, [{w0}, #({c1} + 4 * {groups} + 1)]",
+                "smlabb {a1}, {w}, {xb}, {a1}",
+                "ldrsb {w}, [{w0}, #({c2} + 4 * {groups} + 1)]",
+                "smlabb {a2}, {w}, {xb}, {a2}",
+                "ldrsb {w}, [{w0}, #({c3} + 4 * {groups} + 1)]",
+                "smlabb {a3}, {w}, {xb}, {a3}",
+                ".endif",
+                ".if {tail} >= 3",
+                "ldrsb {w}, [{w0}, #(4 * {groups} + 2)]",
+                "smlabt {a0}, {w}, {xa}, {a0}",
+                "ldrsb {w}, [{w0}, #({c1} + 4 * {groups} + 2)]",
+                "smlabt {a1}, {w}, {xa}, {a1}",
+                "ldrsb {w}, [{w0}, #({c2} + 4 * {groups} + 2)]",
+                "smlabt {a2}, {w}, {xa}, {a2}",
+                "ldrsb {w}, [{w0}, #({c3} + 4 * {groups} + 2)]",
+                "smlabt {a3}, {w}, {xa}, {a3}",
+                ".endif",
+                "add {w0}, {w0}, #{c4}",
+                "strd {a0}, {a1}, [{out}], #8",
+                "strd {a2}, {a3}, [{out}], #8",
+                "cmp {out}, {end}",
+                "bne 2b",
+                xp = in(reg) buf.as_ptr() as *const u32,
+                w0 = inout(reg) w => _,
+                out = inout(reg) op => _,
+                end = in(reg) op.add(R),
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                xa = out(reg) _,
+                xb = out(reg) _,
+                w = out(reg) _,
+                t = out(reg) _,
+                c1 = const C,
+                c2 = const 2 * C,
+                c3 = const 3 * C,
+                c4 = const 4 * C,
+                groups = const C / 4,
+                tail = const C % 4,
+                options(nostack),
+            );
+            out.assume_init()
+        }
     }
 
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {

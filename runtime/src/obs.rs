@@ -48,6 +48,14 @@ pub const ZONES_AT: usize = FAULTS_AT + K_FAULTS * FAULT_SLOT;
 /// Length of one observation vector.
 pub const OBS_DIM: usize = ZONES_AT + K_ZONES * ZONE_SLOT;
 
+/// Whether neighbour slot `k < K_NEIGHBOURS` of `obs` holds a neighbour
+/// (its mask is set: above ½, so any value written as 1 counts and a NaN
+/// does not). Slots beyond the capacity are absent.
+#[inline]
+pub fn neighbour_present(obs: &[f32; OBS_DIM], k: usize) -> bool {
+    k < K_NEIGHBOURS && obs[NEIGHBOURS_AT + k * NEIGHBOUR_SLOT] > 0.5
+}
+
 /// The physical scales that normalise an observation. They come from the
 /// scenario (simulator, trainer) or from the mission (bridge).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -578,13 +586,10 @@ impl ObsEncoder {
     /// The offset (m) of neighbour slot `k` from the UAV, if the slot is
     /// present: the inverse of the encoding, used to build the ego graph.
     pub fn neighbour_offset_m(&self, obs: &[f32; OBS_DIM], k: usize) -> Option<Vec2> {
-        if k >= K_NEIGHBOURS {
+        if !neighbour_present(obs, k) {
             return None;
         }
         let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
-        if obs[s] <= 0.5 {
-            return None;
-        }
         let r = self.scale.comm_range_m;
         Some([obs[s + 1] * r, obs[s + 2] * r])
     }

@@ -17,12 +17,12 @@
 //! on x86-64 and on a Cortex-M4.
 
 use crate::actor::{
-    aggregate, aggregate_row, attention_message, ego_graph, mlp_input, relu, squash, ActorFlags,
+    aggregate, aggregate_row, attention_message, ego_graph, mlp_input, squash, ActorFlags,
     EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
     NODE_FEAT,
 };
-use crate::kernel::matvec_i8_rows;
-use crate::obs::{K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
+use crate::kernel::matvec_i8_fixed;
+use crate::obs::{neighbour_present, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use serde::{Deserialize, Serialize};
 
 /// First four bytes of every policy blob.
@@ -234,12 +234,14 @@ pub fn requantize_relu(acc: i32, m: i32, t: u32) -> i8 {
     let p = acc as i64 * m as i64;
     if t >= 33 {
         // Every layer of a normal policy: 2^(t−1) lies wholly in the high
-        // word, so it is added there and the high word is shifted (exact:
-        // the low word of the sum is the product's, nothing carries out of
-        // it, and it is below the result's least significant bit). One
-        // SMULL, an add, a shift and a USAT on Armv7E-M.
-        let hi = (p >> 32) as i32 + (1i32 << (t - 33));
-        (hi >> (t - 32)).clamp(0, 127) as i8
+        // word, so the low word cannot change the result (nothing carries
+        // out of it, and it is below the result's least significant bit),
+        // and with k = t − 33, (hi + 2^k) >> (k + 1) = ((hi >> k) + 1) >> 1
+        // (write hi = q·2^k + r, 0 ≤ r < 2^k: both are ⌊(q + 1)/2⌋). On
+        // Armv7E-M: one SMULL, a shift, an add and a USAT (with its own
+        // shift). |hi| < 2^30, so the add cannot overflow.
+        let hi = (p >> 32) as i32;
+        (((hi >> (t - 33)) + 1) >> 1).clamp(0, 127) as i8
     } else {
         ((p + (1i64 << (t - 1))) >> t).clamp(0, 127) as i8
     }
@@ -443,18 +445,38 @@ pub const PARAMETERS: usize = {
     n
 };
 
-/// Multiply-accumulates of one inference with every neighbour slot present
-/// (the most work): the GCN's first layers for every node of both
+/// Multiply-accumulates of one inference on an ego graph of `nodes`
+/// present nodes (the UAV and `nodes − 1` neighbours, `1 ≤ nodes ≤
+/// NODES`): the GCN's first layers for every present node of both
 /// encoders, their second layers for the query row and the key rows, the
-/// aggregations `Â·X` and `Â[i]·H`, the attention dots and the MLP.
-pub const MACS: usize = 2 * NODES * NODE_FEAT * GCN_HIDDEN
-    + NODES * GCN_HIDDEN * GCN_OUT
-    + NODES * NODES * NODE_FEAT
-    + NODES * NODES * GCN_HIDDEN
-    + K_NEIGHBOURS * GCN_OUT
-    + MLP_IN * MLP_HIDDEN
-    + MLP_HIDDEN * MLP_HIDDEN
-    + MLP_HIDDEN * ACTION_DIM;
+/// aggregations `Â·X` and `Â[i]·H` over present nodes, the attention dots
+/// and the MLP. Absent nodes cost nothing, so this is what an inference
+/// on such an observation really computes.
+pub const fn macs_with_nodes(nodes: usize) -> usize {
+    let p = nodes;
+    2 * p * NODE_FEAT * GCN_HIDDEN
+        + p * GCN_HIDDEN * GCN_OUT
+        + p * p * NODE_FEAT
+        + p * p * GCN_HIDDEN
+        + p.saturating_sub(1) * GCN_OUT
+        + MLP_IN * MLP_HIDDEN
+        + MLP_HIDDEN * MLP_HIDDEN
+        + MLP_HIDDEN * ACTION_DIM
+}
+
+/// Multiply-accumulates of one inference with every neighbour slot present
+/// (the most work).
+pub const MACS: usize = macs_with_nodes(NODES);
+
+/// Multiply-accumulates of one inference on `obs` ([`macs_with_nodes`] of
+/// its present neighbours; the message's share is counted even when a
+/// policy was trained without it).
+pub fn macs_for(obs: &[f32; OBS_DIM]) -> usize {
+    let neighbours = (0..K_NEIGHBOURS)
+        .filter(|&k| neighbour_present(obs, k))
+        .count();
+    macs_with_nodes(1 + neighbours)
+}
 
 impl<'a> Policy<'a> {
     /// Validates a blob and borrows its weights. Checks, in order: magic,
@@ -534,26 +556,27 @@ impl<'a> Policy<'a> {
         }
     }
 
-    /// One GCN layer's dense part on one aggregated row: `W·row + b`, int8
-    /// products dequantised to `f32`.
-    fn gcn_dense<const I: usize, const O: usize>(
+    /// One GCN layer's dense part on one aggregated row, written into `y`:
+    /// `W·row + b`, the int8 products dequantised to `f32`; with `RELU`,
+    /// negative results become zero (as [`crate::actor::relu`]).
+    fn gcn_dense<const I: usize, const O: usize, const RELU: bool>(
         l: &GcnLayer<'_>,
         inv: f32,
         row: &[f32; I],
-    ) -> [f32; O] {
+        y: &mut [f32; O],
+    ) {
         let mut xq = [0i8; I];
         for (q, v) in xq.iter_mut().zip(row) {
             *q = quantize(*v, inv);
         }
-        let acc: [i32; O] = matvec_i8_rows(l.weight, I, &xq);
-        let mut y = [0.0f32; O];
+        let acc: [i32; O] = matvec_i8_fixed(l.weight, &xq);
         let params = l.dequant.chunks_exact(4).zip(l.bias.chunks_exact(4));
         for ((yo, a), (d, b)) in y.iter_mut().zip(&acc).zip(params) {
             let d = f32::from_le_bytes([d[0], d[1], d[2], d[3]]);
             let b = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-            *yo = *a as f32 * d + b;
+            let v = *a as f32 * d + b;
+            *yo = if RELU && v < 0.0 { 0.0 } else { v };
         }
-        y
     }
 
     /// `ReLU((Â·X)·W₁ + b₁)` for the present nodes, as [`crate::actor::gcn_first`].
@@ -564,18 +587,17 @@ impl<'a> Policy<'a> {
         inv: f32,
     ) -> [[f32; GCN_HIDDEN]; NODES] {
         let mut h = [[0.0f32; GCN_HIDDEN]; NODES];
-        for n in 0..NODES {
-            if g.present[n] {
-                h[n] = Self::gcn_dense(l1, inv, &ax[n]);
-                relu(&mut h[n]);
+        for ((hn, axn), &present) in h.iter_mut().zip(ax).zip(&g.present) {
+            if present {
+                Self::gcn_dense::<NODE_FEAT, GCN_HIDDEN, true>(l1, inv, axn, hn);
             }
         }
         h
     }
 
     /// A hidden layer: `requantize_relu(b + W·x)`.
-    fn hidden(l: &HiddenLayer<'_>, x: &[i8], out: &mut [i8; MLP_HIDDEN]) {
-        let acc: [i32; MLP_HIDDEN] = matvec_i8_rows(l.weight, x.len(), x);
+    fn hidden<const I: usize>(l: &HiddenLayer<'_>, x: &[i8; I], out: &mut [i8; MLP_HIDDEN]) {
+        let acc: [i32; MLP_HIDDEN] = matvec_i8_fixed(l.weight, x);
         let params = l
             .bias
             .chunks_exact(4)
@@ -596,13 +618,15 @@ impl<'a> Policy<'a> {
         let g = ego_graph(obs);
         let ax = aggregate(&g.a_hat, &g.x);
         let hq = Self::gcn_first(&g, &ax, &self.p.q1, self.inv[0]);
-        let q0: [f32; GCN_OUT] =
-            Self::gcn_dense(&self.p.q2, self.inv[1], &aggregate_row(&g.a_hat[0], &hq));
+        let mut q0 = [0.0f32; GCN_OUT];
+        let hq0 = aggregate_row(&g.a_hat[0], &hq);
+        Self::gcn_dense::<GCN_HIDDEN, GCN_OUT, false>(&self.p.q2, self.inv[1], &hq0, &mut q0);
         let hk = Self::gcn_first(&g, &ax, &self.p.k1, self.inv[2]);
         let mut k = [[0.0f32; GCN_OUT]; NODES];
         for (j, kj) in k.iter_mut().enumerate().skip(1) {
             if g.present[j] {
-                *kj = Self::gcn_dense(&self.p.k2, self.inv[3], &aggregate_row(&g.a_hat[j], &hk));
+                let hkj = aggregate_row(&g.a_hat[j], &hk);
+                Self::gcn_dense::<GCN_HIDDEN, GCN_OUT, false>(&self.p.k2, self.inv[3], &hkj, kj);
             }
         }
         attention_message(&q0, &k, &g).0
@@ -625,7 +649,7 @@ impl<'a> Policy<'a> {
         }
         Self::hidden(&self.p.l1, &s.xq, &mut s.h1);
         Self::hidden(&self.p.l2, &s.h1, &mut s.h2);
-        let acc: [i32; ACTION_DIM] = matvec_i8_rows(self.p.head.weight, MLP_HIDDEN, &s.h2);
+        let acc: [i32; ACTION_DIM] = matvec_i8_fixed(self.p.head.weight, &s.h2);
         let mut mu = [0.0f32; ACTION_DIM];
         for (o, m) in mu.iter_mut().enumerate() {
             *m = (acc[o] + i32_at(self.p.head.bias, o)) as f32 * f32_at(self.p.head.dequant, o);

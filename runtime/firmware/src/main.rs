@@ -1,7 +1,8 @@
 //! Runs the int8 actor on the golden vectors and prints, over semihosting,
 //! one line per record with the action's two `f32` bit patterns in hex (the
 //! format of `runtime/tests/golden/expected.txt`), then the stack high-water
-//! mark. Exits QEMU with status 0, or 1 on any failure.
+//! mark, the MACs the inferences performed (absent neighbours cost none)
+//! and the most one inference performs. Exits QEMU with status 0, or 1 on any failure.
 //!
 //! `swp_bench_start` / `swp_bench_end` bracket each inference, so an
 //! instruction-counting QEMU plugin can measure exactly one inference.
@@ -76,6 +77,8 @@ fn main() -> ! {
         }
     };
     let mut scratch = Scratch::new();
+    let mut macs = 0usize;
+    let mut inferences = 0usize;
     let rec = 4 * (OBS_DIM + 1);
     for r in INPUTS.chunks_exact(rec) {
         let mut obs = [0.0f32; OBS_DIM];
@@ -89,10 +92,14 @@ fn main() -> ! {
         let a = policy.act(&obs, group, &mut scratch);
         swp_bench_end();
         let a = core::hint::black_box(a);
+        macs += swarmpilot_runtime::policy::macs_for(&obs);
+        inferences += 1;
         hprintln!("{:08x} {:08x}", a[0].to_bits(), a[1].to_bits());
     }
     hprintln!("stack_bytes {}", stack_high_water());
-    hprintln!("macs {}", swarmpilot_runtime::policy::MACS);
+    hprintln!("macs_performed {}", macs);
+    hprintln!("inferences {}", inferences);
+    hprintln!("macs_most {}", swarmpilot_runtime::policy::MACS);
     debug::exit(debug::EXIT_SUCCESS);
     fail()
 }

@@ -19,7 +19,8 @@ fn fail() -> ! {
 /// matrices of every column count 1–70 (blocks, padded groups and tails)
 /// and row counts 1–4, 16 and 64 (pairs, the odd last row). Returns the
 /// shapes checked (each through both entries, `matvec_i8` and
-/// `matvec_i8_rows`); a mismatch fails the run.
+/// `matvec_i8_rows`), then the fixed-shape entry `matvec_i8_fixed` on 60
+/// shapes; a mismatch fails the run.
 fn kernel_self_test() -> usize {
     const MAX_ROWS: usize = 64;
     const MAX_COLS: usize = 70;
@@ -63,7 +64,57 @@ fn kernel_self_test() -> usize {
         checked += rows_check::<16>(w, cols, &x[..cols]);
         checked += rows_check::<64>(w, cols, &x[..cols]);
     }
+    // The fixed-shape entry: its four-row unrolled kernel for every tail
+    // length and group count around the actor's shapes (5, 16, 58, 64
+    // columns), and the shapes that fall back to the general kernel.
+    checked += fixed_cols::<1>(w, &x);
+    checked += fixed_cols::<3>(w, &x);
+    checked += fixed_cols::<4>(w, &x);
+    checked += fixed_cols::<5>(w, &x);
+    checked += fixed_cols::<6>(w, &x);
+    checked += fixed_cols::<7>(w, &x);
+    checked += fixed_cols::<8>(w, &x);
+    checked += fixed_cols::<9>(w, &x);
+    checked += fixed_cols::<15>(w, &x);
+    checked += fixed_cols::<16>(w, &x);
+    checked += fixed_cols::<17>(w, &x);
+    checked += fixed_cols::<58>(w, &x);
+    checked += fixed_cols::<63>(w, &x);
+    checked += fixed_cols::<64>(w, &x);
+    checked += fixed_cols::<65>(w, &x);
     checked
+}
+
+/// `matvec_i8_fixed::<R, C>` against the definition for `C` columns and
+/// 2, 4, 16 and 64 rows; returns the shapes checked.
+fn fixed_cols<const C: usize>(w: &[u8], x: &[i8]) -> usize {
+    let mut xc = [0i8; C];
+    xc.copy_from_slice(&x[..C]);
+    fixed_check::<2, C>(w, &xc)
+        + fixed_check::<4, C>(w, &xc)
+        + fixed_check::<16, C>(w, &xc)
+        + fixed_check::<64, C>(w, &xc)
+}
+
+/// `matvec_i8_fixed::<R, C>` against the definition; returns 1.
+fn fixed_check<const R: usize, const C: usize>(w: &[u8], x: &[i8; C]) -> usize {
+    let wm = &w[..R * C];
+    let out: [i32; R] = swarmpilot_runtime::kernel::matvec_i8_fixed(wm, x);
+    for (r, &o) in out.iter().enumerate() {
+        let want: i32 = (0..C)
+            .map(|c| wm[r * C + c] as i8 as i32 * x[c] as i32)
+            .sum();
+        if o != want {
+            hprintln!(
+                "kernel mismatch (fixed entry): rows {} cols {} row {}",
+                R,
+                C,
+                r
+            );
+            fail()
+        }
+    }
+    1
 }
 
 /// `matvec_i8_rows::<R>` against the definition; returns 1 (one shape).
