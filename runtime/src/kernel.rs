@@ -98,17 +98,46 @@ pub fn matvec_i8_rows<const R: usize>(w: &[u8], cols: usize, x: &[i8]) -> [i32; 
 /// instructions per MAC at `C = 64`. Other shapes take [`matvec_i8_rows`].
 #[inline]
 pub fn matvec_i8_fixed<const R: usize, const C: usize>(w: &[u8], x: &[i8; C]) -> [i32; R] {
+    let mut out = [0i32; R];
+    matvec_i8_fixed_each::<R, C, _, _>(w, |c| x[c], |r, acc| out[r] = acc);
+    out
+}
+
+/// [`matvec_i8_fixed`] with the input given column by column and the sums
+/// handed over row by row: `x(c)` is called once for each `c < C`, in
+/// order, then `sink(r, Σ_c w[r·C + c]·x(c))` once for each `r < R`, in
+/// order. A layer that quantises its input on the fly passes the quantiser
+/// as `x`, and its requantisation or dequantisation as `sink`: the int8
+/// vector goes straight into the kernel's expanded form and the sums
+/// straight from registers into the next step, neither is stored.
+#[inline]
+pub fn matvec_i8_fixed_each<const R: usize, const C: usize, X, S>(w: &[u8], mut x: X, mut sink: S)
+where
+    X: FnMut(usize) -> i8,
+    S: FnMut(usize, i32),
+{
     #[cfg(all(target_arch = "arm", feature = "dsp"))]
     {
         if R % 4 == 0 && R > 0 && C >= 4 && C <= COL_BLOCK && w.len() >= R * C {
-            // SAFETY: the shape conditions just checked are the kernel's.
-            #[allow(unsafe_code)]
-            unsafe {
-                return dsp::quad_rows::<R, C>(w.as_ptr(), x);
+            let buf = dsp::expand_by::<C, X>(x);
+            for q in 0..R / 4 {
+                // SAFETY: rows 4q … 4q + 3 lie within `w` (checked above)
+                // and `buf` holds the expanded input of `C` columns.
+                #[allow(unsafe_code)]
+                let [a0, a1, a2, a3] = unsafe { dsp::quad::<C>(w.as_ptr().add(4 * q * C), &buf) };
+                sink(4 * q, a0);
+                sink(4 * q + 1, a1);
+                sink(4 * q + 2, a2);
+                sink(4 * q + 3, a3);
             }
+            return;
         }
     }
-    matvec_i8_rows::<R>(w, C, x)
+    let xq: [i8; C] = core::array::from_fn(&mut x);
+    let acc: [i32; R] = matvec_i8_rows::<R>(w, C, &xq);
+    for (r, a) in acc.into_iter().enumerate() {
+        sink(r, a);
+    }
 }
 
 #[cfg(all(target_arch = "arm", feature = "dsp"))]
@@ -144,6 +173,32 @@ mod dsp {
             g += 1;
         }
         g
+    }
+
+    /// The expanded input of [`quad`]: `⌈C/4⌉` groups of two words.
+    pub type Expanded = [core::mem::MaybeUninit<u32>; BUF_WORDS];
+
+    /// [`expand`] of the `C ≤ COL_BLOCK` values `x(0), …, x(C − 1)`, each
+    /// computed once, in order (the words past `⌈C/4⌉` groups stay
+    /// uninitialised and are never read).
+    #[inline(always)]
+    pub fn expand_by<const C: usize, F: FnMut(usize) -> i8>(mut x: F) -> Expanded {
+        let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); BUF_WORDS];
+        let e = |v: i8| v as i16 as u16 as u32;
+        for g in 0..C / 4 {
+            let (a, b, c, d) = (x(4 * g), x(4 * g + 1), x(4 * g + 2), x(4 * g + 3));
+            buf[2 * g].write(e(a) | (e(c) << 16));
+            buf[2 * g + 1].write(e(b) | (e(d) << 16));
+        }
+        if C % 4 != 0 {
+            let g = C / 4;
+            let a = x(4 * g);
+            let b = if C % 4 > 1 { x(4 * g + 1) } else { 0 };
+            let c = if C % 4 > 2 { x(4 * g + 2) } else { 0 };
+            buf[2 * g].write(e(a) | (e(c) << 16));
+            buf[2 * g + 1].write(e(b));
+        }
+        buf
     }
 
     /// Two rows over `groups ≥ 1` groups of four columns, added to `a0`,
@@ -239,28 +294,23 @@ mod dsp {
         acc
     }
 
-    /// `W·x` for `R` rows (a multiple of four) of `C` columns (`4 ≤ C ≤
-    /// COL_BLOCK`), four rows per pass of one unrolled block: per group of
-    /// four columns one `LDRD` of the expanded input and per row one `LDR`,
-    /// two `SXTB16`, two `SMLAD` (the first group `SMUAD`, which starts the
-    /// sums); the `C mod 4` tail columns per row one `LDRSB` and one
-    /// `SMLAxy` each, so no byte past a row is read. Every offset is a
+    /// Four rows of `C` columns (`4 ≤ C ≤ COL_BLOCK`) at `w` (row-major,
+    /// `C` bytes apart) against the expanded input: one unrolled block, per
+    /// group of four columns one `LDRD` of the input and per row one
+    /// `LDR`, two `SXTB16`, two `SMLAD` (the first group `SMUAD`, which
+    /// starts the sums); the `C mod 4` tail columns per row one `LDRSB` and
+    /// one `SMLAxy` each, so no byte past a row is read. Every offset is a
     /// constant of the shape (`.rept` over the groups).
     ///
     /// # Safety
-    /// `w` readable for `R·C` bytes.
-    pub unsafe fn quad_rows<const R: usize, const C: usize>(w: *const u8, x: &[i8; C]) -> [i32; R] {
-        let mut buf = [core::mem::MaybeUninit::<u32>::uninit(); BUF_WORDS];
-        expand(x, &mut buf);
-        let mut out = core::mem::MaybeUninit::<[i32; R]>::uninit();
-        let op = out.as_mut_ptr() as *mut i32;
-        // SAFETY: per the contract, rows `4k .. 4k + 3` lie within `w`
-        // (`w0` steps by `4·C` bytes, `R / 4` times), the expanded input
-        // holds `⌈C/4⌉` groups, the tail loads stay inside each row, and
-        // the stores cover exactly the `R` outputs before they are read.
+    /// `w` readable for `4·C` bytes; `buf` written by [`expand_by`]`::<C>`.
+    #[inline(always)]
+    pub unsafe fn quad<const C: usize>(w: *const u8, buf: &Expanded) -> [i32; 4] {
+        let (a0, a1, a2, a3): (i32, i32, i32, i32);
+        // SAFETY: per the contract: the loads stay within the four rows
+        // and the first ⌈C/4⌉ groups of `buf`.
         unsafe {
             asm!(
-                "2:",
                 "ldrd {xa}, {xb}, [{xp}]",
                 "ldr {w}, [{w0}]",
                 "sxtb16 {t}, {w}",
@@ -341,19 +391,12 @@ mod dsp {
                 "ldrsb {w}, [{w0}, #({c3} + 4 * {groups} + 2)]",
                 "smlabt {a3}, {w}, {xa}, {a3}",
                 ".endif",
-                "add {w0}, {w0}, #{c4}",
-                "strd {a0}, {a1}, [{out}], #8",
-                "strd {a2}, {a3}, [{out}], #8",
-                "cmp {out}, {end}",
-                "bne 2b",
                 xp = in(reg) buf.as_ptr() as *const u32,
-                w0 = inout(reg) w => _,
-                out = inout(reg) op => _,
-                end = in(reg) op.add(R),
-                a0 = out(reg) _,
-                a1 = out(reg) _,
-                a2 = out(reg) _,
-                a3 = out(reg) _,
+                w0 = in(reg) w,
+                a0 = out(reg) a0,
+                a1 = out(reg) a1,
+                a2 = out(reg) a2,
+                a3 = out(reg) a3,
                 xa = out(reg) _,
                 xb = out(reg) _,
                 w = out(reg) _,
@@ -361,13 +404,12 @@ mod dsp {
                 c1 = const C,
                 c2 = const 2 * C,
                 c3 = const 3 * C,
-                c4 = const 4 * C,
                 groups = const C / 4,
                 tail = const C % 4,
-                options(nostack),
+                options(nostack, readonly, pure),
             );
-            out.assume_init()
         }
+        [a0, a1, a2, a3]
     }
 
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {

@@ -21,7 +21,7 @@ use crate::actor::{
     EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
     NODE_FEAT,
 };
-use crate::kernel::matvec_i8_fixed;
+use crate::kernel::{matvec_i8_fixed, matvec_i8_fixed_each};
 use crate::obs::{neighbour_present, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use serde::{Deserialize, Serialize};
 
@@ -216,14 +216,18 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
 }
 
 /// `x · inv_s` (`inv_s = 1/s`, the reciprocal of the scale, computed once)
-/// rounded half away from zero (as `t + ½·sign(t)` truncated) and clamped
-/// to the symmetric int8 range `[−127, 127]`; NaN gives 0. Plain IEEE
-/// operations and Rust's saturating `as`: the same bits everywhere.
+/// rounded half away from zero and clamped to the symmetric int8 range
+/// `[−127, 127]`; NaN gives 0. Computed on the magnitude (`|t| + ½`
+/// truncated by Rust's saturating `as u32`, at most 127) with the sign of
+/// `t` put back: plain IEEE operations, the same bits everywhere, and the
+/// same result as `(t + ½·sign t)` truncated and clamped (negation is exact
+/// and round-to-nearest is symmetric; a test checks the two agree).
 #[inline]
 pub fn quantize(x: f32, inv_s: f32) -> i8 {
     let t = x * inv_s;
-    let half = if t < 0.0 { -0.5 } else { 0.5 };
-    ((t + half) as i32).clamp(-127, 127) as i8
+    let m = ((t.abs() + 0.5) as u32).min(127) as i32;
+    let neg = (t.to_bits() as i32) >> 31;
+    ((m ^ neg) - neg) as i8
 }
 
 /// Fixed-point requantisation with ReLU: `clamp(round(acc · m / 2^t), 0,
@@ -381,7 +385,6 @@ pub struct Policy<'a> {
 /// arrays.
 #[derive(Clone, Debug)]
 pub struct Scratch {
-    xq: [i8; MLP_IN],
     h1: [i8; MLP_HIDDEN],
     h2: [i8; MLP_HIDDEN],
 }
@@ -390,7 +393,6 @@ impl Scratch {
     /// Zeroed scratch space.
     pub const fn new() -> Self {
         Scratch {
-            xq: [0; MLP_IN],
             h1: [0; MLP_HIDDEN],
             h2: [0; MLP_HIDDEN],
         }
@@ -565,49 +567,55 @@ impl<'a> Policy<'a> {
         row: &[f32; I],
         y: &mut [f32; O],
     ) {
-        let mut xq = [0i8; I];
-        for (q, v) in xq.iter_mut().zip(row) {
-            *q = quantize(*v, inv);
+        let (d, b) = (l.dequant, l.bias);
+        if d.len() < 4 * O || b.len() < 4 * O {
+            // Never: `from_bytes` checked the lengths (this lets the
+            // compiler drop the per-element bounds checks).
+            return;
         }
-        let acc: [i32; O] = matvec_i8_fixed(l.weight, &xq);
-        let params = l.dequant.chunks_exact(4).zip(l.bias.chunks_exact(4));
-        for ((yo, a), (d, b)) in y.iter_mut().zip(&acc).zip(params) {
-            let d = f32::from_le_bytes([d[0], d[1], d[2], d[3]]);
-            let b = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-            let v = *a as f32 * d + b;
-            *yo = if RELU && v < 0.0 { 0.0 } else { v };
-        }
+        matvec_i8_fixed_each::<O, I, _, _>(
+            l.weight,
+            |c| quantize(row[c], inv),
+            |o, acc| {
+                let v = acc as f32 * f32_at(d, o) + f32_at(b, o);
+                y[o] = if RELU && v < 0.0 { 0.0 } else { v };
+            },
+        );
     }
 
-    /// `ReLU((Â·X)·W₁ + b₁)` for the present nodes, as [`crate::actor::gcn_first`].
+    /// `ReLU((Â·X)·W₁ + b₁)` for the present nodes into their rows of `h`,
+    /// as [`crate::actor::gcn_first`] (the rows of absent nodes are left
+    /// as they are: zero, as the caller made them).
     fn gcn_first(
         g: &EgoGraph,
         ax: &[[f32; NODE_FEAT]; NODES],
         l1: &GcnLayer<'_>,
         inv: f32,
-    ) -> [[f32; GCN_HIDDEN]; NODES] {
-        let mut h = [[0.0f32; GCN_HIDDEN]; NODES];
+        h: &mut [[f32; GCN_HIDDEN]; NODES],
+    ) {
         for ((hn, axn), &present) in h.iter_mut().zip(ax).zip(&g.present) {
             if present {
                 Self::gcn_dense::<NODE_FEAT, GCN_HIDDEN, true>(l1, inv, axn, hn);
             }
         }
-        h
     }
 
-    /// A hidden layer: `requantize_relu(b + W·x)`.
-    fn hidden<const I: usize>(l: &HiddenLayer<'_>, x: &[i8; I], out: &mut [i8; MLP_HIDDEN]) {
-        let acc: [i32; MLP_HIDDEN] = matvec_i8_fixed(l.weight, x);
-        let params = l
-            .bias
-            .chunks_exact(4)
-            .zip(l.mult.chunks_exact(4))
-            .zip(l.shift);
-        for ((y, a), ((b, m), &t)) in out.iter_mut().zip(&acc).zip(params) {
-            let b = i32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-            let m = i32::from_le_bytes([m[0], m[1], m[2], m[3]]);
-            *y = requantize_relu(a + b, m, t as u32);
+    /// A hidden layer: `requantize_relu(b + W·x)`, its input given column
+    /// by column (as [`matvec_i8_fixed_by`]).
+    fn hidden<const I: usize, F: FnMut(usize) -> i8>(
+        l: &HiddenLayer<'_>,
+        x: F,
+        out: &mut [i8; MLP_HIDDEN],
+    ) {
+        let (bias, mult, shift) = (l.bias, l.mult, l.shift);
+        if bias.len() < 4 * MLP_HIDDEN || mult.len() < 4 * MLP_HIDDEN || shift.len() < MLP_HIDDEN {
+            // Never: `from_bytes` checked the lengths (this lets the
+            // compiler drop the per-element bounds checks).
+            return;
         }
+        matvec_i8_fixed_each::<MLP_HIDDEN, I, F, _>(l.weight, x, |o, acc| {
+            out[o] = requantize_relu(acc + i32_at(bias, o), i32_at(mult, o), shift[o] as u32);
+        });
     }
 
     /// The message `m` (zeros when the policy was trained without it).
@@ -617,15 +625,18 @@ impl<'a> Policy<'a> {
         }
         let g = ego_graph(obs);
         let ax = aggregate(&g.a_hat, &g.x);
-        let hq = Self::gcn_first(&g, &ax, &self.p.q1, self.inv[0]);
+        // One buffer for both encoders' first layers: the key encoder's
+        // overwrites the rows of the present nodes, the others stay zero.
+        let mut h = [[0.0f32; GCN_HIDDEN]; NODES];
+        Self::gcn_first(&g, &ax, &self.p.q1, self.inv[0], &mut h);
         let mut q0 = [0.0f32; GCN_OUT];
-        let hq0 = aggregate_row(&g.a_hat[0], &hq);
+        let hq0 = aggregate_row(&g.a_hat[0], &h);
         Self::gcn_dense::<GCN_HIDDEN, GCN_OUT, false>(&self.p.q2, self.inv[1], &hq0, &mut q0);
-        let hk = Self::gcn_first(&g, &ax, &self.p.k1, self.inv[2]);
+        Self::gcn_first(&g, &ax, &self.p.k1, self.inv[2], &mut h);
         let mut k = [[0.0f32; GCN_OUT]; NODES];
         for (j, kj) in k.iter_mut().enumerate().skip(1) {
             if g.present[j] {
-                let hkj = aggregate_row(&g.a_hat[j], &hk);
+                let hkj = aggregate_row(&g.a_hat[j], &h);
                 Self::gcn_dense::<GCN_HIDDEN, GCN_OUT, false>(&self.p.k2, self.inv[3], &hkj, kj);
             }
         }
@@ -644,11 +655,10 @@ impl<'a> Policy<'a> {
             }
         }
         let x = mlp_input(obs, &msg, &z);
-        for (q, v) in s.xq.iter_mut().zip(&x) {
-            *q = quantize(*v, self.inv[4]);
-        }
-        Self::hidden(&self.p.l1, &s.xq, &mut s.h1);
-        Self::hidden(&self.p.l2, &s.h1, &mut s.h2);
+        let inv = self.inv[4];
+        Self::hidden::<MLP_IN, _>(&self.p.l1, |c| quantize(x[c], inv), &mut s.h1);
+        let h1 = &s.h1;
+        Self::hidden::<MLP_HIDDEN, _>(&self.p.l2, |c| h1[c], &mut s.h2);
         let acc: [i32; ACTION_DIM] = matvec_i8_fixed(self.p.head.weight, &s.h2);
         let mut mu = [0.0f32; ACTION_DIM];
         for (o, m) in mu.iter_mut().enumerate() {
@@ -705,6 +715,65 @@ mod tests {
                 for m in [1 << 30, i32::MAX] {
                     assert_eq!(requantize_relu(acc, m, t), requantize_reference(acc, m, t));
                 }
+            }
+        }
+    }
+
+    /// The textbook form of [`quantize`].
+    fn quantize_reference(x: f32, inv_s: f32) -> i8 {
+        let t = x * inv_s;
+        let half = if t < 0.0 { -0.5 } else { 0.5 };
+        ((t + half) as i32).clamp(-127, 127) as i8
+    }
+
+    #[test]
+    fn quantisation_equals_its_textbook_form() {
+        let specials = [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            0.49999997,
+            -0.49999997,
+            1.5,
+            -1.5,
+            126.5,
+            -126.5,
+            127.49999,
+            127.5,
+            -127.5,
+            128.0,
+            -128.0,
+            8_388_607.5,
+            16_777_217.0,
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1e-45,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+        ];
+        for &x in &specials {
+            assert_eq!(quantize(x, 1.0), quantize_reference(x, 1.0), "x = {x:e}");
+        }
+        // Every f32 bit pattern with a stride that visits all exponents
+        // and many mantissas, at two scales.
+        let mut bits = 0u32;
+        loop {
+            let x = f32::from_bits(bits);
+            for inv in [1.0f32, 37.25] {
+                assert_eq!(
+                    quantize(x, inv),
+                    quantize_reference(x, inv),
+                    "bits {bits:#x}"
+                );
+            }
+            match bits.checked_add(4093) {
+                Some(b) => bits = b,
+                None => break,
             }
         }
     }
