@@ -2,8 +2,11 @@
 # Figures of the int8 actor on a Cortex-M4 (QEMU mps2-an386): instructions
 # per inference, counted exactly by a TCG plugin between the firmware's
 # swp_bench_start and swp_bench_end symbols (QEMU does not model the DWT
-# cycle counter), MACs per inference, stack high-water mark (cortex-m-rt's
-# paint-stack) and the firmware's flash and RAM sizes.
+# cycle counter) over the golden records, divided by the MACs those
+# inferences perform (absent neighbours cost none); the same for the worst
+# case (every neighbour present, between swp_worst_start and swp_worst_end);
+# the stack high-water mark (cortex-m-rt's paint-stack) and the firmware's
+# flash and RAM sizes.
 #
 # Usage: scripts/embedded-bench.sh      (needs qemu-system-arm, gcc, readelf)
 set -euo pipefail
@@ -15,22 +18,30 @@ gcc -shared -fPIC -O2 -Wall -Wextra -o "$plugin" "$plugin_dir/insn_count.c"
 (cd runtime/firmware && cargo build --release --quiet)
 elf=runtime/firmware/target/thumbv7em-none-eabihf/release/swarmpilot-firmware
 sym() { readelf -sW "$elf" | awk -v s="$1" '$8 == s { print $2 }'; }
-start=$(sym swp_bench_start)
-end=$(sym swp_bench_end)
-[ -n "$start" ] && [ -n "$end" ] && [ "$start" != "$end" ] || { echo "marker symbols not found" >&2; exit 1; }
 counts=$(mktemp)
 log=$(mktemp)
 trap 'rm -f "$counts" "$log"' EXIT
-timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
-  -semihosting-config enable=on,target=native \
-  -plugin "$plugin,start=0x$start,end=0x$end,out=$counts" -kernel "$elf" >"$log"
-insns=$(awk '$1 == "instructions" { print $2 }' "$counts")
-windows=$(awk '$1 == "windows" { print $2 }' "$counts")
+# count START END: instructions executed between the two marker symbols,
+# summed over every window, then the number of windows.
+count() {
+  local start end
+  start=$(sym "$1")
+  end=$(sym "$2")
+  [ -n "$start" ] && [ -n "$end" ] && [ "$start" != "$end" ] || { echo "marker symbols $1/$2 not found" >&2; exit 1; }
+  timeout 300 qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -nographic \
+    -semihosting-config enable=on,target=native \
+    -plugin "$plugin,start=0x$start,end=0x$end,out=$counts" -kernel "$elf" >"$log"
+  echo "$(awk '$1 == "instructions" { print $2 }' "$counts") $(awk '$1 == "windows" { print $2 }' "$counts")"
+}
+worst=$(count swp_worst_start swp_worst_end)
+read -r worst_insns worst_windows <<<"$worst"
+golden=$(count swp_bench_start swp_bench_end)
+read -r insns windows <<<"$golden"
 macs_done=$(awk '$1 == "macs_performed" { print $2 }' "$log")
-macs_most=$(awk '$1 == "macs_most" { print $2 }' "$log")
 records=$(awk '$1 == "inferences" { print $2 }' "$log")
 [ "$records" = "$windows" ] || { echo "firmware ran $records inferences, plugin saw $windows windows" >&2; exit 1; }
 stack=$(awk '$1 == "stack_bytes" { print $2 }' "$log")
+worst_macs=$(awk '$1 == "worst_macs_performed" { print $2 }' "$log")
 # Flash: what is loaded from ROM (.vector_table, .text, .rodata, .data's
 # load image); RAM: .data + .bss + .uninit (the stack comes on top).
 flash=0
@@ -49,6 +60,10 @@ macs=$((macs_done / windows))
 # Instructions over the MACs these inferences really performed (the golden
 # records have between 0 and 4 neighbours; absent ones cost nothing).
 ipm=$(awk -v a="$insns" -v b="$macs_done" 'BEGIN { printf "%.2f", a / b }')
+# The same records with every neighbour present: the most work.
+worst_per=$((worst_insns / worst_windows))
+worst_macs_per=$((worst_macs / worst_windows))
+worst_ipm=$(awk -v a="$worst_insns" -v b="$worst_macs" 'BEGIN { printf "%.2f", a / b }')
 cat <<JSON
-{"target": "cortex-m4 (qemu mps2-an386)", "inferences": $windows, "instructions_per_inference": $per, "macs": $macs, "macs_most": $macs_most, "instructions_per_mac": $ipm, "stack_bytes": $stack, "flash_bytes": $flash, "ram_bytes": $ram, "blob_bytes": $blob}
+{"target": "cortex-m4 (qemu mps2-an386)", "inferences": $windows, "instructions_per_inference": $per, "macs": $macs, "instructions_per_mac": $ipm, "worst_instructions_per_inference": $worst_per, "worst_macs": $worst_macs_per, "worst_instructions_per_mac": $worst_ipm, "stack_bytes": $stack, "flash_bytes": $flash, "ram_bytes": $ram, "blob_bytes": $blob}
 JSON

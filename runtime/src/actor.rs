@@ -118,6 +118,19 @@ pub struct EgoGraph {
     pub present: [bool; NODES],
 }
 
+/// `1/√d` for the degrees `d = 0 … NODES` a node of the ego graph can have
+/// (0 for an absent node), exactly as `1.0 / sqrtf(d)` rounds in `f32` (a
+/// test checks every entry): a table, so no square root is taken per
+/// inference.
+pub const INV_SQRT_DEGREE: [f32; NODES + 1] = [
+    0.0,
+    1.0,
+    f32::from_bits(0x3f35_04f3),
+    f32::from_bits(0x3f13_cd3a),
+    0.5,
+    f32::from_bits(0x3ee4_f92e),
+];
+
 /// Builds the ego graph from an observation: node 0 is the UAV, node `k`
 /// neighbour slot `k − 1` where its mask is set. Two present nodes are
 /// joined when they are within communication range of each other (their
@@ -150,10 +163,8 @@ pub fn ego_graph(obs: &[f32; OBS_DIM]) -> EgoGraph {
     }
     let mut inv_sqrt_deg = [0.0f32; NODES];
     for i in 0..NODES {
-        let d: f32 = a[i].iter().sum();
-        if d > 0.0 {
-            inv_sqrt_deg[i] = 1.0 / libm::sqrtf(d);
-        }
+        let d = a[i].iter().filter(|&&v| v != 0.0).count();
+        inv_sqrt_deg[i] = INV_SQRT_DEGREE[d];
     }
     let mut a_hat = [[0.0f32; NODES]; NODES];
     for i in 0..NODES {
@@ -402,6 +413,18 @@ impl ActorF32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn degree_table_is_the_rounded_inverse_square_root() {
+        assert_eq!(INV_SQRT_DEGREE[0], 0.0);
+        for (d, &v) in INV_SQRT_DEGREE.iter().enumerate().skip(1) {
+            assert_eq!(
+                v.to_bits(),
+                (1.0 / libm::sqrtf(d as f32)).to_bits(),
+                "degree {d}"
+            );
+        }
+    }
     use crate::obs::{FAULTS_AT, NEIGHBOURS_AT};
 
     fn obs_with_neighbours(offsets: &[(f32, f32)]) -> [f32; OBS_DIM] {

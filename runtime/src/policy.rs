@@ -218,14 +218,15 @@ fn i32_at(b: &[u8], i: usize) -> i32 {
 /// `x · inv_s` (`inv_s = 1/s`, the reciprocal of the scale, computed once)
 /// rounded half away from zero and clamped to the symmetric int8 range
 /// `[−127, 127]`; NaN gives 0. Computed on the magnitude (`|t| + ½`
-/// truncated by Rust's saturating `as u32`, at most 127) with the sign of
+/// truncated by Rust's saturating `as i32`, clamped to `[0, 127]`: one
+/// `USAT` on Arm) with the sign of
 /// `t` put back: plain IEEE operations, the same bits everywhere, and the
 /// same result as `(t + ½·sign t)` truncated and clamped (negation is exact
 /// and round-to-nearest is symmetric; a test checks the two agree).
 #[inline]
 pub fn quantize(x: f32, inv_s: f32) -> i8 {
     let t = x * inv_s;
-    let m = ((t.abs() + 0.5) as u32).min(127) as i32;
+    let m = ((t.abs() + 0.5) as i32).clamp(0, 127);
     let neg = (t.to_bits() as i32) >> 31;
     ((m ^ neg) - neg) as i8
 }

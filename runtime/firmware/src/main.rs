@@ -1,16 +1,19 @@
 //! Runs the int8 actor on the golden vectors and prints, over semihosting,
 //! one line per record with the action's two `f32` bit patterns in hex (the
 //! format of `runtime/tests/golden/expected.txt`), then the stack high-water
-//! mark, the MACs the inferences performed (absent neighbours cost none)
-//! and the most one inference performs. Exits QEMU with status 0, or 1 on any failure.
+//! mark and the MACs the inferences performed (absent neighbours cost
+//! none). Exits QEMU with status 0, or 1 on any failure.
 //!
 //! `swp_bench_start` / `swp_bench_end` bracket each inference, so an
-//! instruction-counting QEMU plugin can measure exactly one inference.
+//! instruction-counting QEMU plugin can measure exactly one inference;
+//! `swp_worst_start` / `swp_worst_end` bracket the same records run again
+//! with every neighbour slot present (the most work).
 #![no_std]
 #![no_main]
 
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
+use swarmpilot_runtime::obs::{K_NEIGHBOURS, NEIGHBOURS_AT, NEIGHBOUR_SLOT};
 use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
 
 static BLOB: &[u8] = include_bytes!("../../tests/golden/policy.blob");
@@ -34,9 +37,45 @@ pub extern "C" fn swp_bench_end() {
     unsafe { core::arch::asm!("nop", "nop", options(nomem, nostack, preserves_flags)) };
 }
 
-/// Keeps both markers as real, separately linked functions.
+/// Marks the start of one worst-case inference (every neighbour present).
+#[inline(never)]
+#[no_mangle]
+pub extern "C" fn swp_worst_start() {
+    // SAFETY: no-op instructions.
+    unsafe {
+        core::arch::asm!(
+            "nop",
+            "nop",
+            "nop",
+            options(nomem, nostack, preserves_flags)
+        )
+    };
+}
+
+/// Marks the end of one worst-case inference.
+#[inline(never)]
+#[no_mangle]
+pub extern "C" fn swp_worst_end() {
+    // SAFETY: no-op instructions.
+    unsafe {
+        core::arch::asm!(
+            "nop",
+            "nop",
+            "nop",
+            "nop",
+            options(nomem, nostack, preserves_flags)
+        )
+    };
+}
+
+/// Keeps the markers as real, separately linked functions.
 #[used]
-static MARKERS: [extern "C" fn(); 2] = [swp_bench_start, swp_bench_end];
+static MARKERS: [extern "C" fn(); 4] = [
+    swp_bench_start,
+    swp_bench_end,
+    swp_worst_start,
+    swp_worst_end,
+];
 
 fn fail() -> ! {
     debug::exit(debug::EXIT_FAILURE);
@@ -96,10 +135,28 @@ fn main() -> ! {
         inferences += 1;
         hprintln!("{:08x} {:08x}", a[0].to_bits(), a[1].to_bits());
     }
+    // The worst case: the same records with every neighbour slot present
+    // (the most work an inference does), bracketed by their own markers.
+    let mut worst_macs = 0usize;
+    for r in INPUTS.chunks_exact(rec) {
+        let mut obs = [0.0f32; OBS_DIM];
+        for (i, v) in obs.iter_mut().enumerate() {
+            *v = f32::from_le_bytes([r[4 * i], r[4 * i + 1], r[4 * i + 2], r[4 * i + 3]]);
+        }
+        for k in 0..K_NEIGHBOURS {
+            obs[NEIGHBOURS_AT + k * NEIGHBOUR_SLOT] = 1.0;
+        }
+        let obs = core::hint::black_box(obs);
+        swp_worst_start();
+        let a = policy.act(&obs, 0, &mut scratch);
+        swp_worst_end();
+        core::hint::black_box(a);
+        worst_macs += swarmpilot_runtime::policy::macs_for(&obs);
+    }
     hprintln!("stack_bytes {}", stack_high_water());
+    hprintln!("worst_macs_performed {}", worst_macs);
     hprintln!("macs_performed {}", macs);
     hprintln!("inferences {}", inferences);
-    hprintln!("macs_most {}", swarmpilot_runtime::policy::MACS);
     debug::exit(debug::EXIT_SUCCESS);
     fail()
 }
