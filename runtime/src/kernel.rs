@@ -133,6 +133,20 @@ where
             return;
         }
     }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if R % 4 == 0 && R > 0 && C > 0 && C <= COL_BLOCK && w.len() >= R * C {
+            let x16 = sse2::widen_by::<C, X>(x);
+            for q in 0..R / 4 {
+                let [a0, a1, a2, a3] = sse2::quad::<C>(w, 4 * q, &x16);
+                sink(4 * q, a0);
+                sink(4 * q + 1, a1);
+                sink(4 * q + 2, a2);
+                sink(4 * q + 3, a3);
+            }
+            return;
+        }
+    }
     let xq: [i8; C] = core::array::from_fn(&mut x);
     let acc: [i32; R] = matvec_i8_rows::<R>(w, C, &xq);
     for (r, a) in acc.into_iter().enumerate() {
@@ -523,6 +537,73 @@ mod sse2 {
     use super::COL_BLOCK;
     use core::arch::x86_64::*;
 
+    /// The input widened to 16 bits, zero-padded by a whole group of eight.
+    pub type Widened = [i16; COL_BLOCK + 8];
+
+    /// `x(0), …, x(C − 1)` (each computed once, in order) widened to 16
+    /// bits; the rest zero.
+    #[inline(always)]
+    pub fn widen_by<const C: usize, F: FnMut(usize) -> i8>(mut x: F) -> Widened {
+        let mut x16 = [0i16; COL_BLOCK + 8];
+        for (c, d) in x16.iter_mut().enumerate().take(C) {
+            *d = x(c) as i16;
+        }
+        x16
+    }
+
+    /// Eight weights of `w` from byte `at`, sign-extended to 16 bits; past
+    /// the end of `w` the missing bytes read as zero. (A row's last partial
+    /// group runs into the next row's bytes, which meet the zero padding of
+    /// the input and add nothing.)
+    #[inline(always)]
+    fn weights8(w: &[u8], at: usize) -> __m128i {
+        let mut b = [0u8; 8];
+        match w.get(at..at + 8) {
+            Some(s) => b.copy_from_slice(s),
+            None => {
+                let s = w.get(at..).unwrap_or(&[]);
+                b[..s.len()].copy_from_slice(s);
+            }
+        }
+        // SAFETY: SSE2 is part of x86-64; the load reads the 8 bytes of `b`.
+        unsafe {
+            let wb = _mm_loadl_epi64(b.as_ptr() as *const __m128i);
+            _mm_srai_epi16(_mm_unpacklo_epi8(wb, wb), 8)
+        }
+    }
+
+    /// Rows `r0 … r0 + 3` of a `C`-column matrix against the widened input:
+    /// per group of eight columns one `PMADDWD` per row, the four sums
+    /// reduced together at the end.
+    #[inline(always)]
+    pub fn quad<const C: usize>(w: &[u8], r0: usize, x16: &Widened) -> [i32; 4] {
+        let groups = C.div_ceil(8);
+        // SAFETY: SSE2 is part of x86-64; every load of `x16` reads 8 of
+        // its values at 8·g < C + 8 ≤ COL_BLOCK + 8.
+        unsafe {
+            let mut acc = [_mm_setzero_si128(); 4];
+            for g in 0..groups {
+                let xv = _mm_loadu_si128(x16.as_ptr().add(8 * g) as *const __m128i);
+                for (k, a) in acc.iter_mut().enumerate() {
+                    let wv = weights8(w, (r0 + k) * C + 8 * g);
+                    *a = _mm_add_epi32(*a, _mm_madd_epi16(wv, xv));
+                }
+            }
+            let s01 = _mm_add_epi32(
+                _mm_unpacklo_epi32(acc[0], acc[1]),
+                _mm_unpackhi_epi32(acc[0], acc[1]),
+            );
+            let s23 = _mm_add_epi32(
+                _mm_unpacklo_epi32(acc[2], acc[3]),
+                _mm_unpackhi_epi32(acc[2], acc[3]),
+            );
+            let sum = _mm_add_epi32(_mm_unpacklo_epi64(s01, s23), _mm_unpackhi_epi64(s01, s23));
+            let mut out = [0i32; 4];
+            _mm_storeu_si128(out.as_mut_ptr() as *mut __m128i, sum);
+            out
+        }
+    }
+
     pub fn matvec(w: &[u8], cols: usize, x: &[i8], out: &mut [i32]) {
         // The caller checked w.len() ≥ out.len()·cols and x.len() ≥ cols.
         out.fill(0);
@@ -585,6 +666,44 @@ mod sse2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn fixed_matches<const R: usize, const C: usize>(seed: u32) {
+        let mut s = seed;
+        let mut next = move || {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (s >> 24) as u8
+        };
+        let w: std::vec::Vec<u8> = (0..R * C).map(|_| next()).collect();
+        let x: [i8; C] = core::array::from_fn(|_| next() as i8);
+        let got: [i32; R] = matvec_i8_fixed(&w, &x);
+        for (r, &g) in got.iter().enumerate() {
+            let want: i32 = (0..C)
+                .map(|c| w[r * C + c] as i8 as i32 * x[c] as i32)
+                .sum();
+            assert_eq!(g, want, "rows {R} cols {C} row {r}");
+        }
+    }
+
+    #[test]
+    fn fixed_shapes_match_the_definition() {
+        fixed_matches::<2, 5>(1);
+        fixed_matches::<4, 1>(2);
+        fixed_matches::<4, 5>(3);
+        fixed_matches::<4, 7>(4);
+        fixed_matches::<4, 8>(5);
+        fixed_matches::<4, 9>(6);
+        fixed_matches::<16, 5>(7);
+        fixed_matches::<16, 16>(8);
+        fixed_matches::<16, 17>(9);
+        fixed_matches::<64, 58>(10);
+        fixed_matches::<64, 63>(11);
+        fixed_matches::<64, 64>(12);
+        fixed_matches::<8, 65>(13);
+        // Extremes: −128 weights against −128 inputs in every column.
+        let w = [0x80u8; 4 * 64];
+        let got: [i32; 4] = matvec_i8_fixed(&w, &[-128i8; 64]);
+        assert_eq!(got, [64 * 128 * 128; 4]);
+    }
 
     #[test]
     fn extremes_and_tails() {
