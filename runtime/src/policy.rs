@@ -602,7 +602,7 @@ impl<'a> Policy<'a> {
     }
 
     /// A hidden layer: `requantize_relu(b + W·x)`, its input given column
-    /// by column (as [`matvec_i8_fixed_by`]).
+    /// by column (as [`matvec_i8_fixed_each`]).
     fn hidden<const I: usize, F: FnMut(usize) -> i8>(
         l: &HiddenLayer<'_>,
         x: F,
