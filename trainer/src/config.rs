@@ -15,19 +15,20 @@ use std::path::Path;
 #[serde(rename_all = "kebab-case")]
 pub enum Algo {
     /// Grouping, group embedding, contrastive loss, group-aware critic and
-    /// GCN message, each switchable by [`Features`].
+    /// GCN message, each switchable (the `[features]` table, the `--no-*`
+    /// flags).
     MappoLlm,
     /// Shared-parameter MAPPO: one group, no contrastive loss, the base
     /// critic, no GCN message.
     Mappo,
     /// QMIX (Rashid et al. 2018): shared agent Q-networks on a discretised
     /// action set, a monotonic mixing hypernetwork on the global state,
-    /// replay, target networks, double Q, ε-greedy ([`QmixConfig`]).
+    /// replay, target networks, double Q, ε-greedy (the `[qmix]` table).
     Qmix,
     /// MADDPG (Lowe et al. 2017): deterministic shared actor (the runtime's
     /// actor, no groups, no message), centralised critic on the state and
     /// every agent's action, replay, soft target updates, Gaussian
-    /// exploration noise ([`MaddpgConfig`]).
+    /// exploration noise (the `[maddpg]` table).
     Maddpg,
 }
 
