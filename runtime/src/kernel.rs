@@ -95,7 +95,9 @@ pub fn matvec_i8_rows<const R: usize>(w: &[u8], cols: usize, x: &[i8]) -> [i32; 
 /// four rows at a time go through one fully unrolled block of `SXTB16` +
 /// `SMLAD` whose offsets are constants: no loop over columns, no per-row
 /// set-up, the tail columns read byte by byte (nothing past a row), ≈ 1.3
-/// instructions per MAC at `C = 64`. Other shapes take [`matvec_i8_rows`].
+/// instructions per MAC at `C = 64`. On x86-64 the same shapes run four
+/// rows at a time with SSE2 (`PMADDWD`). Other shapes, and other targets,
+/// take [`matvec_i8_rows`].
 #[inline]
 pub fn matvec_i8_fixed<const R: usize, const C: usize>(w: &[u8], x: &[i8; C]) -> [i32; R] {
     let mut out = [0i32; R];
