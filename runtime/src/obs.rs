@@ -224,9 +224,8 @@ fn lane_d2<const L: usize>(px: &[f32; L], py: &[f32; L], p: Vec2) -> [f32; L] {
     d2
 }
 
-/// Candidates merged per round by [`lane_select`] (its working arrays are
-/// `(K_MAX + SELECT_BLOCK) × SWARM_LANES` distances and indices, 1.8 KiB of
-/// stack).
+/// Candidates merged per round by [`lane_select`] (its working array is
+/// `(K_MAX + SELECT_BLOCK) × SWARM_LANES` distances, 0.9 KiB of stack).
 const SELECT_BLOCK: usize = 24;
 /// The largest `K` [`lane_select`] serves.
 const K_MAX: usize = 5;
@@ -239,16 +238,18 @@ const K_MAX: usize = 5;
 /// block of candidates (in index order) are merged by `K` passes of
 /// lane-parallel minimum selection, which vectorises.
 #[inline(always)]
-fn lane_select<const K: usize, const L: usize>(
+fn lane_select<const K: usize>(
     count: usize,
     r2: f32,
-    mut fill: impl FnMut(usize, &mut [f32; L]),
-) -> [Nearest<K>; L] {
+    mut fill: impl FnMut(usize, &mut [f32; SWARM_LANES]),
+) -> [Nearest<K>; SWARM_LANES] {
+    const L: usize = SWARM_LANES;
     const { assert!(K <= K_MAX) };
     let mut top_d = [[f32::INFINITY; L]; K_MAX];
     let mut top_i = [[0u32; L]; K_MAX];
+    // Row `p` of a round holds the best-so-far `p` for `p < K`, else
+    // candidate `n0 + p − K`.
     let mut d = [[f32::INFINITY; L]; K_MAX + SELECT_BLOCK];
-    let mut ix = [[0u32; L]; K_MAX + SELECT_BLOCK];
     let mut n0 = 0;
     while n0 < count {
         let n1 = (n0 + SELECT_BLOCK).min(count);
@@ -256,32 +257,27 @@ fn lane_select<const K: usize, const L: usize>(
         // The first round has no best-so-far to merge: its rows start at K.
         let from = if n0 == 0 { K } else { 0 };
         d[..K].copy_from_slice(&top_d[..K]);
-        ix[..K].copy_from_slice(&top_i[..K]);
-        for (b, n) in (n0..n1).enumerate() {
-            let row = &mut d[K + b];
+        let prev_i = top_i;
+        for (row, n) in d[K..width].iter_mut().zip(n0..n1) {
             fill(n, row);
             for v in row.iter_mut() {
                 // NaN and out-of-range become +∞.
                 *v = if *v <= r2 { *v } else { f32::INFINITY };
             }
-            ix[K + b] = [n as u32; L];
         }
+        let mut gone = [u32::MAX; L];
         for k in 0..K {
-            let mut best = [f32::INFINITY; L];
-            let mut at = [from as u32; L];
-            for (p, row) in d[..width].iter().enumerate().skip(from) {
-                for l in 0..L {
-                    let lt = row[l] < best[l];
-                    best[l] = if lt { row[l] } else { best[l] };
-                    at[l] = if lt { p as u32 } else { at[l] };
-                }
-            }
+            let (best, at) = lane_argmin(&mut d[..width], from, &gone);
             top_d[k] = best;
             for l in 0..L {
                 let a = at[l] as usize;
-                top_i[k][l] = ix[a][l];
-                d[a][l] = f32::INFINITY;
+                top_i[k][l] = if a < K {
+                    prev_i[a][l]
+                } else {
+                    (n0 + a - K) as u32
+                };
             }
+            gone = at;
         }
         n0 = n1;
     }
@@ -290,10 +286,118 @@ fn lane_select<const K: usize, const L: usize>(
         for k in 0..K {
             sel.d2[k] = top_d[k][l];
             sel.idx[k] = top_i[k][l];
+            sel.len += usize::from(top_d[k][l] < f32::INFINITY);
         }
-        sel.len = (0..K).filter(|&k| top_d[k][l] < f32::INFINITY).count();
     }
     out
+}
+
+/// Per lane, the smallest value of `rows[from..]` and the first row that
+/// holds it (`from` where every value is +∞), after first striking out
+/// (setting to +∞, in place) the entry of each lane's row `gone[l]`: the
+/// previous pass's pick. Striking out with vector selects rather than one
+/// scalar store per lane keeps the rows' wide loads from waiting on narrow
+/// stores. On x86-64 with SSE4.1 the eight lanes are two explicit SSE
+/// registers (the compiler's vectoriser does not find this reliably);
+/// elsewhere the portable loop, which gives the same result.
+#[inline(always)]
+fn lane_argmin(
+    rows: &mut [[f32; SWARM_LANES]],
+    from: usize,
+    gone: &[u32; SWARM_LANES],
+) -> ([f32; SWARM_LANES], [u32; SWARM_LANES]) {
+    #[cfg(all(target_arch = "x86_64", target_feature = "sse4.1"))]
+    {
+        sse41::lane_argmin(rows, from, gone)
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "sse4.1")))]
+    {
+        lane_argmin_portable(rows, from, gone)
+    }
+}
+
+/// [`lane_argmin`] in plain Rust.
+#[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "sse4.1"))))]
+#[inline(always)]
+fn lane_argmin_portable<const L: usize>(
+    rows: &mut [[f32; L]],
+    from: usize,
+    gone: &[u32; L],
+) -> ([f32; L], [u32; L]) {
+    let mut best = [f32::INFINITY; L];
+    let mut at = [from as u32; L];
+    for (p, row) in rows.iter_mut().enumerate().skip(from) {
+        let p = p as u32;
+        for l in 0..L {
+            let v = if gone[l] == p { f32::INFINITY } else { row[l] };
+            row[l] = v;
+            let lt = v < best[l];
+            best[l] = if lt { v } else { best[l] };
+            at[l] = if lt { p } else { at[l] };
+        }
+    }
+    (best, at)
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "sse4.1"))]
+#[allow(unsafe_code)]
+mod sse41 {
+    use super::SWARM_LANES;
+    use core::arch::x86_64::*;
+
+    const _: () = assert!(SWARM_LANES == 8);
+
+    /// [`super::lane_argmin`] for eight lanes, as two SSE registers.
+    #[inline(always)]
+    pub fn lane_argmin(
+        rows: &mut [[f32; 8]],
+        from: usize,
+        gone: &[u32; 8],
+    ) -> ([f32; 8], [u32; 8]) {
+        let mut best = [0.0f32; 8];
+        let mut at = [0u32; 8];
+        // SAFETY: SSE4.1 is enabled at compile time (the cfg above), and
+        // every load and store stays inside the eight-element array whose
+        // reference it comes from (offsets 0 and 4, four elements each).
+        unsafe {
+            let inf = _mm_set1_ps(f32::INFINITY);
+            let g0 = _mm_loadu_si128(gone.as_ptr().cast());
+            let g1 = _mm_loadu_si128(gone.as_ptr().add(4).cast());
+            let (mut b0, mut b1) = (inf, inf);
+            let mut t0 = _mm_set1_ps(f32::from_bits(from as u32));
+            let mut t1 = t0;
+            for (p, row) in rows.iter_mut().enumerate().skip(from) {
+                let pi = _mm_set1_epi32(p as i32);
+                let r = row.as_mut_ptr();
+                let v0 = _mm_blendv_ps(
+                    _mm_loadu_ps(r),
+                    inf,
+                    _mm_castsi128_ps(_mm_cmpeq_epi32(g0, pi)),
+                );
+                let v1 = _mm_blendv_ps(
+                    _mm_loadu_ps(r.add(4)),
+                    inf,
+                    _mm_castsi128_ps(_mm_cmpeq_epi32(g1, pi)),
+                );
+                _mm_storeu_ps(r, v0);
+                _mm_storeu_ps(r.add(4), v1);
+                // MINPS keeps its second operand unless the first is
+                // smaller: strict, so the earlier row wins a tie.
+                let lt0 = _mm_cmplt_ps(v0, b0);
+                let lt1 = _mm_cmplt_ps(v1, b1);
+                b0 = _mm_min_ps(v0, b0);
+                b1 = _mm_min_ps(v1, b1);
+                let pf = _mm_castsi128_ps(pi);
+                t0 = _mm_blendv_ps(t0, pf, lt0);
+                t1 = _mm_blendv_ps(t1, pf, lt1);
+            }
+            _mm_storeu_ps(best.as_mut_ptr(), b0);
+            _mm_storeu_ps(best.as_mut_ptr().add(4), b1);
+            _mm_storeu_si128(at.as_mut_ptr().cast(), _mm_castps_si128(t0));
+            _mm_storeu_si128(at.as_mut_ptr().add(4).cast(), _mm_castps_si128(t1));
+        }
+        (best, at)
+    }
 }
 
 /// Clamps a value known not to be NaN to `[−1, 1]` (two instructions).
@@ -409,7 +513,7 @@ impl ObsEncoder {
         // would cost more than they save.
         let mut c0 = 0;
         while n - c0 >= SWARM_MIN_LANES {
-            c0 += self.encode_lanes::<SWARM_LANES>(uavs, flying, faults, zones, c0, out)?;
+            c0 += self.encode_lanes(uavs, flying, faults, zones, c0, out)?;
         }
         let mut buf = ScanBuf {
             d2: [0.0; SCAN_BLOCK],
@@ -467,9 +571,9 @@ impl ObsEncoder {
         (fa, zo)
     }
 
-    /// Encodes UAVs `c0..c0 + L` (fewer at the end) of the swarm; returns
-    /// how many.
-    fn encode_lanes<const L: usize>(
+    /// Encodes UAVs `c0..c0 + SWARM_LANES` (fewer at the end) of the
+    /// swarm; returns how many.
+    fn encode_lanes(
         &self,
         uavs: &[Ego],
         flying: &[bool],
@@ -478,6 +582,7 @@ impl ObsEncoder {
         c0: usize,
         out: &mut [f32],
     ) -> Result<usize, ObsError> {
+        const L: usize = SWARM_LANES;
         let n = uavs.len();
         let (rc2, ro2) = (self.comm2(), self.obs2());
         let lanes = (n - c0).min(L);
@@ -489,7 +594,7 @@ impl ObsEncoder {
             px[l] = uavs[c0 + l].pos[0];
             py[l] = uavs[c0 + l].pos[1];
         }
-        let nb = lane_select::<K_NEIGHBOURS, L>(n, rc2, |m, d2| {
+        let nb = lane_select::<K_NEIGHBOURS>(n, rc2, |m, d2| {
             *d2 = lane_d2(&px, &py, uavs[m].pos);
             if !flying[m] {
                 *d2 = [f32::INFINITY; L];
@@ -497,10 +602,10 @@ impl ObsEncoder {
                 d2[m - c0] = f32::INFINITY;
             }
         });
-        let fa = lane_select::<K_FAULTS, L>(faults.len(), ro2, |i, d2| {
+        let fa = lane_select::<K_FAULTS>(faults.len(), ro2, |i, d2| {
             *d2 = lane_d2(&px, &py, faults[i]);
         });
-        let zo = lane_select::<K_ZONES, L>(zones.len(), ro2, |i, d2| {
+        let zo = lane_select::<K_ZONES>(zones.len(), ro2, |i, d2| {
             let z = &zones[i];
             for l in 0..L {
                 let dx = px[l].clamp(z.x0, z.x1) - px[l];
@@ -720,6 +825,49 @@ mod tests {
                 prop_assert_eq!(a, b);
             }
             prop_assert_eq!(enc.encode_swarm(&egos, &flying[..flying.len().saturating_sub(1)], &faults, &zones, &mut all).is_err(), !egos.is_empty());
+        }
+
+        #[test]
+        fn swarm_encoding_breaks_ties_like_one_by_one(
+            uavs in proptest::collection::vec((0u8..6, 0u8..6, any::<bool>()), 0..20),
+            faults in proptest::collection::vec((0u8..6, 0u8..6), 0..60),
+        ) {
+            // Points on a coarse grid: many candidates at equal distances,
+            // and up to three selection rounds. Each UAV's velocity is its
+            // index, so that neighbour slots taken in the wrong order show.
+            let at = |x: u8, y: u8| [f32::from(x) * 9.0 + 3.0, f32::from(y) * 9.0 + 3.0];
+            let egos: std::vec::Vec<Ego> = uavs.iter().enumerate().map(|(m, &(x, y, _))| Ego { pos: at(x, y), vel: [m as f32, 0.0], energy_frac: 0.5 }).collect();
+            let flying: std::vec::Vec<bool> = uavs.iter().map(|u| u.2).collect();
+            let faults: std::vec::Vec<Vec2> = faults.iter().map(|&(x, y)| at(x, y)).collect();
+            let zones = [Rect::from_corners([12.0, 12.0], [21.0, 21.0]), Rect::from_corners([30.0, 12.0], [39.0, 21.0])];
+            let enc = ObsEncoder::new(SCALE);
+            let mut all = std::vec![0.0f32; egos.len() * OBS_DIM];
+            enc.encode_swarm(&egos, &flying, &faults, &zones, &mut all).unwrap();
+            for j in 0..egos.len() {
+                let nb: std::vec::Vec<Neighbour> = (0..egos.len()).filter(|&m| m != j && flying[m]).map(|m| Neighbour { pos: egos[m].pos, vel: egos[m].vel }).collect();
+                let one = encode(egos[j], &nb, &faults, &zones);
+                let a: std::vec::Vec<u32> = all[j * OBS_DIM..(j + 1) * OBS_DIM].iter().map(|v| v.to_bits()).collect();
+                let b: std::vec::Vec<u32> = one.iter().map(|v| v.to_bits()).collect();
+                prop_assert_eq!(a, b);
+            }
+        }
+
+        #[test]
+        fn lane_argmin_equals_its_portable_form(
+            rows in proptest::collection::vec(proptest::array::uniform8(prop_oneof![Just(f32::INFINITY), (0u8..4).prop_map(f32::from)]), 0..30),
+            from in 0usize..6,
+            gone in proptest::array::uniform8(0u32..32),
+        ) {
+            // Small integer values: ties everywhere. (On targets without
+            // SSE4.1 both sides are the portable loop.)
+            let mut a = rows.clone();
+            let mut b = rows;
+            let from = from.min(a.len());
+            let x = lane_argmin(&mut a, from, &gone);
+            let y = lane_argmin_portable(&mut b, from, &gone);
+            prop_assert_eq!(x.1, y.1);
+            prop_assert_eq!(x.0.map(f32::to_bits), y.0.map(f32::to_bits));
+            prop_assert_eq!(a, b);
         }
 
         #[test]

@@ -46,9 +46,15 @@ pub struct EnvBenchArgs {
     /// Parallel envs.
     #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     envs: u64,
-    /// Steps to time (after one untimed warm-up step).
+    /// Steps per timed window (after one untimed warm-up step).
     #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     steps: u64,
+    /// Timed windows of `--steps` steps, one after another on the same
+    /// envs. The report's rates are the median window's (short windows on a
+    /// shared machine scatter by ±15 %); the slowest and fastest are
+    /// reported beside it, and every window in `windows_agent_steps_per_s`.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    repeats: u64,
     /// Worker threads stepping the envs.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
     threads: u64,
@@ -116,13 +122,24 @@ fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {
     let step_err = |e: swarmpilot_sim::env::EnvError| CliError::Runtime(e.to_string());
     env.step(&actions[0]).map_err(step_err)?;
     let mut episodes = 0usize;
-    let t0 = Instant::now();
-    for s in 0..steps {
-        let out = env.step(&actions[s % frames]).map_err(step_err)?;
-        episodes += out.finished.iter().filter(|m| m.is_some()).count();
+    let mut windows = Vec::with_capacity(a.repeats as usize);
+    let mut s = 0usize;
+    for _ in 0..a.repeats {
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            let out = env.step(&actions[s % frames]).map_err(step_err)?;
+            episodes += out.finished.iter().filter(|m| m.is_some()).count();
+            s += 1;
+        }
+        windows.push(t0.elapsed().as_secs_f64());
     }
-    let secs = t0.elapsed().as_secs_f64();
+    let total: f64 = windows.iter().sum();
+    let mut sorted = windows.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
     let env_steps = (envs * steps) as f64;
+    let agents = sc.n_uavs as f64;
+    let rate = |secs: f64| env_steps * agents / secs;
     let report = json!({
         "bench": "env",
         "scenario": sc.name,
@@ -130,11 +147,15 @@ fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {
         "n_faults": sc.n_faults,
         "envs": envs,
         "steps": steps,
+        "repeats": a.repeats,
         "threads": threads,
-        "seconds": secs,
+        "seconds": total,
         "episodes_finished": episodes,
-        "env_steps_per_s": env_steps / secs,
-        "agent_steps_per_s": env_steps * sc.n_uavs as f64 / secs,
+        "env_steps_per_s": env_steps / median,
+        "agent_steps_per_s": rate(median),
+        "agent_steps_per_s_min": rate(sorted[sorted.len() - 1]),
+        "agent_steps_per_s_max": rate(sorted[0]),
+        "windows_agent_steps_per_s": windows.iter().map(|&w| rate(w)).collect::<Vec<_>>(),
     });
     println!("{report}");
     Ok(())
