@@ -168,12 +168,29 @@ fn bench_env_prints_throughput_json() {
         "10",
         "--threads",
         "2",
+        "--repeats",
+        "3",
     ]);
     assert!(out.status.success());
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert!(v["agent_steps_per_s"].as_f64().unwrap() > 0.0);
+    let rate = v["agent_steps_per_s"].as_f64().unwrap();
+    assert!(rate > 0.0);
     assert!(v["env_steps_per_s"].as_f64().unwrap() > 0.0);
     assert_eq!(v["threads"], 2);
+    let windows: Vec<f64> = v["windows_agent_steps_per_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w.as_f64().unwrap())
+        .collect();
+    assert_eq!(windows.len(), 3);
+    // The reported rate is the median window's, between the extremes.
+    let (lo, hi) = (
+        v["agent_steps_per_s_min"].as_f64().unwrap(),
+        v["agent_steps_per_s_max"].as_f64().unwrap(),
+    );
+    assert!(lo <= rate && rate <= hi);
+    assert!(windows.contains(&rate));
 }
 
 fn assert_input_error(args: &[&str], needle: &str) {
