@@ -55,6 +55,69 @@ impl Policy for RandomPolicy {
     }
 }
 
+/// Another policy's actions, each value moved by a uniform draw from
+/// `[−eps, eps]` and clamped back into its range: a probe of how sensitive
+/// the closed loop is. Two policies whose actions differ by less than a
+/// sensible `eps` cannot be told apart by their metrics any better than a
+/// policy and its jittered self can. The draws are a pure function of
+/// `(seed, env, episode, step)`, so runs repeat bit for bit.
+pub struct JitteredPolicy<P> {
+    inner: P,
+    eps: f32,
+    seed: u64,
+    name: String,
+}
+
+impl<P: Policy> JitteredPolicy<P> {
+    /// `inner` with its actions jittered by up to `eps` (negative or NaN
+    /// `eps` act as 0).
+    pub fn new(inner: P, eps: f32, seed: u64) -> Self {
+        let eps = if eps > 0.0 { eps } else { 0.0 };
+        let name = format!("{} (action jitter {eps})", inner.name());
+        JitteredPolicy {
+            inner,
+            eps,
+            seed,
+            name,
+        }
+    }
+}
+
+impl<P: Policy> Policy for JitteredPolicy<P> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32]) {
+        self.inner.begin_episode(e, view, obs);
+    }
+
+    fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
+        self.inner.act(e, view, obs, out);
+        if self.eps == 0.0 {
+            return;
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0x6a09_e667_f3bc_c908);
+        rng.set_stream(((e as u64) << 32) ^ (view.episode << 20) ^ u64::from(view.t));
+        for a in out.chunks_exact_mut(ACTION_DIM) {
+            a[0] = (a[0] + rng.gen_range(-self.eps..=self.eps)).clamp(-1.0, 1.0);
+            a[1] = (a[1] + rng.gen_range(-self.eps..=self.eps)).clamp(0.0, 1.0);
+        }
+    }
+}
+
+impl Policy for Box<dyn Policy> {
+    fn name(&self) -> &str {
+        self.as_ref().name()
+    }
+    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32]) {
+        self.as_mut().begin_episode(e, view, obs)
+    }
+    fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
+        self.as_mut().act(e, view, obs, out)
+    }
+}
+
 /// Clearance kept from zone corners when routing around them (m).
 pub const ROUTE_CLEARANCE_M: f32 = 1.5;
 

@@ -3,7 +3,8 @@
 
 use proptest::prelude::*;
 use swarmpilot_sim::baselines::{
-    delay_lower_bound, evaluate, Evaluation, GreedyPolicy, OptimalPolicy, Policy, RandomPolicy,
+    delay_lower_bound, evaluate, Evaluation, GreedyPolicy, JitteredPolicy, OptimalPolicy, Policy,
+    RandomPolicy,
 };
 use swarmpilot_sim::physics::propulsion_power;
 use swarmpilot_sim::{Scenario, VecEnv};
@@ -233,6 +234,62 @@ fn optimum_bounds_greedy_optimal_and_random_on_every_small_instance() {
     }
     assert!(mean_delay(&greedy) < mean_delay(&random));
     assert!(mean_delay(&optimal) < mean_delay(&random));
+}
+
+#[test]
+fn action_jitter_is_repeatable_bounded_and_off_at_zero() {
+    let sc = Scenario::load("3x8").unwrap();
+    let n = 12;
+    let plain = evaluate(&sc, &mut GreedyPolicy::new(), n, 9, None).unwrap();
+    let off = evaluate(
+        &sc,
+        &mut JitteredPolicy::new(GreedyPolicy::new(), 0.0, 9),
+        n,
+        9,
+        None,
+    )
+    .unwrap();
+    assert_eq!(plain.episodes, off.episodes, "eps = 0 changes nothing");
+    let a = evaluate(
+        &sc,
+        &mut JitteredPolicy::new(GreedyPolicy::new(), 0.01, 9),
+        n,
+        9,
+        None,
+    )
+    .unwrap();
+    let b = evaluate(
+        &sc,
+        &mut JitteredPolicy::new(GreedyPolicy::new(), 0.01, 9),
+        n,
+        9,
+        None,
+    )
+    .unwrap();
+    assert_eq!(a.episodes, b.episodes, "the draws repeat");
+    assert_ne!(
+        a.episodes, plain.episodes,
+        "a jitter of 0.01 moves the episodes"
+    );
+    // The actions stay in their ranges, and each value moves by at most eps.
+    let mut env = VecEnv::new(&sc, 1, 1).unwrap();
+    let obs = env.reset(3).to_vec();
+    let view = env.view(0);
+    let mut g = GreedyPolicy::new();
+    let mut j = JitteredPolicy::new(GreedyPolicy::new(), 0.25, 1);
+    g.begin_episode(0, &view, &obs);
+    j.begin_episode(0, &view, &obs);
+    let (mut x, mut y) = (vec![0.0f32; 2 * sc.n_uavs], vec![0.0f32; 2 * sc.n_uavs]);
+    g.act(0, &view, &obs, &mut x);
+    j.act(0, &view, &obs, &mut y);
+    for (u, v) in x.chunks(2).zip(y.chunks(2)) {
+        assert!(
+            (-1.0..=1.0).contains(&v[0]) && (0.0..=1.0).contains(&v[1]),
+            "{v:?}"
+        );
+        assert!((u[0] - v[0]).abs() <= 0.25 + 1e-6 && (u[1] - v[1]).abs() <= 0.25 + 1e-6);
+    }
+    assert_ne!(x, y);
 }
 
 #[test]

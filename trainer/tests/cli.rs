@@ -257,6 +257,18 @@ fn bad_input_exits_2_with_a_message_naming_it() {
         "at most 3 UAVs",
     );
     assert_input_error(&["bench", "env", "--envs", "0"], "--envs");
+    assert_input_error(
+        &[
+            "eval",
+            "--scenario",
+            "3x8",
+            "--policy",
+            "greedy",
+            "--action-jitter",
+            "2",
+        ],
+        "--action-jitter",
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 

@@ -8,7 +8,8 @@ use serde_json::{json, Value};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use swarmpilot_sim::baselines::{
-    delay_lower_bound, evaluate, GreedyPolicy, OptimalPolicy, Policy, RandomPolicy, TraceEvent,
+    delay_lower_bound, evaluate, GreedyPolicy, JitteredPolicy, OptimalPolicy, Policy, RandomPolicy,
+    TraceEvent,
 };
 use swarmpilot_sim::stats::MeanCi;
 use swarmpilot_sim::{EpisodeMetrics, Scenario};
@@ -83,6 +84,19 @@ pub struct EvalArgs {
     /// Write a JSON-lines trace of every episode to this file.
     #[arg(long, value_name = "FILE.jsonl")]
     trace: Option<PathBuf>,
+    /// Move every action value by a uniform draw from [−EPS, EPS] (clamped
+    /// to its range; the draws repeat with `--seed`): the noise floor of
+    /// comparing two policies, e.g. a float checkpoint and its int8 blob.
+    #[arg(long, value_name = "EPS", default_value_t = 0.0, value_parser = parse_jitter)]
+    action_jitter: f32,
+}
+
+fn parse_jitter(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        Ok(_) => Err("must be between 0 and 1".into()),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// A metric's JSON key and how to read it off an episode.
@@ -161,6 +175,9 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let sc = Scenario::load(&a.scenario)?;
     let episodes = a.episodes as usize;
     let mut policy = load_policy(&a.policy, &sc, a.seed)?;
+    if a.action_jitter > 0.0 {
+        policy = Box::new(JitteredPolicy::new(policy, a.action_jitter, a.seed));
+    }
     let optimal = PolicyName::from_str(&a.policy, true) == Ok(PolicyName::Optimal);
     // The lower bound is reported with the optimal planner, from the same
     // initial states the episodes start from.
