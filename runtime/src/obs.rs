@@ -804,6 +804,37 @@ mod tests {
         assert_eq!(&o[ZONES_AT..], &[1.0, 10.0 / 30.0, 0.0, 0.0, 0.0, 0.0]);
     }
 
+    /// `encode_swarm` equals `encode` for each UAV, bit for bit, with the
+    /// other flying UAVs in index order as its neighbours.
+    fn swarm_equals_one_by_one(
+        egos: &[Ego],
+        flying: &[bool],
+        faults: &[Vec2],
+        zones: &[Rect],
+    ) -> Result<(), TestCaseError> {
+        let enc = ObsEncoder::new(SCALE);
+        let mut all = std::vec![0.0f32; egos.len() * OBS_DIM];
+        enc.encode_swarm(egos, flying, faults, zones, &mut all)
+            .unwrap();
+        for j in 0..egos.len() {
+            let nb: std::vec::Vec<Neighbour> = (0..egos.len())
+                .filter(|&m| m != j && flying[m])
+                .map(|m| Neighbour {
+                    pos: egos[m].pos,
+                    vel: egos[m].vel,
+                })
+                .collect();
+            let one = encode(egos[j], &nb, faults, zones);
+            let a: std::vec::Vec<u32> = all[j * OBS_DIM..(j + 1) * OBS_DIM]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            let b: std::vec::Vec<u32> = one.iter().map(|v| v.to_bits()).collect();
+            prop_assert_eq!(a, b);
+        }
+        Ok(())
+    }
+
     proptest! {
         #[test]
         fn swarm_encoding_equals_one_by_one(
@@ -814,16 +845,9 @@ mod tests {
             let flying: std::vec::Vec<bool> = uavs.iter().map(|u| u.3).collect();
             let faults: std::vec::Vec<Vec2> = faults.iter().map(|&(x, y)| [x, y]).collect();
             let zones = [Rect::from_corners([10.0, 10.0], [20.0, 30.0]), Rect::from_corners([60.0, 60.0], [70.0, 65.0]), Rect::from_corners([40.0, 0.0], [45.0, 5.0])];
+            swarm_equals_one_by_one(&egos, &flying, &faults, &zones)?;
             let enc = ObsEncoder::new(SCALE);
             let mut all = std::vec![0.0f32; egos.len() * OBS_DIM];
-            enc.encode_swarm(&egos, &flying, &faults, &zones, &mut all).unwrap();
-            for j in 0..egos.len() {
-                let nb: std::vec::Vec<Neighbour> = (0..egos.len()).filter(|&m| m != j && flying[m]).map(|m| Neighbour { pos: egos[m].pos, vel: egos[m].vel }).collect();
-                let one = encode(egos[j], &nb, &faults, &zones);
-                let a: std::vec::Vec<u32> = all[j * OBS_DIM..(j + 1) * OBS_DIM].iter().map(|v| v.to_bits()).collect();
-                let b: std::vec::Vec<u32> = one.iter().map(|v| v.to_bits()).collect();
-                prop_assert_eq!(a, b);
-            }
             prop_assert_eq!(enc.encode_swarm(&egos, &flying[..flying.len().saturating_sub(1)], &faults, &zones, &mut all).is_err(), !egos.is_empty());
         }
 
@@ -840,16 +864,7 @@ mod tests {
             let flying: std::vec::Vec<bool> = uavs.iter().map(|u| u.2).collect();
             let faults: std::vec::Vec<Vec2> = faults.iter().map(|&(x, y)| at(x, y)).collect();
             let zones = [Rect::from_corners([12.0, 12.0], [21.0, 21.0]), Rect::from_corners([30.0, 12.0], [39.0, 21.0])];
-            let enc = ObsEncoder::new(SCALE);
-            let mut all = std::vec![0.0f32; egos.len() * OBS_DIM];
-            enc.encode_swarm(&egos, &flying, &faults, &zones, &mut all).unwrap();
-            for j in 0..egos.len() {
-                let nb: std::vec::Vec<Neighbour> = (0..egos.len()).filter(|&m| m != j && flying[m]).map(|m| Neighbour { pos: egos[m].pos, vel: egos[m].vel }).collect();
-                let one = encode(egos[j], &nb, &faults, &zones);
-                let a: std::vec::Vec<u32> = all[j * OBS_DIM..(j + 1) * OBS_DIM].iter().map(|v| v.to_bits()).collect();
-                let b: std::vec::Vec<u32> = one.iter().map(|v| v.to_bits()).collect();
-                prop_assert_eq!(a, b);
-            }
+            swarm_equals_one_by_one(&egos, &flying, &faults, &zones)?;
         }
 
         #[test]
