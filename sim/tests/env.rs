@@ -241,31 +241,13 @@ fn action_jitter_is_repeatable_bounded_and_off_at_zero() {
     let sc = Scenario::load("3x8").unwrap();
     let n = 12;
     let plain = evaluate(&sc, &mut GreedyPolicy::new(), n, 9, None).unwrap();
-    let off = evaluate(
-        &sc,
-        &mut JitteredPolicy::new(GreedyPolicy::new(), 0.0, 9),
-        n,
-        9,
-        None,
-    )
-    .unwrap();
+    let jittered = |eps: f32| {
+        let mut p = JitteredPolicy::new(GreedyPolicy::new(), eps, 9);
+        evaluate(&sc, &mut p, n, 9, None).unwrap()
+    };
+    let off = jittered(0.0);
     assert_eq!(plain.episodes, off.episodes, "eps = 0 changes nothing");
-    let a = evaluate(
-        &sc,
-        &mut JitteredPolicy::new(GreedyPolicy::new(), 0.01, 9),
-        n,
-        9,
-        None,
-    )
-    .unwrap();
-    let b = evaluate(
-        &sc,
-        &mut JitteredPolicy::new(GreedyPolicy::new(), 0.01, 9),
-        n,
-        9,
-        None,
-    )
-    .unwrap();
+    let (a, b) = (jittered(0.01), jittered(0.01));
     assert_eq!(a.episodes, b.episodes, "the draws repeat");
     assert_ne!(
         a.episodes, plain.episodes,
