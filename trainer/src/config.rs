@@ -271,6 +271,10 @@ pub struct TrainConfig {
     /// Threads stepping the envs (the networks run on one thread: on a
     /// small CPU one candle thread beats two).
     pub env_threads: usize,
+    /// Implementation of the networks' small ops: `fused` CPU kernels (the
+    /// default), or candle's plain ops (`reference`), to check them
+    /// against (`crate::model::ops`). The two agree to float rounding.
+    pub kernels: crate::model::ops::Kernels,
     /// Actor learning rate η (Table I).
     pub actor_lr: f64,
     /// Critic learning rate.
@@ -333,6 +337,7 @@ impl Default for TrainConfig {
             envs: 32,
             rollout_steps: 0,
             env_threads: 1,
+            kernels: crate::model::ops::Kernels::Fused,
             actor_lr: 3e-4,
             critic_lr: 3e-4,
             adam_eps: 1e-5,

@@ -316,7 +316,8 @@ impl Trainer {
         let dev = Device::Cpu;
         let features = cfg.effective_features();
         let actor_vars = VarMap::new();
-        let actor = CandleActor::new(&actor_vars, actor_flags(&cfg), &dev)?;
+        let mut actor = CandleActor::new(&actor_vars, actor_flags(&cfg), &dev)?;
+        actor.kernels = cfg.kernels;
         actor_vars.get(
             ACTION_DIM,
             "actor.log_std",
@@ -326,7 +327,9 @@ impl Trainer {
         )?;
         let log_std = actor_vars.data().lock().expect("var map lock")["actor.log_std"].clone();
         let critic_vars = VarMap::new();
-        let critic = GroupCritic::new(&critic_vars, env.state_dim(), features.group_critic, &dev)?;
+        let mut critic =
+            GroupCritic::new(&critic_vars, env.state_dim(), features.group_critic, &dev)?;
+        critic.kernels = cfg.kernels;
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         orthogonal_init(&actor_vars, &mut rng)?;
         orthogonal_init(&critic_vars, &mut rng)?;
@@ -764,6 +767,77 @@ mod tests {
             epochs: 2,
             minibatches: 2,
             ..TrainConfig::default()
+        }
+    }
+
+    #[test]
+    fn fused_kernels_update_like_the_reference_ops() {
+        // The same networks, the same minibatch, three successive updates
+        // (forward, backward, Adam) with the fused kernels and with
+        // candle's plain ops: the losses, diagnostics and every parameter
+        // after them agree to float rounding.
+        use crate::model::ops::Kernels;
+        let mut fused = Trainer::new(tiny()).unwrap();
+        let mut reference = Trainer::new(TrainConfig {
+            kernels: Kernels::Reference,
+            ..tiny()
+        })
+        .unwrap();
+        assert_eq!(fused.actor.kernels, Kernels::Fused);
+        assert_eq!(reference.critic.kernels, Kernels::Reference);
+        let p = fused.prepare().unwrap();
+        let rows: Vec<usize> = (0..p.rollout.steps * p.rollout.envs).collect();
+        let mb = fused
+            .gather(
+                &p.rollout,
+                &rows,
+                &p.adv,
+                &p.raw_adv,
+                &p.returns_n,
+                &p.values_n,
+            )
+            .unwrap();
+        let close = |a: f64, b: f64, what: &str| {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "{what}: fused {a}, reference {b}"
+            );
+        };
+        for update in 0..3 {
+            let f = fused.update_minibatch(&mb).unwrap();
+            let r = reference.update_minibatch(&mb).unwrap();
+            let at = |s: &str| format!("update {update}: {s}");
+            close(f.policy_loss, r.policy_loss, &at("policy loss"));
+            close(f.value_loss, r.value_loss, &at("value loss"));
+            close(f.contrastive, r.contrastive, &at("contrastive loss"));
+            assert!(f.contrastive > 0.0, "the contrastive loss is on");
+            close(f.approx_kl, r.approx_kl, &at("approx KL"));
+            close(f.grad_norm, r.grad_norm, &at("actor gradient norm"));
+        }
+        for (vf, vr) in [
+            (&fused.actor_vars, &reference.actor_vars),
+            (&fused.critic_vars, &reference.critic_vars),
+        ] {
+            let (df, dr) = (vf.data().lock().unwrap(), vr.data().lock().unwrap());
+            assert_eq!(df.len(), dr.len());
+            for (name, v) in df.iter() {
+                let a: Vec<f32> = v.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+                let b: Vec<f32> = dr[name]
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
+                let d = a
+                    .iter()
+                    .zip(&b)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0, f32::max);
+                assert!(
+                    d < 1e-5,
+                    "{name}: parameters differ by {d} after three updates"
+                );
+            }
         }
     }
 

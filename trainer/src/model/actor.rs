@@ -9,12 +9,17 @@
 //! Shapes: `B` agents, `N = NODES`, `F = NODE_FEAT`, `H = GCN_HIDDEN`,
 //! `D = GCN_OUT`.
 
+use super::ops::{
+    self,
+    Activation::{Identity, Relu},
+    Kernels,
+};
 use super::{linear, Dense};
-use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_core::{DType, Device, Result, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::{
-    ego_graph, ActorF32, ActorFlags, Linear as RtLinear, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT,
-    G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
+    aggregate, ego_graph, ActorF32, ActorFlags, Linear as RtLinear, ACTION_DIM, EMB_DIM,
+    GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
 };
 use swarmpilot_runtime::obs::{K_NEIGHBOURS, OBS_DIM};
 
@@ -23,6 +28,9 @@ use swarmpilot_runtime::obs::{K_NEIGHBOURS, OBS_DIM};
 pub struct GraphBatch {
     /// Node features `[B, N, F]`.
     pub x: Tensor,
+    /// Their aggregation `Â·X` `[B, N, F]` (the runtime's [`aggregate`]):
+    /// graph data, so computed once here rather than per forward pass.
+    pub ax: Tensor,
     /// Normalised adjacency `[B, N, N]`.
     pub a_hat: Tensor,
     /// 1 for present nodes, 0 for absent slots, `[B, N, 1]`.
@@ -37,6 +45,7 @@ impl GraphBatch {
     pub fn from_obs(obs: &[f32], device: &Device) -> Result<Self> {
         let b = obs.len() / OBS_DIM;
         let mut x: Vec<f32> = Vec::with_capacity(b * NODES * NODE_FEAT);
+        let mut ax: Vec<f32> = Vec::with_capacity(b * NODES * NODE_FEAT);
         let mut a: Vec<f32> = Vec::with_capacity(b * NODES * NODES);
         let mut present = Vec::with_capacity(b * NODES);
         let mut neighbours = Vec::with_capacity(b * NODES);
@@ -44,6 +53,7 @@ impl GraphBatch {
             let o: &[f32; OBS_DIM] = row.try_into().expect("OBS_DIM chunk");
             let g = ego_graph(o);
             x.extend(g.x.iter().flatten());
+            ax.extend(aggregate(&g.a_hat, &g.x).iter().flatten());
             a.extend(g.a_hat.iter().flatten());
             for (n, &p) in g.present.iter().enumerate() {
                 present.push(if p { 1.0f32 } else { 0.0 });
@@ -52,6 +62,7 @@ impl GraphBatch {
         }
         Ok(GraphBatch {
             x: Tensor::from_vec(x, (b, NODES, NODE_FEAT), device)?,
+            ax: Tensor::from_vec(ax, (b, NODES, NODE_FEAT), device)?,
             a_hat: Tensor::from_vec(a, (b, NODES, NODES), device)?,
             present: Tensor::from_vec(present, (b, NODES, 1), device)?,
             neighbours: Tensor::from_vec(neighbours, (b, NODES), device)?,
@@ -71,6 +82,7 @@ impl GraphBatch {
         let z = |shape: (usize, usize, usize)| Tensor::zeros(shape, DType::F32, device);
         Ok(GraphBatch {
             x: z((b, 1, 1))?,
+            ax: z((b, 1, 1))?,
             a_hat: z((b, 1, 1))?,
             present: z((b, 1, 1))?,
             neighbours: Tensor::zeros((b, 1), DType::F32, device)?,
@@ -92,6 +104,8 @@ pub struct ActorForward {
 pub struct CandleActor {
     /// Feature switches (the ablations).
     pub flags: ActorFlags,
+    /// The implementation of the small ops ([`Kernels::Fused`] unless set).
+    pub kernels: Kernels,
     q1: Dense,
     q2: Dense,
     k1: Dense,
@@ -109,6 +123,7 @@ impl CandleActor {
         let vb = VarBuilder::from_varmap(vm, DType::F32, device).pp("actor");
         Ok(CandleActor {
             flags,
+            kernels: Kernels::default(),
             q1: linear(&vb, "gcn_q1", NODE_FEAT, GCN_HIDDEN)?,
             q2: linear(&vb, "gcn_q2", GCN_HIDDEN, GCN_OUT)?,
             k1: linear(&vb, "gcn_k1", NODE_FEAT, GCN_HIDDEN)?,
@@ -126,22 +141,32 @@ impl CandleActor {
         if !self.flags.gcn_message {
             return Tensor::zeros((b, MSG_DIM), DType::F32, g.x.device());
         }
-        // (Â·X) once for both encoders: [B, N, F].
-        let ax = g.a_hat.matmul(&g.x)?;
-        // First layers, present nodes only: [B, N, H].
-        let hq = self.q1.forward(&ax)?.relu()?.broadcast_mul(&g.present)?;
-        let hk = self.k1.forward(&ax)?.relu()?.broadcast_mul(&g.present)?;
+        let kn = self.kernels;
+        // First layers on (Â·X), present nodes only: [B, N, H].
+        let hq = self
+            .q1
+            .forward_with(&g.ax, Relu, kn)?
+            .broadcast_mul(&g.present)?;
+        let hk = self
+            .k1
+            .forward_with(&g.ax, Relu, kn)?
+            .broadcast_mul(&g.present)?;
         // Query of node 0: (Â[0]·H_q)·W + b, [B, D].
         let a0 = g.a_hat.narrow(1, 0, 1)?; // [B, 1, N]
-        let q0 = self.q2.forward(&a0.matmul(&hq)?)?.squeeze(1)?;
+        let q0 = self
+            .q2
+            .forward_with(&ops::bmm(&a0, &hq, kn)?, Identity, kn)?
+            .squeeze(1)?;
         // Keys of every node: [B, N, D] (only neighbour rows are used).
-        let k = self.k2.forward(&g.a_hat.matmul(&hk)?)?;
-        let scores = k
-            .matmul(&q0.unsqueeze(2)?)?
+        let k = self
+            .k2
+            .forward_with(&ops::bmm(&g.a_hat, &hk, kn)?, Identity, kn)?;
+        let scores = ops::bmm(&k, &q0.unsqueeze(2)?, kn)?
             .squeeze(2)?
-            .affine(1.0 / (GCN_OUT as f64).sqrt(), 0.0)?; // [B, N]
-                                                          // Absent slots and the self term are excluded: −∞ before the
-                                                          // softmax, and the weights of rows without neighbours are zeroed.
+            .affine(1.0 / (GCN_OUT as f64).sqrt(), 0.0)?;
+        // Scores [B, N]. Absent slots and the self term are excluded: −∞
+        // before the softmax, and the weights of rows without neighbours
+        // are zeroed.
         let neg = Tensor::full(-1e30f32, scores.shape(), scores.device())?;
         let mask = g.neighbours.gt(0.5)?;
         let masked = mask.where_cond(&scores, &neg)?;
@@ -170,9 +195,9 @@ impl CandleActor {
             Tensor::zeros((b, EMB_DIM), DType::F32, obs.device())?
         };
         let x = Tensor::cat(&[obs, &msg, &z], 1)?;
-        let h1 = self.l1.forward(&x)?.relu()?;
-        let latent = self.l2.forward(&h1)?.relu()?;
-        let mean = self.head.forward(&latent)?;
+        let h1 = self.l1.forward_with(&x, Relu, self.kernels)?;
+        let latent = self.l2.forward_with(&h1, Relu, self.kernels)?;
+        let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
         Ok(ActorForward { mean, latent })
     }
 

@@ -19,8 +19,13 @@
 //! the batch), not once per agent. With the group branch off
 //! (`--no-group-critic`, MAPPO) the critic is `V_base` alone.
 
+use super::ops::{
+    self,
+    Activation::{Identity, Relu},
+    Kernels,
+};
 use super::{linear, Dense};
-use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_core::{DType, Device, Result, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::G_MAX;
 use swarmpilot_runtime::OBS_DIM;
@@ -37,10 +42,11 @@ struct Mlp2 {
 }
 
 impl Mlp2 {
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let h = self.l2.forward(&self.l1.forward(x)?.relu()?)?.relu()?;
+    fn forward(&self, x: &Tensor, k: Kernels) -> Result<Tensor> {
+        let h = self.l1.forward_with(x, Relu, k)?;
+        let h = self.l2.forward_with(&h, Relu, k)?;
         match &self.out {
-            Some(o) => o.forward(&h),
+            Some(o) => o.forward_with(&h, Identity, k),
             None => Ok(h),
         }
     }
@@ -110,6 +116,8 @@ pub struct GroupCritic {
     /// Whether the group branch of eq. (28)–(33) is used; `false` is the
     /// plain MAPPO critic `V_base(s)`.
     pub group_branch: bool,
+    /// The implementation of the small ops ([`Kernels::Fused`] unless set).
+    pub kernels: Kernels,
     base: Mlp2,
     phi: Mlp2,
     refine: Dense,
@@ -124,6 +132,7 @@ impl GroupCritic {
         let d = CRITIC_HIDDEN;
         Ok(GroupCritic {
             group_branch,
+            kernels: Kernels::default(),
             base: mlp2(&vb, "base", state_dim, Some(1))?,
             phi: mlp2(&vb, "phi", OBS_DIM, None)?,
             refine: linear(&vb, "refine", d, d)?,
@@ -138,16 +147,16 @@ impl GroupCritic {
         let (m, g) = (groups.present.dim(0)?, G_MAX);
         let d = CRITIC_HIDDEN;
         // (28): φ per agent, summed into its (step, label) segment, ÷ |G_k|.
-        let phi = self.phi.forward(obs)?;
+        let kn = self.kernels;
+        let phi = self.phi.forward(obs, kn)?;
         let zeros = Tensor::zeros((m * g, d), DType::F32, obs.device())?;
         let sums = zeros.index_add(&groups.segment, &phi, 0)?;
         let g_k = sums.reshape((m, g, d))?.broadcast_mul(&groups.inv_count)?;
         // (29): residual refinement.
-        let g_t = g_k.add(&self.refine.forward(&g_k)?)?;
+        let g_t = g_k.add(&self.refine.forward_with(&g_k, Identity, kn)?)?;
         // (30): attention over the groups present in the row.
-        let scores = g_t
-            .matmul(&g_t.transpose(1, 2)?.contiguous()?)?
-            .affine(1.0 / (d as f64).sqrt(), 0.0)?; // [M, G, G]
+        let scores =
+            ops::bmm(&g_t, &g_t.transpose(1, 2)?, kn)?.affine(1.0 / (d as f64).sqrt(), 0.0)?; // [M, G, G]
         let mask = groups
             .present
             .unsqueeze(1)?
@@ -155,22 +164,32 @@ impl GroupCritic {
             .gt(0.5)?;
         let neg = Tensor::full(-1e30f32, (m, g, g), obs.device())?;
         let beta = candle_nn::ops::softmax(&mask.where_cond(&scores, &neg)?, D::Minus1)?;
-        // (31) and (32): attend, then average over the groups present.
-        let h_k = beta.matmul(&g_t)?; // [M, G, d]
-        let h_k = h_k.broadcast_mul(&groups.present.unsqueeze(2)?)?;
-        h_k.sum(1)?.broadcast_mul(&groups.inv_groups)
+        // (31) and (32): h_grp = Σ_k w_k·Σ_h β_kh·g̃_h with w_k = 1/K for
+        // the groups present and 0 for the others, computed as (wᵀ·β)·g̃
+        // (the same sum, without the [M, G, d] tensor of every h_k).
+        let w = groups
+            .present
+            .broadcast_mul(&groups.inv_groups)?
+            .unsqueeze(1)?; // [M, 1, G]
+        let w_beta = ops::bmm(&w, &beta, kn)?; // [M, 1, G]
+        ops::bmm(&w_beta, &g_t, kn)?.squeeze(1)
     }
 
     /// `V(s)` of eq. (33), `[M]`, for global states `[M, state_dim]` and
     /// the observations and groups of their agents.
     pub fn forward(&self, state: &Tensor, obs: &Tensor, groups: &GroupBatch) -> Result<Tensor> {
-        let base = self.base.forward(state)?.squeeze(1)?;
+        let base = self.base.forward(state, self.kernels)?.squeeze(1)?;
         if !self.group_branch {
             return Ok(base);
         }
         let h = self.group_context(obs, groups)?;
-        let f = self.f_grp.forward(&h)?.squeeze(1)?;
-        let gate = candle_nn::ops::sigmoid(&self.gate.forward(state)?.squeeze(1)?)?;
+        let f = self.f_grp.forward(&h, self.kernels)?.squeeze(1)?;
+        let gate = candle_nn::ops::sigmoid(
+            &self
+                .gate
+                .forward_with(state, Identity, self.kernels)?
+                .squeeze(1)?,
+        )?;
         base.add(&gate.mul(&f)?)
     }
 }
@@ -179,6 +198,7 @@ impl GroupCritic {
 mod tests {
     use super::*;
     use crate::init::orthogonal_init;
+    use candle_core::Module;
     use rand::SeedableRng;
 
     fn setup(group_branch: bool) -> (VarMap, GroupCritic) {
@@ -220,7 +240,7 @@ mod tests {
             .unwrap()
             .to_vec1()
             .unwrap();
-        let phi: Vec<Vec<f32>> = c.phi.forward(&obs).unwrap().to_vec2().unwrap();
+        let phi: Vec<Vec<f32>> = c.phi.forward(&obs, c.kernels).unwrap().to_vec2().unwrap();
         let d = CRITIC_HIDDEN;
         let mut g_t = Vec::new();
         for k in [0u32, 2] {
@@ -320,7 +340,7 @@ mod tests {
         let v: Vec<f32> = c.forward(&s, &obs, &gb).unwrap().to_vec1().unwrap();
         let b: Vec<f32> = c
             .base
-            .forward(&s)
+            .forward(&s, c.kernels)
             .unwrap()
             .squeeze(1)
             .unwrap()

@@ -5,19 +5,15 @@
 
 pub mod actor;
 pub mod critic;
+pub mod ops;
 
-use candle_core::{DType, Module, Result, Tensor};
+use candle_core::{Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 /// A dense layer `y = x·Wᵀ + b` over the last dimension of a 2-D or 3-D
 /// input, with variables `{name}.weight` `[o, i]` and `{name}.bias` `[o]`
-/// (PyTorch's layout).
-///
-/// The bias is added as `1·bᵀ`, a rank-one matrix product, rather than
-/// broadcast: the forward values are the same bits (each element is
-/// `1·b_o` = `b_o`), but the bias gradient `Σ_rows ∂y` is then a GEMM in
-/// the backward pass instead of candle's strided scalar reduction of a
-/// broadcast (12–16 % of a PPO update, measured).
+/// (PyTorch's layout), computed by [`ops::linear`] (fused with its
+/// activation on the CPU).
 #[derive(Clone, Debug)]
 pub struct Dense {
     weight: Tensor,
@@ -34,21 +30,27 @@ impl Dense {
     pub fn bias(&self) -> &Tensor {
         &self.bias
     }
+
+    /// `act(x·Wᵀ + b)` with the `k` implementation of [`ops::linear`].
+    pub fn forward_with(
+        &self,
+        x: &Tensor,
+        act: ops::Activation,
+        k: ops::Kernels,
+    ) -> Result<Tensor> {
+        let (o, i) = self.weight.dims2()?;
+        let dims = x.dims().to_vec();
+        let rows = x.elem_count() / i.max(1);
+        let y = ops::linear(&x.reshape((rows, i))?, &self.weight, &self.bias, act, k)?;
+        let mut out = dims;
+        *out.last_mut().expect("an input has a dimension") = o;
+        y.reshape(out)
+    }
 }
 
 impl Module for Dense {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (o, i) = self.weight.dims2()?;
-        let dims = x.dims().to_vec();
-        let rows = x.elem_count() / i.max(1);
-        let x2 = x.reshape((rows, i))?;
-        let ones = Tensor::ones((rows, 1), DType::F32, x.device())?;
-        let y = x2
-            .matmul(&self.weight.t()?)?
-            .add(&ones.matmul(&self.bias.reshape((1, o))?)?)?;
-        let mut out = dims;
-        *out.last_mut().expect("an input has a dimension") = o;
-        y.reshape(out)
+        self.forward_with(x, ops::Activation::Identity, ops::Kernels::Fused)
     }
 }
 

@@ -1,0 +1,748 @@
+//! The networks' hot small operations, each in two implementations: candle's
+//! built-in ops ([`Kernels::Reference`]) and fused CPU kernels written as
+//! candle custom ops with their own backward ([`Kernels::Fused`], the
+//! default). The two compute the same functions; the fused ones exist
+//! because candle's CPU versions of these shapes spend their time in
+//! allocation, dispatch and strided loops, not arithmetic (measured on the
+//! PPO update at batch 4096, this project's 2-core Xeon, one thread):
+//!
+//! - ReLU's backward is `ge` + `to_dtype` + `mul` over a fresh
+//!   `zeros_like`: four passes and four buffers, ≈1 ms per 4096×64
+//!   activation, 25× the forward. [`relu`] does it in one pass.
+//! - A batched product of tiny matrices (the GCN's 5×5 by 5×16 per agent,
+//!   the critic's 4×64 by 64×4 per env-step) calls `gemm` once per matrix:
+//!   0.3–1.1 ms for 4096 of them. [`bmm`] runs one loop over the batch,
+//!   reads transposed operands through their strides (no copy), and skips
+//!   the gradient of an operand that does not need one (graph data).
+//!
+//! On devices other than the CPU (CUDA) the fused kernels do not exist and
+//! the reference ops run whatever [`Kernels`] says. Every fused op has a
+//! finite-difference gradient check and a check against its reference
+//! (below); `tests/` in this crate compares whole PPO updates.
+
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor,
+};
+use serde::{Deserialize, Serialize};
+
+/// Which implementation of the ops in this module the networks use.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kernels {
+    /// Fused CPU kernels with their own backward (candle's ops on other
+    /// devices).
+    #[default]
+    Fused,
+    /// candle's built-in ops only: the plain version, to check the fused
+    /// one against.
+    Reference,
+}
+
+impl Kernels {
+    fn fused_on(self, t: &Tensor) -> bool {
+        self == Kernels::Fused && t.device().is_cpu()
+    }
+}
+
+/// Products with at most this many multiply-adds per matrix (`m·k·n`) go
+/// to [`bmm`]'s loop; larger ones to candle's `gemm`.
+pub const BMM_SMALL_MACS: usize = 4096;
+
+/// `max(x, 0)` element-wise; the gradient passes where `x ≥ 0` (candle's
+/// convention, so both implementations agree at 0).
+pub fn relu(x: &Tensor, k: Kernels) -> Result<Tensor> {
+    if !k.fused_on(x) {
+        return x.relu();
+    }
+    x.apply_op1(Relu)
+}
+
+/// The batched matrix product `a·b` of `[B, m, k]` and `[B, k, n]` tensors
+/// (any strides: pass `x.transpose(1, 2)` for `xᵀ`), `[B, m, n]`.
+pub fn bmm(a: &Tensor, b: &Tensor, k: Kernels) -> Result<Tensor> {
+    let (ba, m, ka) = a.dims3()?;
+    let (bb, kb, n) = b.dims3()?;
+    if !k.fused_on(a) || ba != bb || ka != kb || m * ka * n > BMM_SMALL_MACS {
+        // candle's matmul wants contiguous inner dimensions or a plain
+        // transpose; it reports shape errors itself.
+        return a.matmul(b);
+    }
+    a.apply_op2(b, Bmm)
+}
+
+/// The activation fused into [`linear`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// None: `y = x·Wᵀ + b`.
+    Identity,
+    /// `y = max(x·Wᵀ + b, 0)`.
+    Relu,
+}
+
+/// A dense layer `act(x·Wᵀ + b)` of `x` `[rows, i]`, `w` `[o, i]`, `b`
+/// `[o]`: `[rows, o]`.
+///
+/// Fused: one GEMM into rows pre-filled with the bias, the activation
+/// applied in place; the backward pass masks the gradient once and runs
+/// two GEMMs and a column sum. Reference: candle's `matmul`, the bias as a
+/// rank-one product `1·bᵀ` (its gradient a GEMM rather than candle's
+/// strided reduction of a broadcast), `relu`.
+///
+/// At a pre-activation of exactly 0 the fused ReLU passes no gradient
+/// (it only keeps its output, and `y = 0` there either way) where candle's
+/// passes all of it; both are subgradients, and the two agree everywhere
+/// else.
+pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, act: Activation, k: Kernels) -> Result<Tensor> {
+    if !k.fused_on(x) || x.dtype() != DType::F32 {
+        let (rows, o) = (x.dim(0)?, w.dim(0)?);
+        let ones = Tensor::ones((rows, 1), x.dtype(), x.device())?;
+        let y = x.matmul(&w.t()?)?.add(&ones.matmul(&b.reshape((1, o))?)?)?;
+        return match act {
+            Activation::Identity => Ok(y),
+            Activation::Relu => y.relu(),
+        };
+    }
+    x.apply_op3(w, b, Linear { act })
+}
+
+/// `C = A·B` (every operand row-major with its own strides) into `dst`
+/// `[m, n]`, contiguous; with `accumulate` the product is added to what
+/// `dst` holds.
+#[allow(clippy::too_many_arguments)]
+fn gemm_f32(
+    dst: &mut [f32],
+    (m, n, k): (usize, usize, usize),
+    a: &[f32],
+    (a_off, a_rs, a_cs): (usize, usize, usize),
+    b: &[f32],
+    (b_off, b_rs, b_cs): (usize, usize, usize),
+    accumulate: bool,
+) -> Result<()> {
+    let last = |off: usize, rs: usize, cs: usize, r: usize, c: usize| {
+        off + r.saturating_sub(1) * rs + c.saturating_sub(1) * cs
+    };
+    if dst.len() < m * n
+        || (m * k > 0 && last(a_off, a_rs, a_cs, m, k) >= a.len())
+        || (k * n > 0 && last(b_off, b_rs, b_cs, k, n) >= b.len())
+    {
+        return Err(candle_core::Error::Msg(
+            "fused-linear: operand out of bounds".into(),
+        ));
+    }
+    if m * n == 0 {
+        return Ok(());
+    }
+    // SAFETY: every element gemm reads (a: off + r·rs + c·cs for r < m,
+    // c < k; b likewise for k × n) and writes (dst: r·n + c) was checked to
+    // be in bounds above; the slices do not alias (dst is `&mut`).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr().add(a_off),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr().add(b_off),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+    Ok(())
+}
+
+/// The strides of a 2-D layout.
+fn strides2(l: &Layout, op: &'static str) -> Result<(usize, usize, usize)> {
+    match l.stride() {
+        [r, c] => Ok((l.start_offset(), *r, *c)),
+        _ => Err(candle_core::Error::Msg(format!("{op}: 2-D operands"))),
+    }
+}
+
+/// The fused dense layer of [`linear`].
+struct Linear {
+    act: Activation,
+}
+
+impl CustomOp3 for Linear {
+    fn name(&self) -> &'static str {
+        "fused-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        sx: &CpuStorage,
+        lx: &Layout,
+        sw: &CpuStorage,
+        lw: &Layout,
+        sb: &CpuStorage,
+        lb: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let name = self.name();
+        let (rows, i) = lx.shape().dims2()?;
+        let (o, iw) = lw.shape().dims2()?;
+        let ob = lb.shape().dims1()?;
+        if i != iw || o != ob {
+            return Err(candle_core::Error::Msg(format!(
+                "{name}: x {:?}, weight {:?}, bias {:?}",
+                lx.shape(),
+                lw.shape(),
+                lb.shape()
+            )));
+        }
+        let (x, w) = (f32_slice(sx, name)?, f32_slice(sw, name)?);
+        let bias = to_vec_strided(f32_slice(sb, name)?, lb);
+        let mut y: Vec<f32> = Vec::with_capacity(rows * o);
+        for _ in 0..rows {
+            y.extend_from_slice(&bias);
+        }
+        // x·Wᵀ: W [o, i] read as Wᵀ [i, o] through its strides.
+        let (w_off, w_r, w_c) = strides2(lw, name)?;
+        gemm_f32(
+            &mut y,
+            (rows, o, i),
+            x,
+            strides2(lx, name)?,
+            w,
+            (w_off, w_c, w_r),
+            true,
+        )?;
+        if self.act == Activation::Relu {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        Ok((CpuStorage::F32(y), Shape::from((rows, o))))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        y: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let dz = match self.act {
+            Activation::Identity => grad.clone(),
+            Activation::Relu => y.apply_op2_no_bwd(grad, &MaskByOutput)?,
+        };
+        let dx = if x.track_op() {
+            Some(dz.matmul(w)?)
+        } else {
+            None
+        };
+        let dw = if w.track_op() {
+            Some(dz.t()?.matmul(x)?)
+        } else {
+            None
+        };
+        let db = if b.track_op() {
+            Some(dz.apply_op1_no_bwd(&ColumnSum)?)
+        } else {
+            None
+        };
+        Ok((dx, dw, db))
+    }
+}
+
+/// `grad · [y > 0]` for a ReLU output `y`.
+struct MaskByOutput;
+
+impl CustomOp2 for MaskByOutput {
+    fn name(&self) -> &'static str {
+        "fused-linear-relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (y, g) = (f32_slice(s1, self.name())?, f32_slice(s2, self.name())?);
+        if l1.shape() != l2.shape() {
+            return Err(candle_core::Error::Msg(format!(
+                "{}: shapes differ",
+                self.name()
+            )));
+        }
+        let mask = |(&y, g): (&f32, f32)| g * if y > 0.0 { 1.0 } else { 0.0 };
+        let out: Vec<f32> = match (l1.contiguous_offsets(), l2.contiguous_offsets()) {
+            (Some((a, b)), Some((c, d))) => y[a..b]
+                .iter()
+                .zip(g[c..d].iter().copied())
+                .map(mask)
+                .collect(),
+            _ => to_vec_strided(y, l1)
+                .iter()
+                .zip(to_vec_strided(g, l2))
+                .map(mask)
+                .collect(),
+        };
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// The sums of the columns of a `[rows, o]` tensor, `[o]`.
+struct ColumnSum;
+
+impl CustomOp1 for ColumnSum {
+    fn name(&self) -> &'static str {
+        "fused-column-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (rows, o) = l.shape().dims2()?;
+        let v = f32_slice(s, self.name())?;
+        let mut acc = vec![0.0f32; o];
+        match l.contiguous_offsets() {
+            Some((a, b)) if o > 0 => {
+                for row in v[a..b].chunks_exact(o) {
+                    acc.iter_mut().zip(row).for_each(|(s, &x)| *s += x);
+                }
+            }
+            _ => {
+                let all = to_vec_strided(v, l);
+                for r in 0..rows {
+                    for (c, s) in acc.iter_mut().enumerate() {
+                        *s += all[r * o + c];
+                    }
+                }
+            }
+        }
+        Ok((CpuStorage::F32(acc), Shape::from(o)))
+    }
+}
+
+/// The `f32` slice of a CPU storage.
+fn f32_slice<'a>(s: &'a CpuStorage, op: &'static str) -> Result<&'a [f32]> {
+    match s {
+        CpuStorage::F32(v) => Ok(v),
+        _ => Err(candle_core::Error::Msg(format!("{op}: f32 tensors only"))),
+    }
+}
+
+/// Calls `f` with each element of a strided tensor, in row-major order.
+fn for_each_strided(v: &[f32], l: &Layout, mut f: impl FnMut(f32)) {
+    if let Some((a, b)) = l.contiguous_offsets() {
+        v[a..b].iter().for_each(|&x| f(x));
+        return;
+    }
+    let dims = l.dims();
+    let stride = l.stride();
+    let mut idx = vec![0usize; dims.len()];
+    let n: usize = dims.iter().product();
+    let mut off = l.start_offset();
+    for _ in 0..n {
+        f(v[off]);
+        // Advance the multi-index, last dimension fastest.
+        for d in (0..dims.len()).rev() {
+            idx[d] += 1;
+            off += stride[d];
+            if idx[d] < dims[d] {
+                break;
+            }
+            off -= stride[d] * dims[d];
+            idx[d] = 0;
+        }
+    }
+}
+
+/// The elements of a strided tensor, in row-major order.
+fn to_vec_strided(v: &[f32], l: &Layout) -> Vec<f32> {
+    let mut out = Vec::with_capacity(l.shape().elem_count());
+    for_each_strided(v, l, |x| out.push(x));
+    out
+}
+
+struct Relu;
+
+impl CustomOp1 for Relu {
+    fn name(&self) -> &'static str {
+        "fused-relu"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, self.name())?;
+        let out: Vec<f32> = match l.contiguous_offsets() {
+            Some((a, b)) => x[a..b].iter().map(|v| v.max(0.0)).collect(),
+            None => to_vec_strided(x, l).iter().map(|v| v.max(0.0)).collect(),
+        };
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(arg.apply_op2_no_bwd(grad, &ReluGrad)?))
+    }
+}
+
+/// `grad · [x ≥ 0]`, with candle's arithmetic (`g·1`, `g·0`).
+struct ReluGrad;
+
+impl CustomOp2 for ReluGrad {
+    fn name(&self) -> &'static str {
+        "fused-relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (x, g) = (f32_slice(s1, self.name())?, f32_slice(s2, self.name())?);
+        if l1.shape() != l2.shape() {
+            return Err(candle_core::Error::Msg(format!(
+                "{}: shapes {:?} and {:?}",
+                self.name(),
+                l1.shape(),
+                l2.shape()
+            )));
+        }
+        let out: Vec<f32> = match (l1.contiguous_offsets(), l2.contiguous_offsets()) {
+            (Some((a, b)), Some((c, d))) => x[a..b]
+                .iter()
+                .zip(&g[c..d])
+                .map(|(&x, &g)| g * if x >= 0.0 { 1.0 } else { 0.0 })
+                .collect(),
+            _ => to_vec_strided(x, l1)
+                .iter()
+                .zip(to_vec_strided(g, l2))
+                .map(|(&x, g)| g * if x >= 0.0 { 1.0 } else { 0.0 })
+                .collect(),
+        };
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// A 3-D operand of [`Bmm`]: its data, start offset and strides.
+#[derive(Clone, Copy)]
+struct View<'a> {
+    v: &'a [f32],
+    off: usize,
+    s: [usize; 3],
+}
+
+impl<'a> View<'a> {
+    fn new(v: &'a [f32], l: &Layout) -> Result<Self> {
+        let s = l.stride();
+        if s.len() != 3 {
+            return Err(candle_core::Error::Msg("fused-bmm: 3-D operands".into()));
+        }
+        Ok(View {
+            v,
+            off: l.start_offset(),
+            s: [s[0], s[1], s[2]],
+        })
+    }
+
+    #[inline(always)]
+    fn at(&self, b: usize, i: usize, j: usize) -> f32 {
+        self.v[self.off + b * self.s[0] + i * self.s[1] + j * self.s[2]]
+    }
+}
+
+/// `c = a·b` for every batch entry; `c` is `[B, m, n]`, row-major.
+fn bmm_kernel(
+    a: View<'_>,
+    b: View<'_>,
+    (batch, m, k, n): (usize, usize, usize, usize),
+) -> Vec<f32> {
+    let mut c = vec![0.0f32; batch * m * n];
+    if m * n == 0 {
+        return c;
+    }
+    for (bi, cb) in c.chunks_exact_mut(m * n).enumerate() {
+        if b.s[2] == 1 {
+            // Rows of b are contiguous: c[i, :] += a[i, p]·b[p, :], the
+            // inner loop a vectorisable axpy.
+            for (i, crow) in cb.chunks_exact_mut(n).enumerate() {
+                for p in 0..k {
+                    let aip = a.at(bi, i, p);
+                    let start = b.off + bi * b.s[0] + p * b.s[1];
+                    for (c, &bv) in crow.iter_mut().zip(&b.v[start..start + n]) {
+                        *c += aip * bv;
+                    }
+                }
+            }
+        } else {
+            // b read through a transpose (or any other strides): a dot
+            // product per output element.
+            for (i, crow) in cb.chunks_exact_mut(n).enumerate() {
+                for (j, c) in crow.iter_mut().enumerate() {
+                    let mut s = 0.0f32;
+                    for p in 0..k {
+                        s += a.at(bi, i, p) * b.at(bi, p, j);
+                    }
+                    *c = s;
+                }
+            }
+        }
+    }
+    c
+}
+
+/// The batched product of [`bmm`] for small matrices.
+struct Bmm;
+
+impl CustomOp2 for Bmm {
+    fn name(&self) -> &'static str {
+        "fused-bmm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (ba, m, k) = l1.shape().dims3()?;
+        let (bb, kb, n) = l2.shape().dims3()?;
+        if ba != bb || k != kb {
+            return Err(candle_core::Error::Msg(format!(
+                "{}: shapes {:?} and {:?}",
+                self.name(),
+                l1.shape(),
+                l2.shape()
+            )));
+        }
+        let a = View::new(f32_slice(s1, self.name())?, l1)?;
+        let b = View::new(f32_slice(s2, self.name())?, l2)?;
+        let c = bmm_kernel(a, b, (ba, m, k, n));
+        Ok((CpuStorage::F32(c), Shape::from((ba, m, n))))
+    }
+
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        // dA = dC·Bᵀ, dB = Aᵀ·dC; operands that are graph data (no
+        // variable behind them) get none.
+        let da = if a.track_op() {
+            Some(grad.apply_op2_no_bwd(&b.transpose(1, 2)?, &Bmm)?)
+        } else {
+            None
+        };
+        let db = if b.track_op() {
+            Some(a.transpose(1, 2)?.apply_op2_no_bwd(grad, &Bmm)?)
+        } else {
+            None
+        };
+        Ok((da, db))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+    use rand::{Rng, SeedableRng};
+
+    fn rand_tensor(shape: &[usize], seed: u64, away_from_zero: bool) -> Tensor {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n)
+            .map(|_| {
+                let x: f32 = rng.gen_range(-1.0..1.0);
+                if away_from_zero {
+                    x.signum() * (0.1 + x.abs())
+                } else {
+                    x
+                }
+            })
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn flat(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        flat(a)
+            .iter()
+            .zip(flat(b))
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    /// Checks `d(Σ w·f(x))/dx` from backward against central differences
+    /// in every coordinate of every input, and the fused values and
+    /// gradients against the reference ones.
+    fn check(inputs: &[Tensor], f: impl Fn(&[Tensor], Kernels) -> Tensor, tol: f32) {
+        let vars: Vec<Var> = inputs
+            .iter()
+            .map(|t| Var::from_tensor(t).unwrap())
+            .collect();
+        let ts: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let out = f(&ts, Kernels::Fused);
+        let w = rand_tensor(out.dims(), 99, false);
+        let loss =
+            |ts: &[Tensor], k: Kernels| -> Tensor { f(ts, k).mul(&w).unwrap().sum_all().unwrap() };
+        let fused = loss(&ts, Kernels::Fused);
+        let reference = loss(&ts, Kernels::Reference);
+        let (lf, lr): (f32, f32) = (fused.to_scalar().unwrap(), reference.to_scalar().unwrap());
+        assert!(
+            (lf - lr).abs() <= 1e-5 * (1.0 + lr.abs()),
+            "value {lf} vs {lr}"
+        );
+        let gf = fused.backward().unwrap();
+        let gr = reference.backward().unwrap();
+        let eps = 1e-2f32;
+        for (vi, t) in ts.iter().enumerate() {
+            let g_fused = gf.get(t).expect("a gradient");
+            let g_ref = gr.get(t).expect("a reference gradient");
+            let d = max_abs_diff(g_fused, g_ref);
+            assert!(
+                d <= 1e-5,
+                "input {vi}: fused and reference gradients differ by {d}"
+            );
+            let g = flat(g_fused);
+            let x0 = flat(t);
+            for (i, &gi) in g.iter().enumerate() {
+                let at = |delta: f32| -> f32 {
+                    let mut x = x0.clone();
+                    x[i] += delta;
+                    let mut moved = ts.to_vec();
+                    moved[vi] = Tensor::from_vec(x, t.dims(), &Device::Cpu).unwrap();
+                    loss(&moved, Kernels::Fused).to_scalar().unwrap()
+                };
+                let fd = (at(eps) - at(-eps)) / (2.0 * eps);
+                assert!(
+                    (fd - gi).abs() <= tol * (1.0 + fd.abs()),
+                    "input {vi} element {i}: backward {gi}, finite difference {fd}, dims {:?}",
+                    t.dims()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn relu_gradient() {
+        // Away from the kink, where finite differences are exact.
+        let x = rand_tensor(&[7, 9], 1, true);
+        check(&[x], |t, k| relu(&t[0], k).unwrap(), 1e-3);
+    }
+
+    #[test]
+    fn relu_agrees_with_candle_at_zero_and_on_strided_input() {
+        let x = Tensor::new(
+            &[[-1.0f32, 0.0, -0.0, 2.0], [3.0, -4.0, 0.5, 0.0]],
+            &Device::Cpu,
+        )
+        .unwrap();
+        let v = Var::from_tensor(&x).unwrap();
+        for input in [v.as_tensor().clone(), v.as_tensor().t().unwrap()] {
+            let f = relu(&input, Kernels::Fused).unwrap();
+            let r = relu(&input, Kernels::Reference).unwrap();
+            assert_eq!(flat(&f), flat(&r));
+            let w = rand_tensor(f.dims(), 5, false);
+            let gf = f.mul(&w).unwrap().sum_all().unwrap().backward().unwrap();
+            let gr = r.mul(&w).unwrap().sum_all().unwrap().backward().unwrap();
+            assert_eq!(
+                flat(gf.get(v.as_tensor()).unwrap()),
+                flat(gr.get(v.as_tensor()).unwrap())
+            );
+        }
+    }
+
+    #[test]
+    fn bmm_gradient_plain_and_transposed() {
+        let a = rand_tensor(&[3, 4, 5], 2, false);
+        let b = rand_tensor(&[3, 5, 6], 3, false);
+        check(&[a.clone(), b], |t, k| bmm(&t[0], &t[1], k).unwrap(), 1e-3);
+        // a·aᵀ through a strided view, both operands the same variable (the
+        // critic's attention scores).
+        check(
+            &[a],
+            |t, k| bmm(&t[0], &t[0].transpose(1, 2).unwrap(), k).unwrap(),
+            1e-3,
+        );
+        // A row view of a larger tensor (the GCN's Â[0]) times a matrix.
+        let big = rand_tensor(&[4, 5, 5], 4, false);
+        let h = rand_tensor(&[4, 5, 16], 5, false);
+        check(
+            &[big, h],
+            |t, k| bmm(&t[0].narrow(1, 0, 1).unwrap(), &t[1], k).unwrap(),
+            1e-3,
+        );
+    }
+
+    #[test]
+    fn linear_gradient_with_and_without_relu() {
+        let x = rand_tensor(&[6, 5], 11, false);
+        let w = rand_tensor(&[4, 5], 12, false);
+        let b = rand_tensor(&[4], 13, false);
+        check(
+            &[x.clone(), w.clone(), b.clone()],
+            |t, k| linear(&t[0], &t[1], &t[2], Activation::Identity, k).unwrap(),
+            1e-3,
+        );
+        // A bias that keeps every pre-activation away from the kink.
+        let b_far = Tensor::new(&[10.0f32, -10.0, 12.0, -12.0], &Device::Cpu).unwrap();
+        check(
+            &[x.clone(), w.clone(), b_far.clone()],
+            |t, k| linear(&t[0], &t[1], &t[2], Activation::Relu, k).unwrap(),
+            1e-3,
+        );
+        // A transposed input view.
+        let xt = rand_tensor(&[5, 6], 14, false);
+        check(
+            &[xt, w, b_far],
+            |t, k| linear(&t[0].t().unwrap(), &t[1], &t[2], Activation::Relu, k).unwrap(),
+            1e-3,
+        );
+    }
+
+    #[test]
+    fn linear_rejects_mismatched_shapes() {
+        let x = rand_tensor(&[6, 5], 1, false);
+        let w = rand_tensor(&[4, 3], 2, false);
+        let b = rand_tensor(&[4], 3, false);
+        for k in [Kernels::Fused, Kernels::Reference] {
+            assert!(linear(&x, &w, &b, Activation::Identity, k).is_err());
+        }
+        let w = rand_tensor(&[4, 5], 2, false);
+        let b = rand_tensor(&[3], 3, false);
+        for k in [Kernels::Fused, Kernels::Reference] {
+            assert!(linear(&x, &w, &b, Activation::Relu, k).is_err());
+        }
+    }
+
+    #[test]
+    fn bmm_skips_gradients_of_data_and_rejects_bad_shapes() {
+        let data = rand_tensor(&[2, 3, 3], 6, false);
+        let v = Var::from_tensor(&rand_tensor(&[2, 3, 4], 7, false)).unwrap();
+        let y = bmm(&data, v.as_tensor(), Kernels::Fused).unwrap();
+        let g = y.sum_all().unwrap().backward().unwrap();
+        assert!(g.get(&data).is_none());
+        assert!(g.get(v.as_tensor()).is_some());
+        let bad = rand_tensor(&[2, 4, 4], 8, false);
+        assert!(bmm(&data, &bad, Kernels::Fused).is_err());
+        assert!(bmm(&data, &bad, Kernels::Reference).is_err());
+        // Larger matrices go to candle's gemm, with the same result.
+        let a = rand_tensor(&[2, 20, 30], 9, false);
+        let b = rand_tensor(&[2, 30, 40], 10, false);
+        let d = max_abs_diff(
+            &bmm(&a, &b, Kernels::Fused).unwrap(),
+            &bmm(&a, &b, Kernels::Reference).unwrap(),
+        );
+        assert_eq!(d, 0.0);
+    }
+}
