@@ -14,6 +14,7 @@
 //! An anchor without positives (alone in its group) or without negatives
 //! (one group) contributes only the term it has.
 
+use crate::model::ops::{gram, Kernels};
 use candle_core::{Device, Result, Tensor, D};
 
 /// Floor of `‖h‖` in the cosine similarity, and of `1 − p`.
@@ -74,12 +75,14 @@ impl ContrastMasks {
 }
 
 /// The loss of eq. (21): `latent` `[M·N, H]`, `abs_adv_weight` `[M, N]`
-/// (`|A_j|/Ā`), temperature `chi`.
+/// (`|A_j|/Ā`), temperature `chi`; the similarities are computed with the
+/// `kernels` implementation of [`gram`].
 pub fn advantage_weighted_contrastive_loss(
     latent: &Tensor,
     masks: &ContrastMasks,
     abs_adv_weight: &Tensor,
     chi: f64,
+    kernels: Kernels,
 ) -> Result<Tensor> {
     let (m, n, _) = masks.positive.dims3()?;
     let h = latent.dim(1)?;
@@ -95,9 +98,7 @@ pub fn advantage_weighted_contrastive_loss(
         .clamp(EPS * EPS, f64::MAX)?
         .sqrt()?;
     let zn = z.broadcast_div(&norm)?;
-    let sim = zn
-        .matmul(&zn.transpose(1, 2)?.contiguous()?)?
-        .affine(1.0 / chi, 0.0)?;
+    let sim = gram(&zn, kernels)?.affine(1.0 / chi, 0.0)?;
     // (22): log p_jk over l ≠ j (the diagonal is pushed to −∞ first).
     let off = sim.sub(&masks.diagonal.affine(1e30, 0.0)?)?;
     let mx = off.max_keepdim(D::Minus1)?.detach();
@@ -170,10 +171,11 @@ mod tests {
         let latent = Tensor::new(&h, &dev).unwrap();
         let masks = ContrastMasks::new(&labels, 3, &dev).unwrap();
         let wt = Tensor::from_vec(w.to_vec(), (1, 3), &dev).unwrap();
-        let got: f32 = advantage_weighted_contrastive_loss(&latent, &masks, &wt, chi as f64)
-            .unwrap()
-            .to_scalar()
-            .unwrap();
+        let got: f32 =
+            advantage_weighted_contrastive_loss(&latent, &masks, &wt, chi as f64, Kernels::Fused)
+                .unwrap()
+                .to_scalar()
+                .unwrap();
         assert!((got - want).abs() < 1e-5, "{got} vs {want}");
     }
 
@@ -192,7 +194,9 @@ mod tests {
         let masks = ContrastMasks::new(&labels, 4, &dev).unwrap();
         let w = Tensor::ones((1, 4), candle_core::DType::F32, &dev).unwrap();
         let var = candle_core::Var::new(&h0, &dev).unwrap();
-        let loss = |t: &Tensor| advantage_weighted_contrastive_loss(t, &masks, &w, 0.5).unwrap();
+        let loss = |t: &Tensor| {
+            advantage_weighted_contrastive_loss(t, &masks, &w, 0.5, Kernels::Fused).unwrap()
+        };
         let l0: f32 = loss(var.as_tensor()).to_scalar().unwrap();
         let g = loss(var.as_tensor()).backward().unwrap();
         let grad = g.get(var.as_tensor()).unwrap();
@@ -214,7 +218,9 @@ mod tests {
         let masks = ContrastMasks::new(&[0u32, 0, 1], 3, &dev).unwrap();
         let w = Tensor::ones((1, 3), candle_core::DType::F32, &dev).unwrap();
         let var = candle_core::Var::new(&h0, &dev).unwrap();
-        let loss = advantage_weighted_contrastive_loss(var.as_tensor(), &masks, &w, 0.5).unwrap();
+        let loss =
+            advantage_weighted_contrastive_loss(var.as_tensor(), &masks, &w, 0.5, Kernels::Fused)
+                .unwrap();
         assert!(loss.to_scalar::<f32>().unwrap().is_finite());
         let g = loss.backward().unwrap();
         let grad: Vec<Vec<f32>> = g.get(var.as_tensor()).unwrap().to_vec2().unwrap();
@@ -230,14 +236,14 @@ mod tests {
         for labels in [[0u32, 1], [0, 0]] {
             let m = ContrastMasks::new(&labels, 2, &dev).unwrap();
             let w = Tensor::ones((1, 2), candle_core::DType::F32, &dev).unwrap();
-            let l: f32 = advantage_weighted_contrastive_loss(&latent, &m, &w, 1.0)
+            let l: f32 = advantage_weighted_contrastive_loss(&latent, &m, &w, 1.0, Kernels::Fused)
                 .unwrap()
                 .to_scalar()
                 .unwrap();
             // With two agents p_01 = 1: ℓ_pos = 0, ℓ_neg = −log ε.
             assert!(l.is_finite() && l >= 0.0, "{labels:?}: {l}");
             let z = Tensor::zeros((1, 2), candle_core::DType::F32, &dev).unwrap();
-            let l0: f32 = advantage_weighted_contrastive_loss(&latent, &m, &z, 1.0)
+            let l0: f32 = advantage_weighted_contrastive_loss(&latent, &m, &z, 1.0, Kernels::Fused)
                 .unwrap()
                 .to_scalar()
                 .unwrap();

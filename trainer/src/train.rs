@@ -567,6 +567,7 @@ impl Trainer {
                 &masks,
                 &mb.contrast_weight,
                 cfg.contrast_temperature,
+                cfg.kernels,
             )?;
             contrastive = c.to_scalar::<f32>()? as f64;
             loss = loss.add(&c.affine(cfg.contrast_coef, 0.0)?)?;

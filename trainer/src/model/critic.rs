@@ -155,8 +155,7 @@ impl GroupCritic {
         // (29): residual refinement.
         let g_t = g_k.add(&self.refine.forward_with(&g_k, Identity, kn)?)?;
         // (30): attention over the groups present in the row.
-        let scores =
-            ops::bmm(&g_t, &g_t.transpose(1, 2)?, kn)?.affine(1.0 / (d as f64).sqrt(), 0.0)?; // [M, G, G]
+        let scores = ops::gram(&g_t, kn)?.affine(1.0 / (d as f64).sqrt(), 0.0)?; // [M, G, G]
         let mask = groups
             .present
             .unsqueeze(1)?

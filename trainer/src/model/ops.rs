@@ -324,6 +324,95 @@ impl CustomOp1 for ColumnSum {
     }
 }
 
+/// The Gram matrices `g·gᵀ` of `g` `[B, n, d]`: `[B, n, n]` (the critic's
+/// group attention scores, the contrastive loss's similarities).
+///
+/// Fused: each dot product once (the result is exactly symmetric), eight
+/// partial sums over `d`; the backward pass is `dG = (dS + dSᵀ)·G`, one
+/// small product instead of two and a transposed copy.
+pub fn gram(g: &Tensor, k: Kernels) -> Result<Tensor> {
+    let (_, n, d) = g.dims3()?;
+    if !k.fused_on(g) || g.dtype() != DType::F32 || n * n * d > BMM_SMALL_MACS {
+        return g.matmul(&g.transpose(1, 2)?.contiguous()?);
+    }
+    g.apply_op1(Gram)
+}
+
+/// `Σ_p x_p·y_p` with eight partial sums (vectorised).
+#[inline(always)]
+fn dot8(x: &[f32], y: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (xc, yc) = (x.chunks_exact(8), y.chunks_exact(8));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (xs, ys) in xc.zip(yc) {
+        for l in 0..8 {
+            acc[l] += xs[l] * ys[l];
+        }
+    }
+    for (l, (a, b)) in xr.iter().zip(yr).enumerate() {
+        acc[l] += a * b;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+/// The Gram matrices of [`gram`].
+struct Gram;
+
+impl Gram {
+    fn loops(g: &[f32], (batch, n, d): (usize, usize, usize)) -> Vec<f32> {
+        let mut out = vec![0.0f32; batch * n * n];
+        for (gb, sb) in g.chunks_exact(n * d).zip(out.chunks_exact_mut(n * n)) {
+            for i in 0..n {
+                for j in i..n {
+                    let v = dot8(&gb[i * d..(i + 1) * d], &gb[j * d..(j + 1) * d]);
+                    sb[i * n + j] = v;
+                    sb[j * n + i] = v;
+                }
+            }
+        }
+        out
+    }
+
+    /// [`Gram::loops`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn loops_avx2(g: &[f32], dims: (usize, usize, usize)) -> Vec<f32> {
+        Self::loops(g, dims)
+    }
+}
+
+impl CustomOp1 for Gram {
+    fn name(&self) -> &'static str {
+        "fused-gram"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (batch, n, d) = l.shape().dims3()?;
+        let v = f32_slice(s, self.name())?;
+        let owned;
+        let g = match l.contiguous_offsets() {
+            Some((a, b)) => &v[a..b],
+            None => {
+                owned = to_vec_strided(v, l);
+                &owned[..]
+            }
+        };
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            let out = unsafe { Gram::loops_avx2(g, (batch, n, d)) };
+            return Ok((CpuStorage::F32(out), Shape::from((batch, n, n))));
+        }
+        let out = Gram::loops(g, (batch, n, d));
+        Ok((CpuStorage::F32(out), Shape::from((batch, n, n))))
+    }
+
+    fn bwd(&self, g: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let sym = grad.add(&grad.transpose(1, 2)?)?;
+        Ok(Some(sym.apply_op2_no_bwd(g, &Bmm)?))
+    }
+}
+
 /// The `f32` slice of a CPU storage.
 fn f32_slice<'a>(s: &'a CpuStorage, op: &'static str) -> Result<&'a [f32]> {
     match s {
@@ -446,51 +535,134 @@ impl<'a> View<'a> {
             s: [s[0], s[1], s[2]],
         })
     }
-
-    #[inline(always)]
-    fn at(&self, b: usize, i: usize, j: usize) -> f32 {
-        self.v[self.off + b * self.s[0] + i * self.s[1] + j * self.s[2]]
-    }
 }
 
-/// `c = a·b` for every batch entry; `c` is `[B, m, n]`, row-major.
+/// `c = a·b` for every batch entry; `c` is `[B, m, n]`, row-major. Every
+/// element is summed over `p = 0, 1, …` in order from 0 (the layout only
+/// changes which loop runs), so results do not depend on the strides or on
+/// the instruction set.
 fn bmm_kernel(
     a: View<'_>,
     b: View<'_>,
     (batch, m, k, n): (usize, usize, usize, usize),
-) -> Vec<f32> {
+) -> Result<Vec<f32>> {
     let mut c = vec![0.0f32; batch * m * n];
-    if m * n == 0 {
-        return c;
+    if batch * m * n == 0 || k == 0 {
+        return Ok(c);
     }
+    let last = |v: &View<'_>, d: [usize; 3]| {
+        v.off + (d[0] - 1) * v.s[0] + (d[1] - 1) * v.s[1] + (d[2] - 1) * v.s[2]
+    };
+    if last(&a, [batch, m, k]) >= a.v.len() || last(&b, [batch, k, n]) >= b.v.len() {
+        return Err(candle_core::Error::Msg(
+            "fused-bmm: operand out of bounds".into(),
+        ));
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2; every index the loops read was checked
+        // above (the largest one of each operand is in bounds).
+        unsafe { bmm_avx2(a, b, (batch, m, k, n), &mut c) };
+        return Ok(c);
+    }
+    // SAFETY: as above.
+    unsafe { bmm_loops(a, b, (batch, m, k, n), &mut c) };
+    Ok(c)
+}
+
+/// [`bmm_loops`] compiled for AVX2 (the same arithmetic, wider vectors).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bmm_avx2(a: View<'_>, b: View<'_>, dims: (usize, usize, usize, usize), c: &mut [f32]) {
+    // SAFETY: the caller's contract.
+    unsafe { bmm_loops(a, b, dims, c) }
+}
+
+/// The loops of [`bmm_kernel`].
+///
+/// # Safety
+/// Every index `off + b·s0 + i·s1 + j·s2` of both operands within their
+/// dimensions must be in bounds, and `c` must hold `batch·m·n` values.
+#[inline(always)]
+unsafe fn bmm_loops(
+    a: View<'_>,
+    b: View<'_>,
+    (_batch, m, k, n): (usize, usize, usize, usize),
+    c: &mut [f32],
+) {
+    let (pa, pb) = (a.v.as_ptr(), b.v.as_ptr());
     for (bi, cb) in c.chunks_exact_mut(m * n).enumerate() {
-        if b.s[2] == 1 {
-            // Rows of b are contiguous: c[i, :] += a[i, p]·b[p, :], the
-            // inner loop a vectorisable axpy.
-            for (i, crow) in cb.chunks_exact_mut(n).enumerate() {
-                for p in 0..k {
-                    let aip = a.at(bi, i, p);
-                    let start = b.off + bi * b.s[0] + p * b.s[1];
-                    for (c, &bv) in crow.iter_mut().zip(&b.v[start..start + n]) {
-                        *c += aip * bv;
+        // SAFETY (every read below): in bounds by the caller's contract.
+        let at_a =
+            |i: usize, p: usize| unsafe { *pa.add(a.off + bi * a.s[0] + i * a.s[1] + p * a.s[2]) };
+        let b_row = b.off + bi * b.s[0];
+        if n == 1 {
+            // A matrix-vector product: the rows accumulate side by side.
+            for p in 0..k {
+                let bp = unsafe { *pb.add(b_row + p * b.s[1]) };
+                for (i, ci) in cb.iter_mut().enumerate() {
+                    *ci += at_a(i, p) * bp;
+                }
+            }
+        } else if b.s[2] == 1 {
+            // Rows of b are contiguous: c[i, :] += a[i, p]·b[p, :], an axpy
+            // the compiler vectorises (unrolled for the widths the networks
+            // use).
+            let row = |p: usize| unsafe { pb.add(b_row + p * b.s[1]) };
+            match n {
+                4 => unsafe { axpy_rows::<4>(cb, k, &at_a, &row) },
+                16 => unsafe { axpy_rows::<16>(cb, k, &at_a, &row) },
+                64 => unsafe { axpy_rows::<64>(cb, k, &at_a, &row) },
+                _ => {
+                    for (i, crow) in cb.chunks_exact_mut(n).enumerate() {
+                        for p in 0..k {
+                            let aip = at_a(i, p);
+                            let r = unsafe { std::slice::from_raw_parts(row(p), n) };
+                            for (cj, &bv) in crow.iter_mut().zip(r) {
+                                *cj += aip * bv;
+                            }
+                        }
                     }
                 }
             }
         } else {
-            // b read through a transpose (or any other strides): a dot
-            // product per output element.
+            // b through a transpose (or other strides): the same axpy with
+            // strided reads, the columns accumulating side by side.
             for (i, crow) in cb.chunks_exact_mut(n).enumerate() {
-                for (j, c) in crow.iter_mut().enumerate() {
-                    let mut s = 0.0f32;
-                    for p in 0..k {
-                        s += a.at(bi, i, p) * b.at(bi, p, j);
+                for p in 0..k {
+                    let aip = at_a(i, p);
+                    let base = b_row + p * b.s[1];
+                    for (j, cj) in crow.iter_mut().enumerate() {
+                        *cj += aip * unsafe { *pb.add(base + j * b.s[2]) };
                     }
-                    *c = s;
                 }
             }
         }
     }
-    c
+}
+
+/// `c[i, :] += a(i, p)·b_p[:]` for rows of width `N`.
+///
+/// # Safety
+/// `row(p)` must point at `N` readable values for every `p < k`.
+#[inline(always)]
+unsafe fn axpy_rows<const N: usize>(
+    c: &mut [f32],
+    k: usize,
+    a: &impl Fn(usize, usize) -> f32,
+    row: &impl Fn(usize) -> *const f32,
+) {
+    for (i, crow) in c.chunks_exact_mut(N).enumerate() {
+        let crow: &mut [f32; N] = crow.try_into().expect("rows of N");
+        for p in 0..k {
+            let aip = a(i, p);
+            // SAFETY: the caller's contract.
+            let r: &[f32; N] = unsafe { &*(row(p) as *const [f32; N]) };
+            for j in 0..N {
+                crow[j] += aip * r[j];
+            }
+        }
+    }
 }
 
 /// The batched product of [`bmm`] for small matrices.
@@ -520,7 +692,7 @@ impl CustomOp2 for Bmm {
         }
         let a = View::new(f32_slice(s1, self.name())?, l1)?;
         let b = View::new(f32_slice(s2, self.name())?, l2)?;
-        let c = bmm_kernel(a, b, (ba, m, k, n));
+        let c = bmm_kernel(a, b, (ba, m, k, n))?;
         Ok((CpuStorage::F32(c), Shape::from((ba, m, n))))
     }
 
@@ -680,6 +852,19 @@ mod tests {
         check(
             &[big, h],
             |t, k| bmm(&t[0].narrow(1, 0, 1).unwrap(), &t[1], k).unwrap(),
+            1e-3,
+        );
+    }
+
+    #[test]
+    fn gram_gradient() {
+        let g = rand_tensor(&[3, 4, 13], 21, false);
+        check(&[g], |t, k| gram(&t[0], k).unwrap(), 1e-3);
+        // Through a strided view.
+        let g = rand_tensor(&[3, 13, 4], 22, false);
+        check(
+            &[g],
+            |t, k| gram(&t[0].transpose(1, 2).unwrap(), k).unwrap(),
             1e-3,
         );
     }
