@@ -82,8 +82,7 @@ pub enum Activation {
 /// A dense layer `act(x·Wᵀ + b)` of `x` `[rows, i]`, `w` `[o, i]`, `b`
 /// `[o]`: `[rows, o]`.
 ///
-/// Fused: one GEMM into rows pre-filled with the bias, the activation
-/// applied in place; the backward pass masks the gradient once and runs
+/// Fused: one GEMM, then the bias and the activation in one pass; the backward pass masks the gradient once and runs
 /// two GEMMs and a column sum. Reference: candle's `matmul`, the bias as a
 /// rank-one product `1·bᵀ` (its gradient a GEMM rather than candle's
 /// strided reduction of a broadcast), `relu`.
@@ -105,60 +104,56 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, act: Activation, k: Kernels) -
     x.apply_op3(w, b, Linear { act })
 }
 
-/// `C = A·B` (every operand row-major with its own strides) into `dst`
-/// `[m, n]`, contiguous; with `accumulate` the product is added to what
-/// `dst` holds.
-#[allow(clippy::too_many_arguments)]
+/// `C = A·B` `[m, n]`, row-major, for operands with their own strides
+/// `(offset, row stride, column stride)`.
 fn gemm_f32(
-    dst: &mut [f32],
     (m, n, k): (usize, usize, usize),
     a: &[f32],
     (a_off, a_rs, a_cs): (usize, usize, usize),
     b: &[f32],
     (b_off, b_rs, b_cs): (usize, usize, usize),
-    accumulate: bool,
-) -> Result<()> {
-    let last = |off: usize, rs: usize, cs: usize, r: usize, c: usize| {
-        off + r.saturating_sub(1) * rs + c.saturating_sub(1) * cs
-    };
-    if dst.len() < m * n
-        || (m * k > 0 && last(a_off, a_rs, a_cs, m, k) >= a.len())
-        || (k * n > 0 && last(b_off, b_rs, b_cs, k, n) >= b.len())
-    {
+) -> Result<Vec<f32>> {
+    if m * n == 0 || k == 0 {
+        return Ok(vec![0.0; m * n]);
+    }
+    let last =
+        |off: usize, rs: usize, cs: usize, r: usize, c: usize| off + (r - 1) * rs + (c - 1) * cs;
+    if last(a_off, a_rs, a_cs, m, k) >= a.len() || last(b_off, b_rs, b_cs, k, n) >= b.len() {
         return Err(candle_core::Error::Msg(
             "fused-linear: operand out of bounds".into(),
         ));
     }
-    if m * n == 0 {
-        return Ok(());
-    }
+    let mut c: Vec<f32> = Vec::with_capacity(m * n);
     // SAFETY: every element gemm reads (a: off + r·rs + c·cs for r < m,
-    // c < k; b likewise for k × n) and writes (dst: r·n + c) was checked to
-    // be in bounds above; the slices do not alias (dst is `&mut`).
+    // c < k; b likewise for k × n) was checked to be in bounds above; it
+    // writes each of the m·n elements of `c`'s spare capacity once
+    // (`read_dst = false`: nothing is read from it), so all are initialised
+    // when the length is set.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            c.spare_capacity_mut().as_mut_ptr() as *mut f32,
             1,
             n as isize,
-            accumulate,
+            false,
             a.as_ptr().add(a_off),
             a_cs as isize,
             a_rs as isize,
             b.as_ptr().add(b_off),
             b_cs as isize,
             b_rs as isize,
-            1.0,
+            0.0,
             1.0,
             false,
             false,
             false,
             gemm::Parallelism::None,
         );
+        c.set_len(m * n);
     }
-    Ok(())
+    Ok(c)
 }
 
 /// The strides of a 2-D layout.
@@ -202,23 +197,21 @@ impl CustomOp3 for Linear {
         }
         let (x, w) = (f32_slice(sx, name)?, f32_slice(sw, name)?);
         let bias = to_vec_strided(f32_slice(sb, name)?, lb);
-        let mut y: Vec<f32> = Vec::with_capacity(rows * o);
-        for _ in 0..rows {
-            y.extend_from_slice(&bias);
-        }
-        // x·Wᵀ: W [o, i] read as Wᵀ [i, o] through its strides.
+        // x·Wᵀ (W [o, i] read as Wᵀ [i, o] through its strides) into
+        // a fresh buffer, then the bias and the activation in one pass.
         let (w_off, w_r, w_c) = strides2(lw, name)?;
-        gemm_f32(
-            &mut y,
-            (rows, o, i),
-            x,
-            strides2(lx, name)?,
-            w,
-            (w_off, w_c, w_r),
-            true,
-        )?;
-        if self.act == Activation::Relu {
-            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        let mut y = gemm_f32((rows, o, i), x, strides2(lx, name)?, w, (w_off, w_c, w_r))?;
+        if o > 0 {
+            match self.act {
+                Activation::Identity => y.chunks_exact_mut(o).for_each(|r| {
+                    r.iter_mut().zip(&bias).for_each(|(v, b)| *v += b);
+                }),
+                Activation::Relu => y.chunks_exact_mut(o).for_each(|r| {
+                    r.iter_mut()
+                        .zip(&bias)
+                        .for_each(|(v, b)| *v = (*v + b).max(0.0));
+                }),
+            }
         }
         Ok((CpuStorage::F32(y), Shape::from((rows, o))))
     }
@@ -359,6 +352,7 @@ fn dot8(x: &[f32], y: &[f32]) -> f32 {
 struct Gram;
 
 impl Gram {
+    #[inline(always)]
     fn loops(g: &[f32], (batch, n, d): (usize, usize, usize)) -> Vec<f32> {
         let mut out = vec![0.0f32; batch * n * n];
         for (gb, sb) in g.chunks_exact(n * d).zip(out.chunks_exact_mut(n * n)) {
