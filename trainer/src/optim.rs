@@ -229,6 +229,15 @@ mod tests {
             (v[0] - 0.9).abs() < 1e-5 && (v[1] + 1.9).abs() < 1e-5,
             "{v:?}"
         );
+        // The moments hold numbers, not the graph the gradient came from
+        // (which would keep every update's activations alive).
+        assert!(
+            g.get(x.as_tensor()).unwrap().track_op(),
+            "candle's gradient is tracked"
+        );
+        for (name, t) in opt.state("o") {
+            assert!(!t.track_op(), "{name} carries an op graph");
+        }
         // State round trip.
         let st: HashMap<String, Tensor> = opt.state("o").into_iter().collect();
         let mut other = Adam::new(vec![("x".into(), x.clone())], opt.params).unwrap();

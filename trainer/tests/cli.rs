@@ -193,6 +193,42 @@ fn bench_env_prints_throughput_json() {
     assert!(windows.contains(&rate));
 }
 
+#[test]
+fn bench_update_prints_time_per_sample_for_both_kernels() {
+    for kernels in ["fused", "reference"] {
+        let out = swarmpilot(&[
+            "bench",
+            "update",
+            "--batch",
+            "96",
+            "--reps",
+            "3",
+            "--kernels",
+            kernels,
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["bench"], "update");
+        assert_eq!(v["batch"], 96);
+        assert_eq!(v["reps"], 3);
+        let want = if kernels == "fused" {
+            "Fused"
+        } else {
+            "Reference"
+        };
+        assert_eq!(v["kernels"], want);
+        let (us, best) = (
+            v["us_per_sample"].as_f64().unwrap(),
+            v["best_us_per_sample"].as_f64().unwrap(),
+        );
+        assert!(best > 0.0 && best <= us, "{v}");
+    }
+}
+
 fn assert_input_error(args: &[&str], needle: &str) {
     let out = swarmpilot(args);
     assert_eq!(out.status.code(), Some(2), "{args:?}");

@@ -35,6 +35,10 @@ pub struct UpdateBenchArgs {
     /// Algorithm (its default networks).
     #[arg(long, value_enum, default_value = "mappo-llm")]
     algo: crate::config::Algo,
+    /// The networks' small ops: fused CPU kernels, or candle's plain ops
+    /// (`crate::model::ops`), for a side-by-side in one build.
+    #[arg(long, value_enum, default_value = "fused")]
+    kernels: crate::model::ops::Kernels,
 }
 
 /// Arguments of `swarmpilot bench env`.
@@ -80,6 +84,7 @@ fn bench_update(a: UpdateBenchArgs) -> Result<(), CliError> {
         scenario: a.scenario.clone(),
         algo: a.algo,
         envs,
+        kernels: a.kernels,
         ..Default::default()
     };
     let mut t = crate::train::Trainer::new(cfg)?;
@@ -90,6 +95,7 @@ fn bench_update(a: UpdateBenchArgs) -> Result<(), CliError> {
     let report = json!({
         "bench": "update",
         "algo": format!("{:?}", a.algo),
+        "kernels": format!("{:?}", a.kernels),
         "scenario": sc.name,
         "batch": batch,
         "reps": times.len(),

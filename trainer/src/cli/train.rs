@@ -34,6 +34,10 @@ pub struct TrainArgs {
     /// Parallel envs [config: envs].
     #[arg(long)]
     envs: Option<usize>,
+    /// The networks' small ops: fused CPU kernels, or candle's plain ops
+    /// to check them against [config: kernels].
+    #[arg(long, value_enum)]
+    kernels: Option<crate::model::ops::Kernels>,
     #[command(flatten)]
     grouper: super::group::GrouperArgs,
     /// Run directory.
@@ -97,6 +101,9 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     }
     if let Some(v) = a.envs {
         c.envs = v;
+    }
+    if let Some(v) = a.kernels {
+        c.kernels = v;
     }
     a.grouper.apply(&mut c);
     c.features.llm_groups &= !a.no_llm_groups;

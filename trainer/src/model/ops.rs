@@ -6,19 +6,26 @@
 //! allocation, dispatch and strided loops, not arithmetic (measured on the
 //! PPO update at batch 4096, this project's 2-core Xeon, one thread):
 //!
-//! - ReLU's backward is `ge` + `to_dtype` + `mul` over a fresh
-//!   `zeros_like`: four passes and four buffers, ≈1 ms per 4096×64
-//!   activation, 25× the forward. [`relu`] does it in one pass.
-//! - A batched product of tiny matrices (the GCN's 5×5 by 5×16 per agent,
-//!   the critic's 4×64 by 64×4 per env-step) calls `gemm` once per matrix:
-//!   0.3–1.1 ms for 4096 of them. [`bmm`] runs one loop over the batch,
-//!   reads transposed operands through their strides (no copy), and skips
-//!   the gradient of an operand that does not need one (graph data).
+//! - [`linear`]: a dense layer, bias and activation as one op over
+//!   candle's own `gemm` crate. Written with candle's ops it is two
+//!   matmuls (the bias as `1·bᵀ`), an addition and a ReLU, each with a
+//!   fresh buffer, and ReLU's backward is `ge` + `to_dtype` + `mul` over a
+//!   `zeros_like`: ≈1 ms per 4096×64 activation, 25× its forward.
+//! - [`relu`]: the same ReLU on its own, backward in one pass.
+//! - [`bmm`]: a batched product of tiny matrices (the GCN's 5×5 by 5×16
+//!   per agent). candle calls `gemm` once per matrix, 0.3–1.1 ms for 4096
+//!   of them; this is one loop over the batch that reads transposed
+//!   operands through their strides (no copy) and skips the gradient of an
+//!   operand that is graph data.
+//! - [`gram`]: `g·gᵀ` per batch entry (the critic's group attention
+//!   scores, the contrastive loss's similarities): each dot product once,
+//!   and the backward pass `(dS + dSᵀ)·G`.
 //!
 //! On devices other than the CPU (CUDA) the fused kernels do not exist and
 //! the reference ops run whatever [`Kernels`] says. Every fused op has a
 //! finite-difference gradient check and a check against its reference
-//! (below); `tests/` in this crate compares whole PPO updates.
+//! (below); `train::tests::fused_kernels_update_like_the_reference_ops`
+//! compares whole PPO updates (losses, diagnostics, every parameter).
 
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor,
