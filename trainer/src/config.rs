@@ -271,9 +271,11 @@ pub struct TrainConfig {
     /// Threads stepping the envs (the networks run on one thread: on a
     /// small CPU one candle thread beats two).
     pub env_threads: usize,
-    /// Implementation of the networks' small ops: `fused` CPU kernels (the
-    /// default), or candle's plain ops (`reference`), to check them
-    /// against (`crate::model::ops`). The two agree to float rounding.
+    /// Implementation of the small ops of MAPPO-LLM's and MAPPO's actor and
+    /// critic: `fused` CPU kernels (the default), or candle's plain ops
+    /// (`reference`), to check them against (`crate::model::ops`). The two
+    /// agree to float rounding. QMIX's and MADDPG's networks always use the
+    /// fused dense layer.
     pub kernels: crate::model::ops::Kernels,
     /// Actor learning rate η (Table I).
     pub actor_lr: f64,

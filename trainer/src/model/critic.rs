@@ -73,8 +73,9 @@ pub struct GroupBatch {
     pub inv_count: Tensor,
     /// 1 for present groups, 0 for absent ones, `[M, G_MAX]`.
     pub present: Tensor,
-    /// `1/K` (groups present) per row, `[M, 1]`.
-    pub inv_groups: Tensor,
+    /// The weights of eq. (32)'s average: `1/K` (K groups present) for
+    /// present groups, 0 for absent ones, `[M, 1, G_MAX]`.
+    pub group_weight: Tensor,
 }
 
 impl GroupBatch {
@@ -97,15 +98,18 @@ impl GroupBatch {
             .iter()
             .map(|&c| if c > 0 { 1.0 } else { 0.0 })
             .collect();
-        let inv_groups: Vec<f32> = present
+        let group_weight: Vec<f32> = present
             .chunks_exact(G_MAX)
-            .map(|p| 1.0 / p.iter().sum::<f32>().max(1.0))
+            .flat_map(|p| {
+                let inv_k = 1.0 / p.iter().sum::<f32>().max(1.0);
+                p.iter().map(move |&x| x * inv_k)
+            })
             .collect();
         Ok(GroupBatch {
             segment: Tensor::from_vec(segment, labels.len(), device)?,
             inv_count: Tensor::from_vec(inv_count, (m, G_MAX, 1), device)?,
             present: Tensor::from_vec(present, (m, G_MAX), device)?,
-            inv_groups: Tensor::from_vec(inv_groups, (m, 1), device)?,
+            group_weight: Tensor::from_vec(group_weight, (m, 1, G_MAX), device)?,
         })
     }
 }
@@ -166,11 +170,7 @@ impl GroupCritic {
         // (31) and (32): h_grp = Σ_k w_k·Σ_h β_kh·g̃_h with w_k = 1/K for
         // the groups present and 0 for the others, computed as (wᵀ·β)·g̃
         // (the same sum, without the [M, G, d] tensor of every h_k).
-        let w = groups
-            .present
-            .broadcast_mul(&groups.inv_groups)?
-            .unsqueeze(1)?; // [M, 1, G]
-        let w_beta = ops::bmm(&w, &beta, kn)?; // [M, 1, G]
+        let w_beta = ops::bmm(&groups.group_weight, &beta, kn)?; // [M, 1, G]
         ops::bmm(&w_beta, &g_t, kn)?.squeeze(1)
     }
 

@@ -233,7 +233,7 @@ impl CustomOp3 for Linear {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let dz = match self.act {
             Activation::Identity => grad.clone(),
-            Activation::Relu => y.apply_op2_no_bwd(grad, &MaskByOutput)?,
+            Activation::Relu => y.apply_op2_no_bwd(grad, &ReluGrad { from_output: true })?,
         };
         let dx = if x.track_op() {
             Some(dz.matmul(w)?)
@@ -251,45 +251,6 @@ impl CustomOp3 for Linear {
             None
         };
         Ok((dx, dw, db))
-    }
-}
-
-/// `grad · [y > 0]` for a ReLU output `y`.
-struct MaskByOutput;
-
-impl CustomOp2 for MaskByOutput {
-    fn name(&self) -> &'static str {
-        "fused-linear-relu-grad"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let (y, g) = (f32_slice(s1, self.name())?, f32_slice(s2, self.name())?);
-        if l1.shape() != l2.shape() {
-            return Err(candle_core::Error::Msg(format!(
-                "{}: shapes differ",
-                self.name()
-            )));
-        }
-        let mask = |(&y, g): (&f32, f32)| g * if y > 0.0 { 1.0 } else { 0.0 };
-        let out: Vec<f32> = match (l1.contiguous_offsets(), l2.contiguous_offsets()) {
-            (Some((a, b)), Some((c, d))) => y[a..b]
-                .iter()
-                .zip(g[c..d].iter().copied())
-                .map(mask)
-                .collect(),
-            _ => to_vec_strided(y, l1)
-                .iter()
-                .zip(to_vec_strided(g, l2))
-                .map(mask)
-                .collect(),
-        };
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
 
@@ -472,12 +433,19 @@ impl CustomOp1 for Relu {
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(arg.apply_op2_no_bwd(grad, &ReluGrad)?))
+        Ok(Some(arg.apply_op2_no_bwd(
+            grad,
+            &ReluGrad { from_output: false },
+        )?))
     }
 }
 
-/// `grad · [x ≥ 0]`, with candle's arithmetic (`g·1`, `g·0`).
-struct ReluGrad;
+/// The gradient of a ReLU with candle's arithmetic (`g·1`, `g·0`): from
+/// its input `x`, `grad · [x ≥ 0]` (candle's convention at 0); from its
+/// output `y` (`from_output`), `grad · [y > 0]`.
+struct ReluGrad {
+    from_output: bool,
+}
 
 impl CustomOp2 for ReluGrad {
     fn name(&self) -> &'static str {
@@ -500,16 +468,21 @@ impl CustomOp2 for ReluGrad {
                 l2.shape()
             )));
         }
+        let from_output = self.from_output;
+        let mask = |(&x, g): (&f32, f32)| {
+            let on = if from_output { x > 0.0 } else { x >= 0.0 };
+            g * if on { 1.0 } else { 0.0 }
+        };
         let out: Vec<f32> = match (l1.contiguous_offsets(), l2.contiguous_offsets()) {
             (Some((a, b)), Some((c, d))) => x[a..b]
                 .iter()
-                .zip(&g[c..d])
-                .map(|(&x, &g)| g * if x >= 0.0 { 1.0 } else { 0.0 })
+                .zip(g[c..d].iter().copied())
+                .map(mask)
                 .collect(),
             _ => to_vec_strided(x, l1)
                 .iter()
                 .zip(to_vec_strided(g, l2))
-                .map(|(&x, g)| g * if x >= 0.0 { 1.0 } else { 0.0 })
+                .map(mask)
                 .collect(),
         };
         Ok((CpuStorage::F32(out), l1.shape().clone()))
