@@ -31,6 +31,7 @@ use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor,
 };
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 
 /// Which implementation of the ops in this module the networks use.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -203,7 +204,7 @@ impl CustomOp3 for Linear {
             )));
         }
         let (x, w) = (f32_slice(sx, name)?, f32_slice(sw, name)?);
-        let bias = to_vec_strided(f32_slice(sb, name)?, lb);
+        let bias = row_major(f32_slice(sb, name)?, lb);
         // x·Wᵀ (W [o, i] read as Wᵀ [i, o] through its strides) into
         // a fresh buffer, then the bias and the activation in one pass.
         let (w_off, w_r, w_c) = strides2(lw, name)?;
@@ -211,11 +212,11 @@ impl CustomOp3 for Linear {
         if o > 0 {
             match self.act {
                 Activation::Identity => y.chunks_exact_mut(o).for_each(|r| {
-                    r.iter_mut().zip(&bias).for_each(|(v, b)| *v += b);
+                    r.iter_mut().zip(bias.iter()).for_each(|(v, b)| *v += b);
                 }),
                 Activation::Relu => y.chunks_exact_mut(o).for_each(|r| {
                     r.iter_mut()
-                        .zip(&bias)
+                        .zip(bias.iter())
                         .for_each(|(v, b)| *v = (*v + b).max(0.0));
                 }),
             }
@@ -266,19 +267,9 @@ impl CustomOp1 for ColumnSum {
         let (rows, o) = l.shape().dims2()?;
         let v = f32_slice(s, self.name())?;
         let mut acc = vec![0.0f32; o];
-        match l.contiguous_offsets() {
-            Some((a, b)) if o > 0 => {
-                for row in v[a..b].chunks_exact(o) {
-                    acc.iter_mut().zip(row).for_each(|(s, &x)| *s += x);
-                }
-            }
-            _ => {
-                let all = to_vec_strided(v, l);
-                for r in 0..rows {
-                    for (c, s) in acc.iter_mut().enumerate() {
-                        *s += all[r * o + c];
-                    }
-                }
+        if rows * o > 0 {
+            for row in row_major(v, l).chunks_exact(o) {
+                acc.iter_mut().zip(row).for_each(|(s, &x)| *s += x);
             }
         }
         Ok((CpuStorage::F32(acc), Shape::from(o)))
@@ -351,21 +342,14 @@ impl CustomOp1 for Gram {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (batch, n, d) = l.shape().dims3()?;
         let v = f32_slice(s, self.name())?;
-        let owned;
-        let g = match l.contiguous_offsets() {
-            Some((a, b)) => &v[a..b],
-            None => {
-                owned = to_vec_strided(v, l);
-                &owned[..]
-            }
-        };
+        let g = row_major(v, l);
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2.
-            let out = unsafe { Gram::loops_avx2(g, (batch, n, d)) };
+            let out = unsafe { Gram::loops_avx2(&g, (batch, n, d)) };
             return Ok((CpuStorage::F32(out), Shape::from((batch, n, n))));
         }
-        let out = Gram::loops(g, (batch, n, d));
+        let out = Gram::loops(&g, (batch, n, d));
         Ok((CpuStorage::F32(out), Shape::from((batch, n, n))))
     }
 
@@ -383,19 +367,20 @@ fn f32_slice<'a>(s: &'a CpuStorage, op: &'static str) -> Result<&'a [f32]> {
     }
 }
 
-/// Calls `f` with each element of a strided tensor, in row-major order.
-fn for_each_strided(v: &[f32], l: &Layout, mut f: impl FnMut(f32)) {
+/// The elements of a tensor in row-major order: its own slice when it is
+/// contiguous, a copy gathered through its strides otherwise.
+fn row_major<'a>(v: &'a [f32], l: &Layout) -> Cow<'a, [f32]> {
     if let Some((a, b)) = l.contiguous_offsets() {
-        v[a..b].iter().for_each(|&x| f(x));
-        return;
+        return Cow::Borrowed(&v[a..b]);
     }
     let dims = l.dims();
     let stride = l.stride();
-    let mut idx = vec![0usize; dims.len()];
     let n: usize = dims.iter().product();
+    let mut out = Vec::with_capacity(n);
+    let mut idx = vec![0usize; dims.len()];
     let mut off = l.start_offset();
     for _ in 0..n {
-        f(v[off]);
+        out.push(v[off]);
         // Advance the multi-index, last dimension fastest.
         for d in (0..dims.len()).rev() {
             idx[d] += 1;
@@ -407,13 +392,7 @@ fn for_each_strided(v: &[f32], l: &Layout, mut f: impl FnMut(f32)) {
             idx[d] = 0;
         }
     }
-}
-
-/// The elements of a strided tensor, in row-major order.
-fn to_vec_strided(v: &[f32], l: &Layout) -> Vec<f32> {
-    let mut out = Vec::with_capacity(l.shape().elem_count());
-    for_each_strided(v, l, |x| out.push(x));
-    out
+    Cow::Owned(out)
 }
 
 struct Relu;
@@ -425,10 +404,7 @@ impl CustomOp1 for Relu {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = f32_slice(s, self.name())?;
-        let out: Vec<f32> = match l.contiguous_offsets() {
-            Some((a, b)) => x[a..b].iter().map(|v| v.max(0.0)).collect(),
-            None => to_vec_strided(x, l).iter().map(|v| v.max(0.0)).collect(),
-        };
+        let out: Vec<f32> = row_major(x, l).iter().map(|v| v.max(0.0)).collect();
         Ok((CpuStorage::F32(out), l.shape().clone()))
     }
 
@@ -473,18 +449,11 @@ impl CustomOp2 for ReluGrad {
             let on = if from_output { x > 0.0 } else { x >= 0.0 };
             g * if on { 1.0 } else { 0.0 }
         };
-        let out: Vec<f32> = match (l1.contiguous_offsets(), l2.contiguous_offsets()) {
-            (Some((a, b)), Some((c, d))) => x[a..b]
-                .iter()
-                .zip(g[c..d].iter().copied())
-                .map(mask)
-                .collect(),
-            _ => to_vec_strided(x, l1)
-                .iter()
-                .zip(to_vec_strided(g, l2))
-                .map(mask)
-                .collect(),
-        };
+        let out: Vec<f32> = row_major(x, l1)
+            .iter()
+            .zip(row_major(g, l2).iter().copied())
+            .map(mask)
+            .collect();
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 }
