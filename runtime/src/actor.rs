@@ -12,8 +12,19 @@
 //!   m   = [α_k·Δx_k, α_k·Δy_k]_k              (MSG_DIM = 2·K_NEIGHBOURS values)
 //!   z   = E[group]                            (EMB_DIM values)
 //! [obs, m, z] ─► ReLU(W1·+b1) ─► ReLU(W2·+b2) = h (the latent) ─► W3·+b3 = μ
-//! action = (tanh μ₀, (tanh μ₁ + 1)/2)        (the Gaussian's mean, squashed)
+//! action = head(μ)                           (the Gaussian's mean, mapped)
+//!   squash head (the paper's):  (σ¹, σ²) = (tanh μ₀, (tanh μ₁ + 1)/2)
+//!   velocity head:              θ = atan2(μ₁, μ₀), σ² = tanh |μ|,
+//!                               σ¹ = θ/π − 1 wrapped into [−1, 1)
 //! ```
+//!
+//! Both heads give the paper's action `(σ¹, σ²)` (heading `θ = (σ¹ + 1)·π`,
+//! speed `σ²·v_max`), so the environment is the same for both. The squash
+//! head puts east at both saturated ends of `tanh`: the mean must jump from
+//! one sign to the other as a target's bearing crosses east, and learned
+//! policies fly eastward targets about twice as inaccurately as westward
+//! ones. The velocity head reads `μ` as a velocity vector, continuous in
+//! every direction.
 //!
 //! The int8 implementation ([`crate::policy`]) runs the same graph, the
 //! same attention and the same squashing functions of this module; only the
@@ -43,7 +54,30 @@ pub const MLP_HIDDEN: usize = 64;
 /// Action values: `(σ¹, σ²)`.
 pub const ACTION_DIM: usize = 2;
 
-/// Feature switches recorded with a policy (the trainer's ablations).
+/// How the action head's output `μ` becomes the paper's action `(σ¹, σ²)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum ActionHead {
+    /// The paper's parameterisation: `σ¹ = tanh μ₀`, `σ² = (tanh μ₁ + 1)/2`
+    /// ([`squash`]). East lies at both ends of the squash.
+    #[default]
+    Squash,
+    /// `μ` is a velocity vector: heading `atan2(μ₁, μ₀)`, speed fraction
+    /// `tanh |μ|` ([`velocity_action`]); continuous in every direction.
+    Velocity,
+}
+
+impl ActionHead {
+    /// The action `(σ¹, σ²)` for the head's output `μ`.
+    pub fn action(self, mu: &[f32; ACTION_DIM]) -> [f32; ACTION_DIM] {
+        match self {
+            ActionHead::Squash => squash(mu),
+            ActionHead::Velocity => velocity_action(mu),
+        }
+    }
+}
+
+/// Feature switches recorded with a policy (the trainer's ablations and
+/// the action head).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct ActorFlags {
     /// The GCN attention message is computed (else it is all zeros).
@@ -51,25 +85,35 @@ pub struct ActorFlags {
     /// The group embedding is used (else the input's embedding part is
     /// zeros).
     pub group_embedding: bool,
+    /// How the head's output maps to the action.
+    pub head: ActionHead,
 }
 
 impl ActorFlags {
-    /// Both parts on: MAPPO-LLM.
+    /// Both parts on, the paper's squash head: MAPPO-LLM as published.
     pub const ALL: ActorFlags = ActorFlags {
         gcn_message: true,
         group_embedding: true,
+        head: ActionHead::Squash,
     };
 
-    /// Bit 0 = message, bit 1 = embedding.
+    /// Bit 0 = message, bit 1 = embedding, bit 2 = velocity head.
     pub fn bits(self) -> u8 {
-        u8::from(self.gcn_message) | (u8::from(self.group_embedding) << 1)
+        u8::from(self.gcn_message)
+            | (u8::from(self.group_embedding) << 1)
+            | (u8::from(self.head == ActionHead::Velocity) << 2)
     }
 
     /// The inverse of [`ActorFlags::bits`]; `None` when unknown bits are set.
     pub fn from_bits(b: u8) -> Option<Self> {
-        (b & !0b11 == 0).then_some(ActorFlags {
+        (b & !0b111 == 0).then_some(ActorFlags {
             gcn_message: b & 1 != 0,
             group_embedding: b & 2 != 0,
+            head: if b & 4 != 0 {
+                ActionHead::Velocity
+            } else {
+                ActionHead::Squash
+            },
         })
     }
 }
@@ -253,10 +297,29 @@ pub fn attention_message(
     (msg, alpha)
 }
 
-/// Maps the Gaussian's pre-squash mean onto the action ranges:
-/// `σ¹ = tanh μ₀ ∈ [−1, 1]`, `σ² = (tanh μ₁ + 1)/2 ∈ [0, 1]`.
+/// The paper's head: maps the Gaussian's pre-squash mean onto the action
+/// ranges, `σ¹ = tanh μ₀ ∈ [−1, 1]`, `σ² = (tanh μ₁ + 1)/2 ∈ [0, 1]`.
 pub fn squash(mu: &[f32; ACTION_DIM]) -> [f32; ACTION_DIM] {
     [libm::tanhf(mu[0]), 0.5 * (libm::tanhf(mu[1]) + 1.0)]
+}
+
+/// The velocity head: `μ = (μ_east, μ_north)` is a velocity vector. The
+/// heading is its direction, `θ = atan2(μ₁, μ₀)`, written as the paper's
+/// `σ¹` (`θ = (σ¹ + 1)·π`, wrapped into `[−1, 1)`); the speed fraction is
+/// `σ² = tanh |μ|`. `μ = 0` hovers. The map is continuous in `μ` wherever
+/// the speed is not zero (`σ¹ = −1` and `σ¹ = 1` are both east).
+pub fn velocity_action(mu: &[f32; ACTION_DIM]) -> [f32; ACTION_DIM] {
+    let theta = libm::atan2f(mu[1], mu[0]);
+    let s = theta * core::f32::consts::FRAC_1_PI;
+    let s1 = if s >= 0.0 { s - 1.0 } else { s + 1.0 };
+    [s1, libm::tanhf(libm::hypotf(mu[0], mu[1]))]
+}
+
+/// The embedding row a label reads when the table was trained on `groups`
+/// labels: the label itself, or the last trained row for labels beyond them
+/// (and never beyond the table).
+pub fn trained_row(group: usize, groups: usize) -> usize {
+    group.min(groups.clamp(1, G_MAX) - 1)
 }
 
 /// Assembles the MLP input `[obs, m, z]`.
@@ -304,6 +367,10 @@ pub struct ActorF32 {
     pub l2: Linear<MLP_HIDDEN, MLP_HIDDEN>,
     /// Action head: the pre-squash mean.
     pub head: Linear<MLP_HIDDEN, ACTION_DIM>,
+    /// Group labels the embedding table was trained on (`1..=G_MAX`): a
+    /// label `≥ groups` reads row `groups − 1`, so no untrained row is ever
+    /// read.
+    pub groups: usize,
 }
 
 /// The first GCN layer of an encoder, `ReLU((Â·X)·W₁ + b₁)`, for the
@@ -366,6 +433,7 @@ impl ActorF32 {
             l1: Linear::zeros(),
             l2: Linear::zeros(),
             head: Linear::zeros(),
+            groups: G_MAX,
         }
     }
 
@@ -381,11 +449,11 @@ impl ActorF32 {
         attention_message(&q0, &k, &g)
     }
 
-    /// The group embedding row (zeros if embeddings are off; groups beyond
-    /// the table use the last row).
+    /// The group embedding row (zeros if embeddings are off; labels beyond
+    /// the trained ones read the last trained row, [`trained_row`]).
     pub fn embedding(&self, group: usize) -> [f32; EMB_DIM] {
         if self.flags.group_embedding {
-            self.emb[group.min(G_MAX - 1)]
+            self.emb[trained_row(group, self.groups)]
         } else {
             [0.0; EMB_DIM]
         }
@@ -404,7 +472,7 @@ impl ActorF32 {
             alpha,
             message,
             latent,
-            action: squash(&mean),
+            action: self.flags.head.action(&mean),
             mean,
         }
     }
@@ -481,9 +549,50 @@ mod tests {
 
     #[test]
     fn flags_round_trip() {
-        for b in 0..4u8 {
+        for b in 0..8u8 {
             assert_eq!(ActorFlags::from_bits(b).unwrap().bits(), b);
         }
-        assert!(ActorFlags::from_bits(4).is_none());
+        assert!(ActorFlags::from_bits(8).is_none());
+        assert_eq!(ActorFlags::from_bits(3), Some(ActorFlags::ALL));
+    }
+
+    /// The heading the env flies for an action, `θ = (σ¹ + 1)·π` mod 2π.
+    fn heading(a: [f32; ACTION_DIM]) -> f32 {
+        ((a[0] + 1.0) * core::f32::consts::PI).rem_euclid(2.0 * core::f32::consts::PI)
+    }
+
+    #[test]
+    fn velocity_head_flies_the_vector_it_outputs() {
+        use core::f32::consts::PI;
+        for k in 0..64 {
+            let want = 2.0 * PI * k as f32 / 64.0;
+            for r in [0.1f32, 1.0, 4.0] {
+                let a = velocity_action(&[r * libm::cosf(want), r * libm::sinf(want)]);
+                assert!((-1.0..1.0).contains(&a[0]), "{a:?}");
+                let mut d = (heading(a) - want).abs();
+                d = d.min(2.0 * PI - d);
+                assert!(d < 1e-5, "bearing {want}: flew {}", heading(a));
+                assert!((a[1] - libm::tanhf(r)).abs() < 1e-6);
+            }
+        }
+        assert_eq!(velocity_action(&[0.0, 0.0])[1], 0.0);
+    }
+
+    #[test]
+    fn velocity_head_is_continuous_across_east() {
+        // Just north and just south of east: nearby means give nearby
+        // motion (the squash head needs means of opposite sign there).
+        let n = velocity_action(&[1.0, 1e-3]);
+        let s = velocity_action(&[1.0, -1e-3]);
+        let (hn, hs) = (heading(n), heading(s));
+        let d = (hn - hs)
+            .abs()
+            .min(2.0 * core::f32::consts::PI - (hn - hs).abs());
+        assert!(d < 3e-3, "{hn} {hs}");
+        let mut f = ActorF32::zeros();
+        f.flags.head = ActionHead::Velocity;
+        f.head.b = [0.0, 2.0];
+        let out = f.forward(&[0.0; OBS_DIM], 0);
+        assert!((heading(out.action) - core::f32::consts::FRAC_PI_2).abs() < 1e-6);
     }
 }

@@ -17,7 +17,7 @@
 //! on x86-64 and on a Cortex-M4.
 
 use crate::actor::{
-    aggregate, aggregate_row, attention_message, ego_graph, mlp_input, squash, ActorFlags,
+    aggregate, aggregate_row, attention_message, ego_graph, mlp_input, trained_row, ActorFlags,
     EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
     NODE_FEAT,
 };
@@ -27,15 +27,21 @@ use serde::{Deserialize, Serialize};
 
 /// First four bytes of every policy blob.
 pub const MAGIC: [u8; 4] = *b"SWPB";
-/// The blob format version this runtime reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// The blob format version this runtime writes. Version 2 adds, after the
+/// payload of version 1, a [`Trailer`] (the trained number of groups) and
+/// flag bit 2 (the velocity action head).
+pub const FORMAT_VERSION: u16 = 2;
+/// The oldest format version this runtime still reads (its blobs have no
+/// trailer and the squash head).
+pub const OLDEST_FORMAT_VERSION: u16 = 1;
 
 /// Why a blob was rejected. Every input gives one of these, never a panic.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BlobError {
     /// The first bytes are not [`MAGIC`].
     BadMagic,
-    /// The blob's format version is not [`FORMAT_VERSION`].
+    /// The blob's format version is not in
+    /// [`OLDEST_FORMAT_VERSION`]`..=`[`FORMAT_VERSION`].
     UnsupportedVersion(u16),
     /// The blob ends before its content does.
     Truncated,
@@ -77,7 +83,7 @@ impl core::fmt::Display for BlobError {
             BlobError::BadMagic => write!(f, "not a swarmpilot policy blob (bad magic)"),
             BlobError::UnsupportedVersion(v) => write!(
                 f,
-                "blob format version {v} is not supported (this runtime reads version {FORMAT_VERSION})"
+                "blob format version {v} is not supported (this runtime reads versions {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION})"
             ),
             BlobError::Truncated => write!(f, "blob is truncated"),
             BlobError::Checksum { stored, computed } => write!(
@@ -152,7 +158,15 @@ pub struct OutputLayer<'a> {
     pub dequant: &'a [u8],
 }
 
-/// Format version 1's payload.
+/// What format version 2 appends to the [`Payload`].
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Trailer {
+    /// Group labels the embedding table was trained on, `1..=g_max`.
+    pub groups: u8,
+}
+
+/// The payload (format version 1's whole payload; version 2 follows it
+/// with a [`Trailer`]).
 #[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
 pub struct Payload<'a> {
     /// Observation length ([`OBS_DIM`]).
@@ -346,7 +360,7 @@ pub fn open_envelope(bytes: &[u8]) -> Result<Envelope<'_>, BlobError> {
     }
     let (env, rest): (Envelope<'_>, &[u8]) =
         postcard::take_from_bytes(bytes).map_err(map_postcard)?;
-    if env.version != FORMAT_VERSION {
+    if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&env.version) {
         return Err(BlobError::UnsupportedVersion(env.version));
     }
     if !rest.is_empty() {
@@ -376,6 +390,8 @@ pub struct Policy<'a> {
     /// Reciprocals of the input scales: q1, q2, k1, k2, MLP.
     inv: [f32; 5],
     flags: ActorFlags,
+    groups: usize,
+    version: u16,
     crc32: u32,
     size: usize,
 }
@@ -420,6 +436,8 @@ pub struct PolicyInfo {
     pub blob_bytes: usize,
     /// Feature switches.
     pub flags: ActorFlags,
+    /// Group labels the embedding table was trained on.
+    pub groups: usize,
     /// Weights and biases (embedding included).
     pub parameters: usize,
     /// Multiply-accumulates of one inference.
@@ -488,8 +506,18 @@ impl<'a> Policy<'a> {
     /// quantisation parameters.
     pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, BlobError> {
         let env = open_envelope(bytes)?;
-        let (p, rest): (Payload<'a>, &[u8]) =
+        let (p, mut rest): (Payload<'a>, &[u8]) =
             postcard::take_from_bytes(env.payload).map_err(map_postcard)?;
+        let groups = if env.version >= 2 {
+            let (t, r): (Trailer, &[u8]) = postcard::take_from_bytes(rest).map_err(map_postcard)?;
+            rest = r;
+            if t.groups == 0 || t.groups as usize > G_MAX {
+                return Err(BlobError::BadValue { field: "groups" });
+            }
+            t.groups as usize
+        } else {
+            G_MAX
+        };
         if !rest.is_empty() {
             return Err(BlobError::Malformed);
         }
@@ -515,7 +543,9 @@ impl<'a> Policy<'a> {
                 });
             }
         }
-        let flags = ActorFlags::from_bits(p.flags).ok_or(BlobError::BadValue { field: "flags" })?;
+        let flags = ActorFlags::from_bits(p.flags)
+            .filter(|f| env.version >= 2 || f.bits() & !0b11 == 0)
+            .ok_or(BlobError::BadValue { field: "flags" })?;
         check_gcn(&p.q1, NODE_FEAT, GCN_HIDDEN, "gcn_q1")?;
         check_gcn(&p.q2, GCN_HIDDEN, GCN_OUT, "gcn_q2")?;
         check_gcn(&p.k1, NODE_FEAT, GCN_HIDDEN, "gcn_k1")?;
@@ -537,6 +567,8 @@ impl<'a> Policy<'a> {
             p,
             inv,
             flags,
+            groups,
+            version: env.version,
             crc32: env.crc32,
             size: bytes.len(),
         })
@@ -550,10 +582,11 @@ impl<'a> Policy<'a> {
     /// A summary for people.
     pub fn info(&self) -> PolicyInfo {
         PolicyInfo {
-            version: FORMAT_VERSION,
+            version: self.version,
             crc32: self.crc32,
             blob_bytes: self.size,
             flags: self.flags,
+            groups: self.groups,
             parameters: PARAMETERS,
             macs: MACS,
         }
@@ -650,7 +683,7 @@ impl<'a> Policy<'a> {
         let msg = self.message(obs);
         let mut z = [0.0f32; EMB_DIM];
         if self.flags.group_embedding {
-            let row = group.min(G_MAX - 1);
+            let row = trained_row(group, self.groups);
             for (e, zv) in z.iter_mut().enumerate() {
                 *zv = f32_at(self.p.embedding, row * EMB_DIM + e);
             }
@@ -668,9 +701,17 @@ impl<'a> Policy<'a> {
         mu
     }
 
-    /// The action `(σ¹, σ²)`: the squashed mean, what the UAV flies.
+    /// The action `(σ¹, σ²)`: the mean through the policy's action head
+    /// ([`crate::actor::ActionHead`]), what the UAV flies.
     pub fn act(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
-        squash(&self.mean(obs, group, s))
+        self.flags.head.action(&self.mean(obs, group, s))
+    }
+
+    /// Group labels the embedding table was trained on (format version 1
+    /// did not record it: its blobs report [`G_MAX`]). Group a swarm into
+    /// at most this many groups for this policy.
+    pub fn groups(&self) -> usize {
+        self.groups
     }
 
     /// The int8 latent of the last [`Policy::mean`] call on `s`.

@@ -20,7 +20,9 @@ use crate::actor::{
     GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, NODES, NODE_FEAT,
 };
 use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
-use crate::policy::{Envelope, GcnLayer, HiddenLayer, OutputLayer, Payload, FORMAT_VERSION, MAGIC};
+use crate::policy::{
+    Envelope, GcnLayer, HiddenLayer, OutputLayer, Payload, Trailer, FORMAT_VERSION, MAGIC,
+};
 use crate::Rect;
 
 /// Why quantisation failed.
@@ -305,12 +307,17 @@ pub fn quantize_to_blob(
             dequant: &head_dequant,
         },
     };
-    Ok(seal(&payload))
+    let trailer = Trailer {
+        groups: actor.groups.clamp(1, G_MAX) as u8,
+    };
+    Ok(seal(&payload, &trailer))
 }
 
-/// Wraps a payload into the envelope (magic, version, CRC-32).
-pub fn seal(payload: &Payload<'_>) -> Vec<u8> {
-    let bytes = postcard::to_allocvec(payload).expect("postcard encodes into a Vec");
+/// Wraps a payload and its trailer into the envelope (magic, version,
+/// CRC-32).
+pub fn seal(payload: &Payload<'_>, trailer: &Trailer) -> Vec<u8> {
+    let mut bytes = postcard::to_allocvec(payload).expect("postcard encodes into a Vec");
+    bytes.extend(postcard::to_allocvec(trailer).expect("postcard encodes into a Vec"));
     let env = Envelope {
         magic: MAGIC,
         version: FORMAT_VERSION,

@@ -3,7 +3,7 @@
 
 use proptest::prelude::*;
 use swarmpilot_runtime::actor::{ActorF32, ActorFlags};
-use swarmpilot_runtime::policy::{open_envelope, BlobError, Payload, MACS, PARAMETERS};
+use swarmpilot_runtime::policy::{open_envelope, BlobError, Payload, Trailer, MACS, PARAMETERS};
 use swarmpilot_runtime::quant::{quantize_to_blob, random_actor, seal, synthetic_observations};
 use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
 
@@ -17,9 +17,10 @@ fn blob(seed: u64) -> (ActorF32, Vec<u8>) {
 /// Rewrites a valid blob's payload and reseals it (valid checksum).
 fn with_payload<'a>(b: &'a [u8], f: impl FnOnce(&mut Payload<'a>)) -> Vec<u8> {
     let env = open_envelope(b).unwrap();
-    let mut p: Payload<'a> = postcard::from_bytes(env.payload).unwrap();
+    let (mut p, rest): (Payload<'a>, _) = postcard::take_from_bytes(env.payload).unwrap();
+    let trailer: Trailer = postcard::from_bytes(rest).unwrap();
     f(&mut p);
-    seal(&p)
+    seal(&p, &trailer)
 }
 
 #[test]
@@ -96,10 +97,15 @@ fn every_error_has_its_variant() {
     );
     // Version: the byte after the magic (a varint < 128).
     let mut v = b.clone();
-    v[4] = 2;
+    v[4] = 3;
     assert_eq!(
         Policy::from_bytes(&v).unwrap_err(),
-        BlobError::UnsupportedVersion(2)
+        BlobError::UnsupportedVersion(3)
+    );
+    v[4] = 0;
+    assert_eq!(
+        Policy::from_bytes(&v).unwrap_err(),
+        BlobError::UnsupportedVersion(0)
     );
     let mut c = b.clone();
     let last = c.len() - 1;
@@ -169,6 +175,7 @@ fn ablation_flags_are_honoured() {
     a.flags = ActorFlags {
         gcn_message: false,
         group_embedding: false,
+        ..ActorFlags::ALL
     };
     let calib = synthetic_observations(1, 64);
     let b = quantize_to_blob(&a, &calib).unwrap();
@@ -178,6 +185,103 @@ fn ablation_flags_are_honoured() {
     assert_eq!(p.message(&o), [0.0; 8]);
     assert_eq!(p.act(&o, 0, &mut s), p.act(&o, 3, &mut s), "groups ignored");
     assert!(quantize_to_blob(&a, &[]).is_err());
+}
+
+#[test]
+fn format_version_1_blobs_still_load() {
+    // A blob written before version 2 (the golden blob of that time): no
+    // trailer, the squash head, every embedding row taken as trained.
+    let v1 = include_bytes!("compat/policy-v1.blob");
+    let p = Policy::from_bytes(v1).unwrap();
+    let i = p.info();
+    assert_eq!((i.version, i.groups, i.flags), (1, 4, ActorFlags::ALL));
+    // The same actor written today acts the same, bit for bit.
+    let today = Policy::from_bytes(include_bytes!("golden/policy.blob")).unwrap();
+    assert_eq!(today.info().version, 2);
+    let mut s = Scratch::new();
+    for (o, g) in synthetic_observations(5, 200) {
+        assert_eq!(p.act(&o, g, &mut s), today.act(&o, g, &mut s));
+    }
+    // Version 1 knew no velocity head: flag bit 2 there is an error.
+    let env = open_envelope(v1).unwrap();
+    let mut pl: Payload<'_> = postcard::from_bytes(env.payload).unwrap();
+    pl.flags |= 4;
+    let bytes = postcard::to_allocvec(&pl).unwrap();
+    let env = swarmpilot_runtime::policy::Envelope {
+        crc32: crc32fast::hash(&bytes),
+        payload: &bytes,
+        ..env
+    };
+    let b = postcard::to_allocvec(&env).unwrap();
+    assert_eq!(
+        Policy::from_bytes(&b).unwrap_err(),
+        BlobError::BadValue { field: "flags" }
+    );
+}
+
+#[test]
+fn the_trained_number_of_groups_bounds_the_rows_read() {
+    let mut a = random_actor(12);
+    a.groups = 2;
+    let calib = synthetic_observations(3, 128);
+    let b = quantize_to_blob(&a, &calib).unwrap();
+    let p = Policy::from_bytes(&b).unwrap();
+    assert_eq!((p.groups(), p.info().groups), (2, 2));
+    let mut s = Scratch::new();
+    for (o, _) in &calib[..20] {
+        // Labels 2 and 3 were never trained: they read row 1, as the float
+        // actor does.
+        let last = p.act(o, 1, &mut s);
+        assert_eq!(p.act(o, 2, &mut s), last);
+        assert_eq!(p.act(o, 3, &mut s), last);
+        assert_eq!(a.forward(o, 3).action, a.forward(o, 1).action);
+        assert_ne!(p.act(o, 0, &mut s), last, "rows 0 and 1 differ");
+    }
+    for bad in [0u8, 5] {
+        let b2 = with_payload(&b, |_| {});
+        let env = open_envelope(&b2).unwrap();
+        let (pl, _): (Payload<'_>, _) = postcard::take_from_bytes(env.payload).unwrap();
+        let b3 = seal(&pl, &Trailer { groups: bad });
+        assert_eq!(
+            Policy::from_bytes(&b3).unwrap_err(),
+            BlobError::BadValue { field: "groups" }
+        );
+    }
+}
+
+#[test]
+fn velocity_head_blob_flies_like_its_float_actor() {
+    use swarmpilot_runtime::actor::ActionHead;
+    let mut a = random_actor(13);
+    a.flags.head = ActionHead::Velocity;
+    let calib = synthetic_observations(4, 512);
+    let b = quantize_to_blob(&a, &calib).unwrap();
+    let p = Policy::from_bytes(&b).unwrap();
+    assert_eq!(p.info().flags.head, ActionHead::Velocity);
+    let mut s = Scratch::new();
+    let (mut worst, mut sum, mut n) = (0.0f32, 0.0f64, 0);
+    for (o, g) in synthetic_observations(14, 1000) {
+        let f = a.forward(&o, g);
+        let q = p.act(&o, g, &mut s);
+        // The same function of the mean as the float actor.
+        assert_eq!(
+            q,
+            swarmpilot_runtime::actor::velocity_action(&p.mean(&o, g, &mut s))
+        );
+        // Heading error weighted by speed (a slow UAV's heading hardly
+        // matters): the displacement error per step, as a share of v_max.
+        let th = |x: [f32; 2]| (x[0] + 1.0) * std::f32::consts::PI;
+        let (vf, vq) = (f.action[1], q[1]);
+        let dx = vf * th(f.action).cos() - vq * th(q).cos();
+        let dy = vf * th(f.action).sin() - vq * th(q).sin();
+        let e = (dx * dx + dy * dy).sqrt();
+        worst = worst.max(e);
+        sum += e as f64;
+        n += 1;
+    }
+    let mean = sum / n as f64;
+    println!("velocity head: max |Δv|/v_max = {worst:.4}, mean = {mean:.5}");
+    assert!(worst < 0.1 && mean < 0.01, "{worst} {mean}");
 }
 
 proptest! {

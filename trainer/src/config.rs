@@ -63,6 +63,31 @@ pub enum GrouperKind {
     Llm,
 }
 
+/// How the actor's output becomes the paper's action `(σ¹, σ²)`
+/// ([`swarmpilot_runtime::actor::ActionHead`]); the env receives the paper's
+/// action either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionHeadKind {
+    /// The paper's: `σ¹ = tanh μ₀`, `σ² = (tanh μ₁ + 1)/2`. East lies at
+    /// both saturated ends of the squash.
+    #[default]
+    Squash,
+    /// A velocity vector: heading `atan2(μ₁, μ₀)`, speed `tanh |μ|`;
+    /// continuous in every direction.
+    Velocity,
+}
+
+impl ActionHeadKind {
+    /// The runtime's head.
+    pub fn head(self) -> swarmpilot_runtime::actor::ActionHead {
+        match self {
+            ActionHeadKind::Squash => swarmpilot_runtime::actor::ActionHead::Squash,
+            ActionHeadKind::Velocity => swarmpilot_runtime::actor::ActionHead::Velocity,
+        }
+    }
+}
+
 /// The MAPPO-LLM components (the ablations switch them off one at a time).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -309,6 +334,10 @@ pub struct TrainConfig {
     pub max_grad_norm: f64,
     /// Initial log σ of the pre-squash Gaussian.
     pub log_std_init: f32,
+    /// How the actor's output maps to the action (MAPPO and MAPPO-LLM;
+    /// MADDPG always uses the squash): `squash` (the paper's) or
+    /// `velocity`.
+    pub action_head: ActionHeadKind,
     /// Normalise value targets with running statistics (MAPPO's ValueNorm).
     pub value_norm: bool,
     /// Normalise advantages per rollout.
@@ -354,6 +383,7 @@ impl Default for TrainConfig {
             contrast_temperature: 0.5,
             max_grad_norm: 10.0,
             log_std_init: -0.5,
+            action_head: ActionHeadKind::Squash,
             value_norm: true,
             advantage_norm: true,
             checkpoint_every: 10,

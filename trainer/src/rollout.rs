@@ -8,7 +8,7 @@ use crate::ppo::gaussian_log_prob;
 use candle_core::{Device, Result, Tensor};
 use rand::Rng;
 use rand_distr::StandardNormal;
-use swarmpilot_runtime::actor::{squash, ACTION_DIM};
+use swarmpilot_runtime::actor::ACTION_DIM;
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::grouping::{Grouper, GroupingOutcome};
 use swarmpilot_sim::{EpisodeMetrics, VecEnv};
@@ -173,7 +173,7 @@ impl Collector {
                 .chunks_exact_mut(ACTION_DIM)
                 .zip(u.chunks_exact(ACTION_DIM))
             {
-                a.copy_from_slice(&squash(&[pair[0], pair[1]]));
+                a.copy_from_slice(&actor.flags.head.action(&[pair[0], pair[1]]));
             }
             env.global_state(&mut state);
             r.states.extend_from_slice(&state);

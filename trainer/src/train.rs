@@ -258,6 +258,7 @@ pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
     ActorFlags {
         gcn_message: f.gcn_message,
         group_embedding: f.llm_groups,
+        head: cfg.action_head.head(),
     }
 }
 

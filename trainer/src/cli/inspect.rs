@@ -4,6 +4,7 @@ use super::CliError;
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
+use swarmpilot_runtime::actor::ActionHead;
 use swarmpilot_runtime::policy::{LAYERS, MACS, PARAMETERS, SCRATCH_BYTES};
 use swarmpilot_runtime::Policy;
 
@@ -34,6 +35,10 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
         ("mlp_2", pl.l1.out_scale),
         ("head", pl.l2.out_scale),
     ];
+    let head = match info.flags.head {
+        ActionHead::Squash => "squash",
+        ActionHead::Velocity => "velocity",
+    };
     if a.json {
         let layers: Vec<_> = LAYERS
             .iter()
@@ -43,7 +48,9 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
         let v = json!({
             "file": name, "blob_bytes": info.blob_bytes, "format_version": info.version,
             "crc32": format!("{:08x}", info.crc32),
-            "flags": {"gcn_message": info.flags.gcn_message, "group_embedding": info.flags.group_embedding},
+            "flags": {"gcn_message": info.flags.gcn_message, "group_embedding": info.flags.group_embedding,
+                      "action_head": head},
+            "trained_groups": info.groups,
             "capacities": {"obs_dim": pl.obs_dim, "k_neighbours": pl.k_neighbours, "k_faults": pl.k_faults,
                            "k_zones": pl.k_zones, "g_max": pl.g_max, "emb_dim": pl.emb_dim},
             "layers": layers, "parameters": PARAMETERS, "macs_per_inference": MACS,
@@ -58,10 +65,11 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
     println!("  format version  {}", info.version);
     println!("  crc32           {:08x} (payload, verified)", info.crc32);
     println!(
-        "  flags           gcn_message {}, group_embedding {}",
+        "  flags           gcn_message {}, group_embedding {}, action head {head}",
         onoff(info.flags.gcn_message),
         onoff(info.flags.group_embedding)
     );
+    println!("  trained groups  {}", info.groups);
     println!(
         "  capacities      obs_dim {}, k_neighbours {}, k_faults {}, k_zones {}, g_max {} × emb_dim {}",
         pl.obs_dim, pl.k_neighbours, pl.k_faults, pl.k_zones, pl.g_max, pl.emb_dim

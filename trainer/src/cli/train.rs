@@ -38,6 +38,11 @@ pub struct TrainArgs {
     /// to check them against [config: kernels].
     #[arg(long, value_enum)]
     kernels: Option<crate::model::ops::Kernels>,
+    /// How the actor's output maps to the paper's action: `squash` (the
+    /// paper's θ = (tanh μ₀ + 1)·π) or `velocity` (μ read as a velocity
+    /// vector) [config: action_head].
+    #[arg(long, value_enum)]
+    action_head: Option<crate::config::ActionHeadKind>,
     #[command(flatten)]
     grouper: super::group::GrouperArgs,
     /// Run directory.
@@ -104,6 +109,9 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     }
     if let Some(v) = a.kernels {
         c.kernels = v;
+    }
+    if let Some(v) = a.action_head {
+        c.action_head = v;
     }
     a.grouper.apply(&mut c);
     c.features.llm_groups &= !a.no_llm_groups;

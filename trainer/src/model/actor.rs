@@ -95,8 +95,45 @@ impl GraphBatch {
 pub struct ActorForward {
     /// Pre-squash mean of the Gaussian policy, `[B, 2]`.
     pub mean: Tensor,
-    /// The latent `h` the contrastive loss acts on, `[B, MLP_HIDDEN]`.
+    /// The latent `h`, the last hidden layer (after ReLU) the action head
+    /// reads, `[B, MLP_HIDDEN]`.
     pub latent: Tensor,
+    /// The first hidden layer (after ReLU), `[B, MLP_HIDDEN]`.
+    pub first_hidden: Tensor,
+    /// The group embedding rows `z = E[ℓ]` of eq. (14), `[B, EMB_DIM]`
+    /// (zeros without the embedding).
+    pub embedding: Tensor,
+}
+
+/// The projection head of the contrastive loss's `projection` target
+/// (SimCLR's `g(·)`): `Linear(h) → ReLU → Linear`, read only by the loss.
+/// Its variables are named `contrast_proj.*`, outside the `actor.*` set,
+/// so they are trained and checkpointed but never exported to a blob.
+#[derive(Debug)]
+pub struct ProjectionHead {
+    l1: Dense,
+    l2: Dense,
+}
+
+/// Width of the projection head's hidden layer and output.
+pub const PROJECTION_DIM: usize = 32;
+
+impl ProjectionHead {
+    /// Creates the variables in `vm` (zeros; the run's initialiser fills
+    /// them).
+    pub fn new(vm: &VarMap, device: &Device) -> Result<Self> {
+        let vb = VarBuilder::from_varmap(vm, DType::F32, device).pp("contrast_proj");
+        Ok(ProjectionHead {
+            l1: linear(&vb, "l1", MLP_HIDDEN, MLP_HIDDEN)?,
+            l2: linear(&vb, "l2", MLP_HIDDEN, PROJECTION_DIM)?,
+        })
+    }
+
+    /// `g(h)` for latents `[B, MLP_HIDDEN]`: `[B, PROJECTION_DIM]`.
+    pub fn forward(&self, h: &Tensor, kernels: Kernels) -> Result<Tensor> {
+        let x = self.l1.forward_with(h, Relu, kernels)?;
+        self.l2.forward_with(&x, Identity, kernels)
+    }
 }
 
 /// The actor's parameters, as candle variables.
@@ -198,7 +235,12 @@ impl CandleActor {
         let h1 = self.l1.forward_with(&x, Relu, self.kernels)?;
         let latent = self.l2.forward_with(&h1, Relu, self.kernels)?;
         let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
-        Ok(ActorForward { mean, latent })
+        Ok(ActorForward {
+            mean,
+            latent,
+            first_hidden: h1,
+            embedding: z,
+        })
     }
 
     /// The weights as the runtime's reference actor.
@@ -266,7 +308,6 @@ impl CandleActor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use swarmpilot_runtime::actor::squash;
     use swarmpilot_runtime::quant::{random_actor, synthetic_observations};
 
     #[test]
@@ -278,14 +319,15 @@ mod tests {
                 2,
                 ActorFlags {
                     gcn_message: false,
-                    group_embedding: true,
+                    ..ActorFlags::ALL
                 },
             ),
             (
                 3,
                 ActorFlags {
-                    gcn_message: true,
                     group_embedding: false,
+                    head: swarmpilot_runtime::actor::ActionHead::Velocity,
+                    ..ActorFlags::ALL
                 },
             ),
         ] {
@@ -306,7 +348,7 @@ mod tests {
             let mut max_err = 0.0f32;
             for (i, (o, g)) in data.iter().enumerate() {
                 let r = reference.forward(o, *g);
-                let a = squash(&[mean[i][0], mean[i][1]]);
+                let a = flags.head.action(&[mean[i][0], mean[i][1]]);
                 for k in 0..2 {
                     max_err = max_err.max((r.mean[k] - mean[i][k]).abs());
                     max_err = max_err.max((r.action[k] - a[k]).abs());
