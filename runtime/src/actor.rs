@@ -87,6 +87,9 @@ pub struct ActorFlags {
     pub group_embedding: bool,
     /// How the head's output maps to the action.
     pub head: ActionHead,
+    /// The attention's self term is removed after the softmax, as the
+    /// paper writes (else before it: [`attention_message`]).
+    pub self_after_softmax: bool,
 }
 
 impl ActorFlags {
@@ -95,18 +98,21 @@ impl ActorFlags {
         gcn_message: true,
         group_embedding: true,
         head: ActionHead::Squash,
+        self_after_softmax: false,
     };
 
-    /// Bit 0 = message, bit 1 = embedding, bit 2 = velocity head.
+    /// Bit 0 = message, bit 1 = embedding, bit 2 = velocity head, bit 3 =
+    /// self term removed after the softmax.
     pub fn bits(self) -> u8 {
         u8::from(self.gcn_message)
             | (u8::from(self.group_embedding) << 1)
             | (u8::from(self.head == ActionHead::Velocity) << 2)
+            | (u8::from(self.self_after_softmax) << 3)
     }
 
     /// The inverse of [`ActorFlags::bits`]; `None` when unknown bits are set.
     pub fn from_bits(b: u8) -> Option<Self> {
-        (b & !0b111 == 0).then_some(ActorFlags {
+        (b & !0b1111 == 0).then_some(ActorFlags {
             gcn_message: b & 1 != 0,
             group_embedding: b & 2 != 0,
             head: if b & 4 != 0 {
@@ -114,6 +120,7 @@ impl ActorFlags {
             } else {
                 ActionHead::Squash
             },
+            self_after_softmax: b & 8 != 0,
         })
     }
 }
@@ -254,24 +261,32 @@ pub fn relu<const N: usize>(v: &mut [f32; N]) {
 }
 
 /// The ego row's attention over its neighbours and the message, eq. (16)–(18):
-/// `α_k = softmax_k(Q_0·K_k/√d)` over the present neighbour nodes (the self
-/// term removed, absent slots excluded), `m = [α_k·Δx_k, α_k·Δy_k]`. All
-/// zeros when no neighbour is present. Also returns `α` (per slot).
+/// `α_k = softmax_k(Q_0·K_k/√d)`, `m = [α_k·Δx_k, α_k·Δy_k]` over the
+/// present neighbour nodes (absent slots excluded). The self term `α_00` is
+/// removed before the softmax (`self_after_softmax` false: the neighbours'
+/// weights sum to 1), or after it, as the paper writes (true: the softmax
+/// runs over the UAV and its neighbours, and the neighbours' weights sum to
+/// `1 − α_00`; the key of node 0 is read). All zeros when no neighbour is
+/// present. Also returns `α` (per slot).
 pub fn attention_message(
     q0: &[f32; GCN_OUT],
     k: &[[f32; GCN_OUT]; NODES],
     graph: &EgoGraph,
+    self_after_softmax: bool,
 ) -> ([f32; MSG_DIM], [f32; K_NEIGHBOURS]) {
     let scale = 1.0 / libm::sqrtf(GCN_OUT as f32);
+    let dot = |kn: &[f32; GCN_OUT]| {
+        let mut d = 0.0f32;
+        for (a, b) in q0.iter().zip(kn) {
+            d += a * b;
+        }
+        d * scale
+    };
     let mut score = [f32::NEG_INFINITY; K_NEIGHBOURS];
     let mut max = f32::NEG_INFINITY;
     for s in 0..K_NEIGHBOURS {
         if graph.present[s + 1] {
-            let mut dot = 0.0f32;
-            for (a, b) in q0.iter().zip(&k[s + 1]) {
-                dot += a * b;
-            }
-            score[s] = dot * scale;
+            score[s] = dot(&k[s + 1]);
             if score[s] > max {
                 max = score[s];
             }
@@ -282,12 +297,27 @@ pub fn attention_message(
     if max == f32::NEG_INFINITY || !max.is_finite() {
         return (msg, alpha);
     }
+    let self_score = if self_after_softmax {
+        let v = dot(&k[0]);
+        if !v.is_finite() {
+            return (msg, alpha);
+        }
+        if v > max {
+            max = v;
+        }
+        Some(v)
+    } else {
+        None
+    };
     let mut sum = 0.0f32;
     for s in 0..K_NEIGHBOURS {
         if graph.present[s + 1] {
             alpha[s] = libm::expf(score[s] - max);
             sum += alpha[s];
         }
+    }
+    if let Some(v) = self_score {
+        sum += libm::expf(v - max);
     }
     for s in 0..K_NEIGHBOURS {
         alpha[s] /= sum;
@@ -371,6 +401,9 @@ pub struct ActorF32 {
     /// label `≥ groups` reads row `groups − 1`, so no untrained row is ever
     /// read.
     pub groups: usize,
+    /// How the labels were numbered in training (the blob's
+    /// `Trailer::numbering`: 0 first appearance, 1 spatial).
+    pub numbering: u8,
 }
 
 /// The first GCN layer of an encoder, `ReLU((Â·X)·W₁ + b₁)`, for the
@@ -401,18 +434,20 @@ pub fn gcn_query(
     q2.apply(&aggregate_row(&g.a_hat[0], &h))
 }
 
-/// The keys of the present neighbour nodes, `K_j = (Â[j]·H_k)·W_k2 + b_k2`
-/// (rows of node 0 and of absent slots stay zero: the attention never reads
-/// them).
+/// The keys of the present neighbour nodes, `K_j = (Â[j]·H_k)·W_k2 + b_k2`,
+/// and of node 0 when `with_self` (the self term after the softmax); the
+/// other rows stay zero: the attention never reads them.
 pub fn gcn_keys(
     g: &EgoGraph,
     ax: &[[f32; NODE_FEAT]; NODES],
     k1: &Linear<NODE_FEAT, GCN_HIDDEN>,
     k2: &Linear<GCN_HIDDEN, GCN_OUT>,
+    with_self: bool,
 ) -> [[f32; GCN_OUT]; NODES] {
     let h = gcn_first(g, ax, k1);
     let mut k = [[0.0f32; GCN_OUT]; NODES];
-    for (j, kj) in k.iter_mut().enumerate().skip(1) {
+    let first = if with_self { 0 } else { 1 };
+    for (j, kj) in k.iter_mut().enumerate().skip(first) {
         if g.present[j] {
             *kj = k2.apply(&aggregate_row(&g.a_hat[j], &h));
         }
@@ -434,6 +469,7 @@ impl ActorF32 {
             l2: Linear::zeros(),
             head: Linear::zeros(),
             groups: G_MAX,
+            numbering: 0,
         }
     }
 
@@ -445,8 +481,9 @@ impl ActorF32 {
         let g = ego_graph(obs);
         let ax = aggregate(&g.a_hat, &g.x);
         let q0 = gcn_query(&g, &ax, &self.q1, &self.q2);
-        let k = gcn_keys(&g, &ax, &self.k1, &self.k2);
-        attention_message(&q0, &k, &g)
+        let after = self.flags.self_after_softmax;
+        let k = gcn_keys(&g, &ax, &self.k1, &self.k2, after);
+        attention_message(&q0, &k, &g, after)
     }
 
     /// The group embedding row (zeros if embeddings are off; labels beyond
@@ -531,13 +568,19 @@ mod tests {
         let g = ego_graph(&obs_with_neighbours(&[(0.5, 0.0), (0.0, 0.5)]));
         let q0 = [0.1f32; GCN_OUT];
         let k = [[0.2f32; GCN_OUT]; NODES];
-        let (m, a) = attention_message(&q0, &k, &g);
+        let (m, a) = attention_message(&q0, &k, &g, false);
         assert!((a[0] - 0.5).abs() < 1e-6 && (a[1] - 0.5).abs() < 1e-6);
         assert_eq!((a[2], a[3]), (0.0, 0.0));
         assert!((m[0] - 0.25).abs() < 1e-6 && m[1] == 0.0);
         assert!(m[2] == 0.0 && (m[3] - 0.25).abs() < 1e-6);
         let empty = ego_graph(&[0.0; OBS_DIM]);
-        assert_eq!(attention_message(&q0, &k, &empty).0, [0.0; MSG_DIM]);
+        assert_eq!(attention_message(&q0, &k, &empty, false).0, [0.0; MSG_DIM]);
+        assert_eq!(attention_message(&q0, &k, &empty, true).0, [0.0; MSG_DIM]);
+        // The self term after the softmax: three equal scores, the two
+        // neighbours keep 1/3 each (their weights sum to 1 − α_00).
+        let (m, a) = attention_message(&q0, &k, &g, true);
+        assert!((a[0] - 1.0 / 3.0).abs() < 1e-6 && (a[1] - 1.0 / 3.0).abs() < 1e-6);
+        assert!((m[0] - 0.5 / 3.0).abs() < 1e-6);
     }
 
     #[test]
@@ -549,10 +592,10 @@ mod tests {
 
     #[test]
     fn flags_round_trip() {
-        for b in 0..8u8 {
+        for b in 0..16u8 {
             assert_eq!(ActorFlags::from_bits(b).unwrap().bits(), b);
         }
-        assert!(ActorFlags::from_bits(8).is_none());
+        assert!(ActorFlags::from_bits(16).is_none());
         assert_eq!(ActorFlags::from_bits(3), Some(ActorFlags::ALL));
     }
 

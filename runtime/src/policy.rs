@@ -163,6 +163,11 @@ pub struct OutputLayer<'a> {
 pub struct Trailer {
     /// Group labels the embedding table was trained on, `1..=g_max`.
     pub groups: u8,
+    /// How the grouper numbered the labels in training: 0 by first
+    /// appearance (the lowest UAV id), 1 in the canonical spatial order
+    /// (the angle of each group's centroid around the area's centre). A
+    /// grouper flying this policy numbers the same way.
+    pub numbering: u8,
 }
 
 /// The payload (format version 1's whole payload; version 2 follows it
@@ -391,6 +396,7 @@ pub struct Policy<'a> {
     inv: [f32; 5],
     flags: ActorFlags,
     groups: usize,
+    numbering: u8,
     version: u16,
     crc32: u32,
     size: usize,
@@ -508,15 +514,18 @@ impl<'a> Policy<'a> {
         let env = open_envelope(bytes)?;
         let (p, mut rest): (Payload<'a>, &[u8]) =
             postcard::take_from_bytes(env.payload).map_err(map_postcard)?;
-        let groups = if env.version >= 2 {
+        let (groups, numbering) = if env.version >= 2 {
             let (t, r): (Trailer, &[u8]) = postcard::take_from_bytes(rest).map_err(map_postcard)?;
             rest = r;
             if t.groups == 0 || t.groups as usize > G_MAX {
                 return Err(BlobError::BadValue { field: "groups" });
             }
-            t.groups as usize
+            if t.numbering > 1 {
+                return Err(BlobError::BadValue { field: "numbering" });
+            }
+            (t.groups as usize, t.numbering)
         } else {
-            G_MAX
+            (G_MAX, 0)
         };
         if !rest.is_empty() {
             return Err(BlobError::Malformed);
@@ -568,6 +577,7 @@ impl<'a> Policy<'a> {
             inv,
             flags,
             groups,
+            numbering,
             version: env.version,
             crc32: env.crc32,
             size: bytes.len(),
@@ -668,13 +678,14 @@ impl<'a> Policy<'a> {
         Self::gcn_dense::<GCN_HIDDEN, GCN_OUT, false>(&self.p.q2, self.inv[1], &hq0, &mut q0);
         Self::gcn_first(&g, &ax, &self.p.k1, self.inv[2], &mut h);
         let mut k = [[0.0f32; GCN_OUT]; NODES];
-        for (j, kj) in k.iter_mut().enumerate().skip(1) {
+        let after = self.flags.self_after_softmax;
+        for (j, kj) in k.iter_mut().enumerate().skip(usize::from(!after)) {
             if g.present[j] {
                 let hkj = aggregate_row(&g.a_hat[j], &h);
                 Self::gcn_dense::<GCN_HIDDEN, GCN_OUT, false>(&self.p.k2, self.inv[3], &hkj, kj);
             }
         }
-        attention_message(&q0, &k, &g).0
+        attention_message(&q0, &k, &g, after).0
     }
 
     /// The pre-squash mean `μ` for an observation and a group label
@@ -712,6 +723,12 @@ impl<'a> Policy<'a> {
     /// at most this many groups for this policy.
     pub fn groups(&self) -> usize {
         self.groups
+    }
+
+    /// How the labels were numbered in training ([`Trailer::numbering`];
+    /// 0 for format version 1).
+    pub fn numbering(&self) -> u8 {
+        self.numbering
     }
 
     /// The int8 latent of the last [`Policy::mean`] call on `s`.

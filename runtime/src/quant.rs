@@ -226,7 +226,8 @@ pub fn quantize_to_blob(
         r.q_hidden = r
             .q_hidden
             .max(gcn_second_input_max(&g, &ax, &actor.q1, 0..1));
-        let present = (1..NODES).filter(|&j| g.present[j]);
+        let first_key = usize::from(!actor.flags.self_after_softmax);
+        let present = (first_key..NODES).filter(|&j| g.present[j]);
         r.k_hidden = r
             .k_hidden
             .max(gcn_second_input_max(&g, &ax, &actor.k1, present));
@@ -309,6 +310,7 @@ pub fn quantize_to_blob(
     };
     let trailer = Trailer {
         groups: actor.groups.clamp(1, G_MAX) as u8,
+        numbering: actor.numbering,
     };
     Ok(seal(&payload, &trailer))
 }

@@ -237,16 +237,52 @@ fn the_trained_number_of_groups_bounds_the_rows_read() {
         assert_eq!(a.forward(o, 3).action, a.forward(o, 1).action);
         assert_ne!(p.act(o, 0, &mut s), last, "rows 0 and 1 differ");
     }
-    for bad in [0u8, 5] {
-        let b2 = with_payload(&b, |_| {});
-        let env = open_envelope(&b2).unwrap();
-        let (pl, _): (Payload<'_>, _) = postcard::take_from_bytes(env.payload).unwrap();
-        let b3 = seal(&pl, &Trailer { groups: bad });
+    let env = open_envelope(&b).unwrap();
+    let (pl, _): (Payload<'_>, _) = postcard::take_from_bytes(env.payload).unwrap();
+    for (groups, numbering, field) in [(0u8, 0u8, "groups"), (5, 0, "groups"), (2, 2, "numbering")]
+    {
+        let b3 = seal(&pl, &Trailer { groups, numbering });
         assert_eq!(
             Policy::from_bytes(&b3).unwrap_err(),
-            BlobError::BadValue { field: "groups" }
+            BlobError::BadValue { field }
         );
     }
+    let spatial = seal(
+        &pl,
+        &Trailer {
+            groups: 2,
+            numbering: 1,
+        },
+    );
+    assert_eq!(Policy::from_bytes(&spatial).unwrap().numbering(), 1);
+}
+
+#[test]
+fn self_term_after_the_softmax_matches_the_float_actor() {
+    let mut a = random_actor(15);
+    a.flags.self_after_softmax = true;
+    let calib = synthetic_observations(6, 512);
+    let b = quantize_to_blob(&a, &calib).unwrap();
+    let p = Policy::from_bytes(&b).unwrap();
+    assert!(p.info().flags.self_after_softmax);
+    let mut before = a.clone();
+    before.flags.self_after_softmax = false;
+    let (mut worst, mut moved) = (0.0f32, 0usize);
+    for (o, _) in synthetic_observations(16, 1000) {
+        let (mf, _) = a.message(&o);
+        let mq = p.message(&o);
+        for (x, y) in mf.iter().zip(&mq) {
+            worst = worst.max((x - y).abs());
+        }
+        if mf != before.message(&o).0 {
+            moved += 1;
+        }
+    }
+    assert!(worst < 0.05, "int8 message error {worst}");
+    assert!(
+        moved > 500,
+        "the switch changes the message ({moved} of 1000)"
+    );
 }
 
 #[test]

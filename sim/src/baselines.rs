@@ -4,6 +4,9 @@
 //! - [`RandomPolicy`]: uniform actions.
 //! - [`GreedyPolicy`]: full information; each UAV flies (around zones) to
 //!   the nearest fault no other UAV has claimed.
+//! - [`LocalGreedyPolicy`]: decentralised; each UAV reads only its own
+//!   observation (the runtime's layout), the information a learned policy
+//!   has: the fair reference for learned policies.
 //! - [`OptimalPolicy`]: for up to [`OPTIMAL_MAX_UAVS`] UAVs ×
 //!   [`OPTIMAL_MAX_FAULTS`] faults, the exact minimum of total inspection delay
 //!   over all assignments and visiting orders of a relaxed model
@@ -287,6 +290,164 @@ impl Policy for GreedyPolicy {
             uav_taken[j] = true;
             fault_taken[i] = true;
             let a = fly_towards(view.uav_pos(j), wp, sc.uav.v_max_mps, sc.world.dt_s);
+            out[2 * j..2 * j + 2].copy_from_slice(&a);
+        }
+    }
+}
+
+/// The decentralised planner: each UAV acts on its own observation only
+/// (the runtime's layout: its position and velocity, its observed
+/// neighbours, open faults and zones), as a learned policy does.
+///
+/// - **Target:** the nearest observed open fault that no observed
+///   neighbour is closer to (so two UAVs that see each other split the
+///   faults they both see); the UAV flies straight at it.
+/// - **Search:** with no such fault, it sweeps the area: it flies to the
+///   nearest centre of a grid of cells (side `r·√2` for the observation
+///   radius `r`, so a UAV at a cell's centre observes the whole cell) that
+///   it has not yet come within `r/2` of; the grid is remembered per UAV,
+///   from its own positions only. When every cell is visited the memory is
+///   cleared.
+/// - **Zones:** if the step would end inside the nearest observed zone's
+///   half-plane (closer than `v_max·Δt + 1 m` and heading into it), the
+///   heading is turned along the zone's edge, to the side of the target.
+#[derive(Debug, Default)]
+pub struct LocalGreedyPolicy {
+    /// Per env, per UAV: which search cells it has visited.
+    visited: Vec<Vec<Vec<bool>>>,
+}
+
+impl LocalGreedyPolicy {
+    /// A decentralised greedy planner.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The action of one UAV from its observation alone; `visited` is its
+    /// search memory (`cells × cells`, row-major).
+    pub fn act_one(
+        scale: &swarmpilot_runtime::ObsScale,
+        dt: f32,
+        obs: &[f32; swarmpilot_runtime::OBS_DIM],
+        visited: &mut Vec<bool>,
+    ) -> [f32; 2] {
+        use swarmpilot_runtime::obs::{
+            FAULTS_AT, FAULT_SLOT, K_FAULTS, K_NEIGHBOURS, NEIGHBOURS_AT, NEIGHBOUR_SLOT, ZONES_AT,
+        };
+        let l = scale.area_m;
+        let r = scale.obs_radius_m;
+        let pos = [(obs[0] + 1.0) * 0.5 * l, (obs[1] + 1.0) * 0.5 * l];
+        let neighbours: Vec<Vec2> = (0..K_NEIGHBOURS)
+            .filter_map(|k| {
+                let s = NEIGHBOURS_AT + k * NEIGHBOUR_SLOT;
+                (obs[s] > 0.5).then(|| {
+                    [
+                        obs[s + 1] * scale.comm_range_m,
+                        obs[s + 2] * scale.comm_range_m,
+                    ]
+                })
+            })
+            .collect();
+        // Fault slots are sorted nearest first: the first one no neighbour
+        // is closer to.
+        let target = (0..K_FAULTS)
+            .filter_map(|k| {
+                let s = FAULTS_AT + k * FAULT_SLOT;
+                (obs[s] > 0.5).then(|| [obs[s + 1] * r, obs[s + 2] * r])
+            })
+            .find(|f| {
+                let mine = f[0] * f[0] + f[1] * f[1];
+                neighbours.iter().all(|n| {
+                    let (dx, dy) = (f[0] - n[0], f[1] - n[1]);
+                    dx * dx + dy * dy >= mine
+                })
+            })
+            .map(|f| [pos[0] + f[0], pos[1] + f[1]]);
+        let cell = (r * core::f32::consts::SQRT_2).max(1.0);
+        let cells = ((l / cell).ceil() as usize).clamp(1, 64);
+        if visited.len() != cells * cells {
+            *visited = vec![false; cells * cells];
+        }
+        let side = l / cells as f32;
+        let centre = |c: usize| {
+            [
+                (c % cells) as f32 * side + 0.5 * side,
+                (c / cells) as f32 * side + 0.5 * side,
+            ]
+        };
+        for (c, v) in visited.iter_mut().enumerate() {
+            if dist(pos, centre(c)) <= 0.5 * r {
+                *v = true;
+            }
+        }
+        if visited.iter().all(|&v| v) {
+            visited.fill(false);
+        }
+        let goal = target.unwrap_or_else(|| {
+            (0..cells * cells)
+                .filter(|&c| !visited[c])
+                .map(|c| (dist(pos, centre(c)), c))
+                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+                .map(|(_, c)| centre(c))
+                .unwrap_or(pos)
+        });
+        let v_max = scale.v_max_mps;
+        let mut a = fly_towards(pos, goal, v_max, dt);
+        // The nearest observed zone: its nearest point's offset.
+        if obs[ZONES_AT] > 0.5 && a[1] > 0.0 {
+            let z = [obs[ZONES_AT + 1] * r, obs[ZONES_AT + 2] * r];
+            let dz = (z[0] * z[0] + z[1] * z[1]).sqrt();
+            let theta = (a[0] + 1.0) * core::f32::consts::PI;
+            let (hx, hy) = (theta.cos(), theta.sin());
+            if dz < v_max * dt + 1.0 && dz > 1e-6 && hx * z[0] + hy * z[1] > 0.0 {
+                // Slide along the edge (perpendicular to the offset), on the
+                // side of the goal.
+                let (nx, ny) = (z[0] / dz, z[1] / dz);
+                let (mut tx, mut ty) = (-ny, nx);
+                let (gx, gy) = (goal[0] - pos[0], goal[1] - pos[1]);
+                if tx * gx + ty * gy < 0.0 {
+                    tx = -tx;
+                    ty = -ty;
+                }
+                a = fly_towards(
+                    pos,
+                    [pos[0] + tx * v_max * dt, pos[1] + ty * v_max * dt],
+                    v_max,
+                    dt,
+                );
+            }
+        }
+        a
+    }
+}
+
+impl Policy for LocalGreedyPolicy {
+    fn name(&self) -> &str {
+        "local-greedy"
+    }
+
+    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, _obs: &[f32]) {
+        if self.visited.len() <= e {
+            self.visited.resize(e + 1, Vec::new());
+        }
+        self.visited[e] = vec![Vec::new(); view.scenario.n_uavs];
+    }
+
+    fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
+        let sc = view.scenario;
+        let scale = sc.obs_scale();
+        if self.visited.len() <= e {
+            self.visited.resize(e + 1, Vec::new());
+        }
+        let mem = &mut self.visited[e];
+        mem.resize(sc.n_uavs, Vec::new());
+        for (j, o) in obs
+            .chunks_exact(swarmpilot_runtime::OBS_DIM)
+            .enumerate()
+            .take(sc.n_uavs)
+        {
+            let o: &[f32; swarmpilot_runtime::OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
+            let a = Self::act_one(&scale, sc.world.dt_s, o, &mut mem[j]);
             out[2 * j..2 * j + 2].copy_from_slice(&a);
         }
     }

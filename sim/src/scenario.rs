@@ -83,6 +83,13 @@ pub struct Uav {
     pub sensing_range_m: f32,
     /// Radius within which faults and zones are observed (m).
     pub obs_radius_m: f32,
+    /// The fault map is known (the paper's reading of eq. (11): relative
+    /// positions to the fault points, no radius; in factory inspection the
+    /// grouping prompt lists every open fault too). When true the
+    /// observation radius is the area's diagonal `L·√2`, so the nearest
+    /// open faults (and zones) are observed at any distance, normalised by
+    /// that diagonal; `obs_radius_m` is then not used.
+    pub fault_map_known: bool,
     /// Radius within which other UAVs are neighbours (m).
     pub comm_range_m: f32,
     /// Two UAVs closer than this collide (m).
@@ -96,6 +103,7 @@ impl Default for Uav {
             e_max_j: 10_000.0,
             sensing_range_m: 10.0,
             obs_radius_m: 30.0,
+            fault_map_known: false,
             comm_range_m: 50.0,
             collision_distance_m: 2.0,
         }
@@ -508,8 +516,18 @@ impl Scenario {
         swarmpilot_runtime::ObsScale {
             area_m: self.world.size_m,
             v_max_mps: self.uav.v_max_mps,
-            obs_radius_m: self.uav.obs_radius_m,
+            obs_radius_m: self.observation_radius_m(),
             comm_range_m: self.uav.comm_range_m,
+        }
+    }
+
+    /// The radius within which faults and zones are observed (m):
+    /// `obs_radius_m`, or the area's diagonal when the fault map is known.
+    pub fn observation_radius_m(&self) -> f32 {
+        if self.uav.fault_map_known {
+            self.world.size_m * core::f32::consts::SQRT_2
+        } else {
+            self.uav.obs_radius_m
         }
     }
 }

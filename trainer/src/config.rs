@@ -58,6 +58,13 @@ impl Algo {
 pub enum GrouperKind {
     /// Deterministic spatial k-means ([`swarmpilot_sim::grouping::HeuristicGrouper`]).
     Heuristic,
+    /// The grouping a perfect grouper could give: UAVs whose faults, as a
+    /// full-information planner assigns them, lie together
+    /// ([`swarmpilot_sim::grouping::OracleGrouper`]).
+    Oracle,
+    /// A control: nearby UAVs in different groups
+    /// ([`swarmpilot_sim::grouping::AntiGrouper`]).
+    Anti,
     /// An OpenAI-compatible LLM endpoint (`[llm]`), with the heuristic as
     /// fallback ([`crate::llm::LlmGrouper`]).
     Llm,
@@ -87,6 +94,55 @@ impl ActionHeadKind {
         }
     }
 }
+
+/// What the contrastive loss of eq. (21)–(25) acts on (DESIGN.md: an open
+/// reading of the paper's "latent representations z_j").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContrastTarget {
+    /// The actor's last hidden layer `h` (after ReLU), the layer the action
+    /// head reads: the first reading.
+    #[default]
+    LastHidden,
+    /// A projection head `g(h)` (Linear → ReLU → Linear) used only by the
+    /// loss, as in SimCLR; it is trained but never exported.
+    Projection,
+    /// The group embedding rows `z = E[ℓ]` of eq. (14): the literal
+    /// reading. Positives are identical rows, so the loss only pushes the
+    /// rows of different groups apart; it moves no trunk weight.
+    Embedding,
+    /// The actor's first hidden layer (after ReLU).
+    FirstHidden,
+}
+
+impl ContrastTarget {
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ContrastTarget::LastHidden => "last-hidden",
+            ContrastTarget::Projection => "projection",
+            ContrastTarget::Embedding => "embedding",
+            ContrastTarget::FirstHidden => "first-hidden",
+        }
+    }
+}
+
+/// Where the attention of eq. (16)–(18) removes the UAV's own term.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum SelfAttention {
+    /// Before the softmax: the neighbours' weights sum to 1 (the first
+    /// reading).
+    #[default]
+    Before,
+    /// After the softmax, as the paper writes: the softmax runs over the
+    /// UAV and its neighbours, and the neighbours' weights sum to
+    /// `1 − α_jj`.
+    After,
+}
+
+/// How group labels are numbered (re-exported from the simulator).
+pub use swarmpilot_sim::grouping::GroupNumbering;
 
 /// The MAPPO-LLM components (the ablations switch them off one at a time).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -330,6 +386,22 @@ pub struct TrainConfig {
     pub contrast_coef: f64,
     /// Contrastive temperature χ, eq. (22).
     pub contrast_temperature: f64,
+    /// What the contrastive loss acts on: `last-hidden` (default),
+    /// `projection`, `embedding` or `first-hidden`.
+    pub contrast_target: ContrastTarget,
+    /// Where the attention removes the UAV's own term: `before` the
+    /// softmax (default) or `after` it (the paper's text).
+    pub self_attention: SelfAttention,
+    /// How group labels are numbered: `first-appearance` (default: label 0
+    /// is the group of UAV 0) or `spatial` (by the angle of the group's
+    /// centroid around the area's centre, so a label means the same part
+    /// of the area in every episode). Every grouper's partition, LLM
+    /// replies included, is renumbered this way.
+    pub group_numbering: GroupNumbering,
+    /// Groups per swarm, `1..=4`; 0 (default) is the heuristic's rule
+    /// `min(4, ⌈N_u/2⌉)` on the training scenario. The policy records it
+    /// ([`TrainConfig::trained_groups`]) and is never flown with more.
+    pub groups: usize,
     /// Global gradient-norm clip (on-policy: 10).
     pub max_grad_norm: f64,
     /// Initial log σ of the pre-squash Gaussian.
@@ -381,6 +453,10 @@ impl Default for TrainConfig {
             entropy_coef: 0.01,
             contrast_coef: 0.2,
             contrast_temperature: 0.5,
+            contrast_target: ContrastTarget::LastHidden,
+            self_attention: SelfAttention::Before,
+            group_numbering: GroupNumbering::FirstAppearance,
+            groups: 0,
             max_grad_norm: 10.0,
             log_std_init: -0.5,
             action_head: ActionHeadKind::Squash,
@@ -404,6 +480,19 @@ impl TrainConfig {
         match self.algo {
             Algo::MappoLlm => self.features,
             Algo::Mappo | Algo::Qmix | Algo::Maddpg => Features::NONE,
+        }
+    }
+
+    /// The number of group labels a run trains (and its policy reads) on
+    /// a swarm of `n_uavs`: `groups`, or the heuristic's rule when 0; one
+    /// without groups.
+    pub fn trained_groups(&self, n_uavs: usize) -> usize {
+        if !self.effective_features().llm_groups {
+            1
+        } else if self.groups == 0 {
+            swarmpilot_sim::grouping::HeuristicGrouper::default_groups(n_uavs)
+        } else {
+            self.groups
         }
     }
 
@@ -486,6 +575,13 @@ impl TrainConfig {
         }
         if self.episodes == 0 {
             return Err("config: episodes must be ≥ 1".into());
+        }
+        if self.groups > swarmpilot_runtime::actor::G_MAX {
+            return Err(format!(
+                "config: groups must be 0 (the heuristic's rule) or 1..={}, got {}",
+                swarmpilot_runtime::actor::G_MAX,
+                self.groups
+            ));
         }
         if self.checkpoint_every == 0 {
             return Err("config: checkpoint_every must be ≥ 1".into());

@@ -8,7 +8,7 @@ use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
 use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch};
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::baselines::Policy;
-use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper, OneGroup};
+use swarmpilot_sim::grouping::{GroupNumbering, Grouper, HeuristicGrouper, OneGroup, Shaped};
 use swarmpilot_sim::EnvView;
 
 /// The weights a learned policy runs.
@@ -18,6 +18,17 @@ pub enum Weights {
     Float(Box<ActorF32>),
     /// A policy blob (validated when loaded; parsed zero-copy per step).
     Blob(Vec<u8>),
+}
+
+/// `grouper` shaped for a policy trained on `groups` labels numbered by
+/// `numbering` (the blob's code): a swarm is never grouped into labels the
+/// policy did not train on.
+fn shaped(grouper: Box<dyn Grouper>, groups: usize, numbering: u8) -> Box<dyn Grouper> {
+    Box::new(Shaped {
+        inner: grouper,
+        max_groups: groups,
+        numbering: GroupNumbering::from_code(numbering).unwrap_or_default(),
+    })
 }
 
 /// A learned policy and its grouper.
@@ -41,6 +52,7 @@ impl LearnedPolicy {
     /// The float actor with `grouper` (use [`OneGroup`] for actors trained
     /// without groups).
     pub fn float(name: String, actor: ActorF32, grouper: Box<dyn Grouper>) -> Self {
+        let grouper = shaped(grouper, actor.groups, actor.numbering);
         LearnedPolicy {
             name,
             weights: Weights::Float(Box::new(actor)),
@@ -59,7 +71,7 @@ impl LearnedPolicy {
     ) -> Result<Self, BlobError> {
         let p = BlobPolicy::from_bytes(&bytes)?;
         let grouper: Box<dyn Grouper> = if p.info().flags.group_embedding {
-            grouper
+            shaped(grouper, p.groups(), p.numbering())
         } else {
             Box::new(OneGroup)
         };

@@ -23,11 +23,11 @@ use crate::checkpoint::{
     ckpt_err, load_vars, read_checkpoint, read_config, read_for_resume, sorted_vars, var_tensors,
     write_checkpoint, Loaded, RngState,
 };
-use crate::config::{GrouperKind, TrainConfig};
+use crate::config::{ContrastTarget, GrouperKind, SelfAttention, TrainConfig};
 use crate::contrastive::{advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks};
 use crate::init::orthogonal_init;
 use crate::llm::LlmGrouper;
-use crate::model::actor::{CandleActor, GraphBatch};
+use crate::model::actor::{CandleActor, GraphBatch, ProjectionHead};
 use crate::model::critic::{GroupBatch, GroupCritic};
 use crate::optim::{Adam, AdamParams};
 use crate::ppo::{
@@ -45,7 +45,9 @@ use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::actor::{ActorF32, ActorFlags, ACTION_DIM};
 use swarmpilot_runtime::OBS_DIM;
-use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper, OneGroup};
+use swarmpilot_sim::grouping::{
+    AntiGrouper, Grouper, HeuristicGrouper, OneGroup, OracleGrouper, Shaped,
+};
 use swarmpilot_sim::{Scenario, VecEnv};
 
 /// What can stop a run.
@@ -204,6 +206,7 @@ pub struct Trainer {
     actor_vars: VarMap,
     critic_vars: VarMap,
     actor: CandleActor,
+    projection: Option<ProjectionHead>,
     critic: GroupCritic,
     log_std: Var,
     opt_actor: Adam,
@@ -231,17 +234,16 @@ pub(crate) fn iteration_seed(seed: u64, i: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// The grouper a config asks for; an LLM grouper persists its cache in
-/// `cache_file` when given.
-pub fn make_grouper(
+/// The grouper a config asks for, unshaped; an LLM grouper persists its
+/// cache in `cache_file` when given.
+pub fn base_grouper(
     cfg: &TrainConfig,
     cache_file: Option<&Path>,
 ) -> Result<Box<dyn Grouper>, TrainError> {
-    if !cfg.effective_features().llm_groups {
-        return Ok(Box::new(OneGroup));
-    }
     Ok(match cfg.grouper {
         GrouperKind::Heuristic => Box::new(HeuristicGrouper),
+        GrouperKind::Oracle => Box::new(OracleGrouper),
+        GrouperKind::Anti => Box::new(AntiGrouper),
         GrouperKind::Llm => {
             let mut g = LlmGrouper::new(cfg.llm.clone()).map_err(TrainError::Config)?;
             if let Some(p) = cache_file {
@@ -252,6 +254,24 @@ pub fn make_grouper(
     })
 }
 
+/// The grouper a run on a swarm of `n_uavs` trains with: the config's
+/// grouper, shaped to [`TrainConfig::trained_groups`] groups and numbered
+/// by `group_numbering`; one group without `llm_groups`.
+pub fn make_grouper(
+    cfg: &TrainConfig,
+    n_uavs: usize,
+    cache_file: Option<&Path>,
+) -> Result<Box<dyn Grouper>, TrainError> {
+    if !cfg.effective_features().llm_groups {
+        return Ok(Box::new(OneGroup));
+    }
+    Ok(Box::new(Shaped {
+        inner: base_grouper(cfg, cache_file)?,
+        max_groups: cfg.trained_groups(n_uavs),
+        numbering: cfg.group_numbering,
+    }))
+}
+
 /// The actor flags a config trains with.
 pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
     let f = cfg.effective_features();
@@ -259,6 +279,7 @@ pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
         gcn_message: f.gcn_message,
         group_embedding: f.llm_groups,
         head: cfg.action_head.head(),
+        self_after_softmax: f.gcn_message && cfg.self_attention == SelfAttention::After,
     }
 }
 
@@ -327,6 +348,10 @@ impl Trainer {
             &dev,
         )?;
         let log_std = actor_vars.data().lock().expect("var map lock")["actor.log_std"].clone();
+        let projection = (features.contrastive
+            && cfg.contrast_target == ContrastTarget::Projection)
+            .then(|| ProjectionHead::new(&actor_vars, &dev))
+            .transpose()?;
         let critic_vars = VarMap::new();
         let mut critic =
             GroupCritic::new(&critic_vars, env.state_dim(), features.group_critic, &dev)?;
@@ -355,13 +380,14 @@ impl Trainer {
         )?;
         let collector = Collector::new(&env);
         Ok(Trainer {
-            grouper: make_grouper(&cfg, None)?,
+            grouper: make_grouper(&cfg, scenario.n_uavs, None)?,
             scenario,
             env,
             collector,
             actor_vars,
             critic_vars,
             actor,
+            projection,
             critic,
             log_std,
             opt_actor,
@@ -404,9 +430,12 @@ impl Trainer {
         self.counters.episodes >= self.cfg.episodes
     }
 
-    /// The actor as the runtime's f32 reference actor.
+    /// The actor as the runtime's f32 reference actor (with the trained
+    /// number of groups and the label numbering).
     pub fn runtime_actor(&self) -> Result<ActorF32, TrainError> {
-        Ok(self.actor.to_runtime()?)
+        let mut a = self.actor.to_runtime()?;
+        stamp_groups(&mut a, &self.cfg, self.scenario.n_uavs);
+        Ok(a)
     }
 
     fn critic_values(
@@ -563,8 +592,18 @@ impl Trainer {
         let mut contrastive = 0.0;
         if features.contrastive && cfg.contrast_coef > 0.0 {
             let masks = ContrastMasks::new(&mb.groups, nu, &Device::Cpu)?;
+            let target = match cfg.contrast_target {
+                ContrastTarget::LastHidden => out.latent.clone(),
+                ContrastTarget::FirstHidden => out.first_hidden.clone(),
+                ContrastTarget::Embedding => out.embedding.clone(),
+                ContrastTarget::Projection => self
+                    .projection
+                    .as_ref()
+                    .expect("built with the projection target")
+                    .forward(&out.latent, cfg.kernels)?,
+            };
             let c = advantage_weighted_contrastive_loss(
-                &out.latent,
+                &target,
                 &masks,
                 &mb.contrast_weight,
                 cfg.contrast_temperature,
@@ -755,7 +794,17 @@ pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
     let vm = VarMap::new();
     let actor = CandleActor::new(&vm, actor_flags(&cfg), &Device::Cpu)?;
     load_vars(path, &vm, &tensors, "")?;
-    Ok((cfg, actor.to_runtime()?))
+    let mut a = actor.to_runtime()?;
+    let sc = Scenario::load(&cfg.scenario).map_err(|e| ckpt_err(path, e.to_string()))?;
+    stamp_groups(&mut a, &cfg, sc.n_uavs);
+    Ok((cfg, a))
+}
+
+/// Records on a runtime actor how many group labels it was trained on and
+/// how they were numbered (the blob's trailer).
+pub fn stamp_groups(a: &mut ActorF32, cfg: &TrainConfig, n_uavs: usize) {
+    a.groups = cfg.trained_groups(n_uavs);
+    a.numbering = cfg.group_numbering.code();
 }
 
 #[cfg(test)]
@@ -904,5 +953,171 @@ mod tests {
         let e = Trainer::resume(&p, None).unwrap_err().to_string();
         assert!(e.contains("c.safetensors"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// One iteration of `cfg`, from the same seed: the actor it leaves.
+    fn after_one_step(cfg: TrainConfig) -> ActorF32 {
+        let mut t = Trainer::new(cfg).unwrap();
+        t.step().unwrap();
+        t.runtime_actor().unwrap()
+    }
+
+    #[test]
+    fn every_reading_changes_the_update() {
+        use crate::config::{ActionHeadKind, GroupNumbering};
+        let base = after_one_step(tiny());
+        let readings: Vec<(&str, TrainConfig)> = vec![
+            (
+                "contrast_target = first-hidden",
+                TrainConfig {
+                    contrast_target: ContrastTarget::FirstHidden,
+                    ..tiny()
+                },
+            ),
+            (
+                "contrast_target = embedding",
+                TrainConfig {
+                    contrast_target: ContrastTarget::Embedding,
+                    ..tiny()
+                },
+            ),
+            (
+                "contrast_target = projection",
+                TrainConfig {
+                    contrast_target: ContrastTarget::Projection,
+                    ..tiny()
+                },
+            ),
+            (
+                "self_attention = after",
+                TrainConfig {
+                    self_attention: SelfAttention::After,
+                    ..tiny()
+                },
+            ),
+            (
+                "group_numbering = spatial",
+                TrainConfig {
+                    group_numbering: GroupNumbering::Spatial,
+                    ..tiny()
+                },
+            ),
+            (
+                "groups = 1",
+                TrainConfig {
+                    groups: 1,
+                    ..tiny()
+                },
+            ),
+            (
+                "action_head = velocity",
+                TrainConfig {
+                    action_head: ActionHeadKind::Velocity,
+                    ..tiny()
+                },
+            ),
+            (
+                "grouper = oracle",
+                TrainConfig {
+                    grouper: GrouperKind::Oracle,
+                    groups: 3,
+                    ..tiny()
+                },
+            ),
+            (
+                "grouper = anti",
+                TrainConfig {
+                    grouper: GrouperKind::Anti,
+                    ..tiny()
+                },
+            ),
+        ];
+        for (name, cfg) in readings {
+            let a = after_one_step(cfg);
+            assert_ne!(a.l2, base.l2, "{name}: the trunk's update is the same");
+        }
+        // The stamp the blob carries.
+        let one = after_one_step(TrainConfig {
+            groups: 1,
+            group_numbering: GroupNumbering::Spatial,
+            ..tiny()
+        });
+        assert_eq!((base.groups, base.numbering), (2, 0), "3×8: ⌈3/2⌉ groups");
+        assert_eq!((one.groups, one.numbering), (1, 1));
+    }
+
+    #[test]
+    fn the_embedding_target_moves_only_the_embedding_and_the_projection_stays_out_of_the_blob() {
+        let dev = Device::Cpu;
+        let mut t = Trainer::new(tiny()).unwrap();
+        let p = t.prepare().unwrap();
+        let rows: Vec<usize> = (0..p.rollout.steps * p.rollout.envs).collect();
+        let mb = t
+            .gather(
+                &p.rollout,
+                &rows,
+                &p.adv,
+                &p.raw_adv,
+                &p.returns_n,
+                &p.values_n,
+            )
+            .unwrap();
+        let out = t.actor.forward(&mb.obs, &mb.graph, &mb.groups_t).unwrap();
+        let masks = ContrastMasks::new(&mb.groups, t.env.n_agents(), &dev).unwrap();
+        let c = advantage_weighted_contrastive_loss(
+            &out.embedding,
+            &masks,
+            &mb.contrast_weight,
+            0.5,
+            t.cfg.kernels,
+        )
+        .unwrap();
+        let grads = c.backward().unwrap();
+        for (name, var) in sorted_vars(&t.actor_vars) {
+            let norm = grads
+                .get(var.as_tensor())
+                .map(|g| {
+                    g.sqr()
+                        .unwrap()
+                        .sum_all()
+                        .unwrap()
+                        .to_scalar::<f32>()
+                        .unwrap()
+                })
+                .unwrap_or(0.0);
+            if name == "actor.embedding" {
+                assert!(norm > 0.0, "the embedding rows get a gradient");
+            } else {
+                assert_eq!(norm, 0.0, "{name} moved under the embedding target");
+            }
+        }
+        // The projection head: trained, checkpointed, never exported.
+        let cfg = TrainConfig {
+            contrast_target: ContrastTarget::Projection,
+            ..tiny()
+        };
+        let mut t = Trainer::new(cfg).unwrap();
+        let proj = |t: &Trainer| -> Vec<f32> {
+            let d = t.actor_vars.data().lock().unwrap();
+            d["contrast_proj.l2.weight"]
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap()
+        };
+        let before = proj(&t);
+        t.step().unwrap();
+        assert_ne!(proj(&t), before, "the projection head is trained");
+        let calib = swarmpilot_runtime::quant::synthetic_observations(1, 64);
+        let with = swarmpilot_runtime::quant::quantize_to_blob(&t.runtime_actor().unwrap(), &calib)
+            .unwrap();
+        let plain = Trainer::new(tiny()).unwrap().runtime_actor().unwrap();
+        let without = swarmpilot_runtime::quant::quantize_to_blob(&plain, &calib).unwrap();
+        assert_eq!(
+            with.len(),
+            without.len(),
+            "no projection weights in the blob"
+        );
     }
 }

@@ -8,8 +8,8 @@ use serde_json::{json, Value};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use swarmpilot_sim::baselines::{
-    delay_lower_bound, evaluate, GreedyPolicy, JitteredPolicy, OptimalPolicy, Policy, RandomPolicy,
-    TraceEvent,
+    delay_lower_bound, evaluate, GreedyPolicy, JitteredPolicy, LocalGreedyPolicy, OptimalPolicy,
+    Policy, RandomPolicy, TraceEvent,
 };
 use swarmpilot_sim::stats::MeanCi;
 use swarmpilot_sim::{EpisodeMetrics, Scenario};
@@ -21,6 +21,9 @@ pub enum PolicyName {
     Random,
     /// Full-information greedy: nearest unclaimed fault, around zones.
     Greedy,
+    /// Decentralised greedy on each UAV's own observation (what a learned
+    /// policy sees): the fair reference for learned policies.
+    LocalGreedy,
     /// The plan that minimises the relaxed total delay (≤ 3 UAVs × 8 faults).
     Optimal,
 }
@@ -32,6 +35,7 @@ pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Polic
         return Ok(match p {
             PolicyName::Random => Box::new(RandomPolicy::new(seed)),
             PolicyName::Greedy => Box::new(GreedyPolicy::new()),
+            PolicyName::LocalGreedy => Box::new(LocalGreedyPolicy::new()),
             PolicyName::Optimal => {
                 Box::new(OptimalPolicy::new(sc).map_err(|e| CliError::Input(e.to_string()))?)
             }
@@ -58,7 +62,7 @@ pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Polic
         return Ok(Box::new(p));
     }
     Err(CliError::Input(format!(
-        "--policy {spec}: neither random, greedy, optimal, a run directory nor a blob file"
+        "--policy {spec}: neither random, greedy, local-greedy, optimal, a run directory nor a blob file"
     )))
 }
 
@@ -68,8 +72,8 @@ pub struct EvalArgs {
     /// Built-in scenario name (3x8, 5x12, 8x20, 16x40) or path to a TOML file.
     #[arg(long)]
     scenario: String,
-    /// Policy to evaluate: random, greedy, optimal, a run directory (its
-    /// float checkpoint) or a policy blob file.
+    /// Policy to evaluate: random, greedy, local-greedy, optimal, a run
+    /// directory (its float checkpoint) or a policy blob file.
     #[arg(long)]
     policy: String,
     /// Number of episodes.

@@ -3,12 +3,12 @@
 //! any error. The same grouper flags as `swarmpilot train`.
 
 use super::CliError;
-use crate::config::{GrouperKind, TrainConfig};
+use crate::config::{GroupNumbering, GrouperKind, TrainConfig};
 use crate::llm::{LlmGrouper, LlmMode};
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
-use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper};
+use swarmpilot_sim::grouping::{positions, Grouper, Shaped};
 use swarmpilot_sim::{Scenario, VecEnv};
 
 /// The grouper flags shared by `train` and `group` (each overrides the same
@@ -36,6 +36,23 @@ pub struct GrouperArgs {
     /// Prompt template file [config: llm.prompt_template].
     #[arg(long, value_name = "FILE")]
     pub llm_prompt: Option<PathBuf>,
+    /// Groups per swarm, 1 to 4; 0 is the heuristic's rule min(4, ⌈N/2⌉)
+    /// [config: groups].
+    #[arg(long, value_parser = clap::value_parser!(u8).range(0..=4))]
+    pub groups: Option<u8>,
+    /// How labels are numbered: first-appearance (label 0 = the group of
+    /// UAV 0) or spatial (by the angle of the group's centroid around the
+    /// area's centre) [config: group_numbering].
+    #[arg(long, value_name = "first-appearance|spatial", value_parser = parse_numbering)]
+    pub group_numbering: Option<GroupNumbering>,
+}
+
+fn parse_numbering(s: &str) -> Result<GroupNumbering, String> {
+    match s {
+        "first-appearance" => Ok(GroupNumbering::FirstAppearance),
+        "spatial" => Ok(GroupNumbering::Spatial),
+        _ => Err(format!("`{s}`: expected first-appearance or spatial")),
+    }
 }
 
 impl GrouperArgs {
@@ -61,6 +78,12 @@ impl GrouperArgs {
         }
         if let Some(v) = &self.llm_prompt {
             c.llm.prompt_template = v.display().to_string();
+        }
+        if let Some(v) = self.groups {
+            c.groups = v as usize;
+        }
+        if let Some(v) = self.group_numbering {
+            c.group_numbering = v;
         }
     }
 }
@@ -114,14 +137,27 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
         );
         println!("---");
     }
+    // Shaped as in training: at most the trained number of groups,
+    // numbered by the config's `group_numbering`.
+    let max_groups = cfg.trained_groups(sc.n_uavs);
+    let (uavs, _) = positions(&view);
+    let centre = [0.5 * sc.world.size_m; 2];
     let (grouping, outcome) = match cfg.grouper {
-        GrouperKind::Heuristic => {
-            let mut h = HeuristicGrouper;
-            (h.group(&view), h.last_outcome())
-        }
         GrouperKind::Llm => {
             let r = llm.request(&view);
-            (r.grouping, r.outcome)
+            let g = r
+                .grouping
+                .capped(max_groups)
+                .numbered(cfg.group_numbering, &uavs, centre);
+            (g, r.outcome)
+        }
+        _ => {
+            let mut g = Shaped {
+                inner: crate::train::base_grouper(&cfg, None)?,
+                max_groups,
+                numbering: cfg.group_numbering,
+            };
+            (g.group(&view), g.last_outcome())
         }
     };
     if a.json {

@@ -43,6 +43,21 @@ pub struct TrainArgs {
     /// vector) [config: action_head].
     #[arg(long, value_enum)]
     action_head: Option<crate::config::ActionHeadKind>,
+    /// What the contrastive loss acts on: the last hidden layer, a
+    /// projection head (SimCLR), the embedding rows (the literal reading)
+    /// or the first hidden layer [config: contrast_target].
+    #[arg(long, value_enum)]
+    contrast_target: Option<crate::config::ContrastTarget>,
+    /// Contrastive loss coefficient λ [config: contrast_coef].
+    #[arg(long, value_name = "LAMBDA")]
+    contrast_coef: Option<f64>,
+    /// Contrastive temperature χ [config: contrast_temperature].
+    #[arg(long, value_name = "CHI")]
+    contrast_temperature: Option<f64>,
+    /// Where the attention removes the UAV's own term: before the softmax
+    /// or after it (the paper's text) [config: self_attention].
+    #[arg(long, value_enum)]
+    self_attention: Option<crate::config::SelfAttention>,
     #[command(flatten)]
     grouper: super::group::GrouperArgs,
     /// Run directory.
@@ -112,6 +127,18 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     }
     if let Some(v) = a.action_head {
         c.action_head = v;
+    }
+    if let Some(v) = a.contrast_target {
+        c.contrast_target = v;
+    }
+    if let Some(v) = a.contrast_coef {
+        c.contrast_coef = v;
+    }
+    if let Some(v) = a.contrast_temperature {
+        c.contrast_temperature = v;
+    }
+    if let Some(v) = a.self_attention {
+        c.self_attention = v;
     }
     a.grouper.apply(&mut c);
     c.features.llm_groups &= !a.no_llm_groups;
@@ -225,7 +252,10 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     let cfg = t.config().clone();
     if cfg.grouper == GrouperKind::Llm && cfg.effective_features().llm_groups {
         // The LLM grouper keeps its cache in the run directory.
-        let g = make_grouper(&cfg, Some(&dir.join("grouping_cache.json")))?;
+        let n = swarmpilot_sim::Scenario::load(&cfg.scenario)
+            .map_err(|e| CliError::Input(e.to_string()))?
+            .n_uavs;
+        let g = make_grouper(&cfg, n, Some(&dir.join("grouping_cache.json")))?;
         t.set_grouper(g);
     }
     let budget = cfg.episodes;

@@ -201,12 +201,17 @@ impl CandleActor {
         let scores = ops::bmm(&k, &q0.unsqueeze(2)?, kn)?
             .squeeze(2)?
             .affine(1.0 / (GCN_OUT as f64).sqrt(), 0.0)?;
-        // Scores [B, N]. Absent slots and the self term are excluded: −∞
-        // before the softmax, and the weights of rows without neighbours
-        // are zeroed.
+        // Scores [B, N]. Absent slots are excluded (−∞ before the
+        // softmax); the self term is too, before the softmax, or only after
+        // it (`self_after_softmax`, the paper's reading); the weights of
+        // rows without neighbours are zeroed.
         let neg = Tensor::full(-1e30f32, scores.shape(), scores.device())?;
-        let mask = g.neighbours.gt(0.5)?;
-        let masked = mask.where_cond(&scores, &neg)?;
+        let in_softmax = if self.flags.self_after_softmax {
+            g.present.squeeze(2)?
+        } else {
+            g.neighbours.clone()
+        };
+        let masked = in_softmax.gt(0.5)?.where_cond(&scores, &neg)?;
         let alpha = candle_nn::ops::softmax(&masked, D::Minus1)?.mul(&g.neighbours)?;
         // m = [α_k·Δx_k, α_k·Δy_k] over the neighbour slots.
         let offsets = g.x.narrow(1, 1, K_NEIGHBOURS)?.narrow(2, 1, 2)?; // [B, K, 2]
@@ -327,6 +332,13 @@ mod tests {
                 ActorFlags {
                     group_embedding: false,
                     head: swarmpilot_runtime::actor::ActionHead::Velocity,
+                    ..ActorFlags::ALL
+                },
+            ),
+            (
+                4,
+                ActorFlags {
+                    self_after_softmax: true,
                     ..ActorFlags::ALL
                 },
             ),
