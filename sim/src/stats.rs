@@ -1,4 +1,5 @@
-//! Means and 95 % confidence intervals over episodes.
+//! Means and 95 % confidence intervals over episodes, and Welch's test
+//! between two samples (Student's t distribution from `statrs`).
 
 use serde::Serialize;
 
@@ -56,6 +57,33 @@ impl MeanCi {
     }
 }
 
+/// Welch's unequal-variances t-test of two samples: the two-sided p-value
+/// of "the means are equal", with the Welch–Satterthwaite degrees of
+/// freedom. `NaN` when either sample has fewer than two values or both
+/// have zero variance.
+pub fn welch_p(a: &[f64], b: &[f64]) -> f64 {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let (na, nb) = (a.len() as f64, b.len() as f64);
+    if a.len() < 2 || b.len() < 2 {
+        return f64::NAN;
+    }
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+    let var =
+        |x: &[f64], m: f64| x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (x.len() - 1) as f64;
+    let (ma, mb) = (mean(a), mean(b));
+    let (va, vb) = (var(a, ma) / na, var(b, mb) / nb);
+    let se2 = va + vb;
+    if !(se2 > 0.0) {
+        return f64::NAN;
+    }
+    let t = (ma - mb) / se2.sqrt();
+    let df = se2 * se2 / (va * va / (na - 1.0) + vb * vb / (nb - 1.0));
+    match StudentsT::new(0.0, 1.0, df) {
+        Ok(d) => 2.0 * d.cdf(-t.abs()),
+        Err(_) => f64::NAN,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -69,5 +97,19 @@ mod tests {
         assert_eq!(MeanCi::of(&[7.0]).ci95, 0.0);
         assert!((t_quantile_975(31) - 2.0395).abs() < 1e-3);
         assert!((t_quantile_975(1000) - 1.9623).abs() < 1e-3);
+    }
+
+    #[test]
+    fn welch_matches_a_worked_example() {
+        // By hand: t = −3.7945, Welch–Satterthwaite df = 4.6127, and the
+        // two-sided tail of Student's t there (Simpson's rule on the
+        // density) is p = 0.01476.
+        let a = [19.8, 20.4, 19.6, 17.8, 18.5, 18.9];
+        let b = [28.2, 26.6, 20.1, 23.3, 25.2];
+        let p = welch_p(&a, &b);
+        assert!((p - 0.01476).abs() < 1e-4, "{p}");
+        assert!(welch_p(&a, &a) > 0.99);
+        assert!(welch_p(&a[..1], &b).is_nan());
+        assert!(welch_p(&[1.0, 1.0], &[1.0, 1.0]).is_nan());
     }
 }

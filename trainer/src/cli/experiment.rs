@@ -336,7 +336,7 @@ fn build(a: &ExperimentArgs) -> Result<(Experiment, Vec<TrainConfig>), CliError>
 }
 
 /// A scenario name or path as a directory name.
-fn sanitize(s: &str) -> String {
+pub(crate) fn sanitize(s: &str) -> String {
     let base = Path::new(s)
         .file_stem()
         .map(|x| x.to_string_lossy().to_string())
@@ -353,7 +353,7 @@ fn sanitize(s: &str) -> String {
 }
 
 /// Single-quotes a word for a POSIX shell.
-fn shell_quote(s: &str) -> String {
+pub(crate) fn shell_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', "'\\''"))
 }
 
@@ -375,16 +375,13 @@ fn write_plan(dir: &Path, exp: &Experiment, configs: &[TrainConfig]) -> Result<(
         }
     }
     std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let abs = std::fs::canonicalize(dir).map_err(io(dir))?;
     write_atomic(
         &spec_path,
         format!("# swarmpilot experiment plan (written by `swarmpilot experiment`).\n\n{text}")
             .as_bytes(),
     )
     .map_err(io(&spec_path))?;
-    let exe = std::env::current_exe()
-        .map_err(|e| CliError::Runtime(format!("cannot locate the swarmpilot binary: {e}")))?;
-    let mut commands = String::new();
+    let mut run_dirs = Vec::new();
     for (run, cfg) in exp.runs.iter().zip(configs) {
         let rd = dir.join(&run.dir);
         std::fs::create_dir_all(&rd).map_err(io(&rd))?;
@@ -395,21 +392,40 @@ fn write_plan(dir: &Path, exp: &Experiment, configs: &[TrainConfig]) -> Result<(
         let jpath = rd.join("job.toml");
         let job = toml::to_string(&run.job).expect("job serialises");
         write_atomic(&jpath, job.as_bytes()).map_err(io(&jpath))?;
+        run_dirs.push(run.dir.clone());
+    }
+    write_job_scripts(dir, &run_dirs, "experiment")
+}
+
+/// Writes `DIR/commands.txt` (one `swarmpilot experiment --run-one RUN`
+/// per run directory, relative to `dir`) and `DIR/slurm.sbatch` (a job
+/// array over those lines; `collect_with` names the command that collects
+/// them: `experiment` or `study`).
+pub(crate) fn write_job_scripts(
+    dir: &Path,
+    run_dirs: &[String],
+    collect_with: &str,
+) -> Result<(), CliError> {
+    let abs = std::fs::canonicalize(dir).map_err(io(dir))?;
+    let exe = std::env::current_exe()
+        .map_err(|e| CliError::Runtime(format!("cannot locate the swarmpilot binary: {e}")))?;
+    let mut commands = String::new();
+    for rd in run_dirs {
         commands.push_str(&format!(
             "{} experiment --run-one {}\n",
             shell_quote(&exe.display().to_string()),
-            shell_quote(&abs.join(&run.dir).display().to_string())
+            shell_quote(&abs.join(rd).display().to_string())
         ));
     }
     let cmd_path = dir.join("commands.txt");
     write_atomic(&cmd_path, commands.as_bytes()).map_err(io(&cmd_path))?;
-    let n = exp.runs.len();
+    let n = run_dirs.len();
     let slurm = format!(
         "#!/bin/bash\n\
          # One Slurm array task per line of commands.txt; each run writes only its\n\
          # own directory. Submit: sbatch {sb}\n\
          # Then, when they are done (or at any time, for the finished ones):\n\
-         #   {exe} experiment --collect {d}\n\
+         #   {exe} {collect_with} --collect {d}\n\
          #SBATCH --job-name=swarmpilot\n\
          #SBATCH --array=1-{n}\n\
          #SBATCH --cpus-per-task=1\n\
@@ -438,7 +454,7 @@ fn read_experiment(dir: &Path) -> Result<Experiment, CliError> {
 }
 
 /// Metric means of one evaluation, by JSON key.
-fn eval_json(
+pub(crate) fn eval_json(
     sc: &Scenario,
     policy: &mut dyn Policy,
     episodes: u64,
@@ -543,19 +559,24 @@ pub fn run_one(dir: &Path) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Runs every planned run here, `jobs` processes at a time.
-fn run_all(dir: &Path, exp: &Experiment, jobs: usize) -> Result<Vec<String>, CliError> {
+/// Runs every run directory here (`dir/RUN` for each of `run_dirs`) that
+/// has no `result.json` yet, `jobs` processes at a time; returns the
+/// failures.
+pub(crate) fn run_all(
+    dir: &Path,
+    run_dirs: &[String],
+    jobs: usize,
+) -> Result<Vec<String>, CliError> {
     let exe = std::env::current_exe()
         .map_err(|e| CliError::Runtime(format!("cannot locate the swarmpilot binary: {e}")))?;
-    let todo: Vec<PathBuf> = exp
-        .runs
+    let todo: Vec<PathBuf> = run_dirs
         .iter()
-        .map(|r| dir.join(&r.dir))
+        .map(|r| dir.join(r))
         .filter(|d| !d.join("result.json").exists())
         .collect();
-    let total = exp.runs.len();
+    let total = run_dirs.len();
     eprintln!(
-        "swarmpilot experiment: {} runs, {} finished, {} to go, {jobs} at a time",
+        "swarmpilot: {} runs, {} finished, {} to go, {jobs} at a time",
         total,
         total - todo.len(),
         todo.len()
@@ -662,7 +683,7 @@ fn references(sc_name: &str, exp: &Experiment) -> Result<Vec<(String, Value)>, C
 }
 
 /// `mean ± ci` over `n` values (the mean alone for one value).
-fn fmt_ci(m: &MeanCi, n: usize, prec: usize) -> String {
+pub(crate) fn fmt_ci(m: &MeanCi, n: usize, prec: usize) -> String {
     if !m.mean.is_finite() || n == 0 {
         return "–".into();
     }
@@ -1131,7 +1152,8 @@ pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
         ));
     };
     write_plan(d, &exp, &configs)?;
-    let failed = run_all(d, &exp, a.jobs as usize)?;
+    let dirs: Vec<String> = exp.runs.iter().map(|r| r.dir.clone()).collect();
+    let failed = run_all(d, &dirs, a.jobs as usize)?;
     collect(d)?;
     if failed.is_empty() {
         Ok(())

@@ -15,6 +15,7 @@ pub mod export;
 pub mod group;
 mod inspect;
 mod plot;
+pub mod study;
 pub mod train;
 
 /// A failure of a subcommand, mapped onto the exit code.
@@ -62,7 +63,7 @@ enum Command {
     /// Train MAPPO-LLM on 3×8, export, evaluate float, int8, greedy and
     /// random side by side, and write runs/demo/report.md.
     Demo(demo::DemoArgs),
-    /// Train MAPPO-LLM or MAPPO into a run directory.
+    /// Train MAPPO-LLM, MAPPO, QMIX or MADDPG into a run directory.
     Train(train::TrainArgs),
     /// Quantise a run's actor to an int8 policy blob (calibrated on
     /// rollouts) and print the float-vs-int8 action error.
@@ -73,6 +74,10 @@ enum Command {
     /// ablations and the transfer study, trained, evaluated and reported
     /// (here, or planned for a cluster: --plan, --collect).
     Experiment(experiment::ExperimentArgs),
+    /// A controlled comparison of training configurations from one spec
+    /// file (studies/*.toml): planned, run (resumable) and collected into a
+    /// report with CIs, Welch's p and learning curves.
+    Study(study::StudyArgs),
     /// Group one initial state (heuristic or LLM); show the prompt sent.
     Group(group::GroupArgs),
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
@@ -93,6 +98,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => demo::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Experiment(a) => experiment::run(a),
+        Command::Study(a) => study::run(a),
         Command::Export(a) => export::run(a),
         Command::Group(a) => group::run(a),
         Command::Plot(a) => plot::run(a),
