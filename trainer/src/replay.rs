@@ -231,6 +231,8 @@ pub struct Collected {
     pub env_steps: u64,
     /// Metrics of the episodes that finished.
     pub finished: Vec<EpisodeMetrics>,
+    /// Seconds the collection took.
+    pub rollout_s: f64,
 }
 
 /// The behaviour policy of a collection: given the observations
@@ -262,6 +264,7 @@ pub fn collect_episodes(
     env.reset(seed);
     let slots: Vec<usize> = (0..e_n).map(|_| buf.claim()).collect();
     let mut running = vec![true; e_n];
+    let t0 = std::time::Instant::now();
     let mut out = Collected::default();
     let mut state = vec![0.0f32; e_n * sd];
     let mut env_actions = vec![0.0f32; e_n * nu * 2];
@@ -310,6 +313,7 @@ pub fn collect_episodes(
         }
     }
     env.set_autoreset(true);
+    out.rollout_s = t0.elapsed().as_secs_f64();
     Ok(out)
 }
 
@@ -441,6 +445,8 @@ pub fn iteration_record(
         wall_s,
         exploration,
         q_mean: u.q_mean,
+        rollout_s: c.rollout_s,
+        update_s: secs - c.rollout_s,
         ..Default::default()
     }
 }

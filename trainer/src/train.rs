@@ -146,6 +146,14 @@ pub struct IterationMetrics {
     /// Q(s, a) (MADDPG), V(s) normalised (PPO family: 0, not recorded).
     #[serde(default)]
     pub q_mean: f64,
+    /// Seconds of this iteration spent collecting the rollout (actor
+    /// forward, grouping, env steps) and computing values and advantages.
+    #[serde(default)]
+    pub rollout_s: f64,
+    /// Seconds of this iteration spent in the update (minibatch
+    /// gathering, forward, backward, optimiser).
+    #[serde(default)]
+    pub update_s: f64,
 }
 
 /// Mean return, coverage, delay and energy of the episodes that finished in
@@ -173,6 +181,8 @@ pub(crate) fn without_timing(m: IterationMetrics) -> String {
     serde_json::to_string(&IterationMetrics {
         steps_per_s: 0.0,
         wall_s: 0.0,
+        rollout_s: 0.0,
+        update_s: 0.0,
         ..m
     })
     .expect("metrics serialise")
@@ -672,6 +682,7 @@ impl Trainer {
         let e_n = self.env.n_envs();
         let t_len = self.rollout_steps();
         let p = self.prepare()?;
+        let rollout_s = t0.elapsed().as_secs_f64();
         let r = &p.rollout;
         // 4: the update.
         let rows_total = t_len * e_n;
@@ -727,6 +738,8 @@ impl Trainer {
             grouping: r.grouping.clone(),
             exploration: 0.0,
             q_mean: 0.0,
+            rollout_s,
+            update_s: secs - rollout_s,
         })
     }
 

@@ -18,6 +18,30 @@ pub enum BenchCommand {
     /// forward, backward, Adam) on a minibatch of `--batch` agent samples
     /// from a real rollout; prints microseconds per sample.
     Update(UpdateBenchArgs),
+    /// A whole training run in memory (no files): wall time, agent-steps/s
+    /// and the rollout/update split, for comparing algorithms' cost side by
+    /// side (`--algo mappo` then `--algo mappo-llm`, alternated).
+    Train(TrainBenchArgs),
+}
+
+/// Arguments of `swarmpilot bench train`.
+#[derive(Debug, Args)]
+pub struct TrainBenchArgs {
+    /// Built-in scenario name or path to a TOML file.
+    #[arg(long, default_value = "5x12")]
+    scenario: String,
+    /// Algorithm.
+    #[arg(long, value_enum, default_value = "mappo-llm")]
+    algo: crate::config::Algo,
+    /// Training budget in episodes.
+    #[arg(long, default_value_t = 1600, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    episodes: u64,
+    /// Seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start from this config file (the flags above override its keys).
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<std::path::PathBuf>,
 }
 
 /// Arguments of `swarmpilot bench update`.
@@ -72,7 +96,50 @@ pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
     match cmd {
         BenchCommand::Env(a) => bench_env(a),
         BenchCommand::Update(a) => bench_update(a),
+        BenchCommand::Train(a) => bench_train(a),
     }
+}
+
+fn bench_train(a: TrainBenchArgs) -> Result<(), CliError> {
+    let mut cfg = match &a.config {
+        Some(p) => crate::config::TrainConfig::load(p).map_err(CliError::Input)?,
+        None => crate::config::TrainConfig::default(),
+    };
+    cfg.scenario = a.scenario.clone();
+    cfg.algo = a.algo;
+    cfg.episodes = a.episodes;
+    cfg.seed = a.seed;
+    cfg.validate().map_err(CliError::Input)?;
+    let t0 = Instant::now();
+    let mut t = crate::learner::new_learner(cfg)?;
+    let setup_s = t0.elapsed().as_secs_f64();
+    let (mut rollout_s, mut update_s, mut last) = (0.0, 0.0, None);
+    while !t.done() {
+        let m = t.step()?;
+        rollout_s += m.rollout_s;
+        update_s += m.update_s;
+        last = Some(m);
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let m = last.unwrap_or_default();
+    let report = json!({
+        "bench": "train",
+        "algo": a.algo.name(),
+        "scenario": a.scenario,
+        "episodes": m.episodes,
+        "iterations": m.iteration,
+        "agent_steps": m.agent_steps,
+        "seed": a.seed,
+        "threads": candle_core::utils::get_num_threads(),
+        "wall_s": wall,
+        "setup_s": setup_s,
+        "rollout_s": rollout_s,
+        "update_s": update_s,
+        "agent_steps_per_s": m.agent_steps as f64 / wall,
+        "final_reward": m.reward,
+    });
+    println!("{report}");
+    Ok(())
 }
 
 fn bench_update(a: UpdateBenchArgs) -> Result<(), CliError> {
