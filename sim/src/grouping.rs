@@ -239,6 +239,10 @@ impl Grouping {
 pub enum GroupingSource {
     /// The heuristic grouper, by choice.
     Heuristic,
+    /// The oracle grouper (the study's upper reference).
+    Oracle,
+    /// The anti grouper (the study's control).
+    Anti,
     /// Everyone in one group, by choice (`--no-llm-groups`, MAPPO).
     Single,
     /// A valid LLM reply to the first request.
@@ -256,6 +260,8 @@ impl GroupingSource {
     pub fn name(self) -> &'static str {
         match self {
             GroupingSource::Heuristic => "heuristic",
+            GroupingSource::Oracle => "oracle",
+            GroupingSource::Anti => "anti",
             GroupingSource::Single => "single",
             GroupingSource::Llm => "llm",
             GroupingSource::LlmRetry => "llm-retry",
@@ -479,6 +485,13 @@ impl Grouper for OracleGrouper {
         let (uavs, open) = positions(view);
         kmeans(&Self::assignment_points(&uavs, &open), max_groups)
     }
+
+    fn last_outcome(&self) -> GroupingOutcome {
+        GroupingOutcome {
+            source: GroupingSource::Oracle,
+            error: None,
+        }
+    }
 }
 
 /// A control grouping that puts nearby UAVs in different groups: the
@@ -504,6 +517,13 @@ impl Grouper for AntiGrouper {
             raw[j] = pos % k;
         }
         Grouping::canonical(&raw)
+    }
+
+    fn last_outcome(&self) -> GroupingOutcome {
+        GroupingOutcome {
+            source: GroupingSource::Anti,
+            error: None,
+        }
     }
 }
 

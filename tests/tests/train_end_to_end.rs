@@ -94,6 +94,8 @@ fn lines(dir: &Path) -> Vec<serde_json::Value> {
             // Timing fields differ between runs.
             v["steps_per_s"] = 0.into();
             v["wall_s"] = 0.into();
+            v["rollout_s"] = 0.into();
+            v["update_s"] = 0.into();
             v
         })
         .collect()

@@ -78,10 +78,12 @@ pub enum GrouperKind {
 pub enum ActionHeadKind {
     /// The paper's: `σ¹ = tanh μ₀`, `σ² = (tanh μ₁ + 1)/2`. East lies at
     /// both saturated ends of the squash.
-    #[default]
     Squash,
     /// A velocity vector: heading `atan2(μ₁, μ₀)`, speed `tanh |μ|`;
-    /// continuous in every direction.
+    /// continuous in every direction. The default: MAPPO's delay fell from
+    /// 10.37 to 7.26 s on 3×8 and from 8.97 to 6.25 s on 5×12 (5 seeds,
+    /// p < 0.001, `results/quality/`).
+    #[default]
     Velocity,
 }
 
@@ -407,8 +409,8 @@ pub struct TrainConfig {
     /// Initial log σ of the pre-squash Gaussian.
     pub log_std_init: f32,
     /// How the actor's output maps to the action (MAPPO and MAPPO-LLM;
-    /// MADDPG always uses the squash): `squash` (the paper's) or
-    /// `velocity`.
+    /// MADDPG always uses the squash): `velocity` (the default, measured
+    /// in `results/quality/`) or `squash` (the paper's).
     pub action_head: ActionHeadKind,
     /// Normalise value targets with running statistics (MAPPO's ValueNorm).
     pub value_norm: bool,
@@ -459,7 +461,7 @@ impl Default for TrainConfig {
             groups: 0,
             max_grad_norm: 10.0,
             log_std_init: -0.5,
-            action_head: ActionHeadKind::Squash,
+            action_head: ActionHeadKind::Velocity,
             value_norm: true,
             advantage_norm: true,
             checkpoint_every: 10,

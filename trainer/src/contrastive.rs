@@ -15,7 +15,7 @@
 //! (one group) contributes only the term it has.
 
 use crate::model::ops::{gram, Kernels};
-use candle_core::{Device, Result, Tensor, D};
+use candle_core::{CpuStorage, CustomOp2, DType, Device, Layout, Result, Shape, Tensor, D};
 
 /// Floor of `‖h‖` in the cosine similarity, and of `1 − p`.
 const EPS: f64 = 1e-6;
@@ -23,6 +23,10 @@ const EPS: f64 = 1e-6;
 /// The masks of a minibatch of `M` env-steps with `N` agents each.
 #[derive(Debug)]
 pub struct ContrastMasks {
+    /// The labels `[M·N]` they were built from.
+    pub labels: Vec<u32>,
+    /// Agents per env-step.
+    pub n: usize,
     /// `[M, N, N]`: 1 where `k ≠ j` is in `j`'s group.
     pub positive: Tensor,
     /// `[M, N, N]`: 1 where `k` is in another group.
@@ -65,6 +69,8 @@ impl ContrastMasks {
             }
         }
         Ok(ContrastMasks {
+            labels: labels.to_vec(),
+            n,
             positive: Tensor::from_vec(pos, (m, n, n), device)?,
             negative: Tensor::from_vec(neg, (m, n, n), device)?,
             diagonal: Tensor::from_vec(diag, (m, n, n), device)?,
@@ -84,6 +90,16 @@ pub fn advantage_weighted_contrastive_loss(
     chi: f64,
     kernels: Kernels,
 ) -> Result<Tensor> {
+    if kernels == Kernels::Fused && latent.device().is_cpu() && latent.dtype() == DType::F32 {
+        return latent.apply_op2(
+            abs_adv_weight,
+            FusedContrastive {
+                labels: masks.labels.clone(),
+                n: masks.n,
+                chi: chi as f32,
+            },
+        );
+    }
     let (m, n, _) = masks.positive.dims3()?;
     let h = latent.dim(1)?;
     let z = latent.reshape((m, n, h))?;
@@ -124,6 +140,210 @@ pub fn advantage_weighted_contrastive_loss(
         .mul(&masks.inv_neg)?;
     // (21).
     l_pos.add(&l_neg)?.mul(abs_adv_weight)?.mean_all()
+}
+
+/// Eq. (21)–(25) as one op over `latent` `[M·N, H]` and the anchor weights
+/// `[M, N]`, with the backward pass written out (candle's composition of
+/// the same loss is some thirty small ops and their gradients per
+/// minibatch). Derivative of an anchor's loss by its similarities `s_jk`
+/// (`k ≠ j`): `−[k∈P]/|P| + [P≠∅]·p_jk` from (24), and
+/// `([k∈N]·r_jk − p_jk·Σ_{k'∈N} r_jk')/|N|` from (25) with
+/// `r = p/(1 − p)` (0 where `1 − p` is at its floor); then through
+/// `s_jk = u_j·u_k/χ` and `u = z/max(‖z‖, ε)`.
+#[derive(Clone, Debug)]
+struct FusedContrastive {
+    labels: Vec<u32>,
+    n: usize,
+    chi: f32,
+}
+
+/// What the forward pass of one env-step keeps for the backward pass.
+struct StepTerms {
+    /// Unit latents `u_j`, `[N][H]`.
+    u: Vec<f32>,
+    /// `p_jk`, `[N][N]` (0 on the diagonal).
+    p: Vec<f32>,
+}
+
+impl FusedContrastive {
+    /// The loss terms of env-step `s` (its rows of `z`): the summed
+    /// weighted anchor losses, and the unit latents and `p`.
+    fn step(&self, z: &[f32], h: usize, w: &[f32], s: usize) -> (f64, StepTerms) {
+        let n = self.n;
+        let l = &self.labels[s * n..(s + 1) * n];
+        let mut u = vec![0.0f32; n * h];
+        for j in 0..n {
+            let zj = &z[(s * n + j) * h..(s * n + j + 1) * h];
+            let sq: f32 = zj.iter().map(|v| v * v).sum();
+            let norm = sq.max((EPS * EPS) as f32).sqrt();
+            for (o, v) in u[j * h..(j + 1) * h].iter_mut().zip(zj) {
+                *o = v / norm;
+            }
+        }
+        let inv_chi = 1.0 / self.chi;
+        let mut p = vec![0.0f32; n * n];
+        let mut total = 0.0f64;
+        for j in 0..n {
+            let uj = &u[j * h..(j + 1) * h];
+            let mut sim = vec![f32::NEG_INFINITY; n];
+            let mut mx = f32::NEG_INFINITY;
+            for k in (0..n).filter(|&k| k != j) {
+                let uk = &u[k * h..(k + 1) * h];
+                sim[k] = uj.iter().zip(uk).map(|(a, b)| a * b).sum::<f32>() * inv_chi;
+                mx = mx.max(sim[k]);
+            }
+            if !mx.is_finite() {
+                continue;
+            }
+            let sum: f32 = (0..n)
+                .filter(|&k| k != j)
+                .map(|k| (sim[k] - mx).exp())
+                .sum();
+            let lse = sum.ln() + mx;
+            let (mut pos, mut neg, mut np, mut nn) = (0.0f64, 0.0f64, 0u32, 0u32);
+            for k in (0..n).filter(|&k| k != j) {
+                let log_p = sim[k] - lse;
+                p[j * n + k] = log_p.exp();
+                if l[k] == l[j] {
+                    pos -= log_p as f64;
+                    np += 1;
+                } else {
+                    let omp = (1.0 - p[j * n + k]).clamp(EPS as f32, 1.0);
+                    neg -= (omp.ln()) as f64;
+                    nn += 1;
+                }
+            }
+            let mut lj = 0.0;
+            if np > 0 {
+                lj += pos / np as f64;
+            }
+            if nn > 0 {
+                lj += neg / nn as f64;
+            }
+            total += w[s * n + j] as f64 * lj;
+        }
+        (total, StepTerms { u, p })
+    }
+}
+
+impl CustomOp2 for FusedContrastive {
+    fn name(&self) -> &'static str {
+        "fused-contrastive-loss"
+    }
+
+    fn cpu_fwd(
+        &self,
+        zs: &CpuStorage,
+        zl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (rows, h) = zl.shape().dims2()?;
+        let (z, w) = (contiguous(zs, zl)?, contiguous(ws, wl)?);
+        let m = rows / self.n.max(1);
+        if m * self.n != rows || w.len() != rows || self.labels.len() != rows {
+            candle_core::bail!(
+                "fused contrastive loss: {rows} rows, {} weights, {} labels, {} agents",
+                w.len(),
+                self.labels.len(),
+                self.n
+            );
+        }
+        let total: f64 = (0..m).map(|s| self.step(z, h, w, s).0).sum();
+        let loss = (total / rows.max(1) as f64) as f32;
+        Ok((CpuStorage::F32(vec![loss]), Shape::from(())))
+    }
+
+    fn bwd(
+        &self,
+        z: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (rows, h) = z.dims2()?;
+        let zv: Vec<f32> = z.flatten_all()?.to_vec1()?;
+        let wv: Vec<f32> = w.flatten_all()?.to_vec1()?;
+        let g: f32 = grad.to_dtype(DType::F32)?.to_scalar()?;
+        let n = self.n;
+        let m = rows / n.max(1);
+        let scale = g / rows.max(1) as f32;
+        let inv_chi = 1.0 / self.chi;
+        let mut dz = vec![0.0f32; rows * h];
+        for s in 0..m {
+            let (_, t) = self.step(&zv, h, &wv, s);
+            let l = &self.labels[s * n..(s + 1) * n];
+            // dL/ds_jk.
+            let mut ds = vec![0.0f32; n * n];
+            for j in 0..n {
+                let c = wv[s * n + j] * scale;
+                let np = (0..n).filter(|&k| k != j && l[k] == l[j]).count();
+                let nn = (0..n).filter(|&k| l[k] != l[j]).count();
+                let r = |k: usize| {
+                    let pk = t.p[j * n + k];
+                    let omp = 1.0 - pk;
+                    if omp > EPS as f32 && omp <= 1.0 {
+                        pk / omp
+                    } else {
+                        0.0
+                    }
+                };
+                let sum_r: f32 = (0..n).filter(|&k| l[k] != l[j]).map(r).sum();
+                for k in (0..n).filter(|&k| k != j) {
+                    let pk = t.p[j * n + k];
+                    let mut d = 0.0f32;
+                    if np > 0 {
+                        d += pk - if l[k] == l[j] { 1.0 / np as f32 } else { 0.0 };
+                    }
+                    if nn > 0 {
+                        let own = if l[k] != l[j] { r(k) } else { 0.0 };
+                        d += (own - pk * sum_r) / nn as f32;
+                    }
+                    ds[j * n + k] = c * d;
+                }
+            }
+            // dL/du_j = (1/χ)·Σ_k (ds_jk + ds_kj)·u_k, then through the
+            // normalisation.
+            for j in 0..n {
+                let mut du = vec![0.0f32; h];
+                for k in (0..n).filter(|&k| k != j) {
+                    let a = (ds[j * n + k] + ds[k * n + j]) * inv_chi;
+                    for (d, uk) in du.iter_mut().zip(&t.u[k * h..(k + 1) * h]) {
+                        *d += a * uk;
+                    }
+                }
+                let row = s * n + j;
+                let zj = &zv[row * h..(row + 1) * h];
+                let sq: f32 = zj.iter().map(|v| v * v).sum();
+                let out = &mut dz[row * h..(row + 1) * h];
+                if sq > (EPS * EPS) as f32 {
+                    let norm = sq.sqrt();
+                    let uj = &t.u[j * h..(j + 1) * h];
+                    let dot: f32 = uj.iter().zip(&du).map(|(a, b)| a * b).sum();
+                    for ((o, d), u) in out.iter_mut().zip(&du).zip(uj) {
+                        *o = (d - u * dot) / norm;
+                    }
+                } else {
+                    for (o, d) in out.iter_mut().zip(&du) {
+                        *o = d / EPS as f32;
+                    }
+                }
+            }
+        }
+        let dz = Tensor::from_vec(dz, (rows, h), z.device())?;
+        Ok((Some(dz), None))
+    }
+}
+
+/// The `f32` elements of a contiguous tensor's storage.
+fn contiguous<'a>(s: &'a CpuStorage, l: &Layout) -> Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        candle_core::bail!("fused contrastive loss: f32 tensors only");
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("fused contrastive loss: contiguous inputs only"),
+    }
 }
 
 /// The weights `|A_j| / (E|A| + ε)` of eq. (21), from raw advantages.
@@ -251,5 +471,83 @@ mod tests {
         }
         let w = advantage_weights(&[1.0, -3.0, 0.0, 2.0], 0.0);
         assert_eq!(w, vec![2.0 / 3.0, 2.0, 0.0, 4.0 / 3.0]);
+    }
+
+    #[test]
+    fn the_fused_loss_is_the_reference_loss_value_and_gradient() {
+        use rand::{Rng, SeedableRng};
+        let dev = Device::Cpu;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        for (m, n, h, labels) in [
+            (
+                3usize,
+                4usize,
+                6usize,
+                vec![0u32, 0, 1, 1, 0, 1, 2, 2, 0, 0, 0, 0],
+            ),
+            (2, 5, 3, vec![0, 1, 0, 2, 1, 3, 3, 3, 3, 0]),
+        ] {
+            let mut z: Vec<f32> = (0..m * n * h).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            // One latent of zeros (the norm's floor).
+            z[h..2 * h].fill(0.0);
+            let w: Vec<f32> = (0..m * n).map(|_| rng.gen_range(0.0..2.0)).collect();
+            let masks = ContrastMasks::new(&labels, n, &dev).unwrap();
+            let wt = Tensor::from_vec(w, (m, n), &dev).unwrap();
+            let var = candle_core::Var::from_tensor(
+                &Tensor::from_vec(z.clone(), (m * n, h), &dev).unwrap(),
+            )
+            .unwrap();
+            let loss = |t: &Tensor, k: Kernels| {
+                advantage_weighted_contrastive_loss(t, &masks, &wt, 0.5, k).unwrap()
+            };
+            let lf = loss(var.as_tensor(), Kernels::Fused);
+            let lr = loss(var.as_tensor(), Kernels::Reference);
+            let (a, b): (f32, f32) = (lf.to_scalar().unwrap(), lr.to_scalar().unwrap());
+            assert!((a - b).abs() < 1e-5 * (1.0 + b.abs()), "value {a} vs {b}");
+            let gf: Vec<f32> = lf
+                .backward()
+                .unwrap()
+                .get(var.as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let gr: Vec<f32> = lr
+                .backward()
+                .unwrap()
+                .get(var.as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            for (i, (x, y)) in gf.iter().zip(&gr).enumerate() {
+                assert!(
+                    (x - y).abs() < 1e-4 * (1.0 + y.abs()),
+                    "grad {i}: fused {x}, reference {y}"
+                );
+            }
+            // Central differences on the fused loss, away from the floor.
+            for i in (2 * h..m * n * h).step_by(3) {
+                let at = |d: f32| -> f32 {
+                    let mut x = z.clone();
+                    x[i] += d;
+                    loss(
+                        &Tensor::from_vec(x, (m * n, h), &dev).unwrap(),
+                        Kernels::Fused,
+                    )
+                    .to_scalar()
+                    .unwrap()
+                };
+                let e = 1e-2;
+                let fd = (at(e) - at(-e)) / (2.0 * e);
+                assert!(
+                    (fd - gf[i]).abs() < 2e-3 + 2e-2 * fd.abs(),
+                    "coordinate {i}: fd {fd}, backward {}",
+                    gf[i]
+                );
+            }
+        }
     }
 }

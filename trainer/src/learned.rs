@@ -92,6 +92,11 @@ impl LearnedPolicy {
             .map_err(|e| format!("{}: not a valid policy blob: {e}", path.display()))
     }
 
+    /// The labels env `e`'s UAVs read since its episode began.
+    pub fn labels(&self, e: usize) -> &[u8] {
+        self.groups.get(e).map(Vec::as_slice).unwrap_or(&[])
+    }
+
     /// The heuristic grouper, or one group when the actor has no embedding.
     pub fn default_grouper(uses_groups: bool) -> Box<dyn Grouper> {
         if uses_groups {
@@ -135,6 +140,49 @@ impl Policy for LearnedPolicy {
                     let o: &[f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
                     a.copy_from_slice(&p.act(o, label(j), &mut self.scratch));
                 }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::TrainConfig;
+    use swarmpilot_sim::{Scenario, VecEnv};
+
+    #[test]
+    fn a_5x12_policy_flown_on_8x20_reads_only_trained_rows() {
+        let cfg = TrainConfig {
+            scenario: "5x12".into(),
+            envs: 2,
+            episodes: 2,
+            epochs: 1,
+            minibatches: 1,
+            ..TrainConfig::default()
+        };
+        let mut t = crate::train::Trainer::new(cfg).unwrap();
+        t.step().unwrap();
+        let actor = t.runtime_actor().unwrap();
+        assert_eq!(actor.groups, 3, "5×12 trains ⌈5/2⌉ = 3 labels");
+        let calib = swarmpilot_runtime::quant::synthetic_observations(2, 64);
+        let blob = swarmpilot_runtime::quant::quantize_to_blob(&actor, &calib).unwrap();
+        let sc = Scenario::load("8x20").unwrap();
+        let mut env = VecEnv::new(&sc, 16, 1).unwrap();
+        env.reset(9);
+        // The heuristic alone would use all four rows on 8×20.
+        let mut wide = HeuristicGrouper;
+        assert!((0..16).any(|e| wide.group(&env.view(e)).n_groups() == 4));
+        let mut policies = [
+            LearnedPolicy::float("f".into(), actor, LearnedPolicy::default_grouper(true)),
+            LearnedPolicy::blob("b".into(), blob, LearnedPolicy::default_grouper(true)).unwrap(),
+        ];
+        for p in &mut policies {
+            for e in 0..16 {
+                p.begin_episode(e, &env.view(e), &[]);
+                let l = p.labels(e);
+                assert_eq!(l.len(), 8);
+                assert!(l.iter().all(|&g| g < 3), "{}: env {e} reads {l:?}", p.name);
             }
         }
     }

@@ -1023,9 +1023,9 @@ mod tests {
                 },
             ),
             (
-                "action_head = velocity",
+                "action_head = squash",
                 TrainConfig {
-                    action_head: ActionHeadKind::Velocity,
+                    action_head: ActionHeadKind::Squash,
                     ..tiny()
                 },
             ),

@@ -139,6 +139,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         ("MAPPO-LLM, float", dir.display().to_string()),
         ("MAPPO-LLM, int8 blob", blob.display().to_string()),
         ("greedy (full information)", "greedy".to_string()),
+        ("local-greedy (own observation)", "local-greedy".to_string()),
         ("random", "random".to_string()),
     ];
     let mut rows: Vec<(&str, Vec<(&'static str, MeanCi)>)> = Vec::new();

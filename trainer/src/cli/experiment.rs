@@ -31,7 +31,9 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use swarmpilot_sim::baselines::{evaluate, GreedyPolicy, OptimalPolicy, Policy, RandomPolicy};
+use swarmpilot_sim::baselines::{
+    evaluate, GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, Policy, RandomPolicy,
+};
 use swarmpilot_sim::stats::MeanCi;
 use swarmpilot_sim::Scenario;
 
@@ -174,6 +176,21 @@ fn io(p: &Path) -> impl Fn(std::io::Error) -> CliError + '_ {
 
 fn none(s: &str) -> bool {
     s.is_empty() || s.eq_ignore_ascii_case("none")
+}
+
+/// What an ablation switches off, exactly, in words (the report's rows).
+pub fn ablation_effect(x: &str) -> &'static str {
+    match x {
+        "no-llm-groups" => {
+            "one group for every UAV and no embedding; the contrastive loss stays on, but \
+             with every other UAV a positive and none a negative it only evens out the \
+             similarities (nearly inert): in effect no contrastive loss either"
+        }
+        "no-contrastive" => "no contrastive loss; groups, embedding, group critic, message on",
+        "no-group-critic" => "the base critic only; groups, embedding, contrastive loss on",
+        "no-gcn-message" => "no GCN attention message (zeros); everything else on",
+        _ => "",
+    }
 }
 
 /// The training config of one run under a budget.
@@ -658,8 +675,9 @@ fn eval_mean(v: &Value, key: &str) -> Option<f64> {
     v.get(key)?.get("mean")?.as_f64()
 }
 
-/// The scripted references of a scenario: greedy, random and (≤ 3 × 8)
-/// the optimum, each evaluated on the runs' evaluation episodes.
+/// The scripted references of a scenario: greedy, local-greedy (the
+/// decentralised planner on the runtime's observation), random and
+/// (≤ 3 × 8) the optimum, each evaluated on the runs' evaluation episodes.
 fn references(sc_name: &str, exp: &Experiment) -> Result<Vec<(String, Value)>, CliError> {
     let sc = Scenario::load(sc_name)?;
     let mut out = Vec::new();
@@ -667,6 +685,11 @@ fn references(sc_name: &str, exp: &Experiment) -> Result<Vec<(String, Value)>, C
     out.push((
         "greedy".to_string(),
         eval_json(&sc, &mut g, exp.eval_episodes, exp.eval_seed)?,
+    ));
+    let mut lg = LocalGreedyPolicy::new();
+    out.push((
+        "local-greedy".to_string(),
+        eval_json(&sc, &mut lg, exp.eval_episodes, exp.eval_seed)?,
     ));
     let mut r = RandomPolicy::new(exp.eval_seed);
     out.push((
@@ -804,7 +827,7 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
             (Metric::Coverage, "coverage_rate", "coverage"),
         ] {
             let mut references = Vec::new();
-            for r in ["greedy", "optimal"] {
+            for r in ["greedy", "local-greedy", "optimal"] {
                 if let Some(v) = ref_mean(sc, r, key) {
                     references.push(Reference {
                         label: format!("{r} planner"),
@@ -947,7 +970,7 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
             }
             md.push('\n');
         }
-        for r in ["greedy", "optimal", "random"] {
+        for r in ["greedy", "local-greedy", "optimal", "random"] {
             if ref_mean(sc, r, "coverage_rate").is_none() {
                 continue;
             }
@@ -981,11 +1004,15 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
         )];
         for x in ABLATIONS {
             rows.push((
-                format!("mappo-llm --{x}"),
+                format!("mappo-llm --{x} ({})", ablation_effect(x)),
                 of(&sc, &format!("mappo-llm--{x}")),
             ));
         }
-        rows.push(("mappo (all off)".to_string(), of(&sc, "mappo")));
+        rows.push((
+            "mappo (groups, embedding, contrastive loss, group critic and message all off)"
+                .to_string(),
+            of(&sc, "mappo"),
+        ));
         table(&mut md, &sc, &rows);
         let sets: Vec<RunSet> = rows
             .iter()

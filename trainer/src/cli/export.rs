@@ -93,7 +93,8 @@ pub fn record_rollouts(
 }
 
 /// Float-vs-int8 action error over `rows`: (max, mean) of `|Δ|` over both
-/// action components.
+/// action components; the heading's `σ¹` is compared on its circle
+/// (`σ¹ = −1` and `σ¹ = 1` are both east: `min(|Δ|, 2 − |Δ|)`).
 pub fn action_error(actor: &ActorF32, blob: &[u8], rows: &[([f32; OBS_DIM], usize)]) -> (f64, f64) {
     let p = BlobPolicy::from_bytes(blob).expect("a blob just written");
     let mut s = Scratch::new();
@@ -102,7 +103,10 @@ pub fn action_error(actor: &ActorF32, blob: &[u8], rows: &[([f32; OBS_DIM], usiz
         let a = actor.forward(o, *g).action;
         let b = p.act(o, *g, &mut s);
         for k in 0..a.len() {
-            let d = (a[k] - b[k]).abs() as f64;
+            let mut d = (a[k] - b[k]).abs() as f64;
+            if k == 0 {
+                d = d.min(2.0 - d);
+            }
             max = max.max(d);
             sum += d;
             n += 1;

@@ -249,10 +249,28 @@ fn io(p: &Path) -> impl Fn(std::io::Error) -> CliError + '_ {
 fn write_plan(dir: &Path, spec: &StudySpec) -> Result<Vec<String>, CliError> {
     let spec_path = dir.join("study.toml");
     if spec_path.exists() {
+        // A study may grow (new arms, more seeds); what its finished runs
+        // were trained with may not change.
         let old = StudySpec::load(&spec_path)?;
-        if old != *spec {
+        let changed = |o: &Arm| {
+            spec.arm.iter().find(|a| a.name == o.name).is_none_or(|a| {
+                Arm {
+                    seeds: None,
+                    ..a.clone()
+                } != Arm {
+                    seeds: None,
+                    ..o.clone()
+                }
+            })
+        };
+        let same_runs = old.episodes == spec.episodes
+            && old.eval_episodes == spec.eval_episodes
+            && old.eval_seed == spec.eval_seed
+            && !old.arm.iter().any(changed);
+        if !same_runs {
             return Err(CliError::Input(format!(
-                "{} holds another study ({}): use another directory, or the same spec",
+                "{} holds another study ({}): a spec may add arms and seeds, but not change \
+                 what existing arms train or how they are evaluated; use another directory",
                 dir.display(),
                 spec_path.display()
             )));

@@ -19,7 +19,8 @@ use std::path::{Path, PathBuf};
 /// Arguments of `swarmpilot train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Built-in scenario name or scenario TOML file [config: scenario].
+    /// Built-in scenario name or scenario TOML file (its `uav.fault_map_known`
+    /// is the observation reading: faults at any distance) [config: scenario].
     #[arg(long)]
     scenario: Option<String>,
     /// Algorithm [config: algo].
@@ -38,9 +39,9 @@ pub struct TrainArgs {
     /// to check them against [config: kernels].
     #[arg(long, value_enum)]
     kernels: Option<crate::model::ops::Kernels>,
-    /// How the actor's output maps to the paper's action: `squash` (the
-    /// paper's θ = (tanh μ₀ + 1)·π) or `velocity` (μ read as a velocity
-    /// vector) [config: action_head].
+    /// How the actor's output maps to the paper's action: `velocity` (μ
+    /// read as a velocity vector; the default) or `squash` (the paper's
+    /// θ = (tanh μ₀ + 1)·π) [config: action_head].
     #[arg(long, value_enum)]
     action_head: Option<crate::config::ActionHeadKind>,
     /// What the contrastive loss acts on: the last hidden layer, a
