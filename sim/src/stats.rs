@@ -73,7 +73,7 @@ pub fn welch_p(a: &[f64], b: &[f64]) -> f64 {
     let (ma, mb) = (mean(a), mean(b));
     let (va, vb) = (var(a, ma) / na, var(b, mb) / nb);
     let se2 = va + vb;
-    if !(se2 > 0.0) {
+    if se2.is_nan() || se2 <= 0.0 {
         return f64::NAN;
     }
     let t = (ma - mb) / se2.sqrt();
