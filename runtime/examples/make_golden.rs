@@ -12,11 +12,13 @@
 //!   patterns, the format the firmware prints.
 
 use std::path::PathBuf;
-use swarmpilot_runtime::quant::{quantize_to_blob, random_actor, synthetic_observations};
+use swarmpilot_runtime::quant::{
+    golden_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
+};
 use swarmpilot_runtime::{Policy, Scratch};
 
 /// Seed of the golden actor and of its calibration set.
-const SEED: u64 = 2026;
+const SEED: u64 = GOLDEN_SEED;
 /// Records in `inputs.bin`.
 const RECORDS: usize = 16;
 
@@ -27,7 +29,7 @@ fn main() {
             .unwrap_or_else(|| "runtime/tests/golden".into()),
     );
     std::fs::create_dir_all(&dir).expect("create output directory");
-    let actor = random_actor(SEED);
+    let actor = golden_actor();
     let calib = synthetic_observations(SEED + 1, 512);
     let blob = quantize_to_blob(&actor, &calib).expect("quantise");
     let policy = Policy::from_bytes(&blob).expect("valid blob");

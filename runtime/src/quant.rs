@@ -329,6 +329,19 @@ pub fn seal(payload: &Payload<'_>, trailer: &Trailer) -> Vec<u8> {
     postcard::to_allocvec(&env).expect("postcard encodes into a Vec")
 }
 
+/// Seed of the golden vectors' actor (`runtime/tests/golden/`); its
+/// calibration set is seed + 1, its input records seed + 2.
+pub const GOLDEN_SEED: u64 = 2026;
+
+/// The actor of the golden vectors: [`random_actor`] of [`GOLDEN_SEED`]
+/// with the default velocity action head, so the firmware checks the bits
+/// of `atan2f`, `hypotf` and `tanhf` on the Cortex-M4 too.
+pub fn golden_actor() -> ActorF32 {
+    let mut a = random_actor(GOLDEN_SEED);
+    a.flags.head = crate::actor::ActionHead::Velocity;
+    a
+}
+
 /// A randomly initialised actor (uniform Glorot, seeded): for tests,
 /// golden vectors and benchmarks.
 pub fn random_actor(seed: u64) -> ActorF32 {

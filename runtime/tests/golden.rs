@@ -2,7 +2,9 @@
 //! golden seed, and this host computes the committed actions from it bit
 //! for bit (the firmware under QEMU is checked against the same file).
 
-use swarmpilot_runtime::quant::{quantize_to_blob, random_actor, synthetic_observations};
+use swarmpilot_runtime::quant::{
+    golden_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
+};
 use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
 
 const BLOB: &[u8] = include_bytes!("golden/policy.blob");
@@ -11,7 +13,11 @@ const EXPECTED: &str = include_str!("golden/expected.txt");
 
 #[test]
 fn quantiser_output_is_stable() {
-    let blob = quantize_to_blob(&random_actor(2026), &synthetic_observations(2027, 512)).unwrap();
+    let blob = quantize_to_blob(
+        &golden_actor(),
+        &synthetic_observations(GOLDEN_SEED + 1, 512),
+    )
+    .unwrap();
     assert_eq!(
         blob, BLOB,
         "the quantiser or the format changed: regenerate with make_golden and review"

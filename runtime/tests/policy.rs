@@ -195,8 +195,11 @@ fn format_version_1_blobs_still_load() {
     let p = Policy::from_bytes(v1).unwrap();
     let i = p.info();
     assert_eq!((i.version, i.groups, i.flags), (1, 4, ActorFlags::ALL));
-    // The same actor written today acts the same, bit for bit.
-    let today = Policy::from_bytes(include_bytes!("golden/policy.blob")).unwrap();
+    // The same actor (the golden seed's, squash head) written today acts
+    // the same, bit for bit.
+    let today_blob =
+        quantize_to_blob(&random_actor(2026), &synthetic_observations(2027, 512)).unwrap();
+    let today = Policy::from_bytes(&today_blob).unwrap();
     assert_eq!(today.info().version, 2);
     let mut s = Scratch::new();
     for (o, g) in synthetic_observations(5, 200) {

@@ -504,24 +504,16 @@ mod tests {
             let lr = loss(var.as_tensor(), Kernels::Reference);
             let (a, b): (f32, f32) = (lf.to_scalar().unwrap(), lr.to_scalar().unwrap());
             assert!((a - b).abs() < 1e-5 * (1.0 + b.abs()), "value {a} vs {b}");
-            let gf: Vec<f32> = lf
-                .backward()
-                .unwrap()
-                .get(var.as_tensor())
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
-            let gr: Vec<f32> = lr
-                .backward()
-                .unwrap()
-                .get(var.as_tensor())
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
+            let grad = |l: Tensor| -> Vec<f32> {
+                let g = l.backward().unwrap();
+                g.get(var.as_tensor())
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap()
+            };
+            let (gf, gr) = (grad(lf), grad(lr));
             for (i, (x, y)) in gf.iter().zip(&gr).enumerate() {
                 assert!(
                     (x - y).abs() < 1e-4 * (1.0 + y.abs()),

@@ -824,6 +824,21 @@ pub fn stamp_groups(a: &mut ActorF32, cfg: &TrainConfig, n_uavs: usize) {
 mod tests {
     use super::*;
 
+    /// One rollout of `t`, gathered whole as one minibatch.
+    fn whole_rollout(t: &mut Trainer) -> Minibatch {
+        let p = t.prepare().unwrap();
+        let rows: Vec<usize> = (0..p.rollout.steps * p.rollout.envs).collect();
+        t.gather(
+            &p.rollout,
+            &rows,
+            &p.adv,
+            &p.raw_adv,
+            &p.returns_n,
+            &p.values_n,
+        )
+        .unwrap()
+    }
+
     fn tiny() -> TrainConfig {
         TrainConfig {
             envs: 4,
@@ -849,18 +864,7 @@ mod tests {
         .unwrap();
         assert_eq!(fused.actor.kernels, Kernels::Fused);
         assert_eq!(reference.critic.kernels, Kernels::Reference);
-        let p = fused.prepare().unwrap();
-        let rows: Vec<usize> = (0..p.rollout.steps * p.rollout.envs).collect();
-        let mb = fused
-            .gather(
-                &p.rollout,
-                &rows,
-                &p.adv,
-                &p.raw_adv,
-                &p.returns_n,
-                &p.values_n,
-            )
-            .unwrap();
+        let mb = whole_rollout(&mut fused);
         let close = |a: f64, b: f64, what: &str| {
             assert!(
                 (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
@@ -1063,18 +1067,7 @@ mod tests {
     fn the_embedding_target_moves_only_the_embedding_and_the_projection_stays_out_of_the_blob() {
         let dev = Device::Cpu;
         let mut t = Trainer::new(tiny()).unwrap();
-        let p = t.prepare().unwrap();
-        let rows: Vec<usize> = (0..p.rollout.steps * p.rollout.envs).collect();
-        let mb = t
-            .gather(
-                &p.rollout,
-                &rows,
-                &p.adv,
-                &p.raw_adv,
-                &p.returns_n,
-                &p.values_n,
-            )
-            .unwrap();
+        let mb = whole_rollout(&mut t);
         let out = t.actor.forward(&mb.obs, &mb.graph, &mb.groups_t).unwrap();
         let masks = ContrastMasks::new(&mb.groups, t.env.n_agents(), &dev).unwrap();
         let c = advantage_weighted_contrastive_loss(

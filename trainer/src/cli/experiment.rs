@@ -1182,6 +1182,11 @@ pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
     let dirs: Vec<String> = exp.runs.iter().map(|r| r.dir.clone()).collect();
     let failed = run_all(d, &dirs, a.jobs as usize)?;
     collect(d)?;
+    failures(failed)
+}
+
+/// `Ok` when no run failed, else one error listing the failures.
+pub(crate) fn failures(failed: Vec<String>) -> Result<(), CliError> {
     if failed.is_empty() {
         Ok(())
     } else {

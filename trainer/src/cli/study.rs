@@ -22,7 +22,7 @@
 //! --run-one RUN_DIR` trains and evaluates each.
 
 use super::eval::load_policy;
-use super::experiment::{eval_json, fmt_ci, run_all, sanitize, write_job_scripts, Job};
+use super::experiment::{eval_json, failures, fmt_ci, run_all, sanitize, write_job_scripts, Job};
 use super::train::read_metrics;
 use super::CliError;
 use crate::config::TrainConfig;
@@ -606,13 +606,5 @@ pub fn run(a: StudyArgs) -> Result<(), CliError> {
     };
     let failed = run_all(d, &chosen, a.jobs as usize)?;
     collect(d)?;
-    if failed.is_empty() {
-        Ok(())
-    } else {
-        Err(CliError::Runtime(format!(
-            "{} run(s) failed: {}",
-            failed.len(),
-            failed.join("; ")
-        )))
-    }
+    failures(failed)
 }
