@@ -322,7 +322,9 @@ fn inspect_prints_the_blob_and_rejects_bad_ones_with_exit_2() {
     );
     let text = String::from_utf8(out.stdout).unwrap();
     for needle in [
-        "format version  1",
+        "format version  2",
+        "action head velocity",
+        "trained groups  4",
         "crc32",
         "mlp_1",
         "58 -> 64",
@@ -333,7 +335,9 @@ fn inspect_prints_the_blob_and_rejects_bad_ones_with_exit_2() {
     }
     let out = swarmpilot(&["inspect", golden, "--json"]);
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["format_version"], 1);
+    assert_eq!(v["format_version"], 2);
+    assert_eq!(v["flags"]["action_head"], "velocity");
+    assert_eq!(v["trained_groups"], 4);
     assert_eq!(v["layers"].as_array().unwrap().len(), 7);
     let dir = tmpdir("inspect");
     let mut bytes = std::fs::read(golden).unwrap();
