@@ -575,4 +575,26 @@ mod tests {
             Err(ScenarioError::Unknown(_))
         ));
     }
+
+    #[test]
+    fn a_known_fault_map_observes_faults_at_any_distance() {
+        use swarmpilot_runtime::obs::{Ego, ObsEncoder, FAULTS_AT, OBS_DIM};
+        let mut sc = Scenario::load("3x8").unwrap();
+        let far = [[95.0f32, 95.0]];
+        let ego = Ego {
+            pos: [5.0, 5.0],
+            ..Default::default()
+        };
+        let observe = |sc: &Scenario| {
+            let mut o = [0.0f32; OBS_DIM];
+            ObsEncoder::new(sc.obs_scale()).encode(&ego, &[], &far, &[], &mut o);
+            o
+        };
+        assert_eq!(observe(&sc)[FAULTS_AT], 0.0, "127 m away: beyond 30 m");
+        sc.uav.fault_map_known = true;
+        assert!((sc.observation_radius_m() - 100.0 * 2f32.sqrt()).abs() < 1e-3);
+        let o = observe(&sc);
+        assert_eq!(o[FAULTS_AT], 1.0, "observed with the map known");
+        assert!((o[FAULTS_AT + 1] - 90.0 / (100.0 * 2f32.sqrt())).abs() < 1e-5);
+    }
 }
