@@ -580,10 +580,7 @@ pub struct Shaped {
 
 impl Grouper for Shaped {
     fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        let g = self.inner.group_into(view, self.max_groups);
-        let (uavs, _) = positions(view);
-        let c = 0.5 * view.scenario.world.size_m;
-        g.numbered(self.numbering, &uavs, [c, c])
+        self.group_into(view, self.max_groups)
     }
 
     fn group_into(&mut self, view: &EnvView<'_>, max_groups: usize) -> Grouping {
