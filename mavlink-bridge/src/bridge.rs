@@ -31,7 +31,7 @@ use std::time::{Duration, Instant};
 use swarmpilot_runtime::policy::{Policy, Scratch};
 use swarmpilot_runtime::{Vec2, OBS_DIM};
 use swarmpilot_sim::baselines::Navigator;
-use swarmpilot_sim::grouping::{Grouper, Grouping};
+use swarmpilot_sim::grouping::{GroupNumbering, Grouper, Grouping};
 use swarmpilot_sim::physics::{assign_inspections, heading_and_speed, PowerModel};
 use swarmpilot_sim::{Scenario, VecEnv};
 
@@ -275,18 +275,28 @@ pub enum BridgeError {
 
 /// The groups of the swarm at mission start: `grouper` (the heuristic one,
 /// or with feature `llm` the LLM one) sees the mission's faults and the
-/// vehicles where telemetry puts them. `None` if a position lies outside
-/// the area or inside a zone.
+/// vehicles where telemetry puts them, and groups them as the policy was
+/// trained: into at most `max_groups` groups (the blob's trained number),
+/// numbered by the blob's `numbering` code. `None` if a position lies
+/// outside the area or inside a zone.
 pub fn mission_grouping(
     grouper: &mut dyn Grouper,
     sc: &Scenario,
     faults: &[Vec2],
     positions: &[Vec2],
+    max_groups: usize,
+    numbering: u8,
 ) -> Option<Grouping> {
     let mut env = VecEnv::new(sc, 1, 1).ok()?;
     env.reset(0);
     env.place(0, positions, faults).ok()?;
-    Some(grouper.group(&env.view(0)))
+    let centre = [0.5 * sc.world.size_m; 2];
+    let numbering = GroupNumbering::from_code(numbering).unwrap_or_default();
+    Some(
+        grouper
+            .group_into(&env.view(0), max_groups)
+            .numbered(numbering, positions, centre),
+    )
 }
 
 /// Flies the vehicles of `sc` (layout of `seed`) with `policy`, grouped by
@@ -601,7 +611,14 @@ pub fn run(
         if groups.is_none() && !live.is_empty() && live.iter().all(|t| t.phase == Phase::Ready) {
             let positions: Vec<Vec2> = tracks.iter().map(|t| t.pos).collect();
             let g = if uses_groups {
-                let g = mission_grouping(grouper, sc, &faults, &positions);
+                let g = mission_grouping(
+                    grouper,
+                    sc,
+                    &faults,
+                    &positions,
+                    policy.groups(),
+                    policy.numbering(),
+                );
                 let outcome = grouper.last_outcome();
                 grouping_source = Some(outcome.source.name());
                 grouping_error = outcome.error;
@@ -783,13 +800,23 @@ mod tests {
         let v = env.view(0);
         let uavs: Vec<Vec2> = (0..sc.n_uavs).map(|j| v.uav_pos(j)).collect();
         let faults: Vec<Vec2> = (0..sc.n_faults).map(|i| v.fault_pos(i)).collect();
-        let g = mission_grouping(&mut HeuristicGrouper, &sc, &faults, &uavs).unwrap();
+        let g = mission_grouping(&mut HeuristicGrouper, &sc, &faults, &uavs, 3, 0).unwrap();
         assert_eq!(g, HeuristicGrouper::group_points(&uavs, &faults));
+        // A policy trained on two groups is flown with at most two, and
+        // spatial numbering is applied.
+        let two = mission_grouping(&mut HeuristicGrouper, &sc, &faults, &uavs, 2, 1).unwrap();
+        assert!(two.n_groups() <= 2);
+        let want = HeuristicGrouper::group_points_into(&uavs, &faults, 2).numbered(
+            GroupNumbering::Spatial,
+            &uavs,
+            [50.0, 50.0],
+        );
+        assert_eq!(two, want);
         // A position in a zone is refused, not grouped.
         let mut bad = uavs.clone();
         bad[0] = sc.zone_rects()[0].nearest_point([0.0, 0.0]);
         bad[0] = [bad[0][0] + 1.0, bad[0][1] + 1.0];
-        assert!(mission_grouping(&mut HeuristicGrouper, &sc, &faults, &bad).is_none());
+        assert!(mission_grouping(&mut HeuristicGrouper, &sc, &faults, &bad, 4, 0).is_none());
     }
 
     /// The LLM grouper at mission start, against an OpenAI-compatible
@@ -848,7 +875,7 @@ mod tests {
         let v = env.view(0);
         let uavs: Vec<Vec2> = (0..3).map(|j| v.uav_pos(j)).collect();
         let faults: Vec<Vec2> = (0..8).map(|i| v.fault_pos(i)).collect();
-        let grouping = mission_grouping(&mut g, &sc, &faults, &uavs).unwrap();
+        let grouping = mission_grouping(&mut g, &sc, &faults, &uavs, 4, 0).unwrap();
         server.join().unwrap();
         assert_eq!(grouping.groups(), vec![vec![0, 2], vec![1]]);
         assert_eq!(g.last_outcome().source.name(), "llm");
