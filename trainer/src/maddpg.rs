@@ -38,7 +38,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use std::path::Path;
 use std::time::Instant;
-use swarmpilot_runtime::actor::{squash, ActionHead, ActorF32, ActorFlags, ACTION_DIM};
+use swarmpilot_runtime::actor::{squash, ActorF32, ACTION_DIM};
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::{Scenario, VecEnv};
 
@@ -87,12 +87,9 @@ impl Nets {
     fn new(cfg: &TrainConfig, nu: usize, sd: usize) -> Result<Self> {
         let dev = Device::Cpu;
         let actor_vars = VarMap::new();
-        // MADDPG differentiates through the squash head (`squash_tensor`).
-        let flags = ActorFlags {
-            head: ActionHead::Squash,
-            ..actor_flags(cfg)
-        };
-        let actor = CandleActor::new(&actor_vars, flags, &dev)?;
+        // `actor_flags` gives MADDPG the squash head it differentiates
+        // through (`squash_tensor`).
+        let actor = CandleActor::new(&actor_vars, actor_flags(cfg), &dev)?;
         let critic_vars = VarMap::new();
         let vb = VarBuilder::from_varmap(&critic_vars, DType::F32, &dev).pp("critic");
         let critic = Critic::new(&vb, sd + nu * ACTION_DIM, cfg.maddpg.critic_hidden)?;

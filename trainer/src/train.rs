@@ -288,7 +288,12 @@ pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
     ActorFlags {
         gcn_message: f.gcn_message,
         group_embedding: f.llm_groups,
-        head: cfg.action_head.head(),
+        // MADDPG differentiates through the squash (`maddpg::squash_tensor`).
+        head: if cfg.algo == crate::config::Algo::Maddpg {
+            swarmpilot_runtime::actor::ActionHead::Squash
+        } else {
+            cfg.action_head.head()
+        },
         self_after_softmax: f.gcn_message && cfg.self_attention == SelfAttention::After,
     }
 }
