@@ -268,7 +268,10 @@ impl MaddpgTrainer {
 
     /// The actor as the runtime's reference actor.
     pub fn runtime_actor(&self) -> std::result::Result<ActorF32, TrainError> {
-        Ok(self.online.actor.to_runtime()?)
+        let mut a = self.online.actor.to_runtime()?;
+        // No groups: one trained label, whatever the swarm.
+        crate::train::stamp_groups(&mut a, &self.cfg, 1);
+        Ok(a)
     }
 
     fn noise_std(&self) -> [f32; 2] {
