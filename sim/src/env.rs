@@ -538,6 +538,83 @@ impl EnvView<'_> {
         self.fault_done(i)
             .then(|| (self.done_by[i] as usize, self.done_step[i]))
     }
+
+    /// The open fault UAV `j` closes on: its nearest open fault within the
+    /// observation radius, if it still has energy and its last velocity
+    /// points towards that fault (positive dot product).
+    pub fn closing_on(&self, j: usize) -> Option<usize> {
+        if !self.active[j] {
+            return None;
+        }
+        let r = self.scenario.observation_radius_m();
+        let (x, y) = (self.ux[j], self.uy[j]);
+        let nearest = (0..self.fx.len())
+            .filter(|&i| !self.fault_done(i))
+            .map(|i| (i, (self.fx[i] - x).hypot(self.fy[i] - y)))
+            .filter(|&(_, d)| d <= r)
+            .min_by(|a, b| a.1.total_cmp(&b.1))?
+            .0;
+        let toward = (self.fx[nearest] - x) * self.uvx[j] + (self.fy[nearest] - y) * self.uvy[j];
+        (toward > 0.0).then_some(nearest)
+    }
+
+    /// Redundant pursuit in this state: over every pair of UAVs, whether
+    /// both close on the same open fault ([`EnvView::closing_on`]), counted
+    /// over all pairs and over pairs with the same label in `labels` (one
+    /// per UAV). A diagnostic of coordination: two UAVs closing on one
+    /// fault spend one trip for nothing.
+    pub fn redundancy(&self, labels: &[u32]) -> Redundancy {
+        let n = self.ux.len();
+        let target: Vec<Option<usize>> = (0..n).map(|j| self.closing_on(j)).collect();
+        let mut r = Redundancy::default();
+        for a in 0..n {
+            for b in a + 1..n {
+                let same = labels.get(a) == labels.get(b);
+                let dup = target[a].is_some() && target[a] == target[b];
+                r.pairs += 1;
+                r.redundant += u64::from(dup);
+                if same {
+                    r.group_pairs += 1;
+                    r.group_redundant += u64::from(dup);
+                }
+            }
+        }
+        r
+    }
+}
+
+/// Counts of UAV pairs closing on the same fault ([`EnvView::redundancy`]),
+/// summed over states.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Redundancy {
+    /// UAV pairs seen.
+    pub pairs: u64,
+    /// Of them, closing on the same fault.
+    pub redundant: u64,
+    /// Pairs in the same group.
+    pub group_pairs: u64,
+    /// Of them, closing on the same fault.
+    pub group_redundant: u64,
+}
+
+impl Redundancy {
+    /// Adds another count.
+    pub fn add(&mut self, o: Redundancy) {
+        self.pairs += o.pairs;
+        self.redundant += o.redundant;
+        self.group_pairs += o.group_pairs;
+        self.group_redundant += o.group_redundant;
+    }
+
+    /// Fraction of all pairs closing on one fault (NaN if none).
+    pub fn rate(&self) -> f64 {
+        self.redundant as f64 / self.pairs as f64
+    }
+
+    /// Fraction of same-group pairs closing on one fault (NaN if none).
+    pub fn group_rate(&self) -> f64 {
+        self.group_redundant as f64 / self.group_pairs as f64
+    }
 }
 
 impl Shard {

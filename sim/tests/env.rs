@@ -327,3 +327,35 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn redundancy_counts_pairs_closing_on_one_fault() {
+    // Three UAVs west of fault 0; UAVs 0 and 1 fly east towards it, UAV 2
+    // flies west, away from it. Fault 1 is out of everyone's 30 m radius.
+    let sc = Scenario::from_toml("n_uavs = 3\nn_faults = 2\n", "three").unwrap();
+    let mut env = VecEnv::new(&sc, 1, 1).unwrap();
+    env.reset(0);
+    env.place(
+        0,
+        &[[0.0, 40.0], [0.0, 44.0], [0.0, 48.0]],
+        &[[25.0, 44.0], [95.0, 95.0]],
+    )
+    .unwrap();
+    let (east, west) = ([-1.0f32, 0.2], [0.0f32, 0.2]);
+    env.step(&[east, east, west].concat()).unwrap();
+    let v = env.view(0);
+    assert_eq!(v.closing_on(0), Some(0));
+    assert_eq!(v.closing_on(1), Some(0));
+    assert_eq!(v.closing_on(2), None, "flying away");
+    // Pairs (0,1), (0,2), (1,2): one closes on one fault.
+    let all_one_group = v.redundancy(&[0, 0, 0]);
+    assert_eq!((all_one_group.pairs, all_one_group.redundant), (3, 1));
+    assert_eq!(all_one_group.rate(), 1.0 / 3.0);
+    assert_eq!(all_one_group.group_rate(), 1.0 / 3.0);
+    // 0 and 1 in different groups: no same-group pair is redundant.
+    let split = v.redundancy(&[0, 1, 1]);
+    assert_eq!((split.group_pairs, split.group_redundant), (1, 0));
+    assert_eq!(split.redundant, 1);
+    let together = v.redundancy(&[0, 0, 1]);
+    assert_eq!((together.group_pairs, together.group_redundant), (1, 1));
+}

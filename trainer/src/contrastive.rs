@@ -80,6 +80,84 @@ impl ContrastMasks {
     }
 }
 
+/// Sums of pairwise cosines between the latents of agents of one env-step,
+/// split by whether the two share a group label: the diagnostic of what the
+/// contrastive loss (21) pulls together and pushes apart.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GroupCosines {
+    /// Sum of cosines of same-group pairs.
+    pub within: f64,
+    /// Same-group pairs.
+    pub within_n: u64,
+    /// Sum of cosines of cross-group pairs.
+    pub cross: f64,
+    /// Cross-group pairs.
+    pub cross_n: u64,
+}
+
+impl GroupCosines {
+    /// The cosines of `latent` `[M·N, H]` (row-major, `N = n` agents per
+    /// env-step) under `labels` `[M·N]`, each unordered pair once; `‖h‖` is
+    /// floored as in the loss.
+    pub fn of(latent: &[f32], h: usize, labels: &[u32], n: usize) -> Self {
+        let mut c = GroupCosines::default();
+        if h == 0 || n == 0 {
+            return c;
+        }
+        let rows = latent.len() / h;
+        let norms: Vec<f64> = latent
+            .chunks_exact(h)
+            .map(|r| {
+                r.iter()
+                    .map(|&x| f64::from(x) * f64::from(x))
+                    .sum::<f64>()
+                    .sqrt()
+                    .max(EPS)
+            })
+            .collect();
+        for s in 0..rows / n {
+            for a in s * n..(s + 1) * n {
+                for b in a + 1..(s + 1) * n {
+                    let ra = &latent[a * h..(a + 1) * h];
+                    let rb = &latent[b * h..(b + 1) * h];
+                    let dot: f64 = ra
+                        .iter()
+                        .zip(rb)
+                        .map(|(&x, &y)| f64::from(x) * f64::from(y))
+                        .sum();
+                    let cos = dot / (norms[a] * norms[b]);
+                    if labels[a] == labels[b] {
+                        c.within += cos;
+                        c.within_n += 1;
+                    } else {
+                        c.cross += cos;
+                        c.cross_n += 1;
+                    }
+                }
+            }
+        }
+        c
+    }
+
+    /// Adds another count.
+    pub fn add(&mut self, o: GroupCosines) {
+        self.within += o.within;
+        self.within_n += o.within_n;
+        self.cross += o.cross;
+        self.cross_n += o.cross_n;
+    }
+
+    /// Mean same-group cosine (NaN with no pair).
+    pub fn mean_within(&self) -> f64 {
+        self.within / self.within_n as f64
+    }
+
+    /// Mean cross-group cosine (NaN with no pair).
+    pub fn mean_cross(&self) -> f64 {
+        self.cross / self.cross_n as f64
+    }
+}
+
 /// The loss of eq. (21): `latent` `[M·N, H]`, `abs_adv_weight` `[M, N]`
 /// (`|A_j|/Ā`), temperature `chi`; the similarities are computed with the
 /// `kernels` implementation of [`gram`].
@@ -355,6 +433,23 @@ pub fn advantage_weights(adv: &[f32], eps: f32) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn group_cosines_split_pairs_by_label() {
+        // One env-step of three agents in 2-D: 0 and 1 parallel (cos 1),
+        // 2 orthogonal to both (cos 0); a second step all antiparallel
+        // pairs (cos −1) across groups.
+        let latent = [1.0, 0.0, 2.0, 0.0, 0.0, 3.0, 1.0, 0.0, -1.0, 0.0, 1.0, 0.0];
+        let labels = [0, 0, 1, 0, 1, 2];
+        let c = GroupCosines::of(&latent, 2, &labels, 3);
+        assert_eq!((c.within_n, c.cross_n), (1, 5));
+        assert!((c.mean_within() - 1.0).abs() < 1e-12);
+        // Cross: (0,2) 0, (1,2) 0, (3,4) −1, (3,5) 1, (4,5) −1.
+        assert!((c.cross - (-1.0)).abs() < 1e-12, "{}", c.cross);
+        assert!(GroupCosines::of(&latent, 2, &[0; 6], 3)
+            .mean_cross()
+            .is_nan());
+    }
 
     #[test]
     fn contrastive_loss_by_hand() {

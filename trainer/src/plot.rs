@@ -30,6 +30,14 @@ pub enum Metric {
     Delay,
     /// Mean energy per episode (J).
     Energy,
+    /// Fraction of UAV pairs closing on the same fault.
+    Redundancy,
+    /// The same over pairs of one group.
+    GroupRedundancy,
+    /// Mean cosine of two same-group UAVs' contrastive latents.
+    CosWithin,
+    /// Mean cosine of two cross-group UAVs' contrastive latents.
+    CosCross,
 }
 
 impl Metric {
@@ -40,6 +48,10 @@ impl Metric {
             Metric::Reward => m.reward,
             Metric::Delay => m.delay,
             Metric::Energy => m.energy,
+            Metric::Redundancy => m.redundancy,
+            Metric::GroupRedundancy => m.group_redundancy,
+            Metric::CosWithin => m.latent_cos_within,
+            Metric::CosCross => m.latent_cos_cross,
         }
     }
 
@@ -50,6 +62,10 @@ impl Metric {
             Metric::Reward => "episode return",
             Metric::Delay => "mean inspection delay (s)",
             Metric::Energy => "energy per episode (J)",
+            Metric::Redundancy => "UAV pairs closing on one fault",
+            Metric::GroupRedundancy => "same-group pairs closing on one fault",
+            Metric::CosWithin => "latent cosine, same group",
+            Metric::CosCross => "latent cosine, different groups",
         }
     }
 }
@@ -184,7 +200,7 @@ fn draw_training_curves(
 }
 
 /// One labelled set of runs for [`compare_runs`].
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct RunSet {
     /// Legend entry.
     pub label: String,

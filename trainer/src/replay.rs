@@ -447,6 +447,10 @@ pub fn iteration_record(
         q_mean: u.q_mean,
         rollout_s: c.rollout_s,
         update_s: secs - c.rollout_s,
+        redundancy: f64::NAN,
+        group_redundancy: f64::NAN,
+        latent_cos_within: f64::NAN,
+        latent_cos_cross: f64::NAN,
         ..Default::default()
     }
 }

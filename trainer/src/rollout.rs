@@ -10,6 +10,7 @@ use rand::Rng;
 use rand_distr::StandardNormal;
 use swarmpilot_runtime::actor::ACTION_DIM;
 use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_sim::env::Redundancy;
 use swarmpilot_sim::grouping::{Grouper, GroupingOutcome};
 use swarmpilot_sim::{EpisodeMetrics, VecEnv};
 
@@ -48,6 +49,8 @@ pub struct Rollout {
     pub finished: Vec<EpisodeMetrics>,
     /// How the groupings of this rollout were obtained.
     pub grouping: GroupingTally,
+    /// UAV pairs closing on one fault, over the rollout's states.
+    pub redundancy: Redundancy,
 }
 
 /// Counts of grouping outcomes, and the distinct errors seen (at most
@@ -176,6 +179,10 @@ impl Collector {
                 a.copy_from_slice(&actor.flags.head.action(&[pair[0], pair[1]]));
             }
             env.global_state(&mut state);
+            for e in 0..n_envs {
+                let labels = &self.groups[e * nu..(e + 1) * nu];
+                r.redundancy.add(env.view(e).redundancy(labels));
+            }
             r.states.extend_from_slice(&state);
             r.obs.extend_from_slice(&obs);
             r.groups.extend_from_slice(&self.groups);

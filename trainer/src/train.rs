@@ -24,7 +24,9 @@ use crate::checkpoint::{
     write_checkpoint, Loaded, RngState,
 };
 use crate::config::{ContrastTarget, GrouperKind, SelfAttention, TrainConfig};
-use crate::contrastive::{advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks};
+use crate::contrastive::{
+    advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks, GroupCosines,
+};
 use crate::init::orthogonal_init;
 use crate::llm::LlmGrouper;
 use crate::model::actor::{CandleActor, GraphBatch, ProjectionHead};
@@ -154,6 +156,27 @@ pub struct IterationMetrics {
     /// gathering, forward, backward, optimiser).
     #[serde(default)]
     pub update_s: f64,
+    /// Fraction of UAV pairs closing on the same open fault over the
+    /// rollout's states ([`swarmpilot_sim::env::EnvView::redundancy`]; NaN
+    /// where not recorded).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub redundancy: f64,
+    /// The same over pairs of one group (for MAPPO, one group: equal to
+    /// `redundancy`).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub group_redundancy: f64,
+    /// Mean cosine between the contrastive latents (the configured
+    /// `contrast_target`; the last hidden layer where the loss is off) of two
+    /// UAVs of one group at one step, over the update's minibatches.
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub latent_cos_within: f64,
+    /// The same for two UAVs of different groups (NaN with one group).
+    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
+    pub latent_cos_cross: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// Mean return, coverage, delay and energy of the episodes that finished in
@@ -316,6 +339,8 @@ struct MinibatchStats {
     approx_kl: f64,
     clip_fraction: f64,
     grad_norm: f64,
+    /// Latent cosines by group (only when asked for).
+    cos: GroupCosines,
 }
 
 /// Rows of one minibatch, gathered from the rollout.
@@ -592,8 +617,13 @@ impl Trainer {
         })
     }
 
-    /// One gradient step of the actor and one of the critic on a minibatch.
-    fn update_minibatch(&mut self, mb: &Minibatch) -> Result<MinibatchStats, TrainError> {
+    /// One gradient step of the actor and one of the critic on a minibatch;
+    /// with `diagnose`, also the latent cosines by group (before the step).
+    fn update_minibatch(
+        &mut self,
+        mb: &Minibatch,
+        diagnose: bool,
+    ) -> Result<MinibatchStats, TrainError> {
         let cfg = &self.cfg;
         let features = cfg.effective_features();
         let nu = self.env.n_agents();
@@ -605,18 +635,27 @@ impl Trainer {
         let ent = gaussian_entropy(self.log_std.as_tensor())?;
         let mut loss = pg.sub(&ent.affine(cfg.entropy_coef, 0.0)?)?;
         let mut contrastive = 0.0;
-        if features.contrastive && cfg.contrast_coef > 0.0 {
+        let contrast_on = features.contrastive && cfg.contrast_coef > 0.0;
+        let target = match cfg.contrast_target {
+            _ if !contrast_on => out.latent.clone(),
+            ContrastTarget::LastHidden => out.latent.clone(),
+            ContrastTarget::FirstHidden => out.first_hidden.clone(),
+            ContrastTarget::Embedding => out.embedding.clone(),
+            ContrastTarget::Projection => self
+                .projection
+                .as_ref()
+                .expect("built with the projection target")
+                .forward(&out.latent, cfg.kernels)?,
+        };
+        let cos = if diagnose {
+            let h = target.dim(1)?;
+            let flat: Vec<f32> = target.flatten_all()?.to_vec1()?;
+            GroupCosines::of(&flat, h, &mb.groups, nu)
+        } else {
+            GroupCosines::default()
+        };
+        if contrast_on {
             let masks = ContrastMasks::new(&mb.groups, nu, &Device::Cpu)?;
-            let target = match cfg.contrast_target {
-                ContrastTarget::LastHidden => out.latent.clone(),
-                ContrastTarget::FirstHidden => out.first_hidden.clone(),
-                ContrastTarget::Embedding => out.embedding.clone(),
-                ContrastTarget::Projection => self
-                    .projection
-                    .as_ref()
-                    .expect("built with the projection target")
-                    .forward(&out.latent, cfg.kernels)?,
-            };
             let c = advantage_weighted_contrastive_loss(
                 &target,
                 &masks,
@@ -643,6 +682,7 @@ impl Trainer {
             approx_kl: s.approx_kl,
             clip_fraction: s.clip_fraction,
             grad_norm,
+            cos,
         })
     }
 
@@ -671,7 +711,7 @@ impl Trainer {
                 &p.returns_n,
                 &p.values_n,
             )?;
-            self.update_minibatch(&mb)?;
+            self.update_minibatch(&mb, false)?;
             if i > 0 {
                 times.push(t0.elapsed().as_secs_f64());
             }
@@ -695,11 +735,14 @@ impl Trainer {
         let mb_size = rows_total.div_ceil(cfg.minibatches);
         let (mut pl, mut vl, mut cl, mut kl, mut cf, mut gn, mut k) =
             (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
-        for _ in 0..cfg.epochs {
+        let mut cos = GroupCosines::default();
+        for epoch in 0..cfg.epochs {
             order.shuffle(&mut self.rng);
             for rows in order.chunks(mb_size) {
                 let mb = self.gather(r, rows, &p.adv, &p.raw_adv, &p.returns_n, &p.values_n)?;
-                let s = self.update_minibatch(&mb)?;
+                // The diagnostics on the first epoch: the rollout's policy.
+                let s = self.update_minibatch(&mb, epoch == 0)?;
+                cos.add(s.cos);
                 pl += s.policy_loss;
                 vl += s.value_loss;
                 cl += s.contrastive;
@@ -744,6 +787,10 @@ impl Trainer {
             exploration: 0.0,
             q_mean: 0.0,
             rollout_s,
+            redundancy: r.redundancy.rate(),
+            group_redundancy: r.redundancy.group_rate(),
+            latent_cos_within: cos.mean_within(),
+            latent_cos_cross: cos.mean_cross(),
             update_s: secs - rollout_s,
         })
     }
@@ -877,8 +924,8 @@ mod tests {
             );
         };
         for update in 0..3 {
-            let f = fused.update_minibatch(&mb).unwrap();
-            let r = reference.update_minibatch(&mb).unwrap();
+            let f = fused.update_minibatch(&mb, false).unwrap();
+            let r = reference.update_minibatch(&mb, false).unwrap();
             let at = |s: &str| format!("update {update}: {s}");
             close(f.policy_loss, r.policy_loss, &at("policy loss"));
             close(f.value_loss, r.value_loss, &at("value loss"));

@@ -418,8 +418,93 @@ fn fmt_p(p: f64) -> String {
     }
 }
 
+/// The mechanism's diagnostics of the trained arms in `sets` that logged
+/// them: a table of their values at the end of training (per run, the mean
+/// of its last [`DIAGNOSTIC_TAIL`] iterations; then mean ± 95 % CI over
+/// runs) and one figure per diagnostic over training. Empty if no arm
+/// logged them (runs trained before they existed).
+fn diagnostics(sc: &str, sets: &[RunSet], dir: &Path) -> Result<String, CliError> {
+    const DIAGNOSTICS: [(Metric, &str, &str); 4] = [
+        (
+            Metric::Redundancy,
+            "redundancy",
+            "pairs closing on one fault",
+        ),
+        (
+            Metric::GroupRedundancy,
+            "group-redundancy",
+            "same-group pairs closing on one fault",
+        ),
+        (Metric::CosWithin, "cos-within", "latent cosine, same group"),
+        (Metric::CosCross, "cos-cross", "latent cosine, other groups"),
+    ];
+    let tail = |run: &[IterationMetrics], m: Metric| {
+        let v: Vec<f64> = run
+            .iter()
+            .rev()
+            .take(DIAGNOSTIC_TAIL)
+            .map(|r| m.of(r))
+            .filter(|x| x.is_finite())
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    let logged: Vec<&RunSet> = sets
+        .iter()
+        .filter(|s| s.runs.iter().any(|r| tail(r, Metric::Redundancy).is_some()))
+        .collect();
+    if logged.is_empty() {
+        return Ok(String::new());
+    }
+    let mut md = format!(
+        "### The mechanism's diagnostics\n\nAt the end of training (per run the mean of its last \
+         {DIAGNOSTIC_TAIL} iterations; mean ± 95 % CI over runs; – where not defined: one group has \
+         no cross-group pairs). Pairs closing on one fault: two UAVs whose nearest open fault in \
+         view is the same and whose velocity points at it, over the rollouts' states. Latent: the \
+         configured contrastive target (MAPPO: its last hidden layer), on the first epoch's \
+         minibatches.\n\n| arm | runs |"
+    );
+    for d in DIAGNOSTICS {
+        md.push_str(&format!(" {} |", d.2));
+    }
+    md.push_str("\n|---|---|");
+    for _ in DIAGNOSTICS {
+        md.push_str("---|");
+    }
+    md.push('\n');
+    for set in &logged {
+        let runs: Vec<&Vec<IterationMetrics>> = set
+            .runs
+            .iter()
+            .filter(|r| tail(r, Metric::Redundancy).is_some())
+            .collect();
+        md.push_str(&format!("| {} | {} |", set.label, runs.len()));
+        for d in DIAGNOSTICS {
+            let v: Vec<f64> = runs.iter().filter_map(|r| tail(r, d.0)).collect();
+            md.push_str(&format!(" {} |", fmt_ci(&MeanCi::of(&v), v.len(), 3)));
+        }
+        md.push('\n');
+    }
+    md.push('\n');
+    let owned: Vec<RunSet> = logged.into_iter().cloned().collect();
+    for (metric, stem, _) in DIAGNOSTICS {
+        let fig = format!("curves-{}-{stem}.png", sanitize(sc));
+        let style = Comparison {
+            title: format!("{sc} — {}", metric.caption()),
+            x_axis: XAxis::Episodes,
+            band: Band::Ci95,
+            references: Vec::new(),
+        };
+        plot::compare_with(&owned, metric, &style, &dir.join(&fig)).map_err(CliError::Runtime)?;
+        md.push_str(&format!("![{sc} {stem}]({fig})\n\n"));
+    }
+    Ok(md)
+}
+
+/// Iterations at the end of a run its diagnostics are averaged over.
+pub const DIAGNOSTIC_TAIL: usize = 10;
+
 /// Writes `report.md`, `summary.json` and one learning-curve figure per
-/// scenario from the finished runs.
+/// scenario (and the diagnostics' table and figures) from the finished runs.
 pub fn collect(dir: &Path) -> Result<(), CliError> {
     let spec = StudySpec::load(&dir.join("study.toml"))?;
     let results: Vec<ArmResult> = (0..spec.arm.len())
@@ -550,6 +635,7 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
                     .map_err(CliError::Runtime)?;
                 md.push_str(&format!("![{} {stem}]({fig})\n\n", sc.name));
             }
+            md.push_str(&diagnostics(&sc.name, &sets, dir)?);
         }
     }
     md.push_str(
