@@ -24,6 +24,7 @@ pub mod bridge;
 pub mod link;
 pub mod mission;
 pub mod modes;
+pub mod report;
 pub mod sitl;
 
 pub use mission::{Mission, VehicleState};

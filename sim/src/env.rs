@@ -460,6 +460,41 @@ impl VecEnv {
     }
 }
 
+/// The initial positions of an episode: UAVs (kept apart by more than
+/// the collision distance) and faults, uniform over the area outside the
+/// zones' spawn margin.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Layout {
+    /// UAV positions, by id.
+    pub uavs: Vec<Vec2>,
+    /// Fault positions, by id.
+    pub faults: Vec<Vec2>,
+}
+
+impl Layout {
+    /// The layout of the first episode of env 0 after
+    /// [`VecEnv::reset`]`(seed)`, drawn without building an env: what the
+    /// bridge and the SITL fly for a mission of `seed`.
+    pub fn of_seed(sc: &Scenario, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(0);
+        Layout::draw(sc, &sc.zone_rects(), &mut rng)
+    }
+
+    fn draw(sc: &Scenario, zones: &[Rect], rng: &mut ChaCha8Rng) -> Self {
+        let mut uavs: Vec<Vec2> = Vec::with_capacity(sc.n_uavs);
+        let sep = sc.uav.collision_distance_m + 1.0;
+        for _ in 0..sc.n_uavs {
+            let p = sample_free_point(rng, sc.world.size_m, zones, &uavs, sep);
+            uavs.push(p);
+        }
+        let faults = (0..sc.n_faults)
+            .map(|_| sample_free_point(rng, sc.world.size_m, zones, &[], 0.0))
+            .collect();
+        Layout { uavs, faults }
+    }
+}
+
 /// One env's state, borrowed from a [`VecEnv`].
 #[derive(Clone, Copy, Debug)]
 pub struct EnvView<'a> {
@@ -655,12 +690,8 @@ impl Shard {
     fn start_episode(&mut self, ctx: &Ctx, k: usize) {
         let (nu, nf) = (ctx.nu, ctx.nf);
         let sc = &ctx.sc;
-        let rng = &mut self.rng[k];
-        let mut placed: Vec<Vec2> = Vec::with_capacity(nu);
-        let sep = sc.uav.collision_distance_m + 1.0;
-        for j in 0..nu {
-            let p = sample_free_point(rng, sc.world.size_m, &ctx.zones, &placed, sep);
-            placed.push(p);
+        let layout = Layout::draw(sc, &ctx.zones, &mut self.rng[k]);
+        for (j, p) in layout.uavs.into_iter().enumerate() {
             let i = k * nu + j;
             self.ux[i] = p[0];
             self.uy[i] = p[1];
@@ -672,8 +703,7 @@ impl Shard {
             self.speed[i] = 0.0;
             self.power[i] = 0.0;
         }
-        for i in 0..nf {
-            let p = sample_free_point(rng, sc.world.size_m, &ctx.zones, &[], 0.0);
+        for (i, p) in layout.faults.into_iter().enumerate() {
             let f = k * nf + i;
             self.fx[f] = p[0];
             self.fy[f] = p[1];

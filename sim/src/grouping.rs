@@ -9,7 +9,7 @@
 //! same grouping. [`Grouping::from_groups`] validates any proposed partition
 //! (an LLM reply, a file) with the same rules.
 
-use crate::env::EnvView;
+use crate::swarm::Swarm;
 use swarmpilot_runtime::actor::G_MAX;
 use swarmpilot_runtime::geom::dist2;
 use swarmpilot_runtime::Vec2;
@@ -283,14 +283,14 @@ pub struct GroupingOutcome {
 
 /// Where a grouping comes from.
 pub trait Grouper {
-    /// Groups the swarm of one env at an episode reset (Algorithm 1).
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping;
+    /// Groups a swarm: at an episode reset (Algorithm 1) or a mission start.
+    fn group(&mut self, swarm: &Swarm) -> Grouping;
 
     /// Groups into at most `max_groups` groups (a policy's trained number
     /// of labels). The default caps [`Grouper::group`]'s partition
     /// ([`Grouping::capped`]); clustering groupers cluster into that many.
-    fn group_into(&mut self, view: &EnvView<'_>, max_groups: usize) -> Grouping {
-        self.group(view).capped(max_groups)
+    fn group_into(&mut self, swarm: &Swarm, max_groups: usize) -> Grouping {
+        self.group(swarm).capped(max_groups)
     }
 
     /// How the last [`Grouper::group`] call got its grouping.
@@ -477,13 +477,13 @@ impl OracleGrouper {
 }
 
 impl Grouper for OracleGrouper {
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        self.group_into(view, HeuristicGrouper::default_groups(view.scenario.n_uavs))
+    fn group(&mut self, swarm: &Swarm) -> Grouping {
+        self.group_into(swarm, HeuristicGrouper::default_groups(swarm.n_uavs()))
     }
 
-    fn group_into(&mut self, view: &EnvView<'_>, max_groups: usize) -> Grouping {
-        let (uavs, open) = positions(view);
-        kmeans(&Self::assignment_points(&uavs, &open), max_groups)
+    fn group_into(&mut self, swarm: &Swarm, max_groups: usize) -> Grouping {
+        let (uavs, open) = (swarm.positions(), &swarm.open_faults);
+        kmeans(&Self::assignment_points(&uavs, open), max_groups)
     }
 
     fn last_outcome(&self) -> GroupingOutcome {
@@ -502,13 +502,13 @@ impl Grouper for OracleGrouper {
 pub struct AntiGrouper;
 
 impl Grouper for AntiGrouper {
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        self.group_into(view, HeuristicGrouper::default_groups(view.scenario.n_uavs))
+    fn group(&mut self, swarm: &Swarm) -> Grouping {
+        self.group_into(swarm, HeuristicGrouper::default_groups(swarm.n_uavs()))
     }
 
-    fn group_into(&mut self, view: &EnvView<'_>, max_groups: usize) -> Grouping {
-        let (uavs, open) = positions(view);
-        let h = HeuristicGrouper::group_points_into(&uavs, &open, max_groups);
+    fn group_into(&mut self, swarm: &Swarm, max_groups: usize) -> Grouping {
+        let (uavs, open) = (swarm.positions(), &swarm.open_faults);
+        let h = HeuristicGrouper::group_points_into(&uavs, open, max_groups);
         let k = max_groups.clamp(1, G_MAX).min(uavs.len().max(1));
         let mut order: Vec<usize> = (0..uavs.len()).collect();
         order.sort_by_key(|&j| (h.label(j), j));
@@ -532,8 +532,8 @@ impl Grouper for AntiGrouper {
 pub struct OneGroup;
 
 impl Grouper for OneGroup {
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        Grouping::single(view.scenario.n_uavs)
+    fn group(&mut self, swarm: &Swarm) -> Grouping {
+        Grouping::single(swarm.n_uavs())
     }
 
     fn last_outcome(&self) -> GroupingOutcome {
@@ -545,25 +545,14 @@ impl Grouper for OneGroup {
 }
 
 impl Grouper for HeuristicGrouper {
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        self.group_into(view, Self::default_groups(view.scenario.n_uavs))
+    fn group(&mut self, swarm: &Swarm) -> Grouping {
+        self.group_into(swarm, Self::default_groups(swarm.n_uavs()))
     }
 
-    fn group_into(&mut self, view: &EnvView<'_>, max_groups: usize) -> Grouping {
-        let (uavs, open) = positions(view);
-        Self::group_points_into(&uavs, &open, max_groups)
+    fn group_into(&mut self, swarm: &Swarm, max_groups: usize) -> Grouping {
+        let (uavs, open) = (swarm.positions(), &swarm.open_faults);
+        Self::group_points_into(&uavs, open, max_groups)
     }
-}
-
-/// The UAVs' positions and the open faults' positions of a view.
-pub fn positions(view: &EnvView<'_>) -> (Vec<Vec2>, Vec<Vec2>) {
-    let sc = view.scenario;
-    let uavs = (0..sc.n_uavs).map(|j| view.uav_pos(j)).collect();
-    let open = (0..sc.n_faults)
-        .filter(|&i| !view.fault_done(i))
-        .map(|i| view.fault_pos(i))
-        .collect();
-    (uavs, open)
 }
 
 /// A grouper shaped for one policy: at most `max_groups` groups (the
@@ -579,16 +568,14 @@ pub struct Shaped {
 }
 
 impl Grouper for Shaped {
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        self.group_into(view, self.max_groups)
+    fn group(&mut self, swarm: &Swarm) -> Grouping {
+        self.group_into(swarm, self.max_groups)
     }
 
-    fn group_into(&mut self, view: &EnvView<'_>, max_groups: usize) -> Grouping {
-        let (uavs, _) = positions(view);
-        let c = 0.5 * view.scenario.world.size_m;
+    fn group_into(&mut self, swarm: &Swarm, max_groups: usize) -> Grouping {
         self.inner
-            .group_into(view, max_groups.min(self.max_groups))
-            .numbered(self.numbering, &uavs, [c, c])
+            .group_into(swarm, max_groups.min(self.max_groups))
+            .numbered(self.numbering, &swarm.positions(), swarm.centre())
     }
 
     fn last_outcome(&self) -> GroupingOutcome {
@@ -660,8 +647,8 @@ mod tests {
             let mut env = VecEnv::new(&sc, 8, 1).unwrap();
             env.reset(3);
             for e in 0..8 {
-                let a = HeuristicGrouper.group(&env.view(e));
-                let b = HeuristicGrouper.group(&env.view(e));
+                let a = HeuristicGrouper.group(&env.view(e).swarm());
+                let b = HeuristicGrouper.group(&env.view(e).swarm());
                 assert_eq!(a, b);
                 assert!(a.n_groups() >= 1 && a.n_groups() <= G_MAX);
                 let again = Grouping::from_groups(&a.groups(), sc.n_uavs).unwrap();
@@ -707,7 +694,7 @@ mod tests {
         let mut env = VecEnv::new(&sc, 4, 1).unwrap();
         env.reset(5);
         for e in 0..4 {
-            let v = env.view(e);
+            let v = env.view(e).swarm();
             assert_eq!(HeuristicGrouper.group(&v).n_groups(), 4);
             for k in 1..=G_MAX {
                 for g in [
@@ -743,7 +730,7 @@ mod tests {
         let mut env = VecEnv::new(&Scenario::load("5x12").unwrap(), 4, 1).unwrap();
         env.reset(2);
         for e in 0..4 {
-            let v = env.view(e);
+            let v = env.view(e).swarm();
             let h = HeuristicGrouper.group_into(&v, 3);
             let a = AntiGrouper.group_into(&v, 3);
             for x in 0..5 {

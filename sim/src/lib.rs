@@ -13,6 +13,8 @@
 //!   optimal) and the lower bound on inspection delay;
 //! - [`grouping`]: group labels (the partition the actor and critic read),
 //!   the deterministic heuristic grouper and partition validation;
+//! - [`swarm`]: a plain snapshot of a swarm and its world (what groupers
+//!   read; the simulator and the bridge both produce it);
 //! - [`stats`]: means and confidence intervals of episode metrics;
 //! - [`fsutil`]: atomic file writes, for everything the tools write.
 #![warn(missing_docs)]
@@ -24,6 +26,8 @@ pub mod grouping;
 pub mod physics;
 pub mod scenario;
 pub mod stats;
+pub mod swarm;
 
-pub use env::{EnvView, EpisodeMetrics, Step, VecEnv, ACTION_DIM};
+pub use env::{EnvView, EpisodeMetrics, Layout, Step, VecEnv, ACTION_DIM};
 pub use scenario::{Scenario, ScenarioError};
+pub use swarm::{Swarm, UavSnapshot};

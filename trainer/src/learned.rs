@@ -116,7 +116,7 @@ impl Policy for LearnedPolicy {
         if self.groups.len() <= e {
             self.groups.resize(e + 1, Vec::new());
         }
-        self.groups[e] = self.grouper.group(view).labels().to_vec();
+        self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
     }
 
     fn act(&mut self, e: usize, _view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
@@ -172,7 +172,7 @@ mod tests {
         env.reset(9);
         // The heuristic alone would use all four rows on 8×20.
         let mut wide = HeuristicGrouper;
-        assert!((0..16).any(|e| wide.group(&env.view(e)).n_groups() == 4));
+        assert!((0..16).any(|e| wide.group(&env.view(e).swarm()).n_groups() == 4));
         let mut policies = [
             LearnedPolicy::float("f".into(), actor, LearnedPolicy::default_grouper(true)),
             LearnedPolicy::blob("b".into(), blob, LearnedPolicy::default_grouper(true)).unwrap(),

@@ -115,7 +115,7 @@ impl Collector {
 
     fn regroup(&mut self, env: &VecEnv, e: usize, grouper: &mut dyn Grouper) {
         let nu = env.n_agents();
-        let g = grouper.group(&env.view(e));
+        let g = grouper.group(&env.view(e).swarm());
         self.tally.record(&grouper.last_outcome());
         for j in 0..nu {
             self.groups[e * nu + j] = g.label(j) as u32;

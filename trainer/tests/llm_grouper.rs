@@ -168,7 +168,7 @@ fn valid_reply_and_the_request_it_answers() {
     let s = serve(|_, _| ok_with(r#"{"groups": [[0, 2], [1]]}"#));
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_VALID", 5.0)).unwrap();
     let e = env(1);
-    let grouping = g.group(&e.view(0));
+    let grouping = g.group(&e.view(0).swarm());
     assert_eq!(grouping.groups(), vec![vec![0, 2], vec![1]]);
     assert_eq!(g.last_outcome().source, GroupingSource::Llm);
     let seen = s.seen.lock().unwrap().clone();
@@ -195,7 +195,7 @@ fn valid_reply_and_the_request_it_answers() {
 fn fenced_json_without_response_format_and_no_key() {
     let s = serve(|_, _| ok_with("```json\n{\"groups\": [[1], [0, 2]]}\n```"));
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::None, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
-    let grouping = g.group(&env(2).view(0));
+    let grouping = g.group(&env(2).view(0).swarm());
     assert_eq!(
         grouping.groups(),
         vec![vec![0, 2], vec![1]],
@@ -215,7 +215,7 @@ fn schema_modes_send_the_bounded_schema() {
     ] {
         let s = serve(|_, _| ok_with(r#"{"groups": [[0, 1, 2]]}"#));
         let mut g = LlmGrouper::new(cfg(&s, mode, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
-        g.group(&env(3).view(0));
+        g.group(&env(3).view(0).swarm());
         let r = s.seen.lock().unwrap()[0].clone();
         let schema = r
             .body
@@ -239,7 +239,7 @@ fn a_duplicate_agent_is_retried_once_with_the_error() {
         }
     });
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
-    let grouping = g.group(&env(4).view(0));
+    let grouping = g.group(&env(4).view(0).swarm());
     assert_eq!(grouping.groups(), vec![vec![0], vec![1, 2]]);
     let o = g.last_outcome();
     assert_eq!(o.source, GroupingSource::LlmRetry);
@@ -261,8 +261,8 @@ fn a_missing_agent_twice_falls_back_to_the_heuristic() {
     let s = serve(|_, _| ok_with(r#"{"groups": [[0], [1]]}"#));
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
     let e = env(5);
-    let grouping = g.group(&e.view(0));
-    assert_eq!(grouping, HeuristicGrouper.group(&e.view(0)));
+    let grouping = g.group(&e.view(0).swarm());
+    assert_eq!(grouping, HeuristicGrouper.group(&e.view(0).swarm()));
     let o = g.last_outcome();
     assert_eq!(o.source, GroupingSource::Fallback);
     assert!(o.error.unwrap().contains("UAV 2 is in no group"));
@@ -279,7 +279,7 @@ fn malformed_json_is_retried() {
         }
     });
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::None, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
-    g.group(&env(6).view(0));
+    g.group(&env(6).view(0).swarm());
     let o = g.last_outcome();
     assert_eq!(o.source, GroupingSource::LlmRetry);
     assert!(o.error.unwrap().contains("malformed"));
@@ -299,7 +299,10 @@ fn http_errors_fall_back_without_retrying() {
         let mut g =
             LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
         let e = env(7);
-        assert_eq!(g.group(&e.view(0)), HeuristicGrouper.group(&e.view(0)));
+        assert_eq!(
+            g.group(&e.view(0).swarm()),
+            HeuristicGrouper.group(&e.view(0).swarm())
+        );
         let o = g.last_outcome();
         assert_eq!(o.source, GroupingSource::Fallback);
         assert!(o.error.as_deref().unwrap().contains(needle), "{o:?}");
@@ -323,7 +326,7 @@ fn rate_limits_honour_retry_after_within_the_timeout() {
     });
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
     let t0 = Instant::now();
-    g.group(&env(8).view(0));
+    g.group(&env(8).view(0).swarm());
     assert!(t0.elapsed() >= Duration::from_millis(950));
     assert_eq!(g.last_outcome().source, GroupingSource::Llm);
     assert_eq!(s.seen.lock().unwrap().len(), 2);
@@ -338,7 +341,7 @@ fn rate_limits_honour_retry_after_within_the_timeout() {
     });
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 2.0)).unwrap();
     let t0 = Instant::now();
-    g.group(&env(8).view(0));
+    g.group(&env(8).view(0).swarm());
     assert!(t0.elapsed() < Duration::from_secs(2));
     let o = g.last_outcome();
     assert_eq!(o.source, GroupingSource::Fallback);
@@ -350,7 +353,7 @@ fn a_slow_reply_times_out_and_a_dropped_connection_falls_back() {
     let s = serve(|_, _| Act::Reply(200, vec![], "{}".into(), Duration::from_secs(3)));
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 0.5)).unwrap();
     let t0 = Instant::now();
-    g.group(&env(9).view(0));
+    g.group(&env(9).view(0).swarm());
     assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
     let o = g.last_outcome();
     assert_eq!(o.source, GroupingSource::Fallback);
@@ -358,7 +361,7 @@ fn a_slow_reply_times_out_and_a_dropped_connection_falls_back() {
 
     let s = serve(|_, _| Act::Drop);
     let mut g = LlmGrouper::new(cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0)).unwrap();
-    g.group(&env(9).view(0));
+    g.group(&env(9).view(0).swarm());
     let o = g.last_outcome();
     assert_eq!(o.source, GroupingSource::Fallback);
     assert!(
@@ -380,9 +383,9 @@ fn repeated_states_come_from_the_cache_which_persists() {
         .with_cache_file(&file)
         .unwrap();
     let e = env(10);
-    g.group(&e.view(0));
+    g.group(&e.view(0).swarm());
     assert_eq!(g.last_outcome().source, GroupingSource::Llm);
-    let again = g.group(&e.view(0));
+    let again = g.group(&e.view(0).swarm());
     assert_eq!(g.last_outcome().source, GroupingSource::Cache);
     assert_eq!(again.groups(), vec![vec![0], vec![1, 2]]);
     assert_eq!(s.seen.lock().unwrap().len(), 1, "the cache answered");
@@ -392,7 +395,7 @@ fn repeated_states_come_from_the_cache_which_persists() {
         .with_cache_file(&file)
         .unwrap();
     assert_eq!(g2.cache_len(), 1);
-    g2.group(&e.view(0));
+    g2.group(&e.view(0).swarm());
     assert_eq!(g2.last_outcome().source, GroupingSource::Cache);
     // A corrupt cache file is an error, not silently replaced.
     std::fs::write(&file, "not json").unwrap();

@@ -33,7 +33,7 @@ fn a_real_model_answers_and_every_outcome_is_handled() {
             ..LlmConfig::default()
         };
         let mut g = LlmGrouper::new(cfg).unwrap();
-        let grouping = g.group(&env.view(0));
+        let grouping = g.group(&env.view(0).swarm());
         let o = g.last_outcome();
         eprintln!(
             "seed {seed} {mode:?}: {:?} from {} ({:?})",

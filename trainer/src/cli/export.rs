@@ -58,7 +58,7 @@ impl Policy for Recorder {
         if self.groups.len() <= e {
             self.groups.resize(e + 1, Vec::new());
         }
-        self.groups[e] = self.grouper.group(view).labels().to_vec();
+        self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
         self.inner.begin_episode(e, view, obs);
     }
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {

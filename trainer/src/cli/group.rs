@@ -8,7 +8,7 @@ use crate::llm::{LlmGrouper, LlmMode};
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
-use swarmpilot_sim::grouping::{positions, Grouper, Shaped};
+use swarmpilot_sim::grouping::{Grouper, Shaped};
 use swarmpilot_sim::{Scenario, VecEnv};
 
 /// The grouper flags shared by `train` and `group` (each overrides the same
@@ -27,8 +27,9 @@ pub struct GrouperArgs {
     /// Environment variable holding the API key [config: llm.api_key_env].
     #[arg(long, value_name = "VAR")]
     pub llm_api_key_env: Option<String>,
-    /// Structured-output mode [config: llm.mode].
-    #[arg(long, value_enum)]
+    /// Structured-output mode: json_schema, json_object,
+    /// json_object_schema or none [config: llm.mode].
+    #[arg(long, value_name = "MODE")]
     pub llm_mode: Option<LlmMode>,
     /// Per-request timeout in seconds [config: llm.timeout_s].
     #[arg(long, value_name = "SECONDS")]
@@ -122,11 +123,11 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
     let sc = Scenario::load(&a.scenario)?;
     let mut env = VecEnv::new(&sc, 1, 1).map_err(|e| CliError::Input(e.to_string()))?;
     env.reset(a.seed);
-    let view = env.view(0);
+    let swarm = env.view(0).swarm();
     let mut llm = LlmGrouper::new(cfg.llm.clone()).map_err(CliError::Input)?;
-    let request = a.show_prompt.then(|| llm.request_body(&view));
+    let request = a.show_prompt.then(|| llm.request_body(&swarm));
     if a.show_prompt && !a.json {
-        println!("{}", llm.prompt(&view));
+        println!("{}", llm.prompt(&swarm));
         println!(
             "--- request body (POST {}/chat/completions) ---",
             cfg.llm.base_url.trim_end_matches('/')
@@ -140,11 +141,10 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
     // Shaped as in training: at most the trained number of groups,
     // numbered by the config's `group_numbering`.
     let max_groups = cfg.trained_groups(sc.n_uavs);
-    let (uavs, _) = positions(&view);
-    let centre = [0.5 * sc.world.size_m; 2];
+    let (uavs, centre) = (swarm.positions(), swarm.centre());
     let (grouping, outcome) = match cfg.grouper {
         GrouperKind::Llm => {
-            let r = llm.request(&view);
+            let r = llm.request(&swarm);
             let g = r
                 .grouping
                 .capped(max_groups)
@@ -157,7 +157,7 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
                 max_groups,
                 numbering: cfg.group_numbering,
             };
-            (g.group(&view), g.last_outcome())
+            (g.group(&swarm), g.last_outcome())
         }
     };
     if a.json {

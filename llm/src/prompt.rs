@@ -11,9 +11,9 @@
 use serde_json::{json, Value};
 use std::path::Path;
 use swarmpilot_runtime::actor::G_MAX;
-use swarmpilot_sim::EnvView;
+use swarmpilot_sim::Swarm;
 
-/// The shipped template (`trainer/llm/prompts/grouping.txt`).
+/// The shipped template (`llm/prompts/grouping.txt`).
 pub const DEFAULT_TEMPLATE: &str = include_str!("../prompts/grouping.txt");
 
 /// The placeholders a template may use.
@@ -65,38 +65,36 @@ impl PromptTemplate {
         &self.text
     }
 
-    /// The prompt for the swarm of `view`.
-    pub fn render(&self, view: &EnvView<'_>) -> String {
-        let sc = view.scenario;
-        let n = sc.n_uavs;
-        let agents: Vec<String> = (0..n)
-            .map(|j| {
-                let p = view.uav_pos(j);
-                let v = view.uav_vel(j);
+    /// The prompt for `swarm`.
+    pub fn render(&self, swarm: &Swarm) -> String {
+        let n = swarm.n_uavs();
+        let agents: Vec<String> = swarm
+            .uavs
+            .iter()
+            .enumerate()
+            .map(|(j, u)| {
                 format!(
                     "- UAV {j}: position ({:.1}, {:.1}), velocity ({:.1}, {:.1}) m/s, remaining energy {:.0} %{}",
-                    p[0],
-                    p[1],
-                    v[0],
-                    v[1],
-                    100.0 * view.uav_energy_frac(j),
-                    if view.uav_active(j) { "" } else { " (out of energy)" }
+                    u.pos[0],
+                    u.pos[1],
+                    u.vel[0],
+                    u.vel[1],
+                    100.0 * u.energy_frac,
+                    if u.active { "" } else { " (out of energy)" }
                 )
             })
             .collect();
-        let faults: Vec<String> = (0..sc.n_faults)
-            .filter(|&i| !view.fault_done(i))
-            .map(|i| {
-                let f = view.fault_pos(i);
-                format!("({:.1}, {:.1})", f[0], f[1])
-            })
+        let faults: Vec<String> = swarm
+            .open_faults
+            .iter()
+            .map(|f| format!("({:.1}, {:.1})", f[0], f[1]))
             .collect();
-        let zones: Vec<String> = sc
+        let zones: Vec<String> = swarm
             .zones
             .iter()
             .map(|z| format!("({:.0}, {:.0}, {:.0}, {:.0})", z.x0, z.y0, z.x1, z.y1))
             .collect();
-        let walls: Vec<String> = sc
+        let walls: Vec<String> = swarm
             .walls
             .iter()
             .map(|w| {
@@ -116,7 +114,7 @@ impl PromptTemplate {
         let values = [
             ("n_uavs", n.to_string()),
             ("g_max", G_MAX.min(n.max(1)).to_string()),
-            ("area_m", format!("{:.0}", sc.world.size_m)),
+            ("area_m", format!("{:.0}", swarm.area_m)),
             ("uav_ids", format!("0 to {}", n.saturating_sub(1))),
             ("agents", agents.join("\n")),
             ("faults", list(faults)),

@@ -30,12 +30,11 @@ use swarmpilot_sim::fsutil::write_atomic;
 use swarmpilot_sim::grouping::{
     Grouper, Grouping, GroupingOutcome, GroupingSource, HeuristicGrouper,
 };
-use swarmpilot_sim::EnvView;
+use swarmpilot_sim::Swarm;
 
 /// How the request asks for structured output.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-#[value(rename_all = "snake_case")]
 pub enum LlmMode {
     /// `response_format: {type: json_schema, json_schema: {…}}` (OpenAI,
     /// llama.cpp's llama-server, qwen-plus).
@@ -48,6 +47,46 @@ pub enum LlmMode {
     JsonObjectSchema,
     /// No `response_format`; code fences are stripped from the reply.
     None,
+}
+
+impl LlmMode {
+    /// Every mode, in the order of the documentation.
+    pub const ALL: [LlmMode; 4] = [
+        LlmMode::JsonSchema,
+        LlmMode::JsonObject,
+        LlmMode::JsonObjectSchema,
+        LlmMode::None,
+    ];
+
+    /// The mode's name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            LlmMode::JsonSchema => "json_schema",
+            LlmMode::JsonObject => "json_object",
+            LlmMode::JsonObjectSchema => "json_object_schema",
+            LlmMode::None => "none",
+        }
+    }
+}
+
+impl std::fmt::Display for LlmMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for LlmMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        LlmMode::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = LlmMode::ALL.iter().map(|m| m.name()).collect();
+                format!("unknown LLM mode {s:?} (one of {})", names.join(", "))
+            })
+    }
 }
 
 /// The endpoint and how to talk to it (`[llm]` in a run's config).
@@ -368,21 +407,18 @@ Answer with a single JSON object only.";
 
 /// The cache key of a swarm state: positions on a `grid` (m), energy in
 /// tenths, the open faults, with the model and template.
-pub fn cache_key(view: &EnvView<'_>, grid: f32, model: &str, template: &str) -> String {
-    let sc = view.scenario;
+pub fn cache_key(swarm: &Swarm, grid: f32, model: &str, template: &str) -> String {
     let r = |x: f32| (x / grid).round() as i64;
-    let mut k = format!("{model}|{:016x}|{}", fxhash(template), sc.name);
-    for j in 0..sc.n_uavs {
-        let p = view.uav_pos(j);
+    let mut k = format!("{model}|{:016x}|{}", fxhash(template), swarm.name);
+    for u in &swarm.uavs {
         k.push_str(&format!(
             "|u{},{},{}",
-            r(p[0]),
-            r(p[1]),
-            (view.uav_energy_frac(j) * 10.0).round() as i64
+            r(u.pos[0]),
+            r(u.pos[1]),
+            (u.energy_frac * 10.0).round() as i64
         ));
     }
-    for i in (0..sc.n_faults).filter(|&i| !view.fault_done(i)) {
-        let f = view.fault_pos(i);
+    for f in &swarm.open_faults {
         k.push_str(&format!("|f{},{}", r(f[0]), r(f[1])));
     }
     k
@@ -449,19 +485,19 @@ impl LlmGrouper {
         self.cache.len()
     }
 
-    /// The prompt for `view`, exactly as sent.
-    pub fn prompt(&self, view: &EnvView<'_>) -> String {
-        self.template.render(view)
+    /// The prompt for `swarm`, exactly as sent.
+    pub fn prompt(&self, swarm: &Swarm) -> String {
+        self.template.render(swarm)
     }
 
-    /// The first request's body for `view`, exactly as sent.
-    pub fn request_body(&self, view: &EnvView<'_>) -> Value {
+    /// The first request's body for `swarm`, exactly as sent.
+    pub fn request_body(&self, swarm: &Swarm) -> Value {
         self.client
-            .request_body(&self.messages(view), view.scenario.n_uavs)
+            .request_body(&self.messages(swarm), swarm.n_uavs())
     }
 
-    fn messages(&self, view: &EnvView<'_>) -> Vec<Value> {
-        let mut prompt = self.prompt(view);
+    fn messages(&self, swarm: &Swarm) -> Vec<Value> {
+        let mut prompt = self.prompt(swarm);
         // DashScope's json_object mode wants the word "JSON" in the prompt.
         if self.client.cfg.mode == LlmMode::JsonObject && !prompt.contains("JSON") {
             prompt.push_str("\nReply in JSON.");
@@ -484,12 +520,12 @@ impl LlmGrouper {
         Ok((content, g))
     }
 
-    /// Groups the swarm of `view`: cache, then the LLM (one retry of an
+    /// Groups `swarm`: cache, then the LLM (one retry of an
     /// invalid reply), then the heuristic.
-    pub fn request(&mut self, view: &EnvView<'_>) -> LlmResult {
-        let n = view.scenario.n_uavs;
+    pub fn request(&mut self, swarm: &Swarm) -> LlmResult {
+        let n = swarm.n_uavs();
         let key = cache_key(
-            view,
+            swarm,
             self.client.cfg.cache_grid_m,
             &self.client.cfg.model,
             self.template.text(),
@@ -505,7 +541,7 @@ impl LlmGrouper {
                 };
             }
         }
-        let mut messages = self.messages(view);
+        let mut messages = self.messages(swarm);
         let result = match self.ask(&messages, n) {
             Ok((_, g)) => Ok((g, GroupingSource::Llm, None)),
             Err((content, e)) if e.is_reply_error() => {
@@ -541,7 +577,7 @@ impl LlmGrouper {
                 }
             }
             Err(reason) => LlmResult {
-                grouping: HeuristicGrouper.group(view),
+                grouping: HeuristicGrouper.group(swarm),
                 outcome: GroupingOutcome {
                     source: GroupingSource::Fallback,
                     error: Some(reason),
@@ -552,8 +588,8 @@ impl LlmGrouper {
 }
 
 impl Grouper for LlmGrouper {
-    fn group(&mut self, view: &EnvView<'_>) -> Grouping {
-        let r = self.request(view);
+    fn group(&mut self, swarm: &Swarm) -> Grouping {
+        let r = self.request(swarm);
         self.last = r.outcome;
         r.grouping
     }
@@ -605,5 +641,42 @@ mod tests {
             ..Default::default()
         };
         assert!(bad.validate().unwrap_err().contains("timeout_s"));
+    }
+
+    #[test]
+    fn modes_read_as_configs_write_them() {
+        for m in LlmMode::ALL {
+            assert_eq!(m.name().parse::<LlmMode>(), Ok(m));
+            assert_eq!(serde_json::to_value(m).unwrap(), json!(m.name()));
+        }
+        let e = "json".parse::<LlmMode>().unwrap_err();
+        assert!(
+            e.contains("json_schema, json_object, json_object_schema, none"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_cache_key_rounds_the_swarm() {
+        use swarmpilot_sim::{Scenario, UavSnapshot};
+        let sc = Scenario::load("3x8").unwrap();
+        let u = |x: f32, y: f32, e: f32| UavSnapshot {
+            pos: [x, y],
+            vel: [1.0, 0.0],
+            energy_frac: e,
+            active: true,
+        };
+        let swarm = Swarm::new(
+            &sc,
+            vec![u(10.2, 20.7, 1.0), u(49.9, 50.1, 0.54)],
+            vec![[30.0, 31.4], [80.6, 5.0]],
+        );
+        let k = cache_key(&swarm, 5.0, "m", "t");
+        let want = format!(
+            "m|{:016x}|{}|u2,4,10|u10,10,5|f6,6|f16,1",
+            fxhash("t"),
+            sc.name
+        );
+        assert_eq!(k, want);
     }
 }

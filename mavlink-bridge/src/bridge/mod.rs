@@ -1,0 +1,421 @@
+//! The companion-computer side: fly MAVLink vehicles with the runtime.
+//!
+//! [`Bridge`] is the whole logic as an I/O-free state machine (see
+//! [`machine`]); [`run`] is its driver, in the style of rust-mavlink's
+//! examples: one UDP link per vehicle, one loop that polls the links into
+//! [`Bridge::handle`], calls [`Bridge::tick`] and sends what it returns.
+//!
+//! The actor runs per flying vehicle on an observation built from
+//! telemetry only and streams velocity setpoints (type_mask 0x0DC7). The
+//! bridge's view of the mission is its own: a fault counts as inspected
+//! when the telemetry puts a vehicle at mission altitude within sensing
+//! range, by the simulator's rule [`assign_inspections`] (9b)–(9c) on the
+//! reported positions; mission time comes from the vehicles'
+//! `time_boot_ms`, so it does not depend on how fast the vehicles' clock
+//! runs. Energy comes from BATTERY_STATUS.
+//!
+//! A vehicle silent for `lost_after` is marked lost: its neighbours stop
+//! seeing it and the rest fly on. When it is heard again it rejoins (back
+//! to guided if it was flying).
+//!
+//! [`assign_inspections`]: swarmpilot_sim::physics::assign_inspections
+
+pub mod machine;
+
+pub use machine::{
+    Bridge, Handled, Status, Vehicle, AIRBORNE_M, AUTOPILOT_COMPONENT, LANDED_M,
+    POSITION_INTERVAL_US, RESERVE_DESCENT_MPS, VELOCITY_TYPE_MASK,
+};
+
+use crate::link::{Link, LinkStats, Received};
+use crate::report::{write_json_atomic, FaultReport};
+use mavlink::dialects::common::MavMessage;
+use serde::Serialize;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use swarmpilot_runtime::policy::Policy;
+use swarmpilot_runtime::Vec2;
+use swarmpilot_sim::grouping::{GroupNumbering, Grouper, Grouping};
+use swarmpilot_sim::{Scenario, Swarm, UavSnapshot};
+
+/// The bridge's MAVLink system id (MAVSDK's default for companion software).
+pub const BRIDGE_SYSTEM_ID: u8 = 245;
+/// Its component id (MAV_COMP_ID_ONBOARD_COMPUTER).
+pub const BRIDGE_COMPONENT_ID: u8 = 191;
+
+/// How the bridge runs.
+#[derive(Clone, Debug)]
+pub struct BridgeConfig {
+    /// Vehicle `i` is heard on `127.0.0.1:base_port + i`.
+    pub base_port: u16,
+    /// Control ticks per wall-clock second (one actor step per flying
+    /// vehicle each).
+    pub rate_hz: f64,
+    /// A vehicle silent this long is lost.
+    pub lost_after: Duration,
+    /// Wait this long for the first heartbeats.
+    pub connect_timeout: Duration,
+    /// Resend an unanswered command after this long.
+    pub retry: Duration,
+    /// Give up (report and exit) after this long.
+    pub max_wall: Duration,
+    /// Energy kept for the way home: return when the energy left is below
+    /// this factor times the estimated need.
+    pub reserve_factor: f32,
+    /// MAVLink 2 signing key.
+    pub signing_key: Option<[u8; 32]>,
+    /// Ground truth report path.
+    pub report: Option<PathBuf>,
+    /// Print phase changes and vehicle STATUSTEXTs.
+    pub verbose: bool,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        BridgeConfig {
+            base_port: 14540,
+            rate_hz: 1.0,
+            lost_after: Duration::from_secs(3),
+            connect_timeout: Duration::from_secs(30),
+            retry: Duration::from_millis(500),
+            max_wall: Duration::from_secs(3600),
+            reserve_factor: 1.25,
+            signing_key: None,
+            report: None,
+            verbose: false,
+        }
+    }
+}
+
+/// Where a vehicle is in the mission.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// No heartbeat yet.
+    Waiting,
+    /// Asking for guided mode.
+    SetGuided,
+    /// Arming.
+    Arm,
+    /// Asking for the takeoff.
+    Takeoff,
+    /// Climbing to mission altitude.
+    Climbing,
+    /// At altitude, waiting for the others.
+    Ready,
+    /// Flown by the actor.
+    Flying,
+    /// Returning to launch and landing.
+    Returning,
+    /// Landed and disarmed.
+    Landed,
+}
+
+/// One vehicle in the bridge's report.
+#[derive(Clone, Debug, Serialize)]
+pub struct BridgeVehicle {
+    /// System id.
+    pub system_id: u8,
+    /// Final phase.
+    pub phase: Phase,
+    /// Lost at the end of the run.
+    pub lost: bool,
+    /// Times it went silent.
+    pub lost_events: u32,
+    /// Times it came back.
+    pub rejoins: u32,
+    /// Energy spent as BATTERY_STATUS reported it (J).
+    pub energy_j: Option<f32>,
+    /// Battery left as last reported (%).
+    pub battery_pct: Option<i8>,
+    /// Why it was sent home (`mission_done`, `low_energy`, `horizon`).
+    pub return_reason: Option<&'static str>,
+    /// Group label the actor used.
+    pub group: usize,
+    /// What its link saw.
+    pub link: LinkStats,
+}
+
+/// The bridge's own view of the mission, written by `--report`.
+#[derive(Clone, Debug, Serialize)]
+pub struct BridgeReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Layout seed.
+    pub seed: u64,
+    /// The blob's CRC-32.
+    pub blob_crc32: u32,
+    /// Every vehicle landed or was lost.
+    pub complete: bool,
+    /// Mission time flown (s, vehicle clock).
+    pub mission_time_s: f32,
+    /// Faults.
+    pub n_faults: usize,
+    /// Faults the bridge saw inspected.
+    pub inspected: usize,
+    /// Inspected / faults.
+    pub coverage_rate: f32,
+    /// Mean over faults of the mission time of completion; never inspected
+    /// counts as the horizon.
+    pub mean_inspection_delay_s: f32,
+    /// `T·Δt` (s).
+    pub horizon_s: f32,
+    /// Energy of all vehicles as reported (J).
+    pub energy_j: f32,
+    /// Where the groups came from (`heuristic`, `llm`, `cache`,
+    /// `fallback`, `single`).
+    pub grouping_source: Option<&'static str>,
+    /// What went wrong on the way to them, if anything.
+    pub grouping_error: Option<String>,
+    /// Control ticks run.
+    pub control_ticks: u64,
+    /// Setpoints sent.
+    pub setpoints: u64,
+    /// Mean actor time per vehicle step (µs).
+    pub actor_us: f64,
+    /// Per fault.
+    pub faults: Vec<FaultReport>,
+    /// Per vehicle.
+    pub vehicles: Vec<BridgeVehicle>,
+}
+
+/// Errors that stop the bridge.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    /// A socket could not be opened.
+    #[error("cannot listen on 127.0.0.1:{port}: {err}")]
+    Bind {
+        /// The port.
+        port: u16,
+        /// Why.
+        err: std::io::Error,
+    },
+    /// No vehicle sent a heartbeat in time.
+    #[error("no vehicle sent a heartbeat on 127.0.0.1:{0}..{1} within the connect timeout")]
+    NoVehicles(u16, u32),
+    /// The report could not be written.
+    #[error("cannot write the report: {0}")]
+    Report(std::io::Error),
+}
+
+/// The groups of the swarm at mission start: `grouper` (the heuristic one,
+/// or with feature `llm` the LLM one) sees the mission's open faults and
+/// the vehicles as telemetry reports them, and groups them as the policy
+/// was trained: into at most `max_groups` groups (the blob's trained
+/// number), numbered by the blob's `numbering` code. `None` if a position
+/// lies outside the area or inside a zone.
+pub fn mission_grouping(
+    grouper: &mut dyn Grouper,
+    sc: &Scenario,
+    open_faults: &[Vec2],
+    uavs: &[UavSnapshot],
+    max_groups: usize,
+    numbering: u8,
+) -> Option<Grouping> {
+    let swarm = Swarm::new(sc, uavs.to_vec(), open_faults.to_vec());
+    if swarm.misplaced().is_some() {
+        return None;
+    }
+    let numbering = GroupNumbering::from_code(numbering).unwrap_or_default();
+    Some(grouper.group_into(&swarm, max_groups).numbered(
+        numbering,
+        &swarm.positions(),
+        swarm.centre(),
+    ))
+}
+
+/// Flies the vehicles of `sc` (layout of `seed`) with `policy`, grouped by
+/// `grouper` at mission start, until every vehicle has landed or is lost,
+/// `stop` is set, or `max_wall` passes: [`Bridge`] over one UDP link per
+/// vehicle (`127.0.0.1:base_port + i`).
+pub fn run(
+    policy: &Policy<'_>,
+    grouper: &mut dyn Grouper,
+    sc: &Scenario,
+    seed: u64,
+    cfg: &BridgeConfig,
+    stop: &AtomicBool,
+) -> Result<BridgeReport, BridgeError> {
+    let mut links = Vec::with_capacity(sc.n_uavs);
+    for i in 0..sc.n_uavs {
+        let port = cfg.base_port + i as u16;
+        let bind: SocketAddr = ([127, 0, 0, 1], port).into();
+        let mut link = Link::udpin(bind, BRIDGE_SYSTEM_ID, BRIDGE_COMPONENT_ID)
+            .map_err(|err| BridgeError::Bind { port, err })?;
+        if let Some(k) = cfg.signing_key {
+            link = link.with_signing(k, i as u8);
+        }
+        links.push(link);
+    }
+    let mut bridge = Bridge::new(policy, sc, seed, cfg);
+    let started = Instant::now();
+    let mut rx: Vec<Received> = Vec::new();
+    let mut out: Vec<(usize, MavMessage)> = Vec::new();
+    let complete = loop {
+        let now = started.elapsed();
+        for (i, link) in links.iter_mut().enumerate() {
+            rx.clear();
+            link.poll(&mut rx);
+            let _ = link.take_undecodable();
+            for m in &rx {
+                match bridge.handle(i, &m.header, &m.msg, now) {
+                    Handled::Used => {}
+                    Handled::Unhandled => link.count_unhandled(),
+                    Handled::Foreign => link.count_foreign(),
+                }
+            }
+        }
+        out.clear();
+        bridge.tick(now, grouper, &mut out);
+        for (i, msg) in &out {
+            // A link has a peer once its vehicle has been heard.
+            if links[*i].peer().is_some() {
+                links[*i].send(msg);
+            }
+        }
+        if cfg.verbose {
+            for line in bridge.take_log() {
+                eprintln!("swarmpilot-bridge: {line}");
+            }
+        } else {
+            bridge.take_log();
+        }
+        match bridge.status(now) {
+            Status::Complete => break true,
+            Status::NoVehicles => {
+                return Err(BridgeError::NoVehicles(
+                    cfg.base_port,
+                    u32::from(cfg.base_port) + sc.n_uavs as u32 - 1,
+                ))
+            }
+            Status::TimedOut => break false,
+            Status::Running => {}
+        }
+        if stop.load(Ordering::SeqCst) {
+            break false;
+        }
+        let wait = bridge
+            .next_tick()
+            .saturating_sub(started.elapsed())
+            .min(Duration::from_millis(1));
+        std::thread::sleep(wait);
+    };
+    let stats: Vec<LinkStats> = links.iter().map(Link::stats).collect();
+    let report = bridge.report(complete, &stats);
+    if let Some(p) = &cfg.report {
+        write_json_atomic(p, &report).map_err(BridgeError::Report)?;
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarmpilot_sim::grouping::HeuristicGrouper;
+
+    #[test]
+    fn mission_grouping_sees_the_telemetry_positions() {
+        let sc = Scenario::load("5x12").unwrap();
+        let layout = swarmpilot_sim::Layout::of_seed(&sc, 3);
+        let (uavs, faults) = (layout.uavs, layout.faults);
+        let snap = |p: &[Vec2]| -> Vec<UavSnapshot> {
+            p.iter()
+                .map(|&pos| UavSnapshot {
+                    pos,
+                    energy_frac: 1.0,
+                    active: true,
+                    ..Default::default()
+                })
+                .collect()
+        };
+        let g = mission_grouping(&mut HeuristicGrouper, &sc, &faults, &snap(&uavs), 3, 0).unwrap();
+        assert_eq!(g, HeuristicGrouper::group_points(&uavs, &faults));
+        // A policy trained on two groups is flown with at most two, and
+        // spatial numbering is applied.
+        let two =
+            mission_grouping(&mut HeuristicGrouper, &sc, &faults, &snap(&uavs), 2, 1).unwrap();
+        assert!(two.n_groups() <= 2);
+        let want = HeuristicGrouper::group_points_into(&uavs, &faults, 2).numbered(
+            GroupNumbering::Spatial,
+            &uavs,
+            [50.0, 50.0],
+        );
+        assert_eq!(two, want);
+        // A position in a zone is refused, not grouped.
+        let mut bad = uavs.clone();
+        bad[0] = sc.zone_rects()[0].nearest_point([0.0, 0.0]);
+        bad[0] = [bad[0][0] + 1.0, bad[0][1] + 1.0];
+        assert!(mission_grouping(&mut HeuristicGrouper, &sc, &faults, &snap(&bad), 4, 0).is_none());
+    }
+
+    /// The LLM grouper at mission start, against an OpenAI-compatible
+    /// server on 127.0.0.1 that answers one fixed partition.
+    #[cfg(feature = "llm")]
+    #[test]
+    fn llm_grouping_at_mission_start() {
+        use std::io::{Read, Write};
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let server = std::thread::spawn(move || {
+            let (mut s, _) = listener.accept().unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            let mut req = Vec::new();
+            let mut buf = [0u8; 4096];
+            // Headers, then the body of Content-Length bytes.
+            loop {
+                let n = s.read(&mut buf).unwrap();
+                req.extend_from_slice(&buf[..n]);
+                let text = String::from_utf8_lossy(&req);
+                if let Some(h) = text.find("\r\n\r\n") {
+                    let len = text[..h]
+                        .lines()
+                        .find_map(|l| {
+                            l.to_ascii_lowercase()
+                                .strip_prefix("content-length:")
+                                .map(|v| v.trim().parse::<usize>().unwrap())
+                        })
+                        .unwrap_or(0);
+                    if req.len() >= h + 4 + len || n == 0 {
+                        break;
+                    }
+                }
+            }
+            let content = r#"{\"groups\": [[0, 2], [1]]}"#;
+            let body = format!(
+                r#"{{"choices":[{{"message":{{"role":"assistant","content":"{content}"}}}}]}}"#
+            );
+            write!(
+                s,
+                "HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            )
+            .unwrap();
+        });
+        let cfg = swarmpilot_llm::LlmConfig {
+            base_url: format!("http://{addr}/v1"),
+            api_key_env: String::new(),
+            timeout_s: 5.0,
+            ..Default::default()
+        };
+        let mut g = swarmpilot_llm::LlmGrouper::new(cfg).unwrap();
+        let sc = Scenario::load("3x8").unwrap();
+        let layout = swarmpilot_sim::Layout::of_seed(&sc, 0);
+        let uavs: Vec<UavSnapshot> = layout
+            .uavs
+            .iter()
+            .map(|&pos| UavSnapshot {
+                pos,
+                energy_frac: 1.0,
+                active: true,
+                ..Default::default()
+            })
+            .collect();
+        let faults = layout.faults;
+        let grouping = mission_grouping(&mut g, &sc, &faults, &uavs, 4, 0).unwrap();
+        server.join().unwrap();
+        assert_eq!(grouping.groups(), vec![vec![0, 2], vec![1]]);
+        assert_eq!(g.last_outcome().source.name(), "llm");
+    }
+}
