@@ -21,6 +21,7 @@
 pub use mavlink;
 
 pub mod bridge;
+pub mod geo;
 pub mod link;
 pub mod mission;
 pub mod modes;

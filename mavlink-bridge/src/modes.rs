@@ -81,6 +81,23 @@ impl Autopilot {
         }
     }
 
+    /// MAV_CMD_DO_SET_MODE's param1–param3 for `mode`: the base mode with
+    /// CUSTOM_MODE_ENABLED, then ArduPilot's flat mode number in param2,
+    /// or PX4's main mode in param2 and sub mode in param3 (PX4's
+    /// commander casts each to a byte; a packed `custom_mode` in param2
+    /// would read as main mode 0).
+    pub fn set_mode_params(self, mode: FlightMode) -> [f32; 3] {
+        let custom = self.custom_mode(mode, false);
+        match self {
+            Autopilot::Ardupilot => [1.0, custom as f32, 0.0],
+            Autopilot::Px4 => [
+                1.0,
+                ((custom >> 16) & 0xff) as f32,
+                ((custom >> 24) & 0xff) as f32,
+            ],
+        }
+    }
+
     /// The mode a `custom_mode` asks for; `None` for modes the simulated
     /// vehicle does not have.
     pub fn mode_of(self, custom_mode: u32) -> Option<FlightMode> {
@@ -139,5 +156,19 @@ mod tests {
             6 << 16
         );
         assert_eq!(Autopilot::Ardupilot.mode_of(17), None);
+        assert_eq!(
+            Autopilot::Px4.set_mode_params(FlightMode::Guided),
+            [1.0, 6.0, 0.0],
+            "PX4 OFFBOARD: main mode 6 in param2"
+        );
+        assert_eq!(
+            Autopilot::Px4.set_mode_params(FlightMode::Land),
+            [1.0, 4.0, 6.0],
+            "AUTO.LAND: main 4, sub 6"
+        );
+        assert_eq!(
+            Autopilot::Ardupilot.set_mode_params(FlightMode::Guided),
+            [1.0, 4.0, 0.0]
+        );
     }
 }

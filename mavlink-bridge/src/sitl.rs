@@ -29,11 +29,61 @@
 //! faster too. `time_boot_ms` is simulated time.
 //!
 //! ## Frames
-//! All vehicles share one local origin, the area's south-west corner:
-//! LOCAL_POSITION_NED `x` is north (the mission's `y`), `y` is east (the
-//! mission's `x`), `z` is down. GLOBAL_POSITION_INT places that origin at
-//! the configurable home (flat-earth conversion).
+//! LOCAL_POSITION_NED `x` is north, `y` east, `z` down, from the vehicle's
+//! local origin. Strict (the default), as on a real autopilot, that origin
+//! is where the vehicle booted (its EKF origin, its launch point), so every
+//! vehicle has its own; GPS_GLOBAL_ORIGIN and HOME_POSITION say where it is
+//! on Earth, and GLOBAL_POSITION_INT places the vehicle there through the
+//! area's [`Anchor`] (flat earth). Lenient, all vehicles share the area's
+//! south-west corner as origin.
+//!
+//! ## Strict and lenient
+//! By default each vehicle behaves as the autopilot it impersonates
+//! (`--autopilot px4 | ardupilot`) on the points a companion computer
+//! depends on; `--lenient` keeps the permissive vehicle of earlier
+//! versions for quick loops. What strict imitates, and where upstream
+//! documents it:
+//!
+//! - **Mode changes.** PX4 reads MAV_CMD_DO_SET_MODE as param2 = main mode
+//!   and param3 = sub mode, each cast to a byte (PX4 `Commander.cpp`,
+//!   `VEHICLE_CMD_DO_SET_MODE`); a packed `custom_mode` in param2 reads as
+//!   main mode 0 and is refused. ArduCopter reads param2 as its flat mode
+//!   number (GCS_MAVLINK `handle_command_do_set_mode`).
+//! - **PX4 offboard** (PX4 user guide, "Offboard Mode"): OFFBOARD is
+//!   accepted, and arming in it, only while setpoints stream at more than
+//!   2 Hz ([`OFFBOARD_STREAM`]); without a setpoint for `COM_OF_LOSS_T`
+//!   ([`SitlConfig::offboard_loss_s`], 1 s) the vehicle leaves OFFBOARD for
+//!   Hold (AUTO.LOITER). Setpoints count for the stream in any mode.
+//! - **ArduCopter guided** (ArduCopter docs, "Guided Mode"; GUID_TIMEOUT):
+//!   without a new setpoint for 3 s the vehicle holds.
+//! - **Pre-arm checks.** For [`SitlConfig::boot_s`] after boot the GPS has
+//!   no fix and the EKF no origin: arming is refused (PX4:
+//!   TEMPORARILY_REJECTED, its answer to a denied arming transition;
+//!   ArduCopter: FAILED with a "PreArm:" STATUSTEXT), SYS_STATUS reports
+//!   the pre-arm check unhealthy, and GPS_GLOBAL_ORIGIN and HOME_POSITION
+//!   are not available yet (REQUEST_MESSAGE answers FAILED).
+//! - **Takeoff.** PX4: MAV_CMD_NAV_TAKEOFF in any mode once armed; param7
+//!   is an AMSL altitude (NaN: MIS_TAKEOFF_ALT, 2.5 m), the vehicle flies
+//!   AUTO.TAKEOFF and then holds (AUTO.LOITER). ArduCopter: in GUIDED and
+//!   armed only; param7 is the altitude above home.
+//! - **Altitude estimate.** Reported altitudes carry a per-vehicle bias
+//!   (up to [`SitlConfig::alt_bias_m`]) and noise
+//!   ([`SitlConfig::alt_noise_m`], uniform); the vehicle holds its
+//!   estimate at the target, so its true altitude is off by the bias.
+//! - **RTL.** Both fly a straight line home at the current altitude (in
+//!   the 2-D world: no climb to RTL_ALT / RTL_RETURN_ALT), which a
+//!   restricted zone in the way blocks; then land and disarm.
+//! - **GCS heartbeats** (ArduCopter): only those from SYSID_MYGCS (255 by
+//!   default, parameter and `--sysid-mygcs`) count for the GCS failsafe.
+//! - **Stream rates.** MAV_CMD_SET_MESSAGE_INTERVAL faster than the
+//!   physics tick ([`TICK_S`]) is refused (DENIED), never acknowledged and
+//!   then not delivered.
+//! - **Landed state**: EXTENDED_SYS_STATE streams it.
+//!
+//! Not imitated: RC, geofences, missions, the climb of RTL, wind, the
+//! attitude loop, EKF resets, PX4's arming in OFFBOARD from a stick input.
 
+pub use crate::geo::Anchor;
 use crate::link::{Link, RawFrame, Received};
 use crate::modes::{Autopilot, FlightMode};
 use mavlink::dialects::common::*;
@@ -44,7 +94,7 @@ use std::time::{Duration, Instant};
 use swarmpilot_runtime::{Rect, Vec2};
 use swarmpilot_sim::baselines::Navigator;
 use swarmpilot_sim::physics::{assign_inspections, fly, PowerModel};
-use swarmpilot_sim::{Scenario, VecEnv};
+use swarmpilot_sim::{Layout, Scenario};
 
 use crate::report::{
     fault_outcome, write_json_atomic, FaultReport, ALTITUDE_TOLERANCE_M, TAKEOFF_DONE_M,
@@ -63,8 +113,12 @@ pub const AUTO_DISARM_S: f32 = 10.0;
 pub const HOME_RADIUS_M: f32 = 0.5;
 /// A zone STATUSTEXT is repeated at most this often per vehicle (s).
 pub const ZONE_TEXT_PERIOD_S: f32 = 2.0;
-/// Earth radius of the flat-earth conversion (m).
-pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
+/// PX4's MIS_TAKEOFF_ALT: the takeoff altitude when param7 is NaN (m).
+pub const PX4_DEFAULT_TAKEOFF_M: f32 = 2.5;
+/// What PX4 counts as a setpoint stream for OFFBOARD: at least
+/// `OFFBOARD_STREAM.0` setpoints within the last `OFFBOARD_STREAM.1` s
+/// (more than 2 Hz).
+pub const OFFBOARD_STREAM: (usize, f32) = (3, 1.0);
 /// Nominal pack voltage full / empty (V) of the battery telemetry (a 3S
 /// LiPo, linear in the remaining energy).
 pub const PACK_V: (f32, f32) = (12.6, 10.5);
@@ -78,51 +132,41 @@ pub const FORCE_DISARM_MAGIC: f32 = 21196.0;
 
 /// The telemetry streams and their default intervals (µs of simulated
 /// time); MAV_CMD_SET_MESSAGE_INTERVAL changes them per vehicle.
-pub const STREAMS: [(u32, i64); 6] = [
+pub const STREAMS: [(u32, i64); 7] = [
     (0, 1_000_000),   // HEARTBEAT
     (1, 1_000_000),   // SYS_STATUS
     (147, 1_000_000), // BATTERY_STATUS
     (32, 100_000),    // LOCAL_POSITION_NED
     (33, 200_000),    // GLOBAL_POSITION_INT
     (30, 100_000),    // ATTITUDE
+    (245, 1_000_000), // EXTENDED_SYS_STATE
 ];
 
 /// The parameters a vehicle answers (ArduCopter's names): its system id
 /// (read-only) and the two failsafe timeouts (s), which PARAM_SET changes
 /// per vehicle.
-pub const PARAMS: [(&str, MavParamType); 3] = [
+pub const PARAMS: [(&str, MavParamType); 4] = [
     ("SYSID_THISMAV", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("GUID_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("FS_GCS_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("SYSID_MYGCS", MavParamType::MAV_PARAM_TYPE_REAL32),
 ];
+
+/// A uniform number in `[-1, 1]` from a splitmix64 state.
+fn uniform(state: &mut u64) -> f32 {
+    *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^= z >> 31;
+    ((z >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+}
 
 /// Index in [`PARAMS`] of a 16-byte, NUL-padded parameter id.
 fn param_index(id: &[u8]) -> Option<usize> {
     let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
     let name = std::str::from_utf8(&id[..end]).ok()?;
     PARAMS.iter().position(|(n, _)| *n == name)
-}
-
-/// Geodetic position of the area's south-west corner.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Home {
-    /// Latitude (degrees).
-    pub lat_deg: f64,
-    /// Longitude (degrees).
-    pub lon_deg: f64,
-    /// Altitude above mean sea level (m).
-    pub alt_m: f64,
-}
-
-impl Default for Home {
-    /// PX4's default SITL home (Zürich), so ground stations show a map.
-    fn default() -> Self {
-        Home {
-            lat_deg: 47.397742,
-            lon_deg: 8.545594,
-            alt_m: 488.0,
-        }
-    }
 }
 
 /// A scheduled fault injection, for tests and demonstrations. Times are
@@ -155,25 +199,64 @@ pub enum Injection {
 pub struct SitlConfig {
     /// Which autopilot to impersonate (mode numbers, autopilot id).
     pub autopilot: Autopilot,
+    /// Behave as that autopilot does (see the module documentation);
+    /// `false`: the permissive vehicle of `--lenient`.
+    pub strict: bool,
+    /// Strict: seconds after boot before GPS, EKF origin and home are
+    /// ready and arming is allowed.
+    pub boot_s: f32,
+    /// Strict: the largest per-vehicle bias of the reported altitude (m).
+    pub alt_bias_m: f32,
+    /// Strict: amplitude of the reported altitude's noise (m, uniform).
+    pub alt_noise_m: f32,
+    /// Strict PX4: OFFBOARD without a setpoint this long falls back to
+    /// Hold (s, COM_OF_LOSS_T).
+    pub offboard_loss_s: f32,
+    /// Strict ArduCopter: the system id whose heartbeats count for the GCS
+    /// failsafe (SYSID_MYGCS).
+    pub sysid_mygcs: u8,
     /// Guided without a new setpoint for this long: hold position (s).
     pub setpoint_timeout_s: f32,
     /// No ground-station heartbeat for this long while flying: return to
     /// launch (s). Armed only once a heartbeat was heard.
     pub gcs_timeout_s: f32,
-    /// Where the area's origin is on Earth.
-    pub home: Home,
+    /// Where the area is on Earth.
+    pub anchor: Anchor,
     /// Fault injections.
     pub injections: Vec<Injection>,
 }
 
 impl Default for SitlConfig {
+    /// Strict ArduCopter vehicles.
     fn default() -> Self {
         SitlConfig {
             autopilot: Autopilot::Ardupilot,
+            strict: true,
+            boot_s: 3.0,
+            alt_bias_m: 0.1,
+            alt_noise_m: 0.02,
+            offboard_loss_s: 1.0,
+            sysid_mygcs: 255,
             setpoint_timeout_s: 3.0,
             gcs_timeout_s: 5.0,
-            home: Home::default(),
+            anchor: Anchor::default(),
             injections: Vec::new(),
+        }
+    }
+}
+
+impl SitlConfig {
+    /// The permissive vehicles of `--lenient`: ready at boot, one shared
+    /// origin, exact altitude, packed PX4 modes, any stream rate (clamped),
+    /// RTL around the zones.
+    pub fn lenient(autopilot: Autopilot) -> Self {
+        SitlConfig {
+            autopilot,
+            strict: false,
+            boot_s: 0.0,
+            alt_bias_m: 0.0,
+            alt_noise_m: 0.0,
+            ..SitlConfig::default()
         }
     }
 }
@@ -199,6 +282,8 @@ pub enum EventKind {
     BatteryExhausted,
     /// Killed by an injection.
     Killed,
+    /// PX4: no setpoint for COM_OF_LOSS_T in OFFBOARD: holding.
+    OffboardLost,
     /// Disarmed on the ground after [`AUTO_DISARM_S`] without a takeoff.
     AutoDisarm,
 }
@@ -249,6 +334,15 @@ pub struct Vehicle {
     pub setpoint_timeout_s: f32,
     /// No GCS heartbeat this long: RTL (s; parameter FS_GCS_TIMEOUT).
     pub gcs_timeout_s: f32,
+    /// ArduCopter's SYSID_MYGCS.
+    pub sysid_mygcs: u8,
+    /// Its local origin in the mission frame (strict: where it booted).
+    pub origin: Vec2,
+    /// Bias of its reported altitude (m).
+    pub alt_bias: f32,
+    noise: u64,
+    /// Arrival times of its last setpoints (any mode), newest last.
+    setpoint_times: [f32; OFFBOARD_STREAM.0],
     takeoff_to: Option<f32>,
     hold_alt: f32,
     target: Option<Target>,
@@ -277,10 +371,18 @@ pub enum Out {
 }
 
 impl Vehicle {
-    fn new(sys: u8, pos: Vec2, cfg: &SitlConfig) -> Self {
+    fn new(sys: u8, pos: Vec2, seed: u64, cfg: &SitlConfig) -> Self {
+        // A deterministic bias per vehicle and seed, in [-1, 1]·alt_bias_m.
+        let mut noise = seed ^ (u64::from(sys) << 32) ^ 0x9e37_79b9_7f4a_7c15;
+        let alt_bias = uniform(&mut noise) * cfg.alt_bias_m;
         Vehicle {
             setpoint_timeout_s: cfg.setpoint_timeout_s,
             gcs_timeout_s: cfg.gcs_timeout_s,
+            sysid_mygcs: cfg.sysid_mygcs,
+            origin: if cfg.strict { pos } else { [0.0; 2] },
+            alt_bias,
+            noise,
+            setpoint_times: [f32::NEG_INFINITY; OFFBOARD_STREAM.0],
             sys,
             pos,
             alt: 0.0,
@@ -315,6 +417,22 @@ impl Vehicle {
     /// In the air (not on the ground, not dead).
     pub fn airborne(&self) -> bool {
         self.alt > 0.0 && !self.killed
+    }
+
+    /// Whether setpoints stream as PX4's OFFBOARD needs at time `t`.
+    pub fn streaming(&self, t: f32) -> bool {
+        self.setpoint_times[0] >= t - OFFBOARD_STREAM.1
+    }
+
+    /// Its altitude as its estimator reports it at `time_boot_ms`: truth
+    /// plus bias plus noise of `amplitude` (on the ground: 0, as after a
+    /// baro calibration at boot).
+    fn alt_estimate(&self, time_boot_ms: u32, amplitude: f32) -> f32 {
+        if self.alt <= 0.0 {
+            return 0.0;
+        }
+        let mut state = self.noise ^ u64::from(time_boot_ms).wrapping_mul(0x2545_f491_4f6c_dd1d);
+        (self.alt + self.alt_bias + uniform(&mut state) * amplitude).max(0.0)
     }
 
     fn text(&mut self, severity: MavSeverity, text: &str) {
@@ -377,13 +495,11 @@ impl Sitl {
     /// 0 for `seed` (the first episode `swarmpilot eval --seed` draws), on
     /// the ground and disarmed.
     pub fn new(sc: &Scenario, seed: u64, cfg: SitlConfig) -> Self {
-        let mut env = VecEnv::new(sc, 1, 1).expect("one env is a valid VecEnv");
-        env.reset(seed);
-        let view = env.view(0);
+        let layout = Layout::of_seed(sc, seed);
         let vehicles = (0..sc.n_uavs)
-            .map(|j| Vehicle::new((j + 1) as u8, view.uav_pos(j), &cfg))
+            .map(|j| Vehicle::new((j + 1) as u8, layout.uavs[j], seed, &cfg))
             .collect();
-        let faults: Vec<Vec2> = (0..sc.n_faults).map(|i| view.fault_pos(i)).collect();
+        let faults = layout.faults;
         let n = sc.n_uavs;
         Sitl {
             sc: sc.clone(),
@@ -461,7 +577,12 @@ impl Sitl {
         let for_us = |ts: u8, tc: u8| (ts == 0 || ts == sys) && (tc == 0 || tc == COMPONENT_ID);
         match &rx.msg {
             MavMessage::HEARTBEAT(_) => {
+                let strict_ap = self.cfg.strict && self.cfg.autopilot == Autopilot::Ardupilot;
                 let v = &mut self.vehicles[i];
+                if strict_ap && rx.header.system_id != u32::from(v.sysid_mygcs) {
+                    // ArduCopter: only SYSID_MYGCS is its ground station.
+                    return Handled::Acted;
+                }
                 v.gcs_heard_t = Some(t);
                 if v.gcs_lost {
                     v.gcs_lost = false;
@@ -544,6 +665,7 @@ impl Sitl {
                     match PARAMS[k].0 {
                         "GUID_TIMEOUT" => v.setpoint_timeout_s = x,
                         "FS_GCS_TIMEOUT" => v.gcs_timeout_s = x,
+                        "SYSID_MYGCS" if x.fract() == 0.0 && x <= 255.0 => v.sysid_mygcs = x as u8,
                         _ => {}
                     }
                 }
@@ -585,18 +707,41 @@ impl Sitl {
         Handled::Acted
     }
 
+    /// Strict and still booting: GPS, EKF origin and home not ready.
+    fn booting(&self) -> bool {
+        self.cfg.strict && self.t < self.cfg.boot_s
+    }
+
     fn command(&mut self, i: usize, cmd: MavCmd, p: [f32; 7]) -> MavResult {
         use MavResult::*;
         let t = self.t;
         let h = self.sc.world.altitude_m;
+        let px4 = self.cfg.autopilot == Autopilot::Px4;
+        let strict = self.cfg.strict;
+        let booting = self.booting();
         match cmd {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 let v = &mut self.vehicles[i];
                 if p[0] >= 0.5 {
+                    let offboard_unfed =
+                        strict && px4 && v.mode == FlightMode::Guided && !v.streaming(t);
                     if v.armed {
                         MAV_RESULT_ACCEPTED
                     } else if v.exhausted || v.airborne() {
                         MAV_RESULT_DENIED
+                    } else if booting || offboard_unfed {
+                        if px4 {
+                            let why = if booting {
+                                "Preflight Fail: GPS fix and EKF origin not ready"
+                            } else {
+                                "Arming denied: no offboard setpoint stream"
+                            };
+                            v.text(MavSeverity::MAV_SEVERITY_CRITICAL, why);
+                            MAV_RESULT_TEMPORARILY_REJECTED
+                        } else {
+                            v.text(MavSeverity::MAV_SEVERITY_CRITICAL, "PreArm: Need 3D Fix");
+                            MAV_RESULT_FAILED
+                        }
                     } else {
                         v.armed = true;
                         v.ground_since_t = t;
@@ -616,17 +761,35 @@ impl Sitl {
                 }
             }
             MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                let ground_amsl = self.cfg.anchor.alt_m as f32;
                 let v = &mut self.vehicles[i];
-                let to = if p[6].is_finite() && p[6] > 0.0 {
+                // The altitude the estimate is to reach, above home.
+                let to = if strict && px4 {
+                    // PX4: param7 is AMSL; NaN is MIS_TAKEOFF_ALT.
+                    if p[6].is_finite() {
+                        p[6] - ground_amsl
+                    } else {
+                        PX4_DEFAULT_TAKEOFF_M
+                    }
+                } else if p[6].is_finite() && p[6] > 0.0 {
                     p[6]
                 } else {
                     h
                 };
-                if !v.armed || v.airborne() || v.mode != FlightMode::Guided || v.exhausted {
+                // PX4 takes off from any mode (it switches to AUTO.TAKEOFF);
+                // ArduCopter only in GUIDED.
+                let mode_ok = (strict && px4) || v.mode == FlightMode::Guided;
+                if !v.armed || v.airborne() || !mode_ok || v.exhausted || to <= 0.0 {
                     MAV_RESULT_DENIED
                 } else {
-                    v.takeoff_to = Some(to);
-                    v.hold_alt = to;
+                    if strict && px4 {
+                        v.mode = FlightMode::Hold; // AUTO.TAKEOFF, then AUTO.LOITER
+                    }
+                    // The vehicle holds its estimate at `to`: the truth is
+                    // off by the bias.
+                    let truth = to - v.alt_bias;
+                    v.takeoff_to = Some(truth);
+                    v.hold_alt = truth;
                     v.target = None;
                     MAV_RESULT_ACCEPTED
                 }
@@ -635,9 +798,37 @@ impl Sitl {
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.set_mode(i, FlightMode::ReturnToLaunch),
             MavCmd::MAV_CMD_DO_SET_MODE => {
                 // param1: base mode; its CUSTOM_MODE_ENABLED bit says param2
-                // is the autopilot's custom mode.
+                // (and for PX4 param3) is the autopilot's custom mode.
                 if (p[0] as u32) & 1 == 0 {
                     return MAV_RESULT_DENIED;
+                }
+                if strict && px4 {
+                    // PX4 casts param2 (main mode) and param3 (sub mode) to
+                    // bytes: a packed custom_mode reads as main mode 0.
+                    let main = (p[1].max(0.0) as u32) as u8;
+                    let sub = (p[2].max(0.0) as u32) as u8;
+                    let custom = (u32::from(main) << 16) | (u32::from(sub) << 24);
+                    let Some(m) = self.cfg.autopilot.mode_of(custom) else {
+                        let text = format!("unknown mode: main {main}, sub {sub}");
+                        self.vehicles[i].text(MavSeverity::MAV_SEVERITY_WARNING, &text);
+                        return MAV_RESULT_DENIED;
+                    };
+                    if m == FlightMode::Guided && !self.vehicles[i].streaming(t) {
+                        self.vehicles[i].text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "Switching to Offboard is currently not available: no setpoint stream",
+                        );
+                        return MAV_RESULT_TEMPORARILY_REJECTED;
+                    }
+                    return self.set_mode(i, m);
+                }
+                if strict && booting && p[1] as u32 == 4 {
+                    // ArduCopter: GUIDED needs a position estimate.
+                    self.vehicles[i].text(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Flight mode change failed",
+                    );
+                    return MAV_RESULT_FAILED;
                 }
                 self.set_mode_custom(i, p[1].max(0.0) as u32)
             }
@@ -647,6 +838,10 @@ impl Sitl {
                     return MAV_RESULT_DENIED;
                 };
                 let us = p[1];
+                if strict && us > 0.0 && us < TICK_S * 1e6 - 1.0 {
+                    // Faster than the physics tick: not a rate it can give.
+                    return MAV_RESULT_DENIED;
+                }
                 let v = &mut self.vehicles[i];
                 v.intervals_us[k] = if us == 0.0 {
                     STREAMS[k].1
@@ -665,6 +860,8 @@ impl Sitl {
                     let msg = self.autopilot_version(i);
                     self.vehicles[i].outbox.push(Out::Msg(msg));
                     MAV_RESULT_ACCEPTED
+                } else if matches!(id, 49 | 242) && booting {
+                    MAV_RESULT_FAILED // no EKF origin, no home yet
                 } else if let Some(msg) = self.stream_message(i, id) {
                     self.vehicles[i].outbox.push(Out::Msg(msg));
                     MAV_RESULT_ACCEPTED
@@ -690,6 +887,7 @@ impl Sitl {
         let value = match name {
             "SYSID_THISMAV" => f32::from(v.sys),
             "GUID_TIMEOUT" => v.setpoint_timeout_s,
+            "SYSID_MYGCS" => f32::from(v.sysid_mygcs),
             _ => v.gcs_timeout_s,
         };
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
@@ -728,6 +926,9 @@ impl Sitl {
     fn position_target(&mut self, i: usize, s: &SET_POSITION_TARGET_LOCAL_NED_DATA) {
         let t = self.t;
         let v = &mut self.vehicles[i];
+        // Every setpoint counts for PX4's offboard stream, in any mode.
+        v.setpoint_times.rotate_left(1);
+        v.setpoint_times[OFFBOARD_STREAM.0 - 1] = t;
         if s.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
             v.text(
                 MavSeverity::MAV_SEVERITY_WARNING,
@@ -741,8 +942,9 @@ impl Sitl {
         let m = s.type_mask.bits();
         let ignore = |bit: u16| m & bit != 0;
         let target = if !ignore(1) && !ignore(2) && s.x.is_finite() && s.y.is_finite() {
-            let alt = (!ignore(4) && s.z.is_finite()).then_some(-s.z);
-            Some(Target::Position { p: [s.y, s.x], alt })
+            let alt = (!ignore(4) && s.z.is_finite()).then_some(-s.z - v.alt_bias);
+            let p = [v.origin[0] + s.y, v.origin[1] + s.x];
+            Some(Target::Position { p, alt })
         } else if !ignore(8) && !ignore(16) && s.vx.is_finite() && s.vy.is_finite() {
             let climb = (!ignore(32) && s.vz.is_finite()).then_some(-s.vz);
             Some(Target::Velocity {
@@ -757,15 +959,24 @@ impl Sitl {
             v.last_target_t = t;
             v.target_timed_out = false;
             // Mission time 0: the vehicle time the commander stamped on its
-            // first setpoint (the bridge stamps the telemetry time it acted
-            // on), or the time it arrived if the stamp is 0 or in the future.
+            // first setpoint that moves a vehicle (the bridge stamps the
+            // telemetry time it acted on), or the time it arrived if the
+            // stamp is 0 or in the future. Zero-velocity setpoints, which a
+            // companion streams to hold before its mission (PX4's OFFBOARD
+            // needs them), do not start it.
+            let moves = match tg {
+                Target::Velocity { v, climb } => v != [0.0; 2] || climb.is_some_and(|c| c != 0.0),
+                Target::Position { .. } => true,
+            };
             let stamp = s.time_boot_ms as f32 / 1000.0;
             let start = if s.time_boot_ms > 0 && stamp <= t {
                 stamp
             } else {
                 t
             };
-            self.mission_start_t.get_or_insert(start);
+            if moves {
+                self.mission_start_t.get_or_insert(start);
+            }
         }
     }
 
@@ -794,6 +1005,9 @@ impl Sitl {
         let vmax = self.sc.uav.v_max_mps;
         let emax = self.sc.uav.e_max_j;
         let size = self.sc.world.size_m;
+        let strict = self.cfg.strict;
+        let strict_px4 = strict && self.cfg.autopilot == Autopilot::Px4;
+        let offboard_loss_s = self.cfg.offboard_loss_s;
         for v in &mut self.vehicles {
             if v.killed {
                 continue;
@@ -828,6 +1042,21 @@ impl Sitl {
                         "failsafe: GCS heartbeat lost, returning to launch",
                     );
                 }
+            }
+            let last_setpoint = v.setpoint_times[OFFBOARD_STREAM.0 - 1];
+            if strict_px4
+                && v.mode == FlightMode::Guided
+                && v.airborne()
+                && t - last_setpoint > offboard_loss_s
+            {
+                v.mode = FlightMode::Hold;
+                v.target = None;
+                v.hold_alt = v.alt;
+                v.event(t, EventKind::OffboardLost);
+                v.text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Failsafe: offboard control lost, holding",
+                );
             }
             if v.mode == FlightMode::Guided
                 && v.target.is_some()
@@ -888,8 +1117,14 @@ impl Sitl {
                         v.mode = FlightMode::Land;
                         climb = -DESCENT_MPS;
                     } else {
-                        // Home on the shortest path around the zones.
-                        let (_, wp) = self.nav.route(v.pos, v.home);
+                        // Strict: straight home, as both autopilots fly it
+                        // (a zone in the way blocks it); lenient: on the
+                        // shortest path around the zones.
+                        let wp = if strict {
+                            v.home
+                        } else {
+                            self.nav.route(v.pos, v.home).1
+                        };
                         let d = [wp[0] - v.pos[0], wp[1] - v.pos[1]];
                         let dist = (d[0] * d[0] + d[1] * d[1]).sqrt().max(1e-6);
                         let s = (dist / dt).min(vmax) / dist;
@@ -1076,7 +1311,17 @@ impl Sitl {
             0 => self.heartbeat(v),
             1 => {
                 let (volts, amps) = self.pack(v);
+                let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS
+                    | MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+                let health = if self.booting() {
+                    MavSysStatusSensor::empty()
+                } else {
+                    sensors
+                };
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: sensors,
+                    onboard_control_sensors_enabled: sensors,
+                    onboard_control_sensors_health: health,
                     voltage_battery: (volts * 1000.0) as u16,
                     current_battery: (amps * 100.0) as i16,
                     battery_remaining: pct,
@@ -1101,19 +1346,17 @@ impl Sitl {
             }
             32 => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                 time_boot_ms: ms,
-                x: v.pos[1],
-                y: v.pos[0],
-                z: -v.alt,
+                x: v.pos[1] - v.origin[1],
+                y: v.pos[0] - v.origin[0],
+                z: -v.alt_estimate(ms, self.cfg.alt_noise_m),
                 vx: v.vel[1],
                 vy: v.vel[0],
                 vz: -v.climb,
             }),
             33 => {
-                let home = self.cfg.home;
-                let lat = home.lat_deg + (v.pos[1] as f64 / EARTH_RADIUS_M).to_degrees();
-                let lon = home.lon_deg
-                    + (v.pos[0] as f64 / (EARTH_RADIUS_M * home.lat_deg.to_radians().cos()))
-                        .to_degrees();
+                let a = &self.cfg.anchor;
+                let (lat, lon) = a.geodetic_of_mission(v.pos);
+                let alt = v.alt_estimate(ms, self.cfg.alt_noise_m);
                 let hdg = if v.vel == [0.0; 2] {
                     u16::MAX
                 } else {
@@ -1126,14 +1369,49 @@ impl Sitl {
                     time_boot_ms: ms,
                     lat: (lat * 1e7).round() as i32,
                     lon: (lon * 1e7).round() as i32,
-                    alt: ((home.alt_m + v.alt as f64) * 1000.0).round() as i32,
-                    relative_alt: (v.alt * 1000.0).round() as i32,
+                    alt: ((a.alt_m + f64::from(alt)) * 1000.0).round() as i32,
+                    relative_alt: (alt * 1000.0).round() as i32,
                     vx: (v.vel[1] * 100.0) as i16,
                     vy: (v.vel[0] * 100.0) as i16,
                     vz: (-v.climb * 100.0) as i16,
                     hdg,
                 })
             }
+            49 => {
+                let a = &self.cfg.anchor;
+                let (lat, lon) = a.geodetic_of_mission(v.origin);
+                MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                    latitude: (lat * 1e7).round() as i32,
+                    longitude: (lon * 1e7).round() as i32,
+                    altitude: (a.alt_m * 1000.0).round() as i32,
+                })
+            }
+            242 => {
+                let a = &self.cfg.anchor;
+                let (lat, lon) = a.geodetic_of_mission(v.home);
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: (lat * 1e7).round() as i32,
+                    longitude: (lon * 1e7).round() as i32,
+                    altitude: (a.alt_m * 1000.0).round() as i32,
+                    x: v.home[1] - v.origin[1],
+                    y: v.home[0] - v.origin[0],
+                    z: 0.0,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    ..Default::default()
+                })
+            }
+            245 => MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: if !v.airborne() {
+                    MavLandedState::MAV_LANDED_STATE_ON_GROUND
+                } else if v.takeoff_to.is_some() {
+                    MavLandedState::MAV_LANDED_STATE_TAKEOFF
+                } else if v.mode == FlightMode::Land || v.exhausted {
+                    MavLandedState::MAV_LANDED_STATE_LANDING
+                } else {
+                    MavLandedState::MAV_LANDED_STATE_IN_AIR
+                },
+            }),
             30 => MavMessage::ATTITUDE(ATTITUDE_DATA {
                 time_boot_ms: ms,
                 yaw: if v.vel == [0.0; 2] {
@@ -1294,7 +1572,8 @@ pub struct SitlReport {
     /// Simulated time (s).
     pub sim_time_s: f32,
     /// Mission time 0 (simulated s): the `time_boot_ms` stamped on the first
-    /// honoured setpoint, or its arrival time when unstamped.
+    /// honoured setpoint that moves a vehicle, or its arrival time when
+    /// unstamped.
     pub mission_start_s: Option<f32>,
     /// Every vehicle that flew has landed or disarmed.
     pub complete: bool,

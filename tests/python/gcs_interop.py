@@ -5,8 +5,9 @@ Usage: gcs_interop.py BASE_PORT N_VEHICLES SPEEDUP
 
 Checks, and exits non-zero with a message on the first failure:
 1. every vehicle's HEARTBEAT arrives with system id i + 1 (a quadrotor);
-2. vehicle 2 switches to GUIDED (MAV_CMD_DO_SET_MODE, ACCEPTED), arms, and
-   takes off (ACCEPTED) to 10 m;
+2. vehicle 2 passes its pre-arm checks (SYS_STATUS), switches to GUIDED
+   (MAV_CMD_DO_SET_MODE, ACCEPTED), arms, and takes off (ACCEPTED) to 10 m
+   (its altitude estimate: within 5 cm);
 3. a velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, type_mask 0x0DC7,
    2 m/s north) moves its LOCAL_POSITION_NED north, not east;
 4. bogus commands (one in the common dialect, one outside it) get
@@ -75,7 +76,17 @@ def command(cmd, *params, expect=mavutil.mavlink.MAV_RESULT_ACCEPTED):
     fail(f"no COMMAND_ACK for command {cmd}")
 
 
-# 2. Guided (ArduCopter mode 4), arm, take off.
+# 2. Wait for the pre-arm checks (SYS_STATUS), then guided (ArduCopter
+#    mode 4), arm, take off.
+PREARM = mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
+ready = recv(
+    v,
+    "SYS_STATUS",
+    lambda m: m.onboard_control_sensors_present & PREARM and m.onboard_control_sensors_health & PREARM,
+    timeout=20.0,
+)
+if ready is None:
+    fail("vehicle 2 never passed its pre-arm checks")
 gcs_heartbeat()
 command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
 if recv(v, "HEARTBEAT", lambda m: m.custom_mode == 4) is None:

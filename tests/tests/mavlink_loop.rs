@@ -4,7 +4,11 @@
 //!
 //! The SITL runs 20× faster than real time and the bridge at 20 control
 //! ticks per wall second, i.e. one decision per simulated second, the Δt
-//! the policy was trained at.
+//! the policy was trained at, with setpoints streamed at 10 Hz of vehicle
+//! time. The vehicles are strict (the SITL's default): each boots at its
+//! own launch point with its own local origin, passes its pre-arm checks
+//! only after a boot delay, reports a biased and noisy altitude, and takes
+//! PX4's or ArduCopter's mode numbers and takeoff semantics.
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -15,6 +19,7 @@ use swarmpilot_e2e::{swarmpilot_json, temp_dir, wait_bounded, workspace_bin, wor
 
 const SPEEDUP: &str = "20";
 const RATE: &str = "20";
+const STREAM_RATE: &str = "200";
 
 fn blob() -> PathBuf {
     workspace_root().join("tests/fixtures/demo-3x8.blob")
@@ -69,7 +74,8 @@ fn fly(tag: &str, seed: u64, base_port: u16, sitl_extra: &[&str], bridge_extra: 
             "--base-port",
             &port_s,
         ])
-        .args(["--rate", RATE, "--connect-timeout", "10", "--retry", "0.1"])
+        .args(["--rate", RATE, "--stream-rate", STREAM_RATE])
+        .args(["--connect-timeout", "10", "--retry", "0.1"])
         .args(default_arg(bridge_extra, "--max-time", "40"))
         .arg("--report")
         .arg(&bridge_p)
@@ -128,11 +134,23 @@ fn f64_of(v: &Value, k: &str) -> f64 {
 
 #[test]
 fn bridge_flies_the_sitl_mission_as_the_simulator_does() {
+    flies_as_the_simulator_does("ardupilot", 24000);
+}
+
+#[test]
+fn bridge_flies_px4_vehicles_as_the_simulator_does() {
+    flies_as_the_simulator_does("px4", 24100);
+}
+
+/// Seeds 0–5 against strict vehicles of `autopilot`: every vehicle lands,
+/// the bridge's view matches the ground truth fault by fault, and the
+/// coverage matches the in-process simulator's.
+fn flies_as_the_simulator_does(autopilot: &str, port0: u16) {
     let seeds = 0..6u64;
     let mut sitl_cov = Vec::new();
     let mut sim_cov = Vec::new();
     for seed in seeds.clone() {
-        let base = 24000 + 10 * seed as u16;
+        let base = port0 + 10 * seed as u16;
         // Noise on the bridge's ports while it flies: garbage datagrams and a
         // valid heartbeat from a system it does not talk to.
         let spam = std::thread::spawn(move || {
@@ -149,7 +167,13 @@ fn bridge_flies_the_sitl_mission_as_the_simulator_does() {
                 std::thread::sleep(Duration::from_millis(100));
             }
         });
-        let f = fly("loop", seed, base, &[], &[]);
+        let f = fly(
+            &format!("loop-{autopilot}"),
+            seed,
+            base,
+            &["--autopilot", autopilot],
+            &[],
+        );
         spam.join().unwrap();
         assert!(f.bridge_ok, "bridge failed on seed {seed}: {}", summary(&f));
         let (t, b) = (&f.truth, &f.bridge);

@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use swarmpilot_bridge::bridge::{self, BridgeConfig};
+use swarmpilot_bridge::geo::Anchor;
 use swarmpilot_bridge::link::read_signing_key;
 use swarmpilot_runtime::policy::Policy;
 use swarmpilot_sim::grouping::{Grouper, HeuristicGrouper};
@@ -41,6 +42,21 @@ struct Args {
     /// Δt of vehicle time: with a SITL at --speedup X use X/Δt.
     #[arg(long, default_value_t = 1.0)]
     rate: f64,
+    /// Setpoints per second to each vehicle, from before the mode switch
+    /// until landing (PX4's OFFBOARD needs more than 2 Hz of vehicle time;
+    /// with a SITL at --speedup X, use 10·X).
+    #[arg(long, default_value_t = 10.0)]
+    stream_rate: f64,
+    /// Where the mission area is: LAT,LON,ALT[,ROTATION] of its south-west
+    /// corner (degrees, metres AMSL, bearing of its y axis in degrees).
+    /// Each vehicle's telemetry is placed in the area from its own origin
+    /// (GPS_GLOBAL_ORIGIN) through it. Default: the SITL's default.
+    #[arg(long, value_parser = Anchor::parse)]
+    anchor: Option<Anchor>,
+    /// The bridge's MAVLink system id (ArduCopter's GCS failsafe watches
+    /// SYSID_MYGCS only: set it to this id where that failsafe is wanted).
+    #[arg(long, default_value_t = swarmpilot_bridge::bridge::BRIDGE_SYSTEM_ID)]
+    system_id: u8,
     /// Write the bridge's view of the mission here (JSON).
     #[arg(long)]
     report: Option<PathBuf>,
@@ -134,9 +150,21 @@ fn run(a: Args) -> Result<bool, String> {
         Some(p) => Some(read_signing_key(p).map_err(|e| e.to_string())?),
         None => None,
     };
+    if !(a.stream_rate.is_finite() && a.stream_rate > 2.0) {
+        return Err(format!(
+            "--stream-rate {}: expected more than 2 setpoints per second",
+            a.stream_rate
+        ));
+    }
+    if a.system_id == 0 {
+        return Err("--system-id 0 is the broadcast id".into());
+    }
     let cfg = BridgeConfig {
         base_port: a.base_port,
         rate_hz: a.rate,
+        stream_hz: a.stream_rate,
+        anchor: a.anchor.unwrap_or_default(),
+        system_id: a.system_id,
         lost_after: seconds("--lost-after", a.lost_after)?,
         connect_timeout: seconds("--connect-timeout", a.connect_timeout)?,
         retry: seconds("--retry", a.retry)?,

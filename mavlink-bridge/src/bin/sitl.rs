@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use swarmpilot_bridge::link::read_signing_key;
 use swarmpilot_bridge::modes::Autopilot;
-use swarmpilot_bridge::sitl::{self, Home, Injection, RunOptions, Sitl, SitlConfig};
+use swarmpilot_bridge::sitl::{self, Anchor, Injection, RunOptions, Sitl, SitlConfig};
 use swarmpilot_sim::Scenario;
 
 /// Simulated vehicles that ground stations and the bridge talk to.
@@ -47,9 +47,23 @@ struct Args {
     /// Autopilot to impersonate (mode numbers and autopilot id).
     #[arg(long, value_enum, default_value_t = Autopilot::Ardupilot)]
     autopilot: Autopilot,
-    /// Home of the area's south-west corner: LAT,LON,ALT (degrees, metres AMSL).
-    #[arg(long, value_parser = parse_home)]
-    home: Option<Home>,
+    /// Where the area's south-west corner is: LAT,LON,ALT[,ROTATION]
+    /// (degrees, metres AMSL, bearing of the area's y axis in degrees).
+    #[arg(long, alias = "home", value_parser = Anchor::parse)]
+    anchor: Option<Anchor>,
+    /// The permissive vehicle of earlier versions: ready at boot, one shared
+    /// local origin, exact altitude, packed PX4 modes, any stream rate, RTL
+    /// around the zones. Without it each vehicle behaves as the autopilot it
+    /// impersonates (see the crate's documentation).
+    #[arg(long)]
+    lenient: bool,
+    /// Strict: seconds after boot before GPS, EKF origin and home are ready.
+    #[arg(long, default_value_t = 3.0)]
+    boot_time: f32,
+    /// Strict ArduCopter: system id whose heartbeats count for the GCS
+    /// failsafe (SYSID_MYGCS).
+    #[arg(long, default_value_t = 255)]
+    sysid_mygcs: u8,
     /// No ground-station heartbeat for this long while flying: return to launch (s).
     #[arg(long, default_value_t = 5.0)]
     gcs_timeout: f32,
@@ -69,23 +83,6 @@ struct Args {
     /// Stop after this much simulated time (s).
     #[arg(long)]
     max_time: Option<f32>,
-}
-
-fn parse_home(s: &str) -> Result<Home, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| x.trim().parse::<f64>().map_err(|e| format!("{x:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    match v.as_slice() {
-        &[lat, lon, alt] if (-90.0..=90.0).contains(&lat) && (-180.0..=180.0).contains(&lon) => {
-            Ok(Home {
-                lat_deg: lat,
-                lon_deg: lon,
-                alt_m: alt,
-            })
-        }
-        _ => Err("expected LAT,LON,ALT with |LAT| <= 90 and |LON| <= 180".into()),
-    }
 }
 
 fn parse_sys_at(s: &str) -> Result<(u8, &str), String> {
@@ -169,12 +166,25 @@ fn run(a: Args) -> Result<(), String> {
         Some(p) => Some(read_signing_key(p).map_err(|e| e.to_string())?),
         None => None,
     };
+    if !(a.boot_time.is_finite() && a.boot_time >= 0.0) {
+        return Err(format!("--boot-time {}: expected seconds ≥ 0", a.boot_time));
+    }
+    let base = if a.lenient {
+        SitlConfig::lenient(a.autopilot)
+    } else {
+        SitlConfig {
+            autopilot: a.autopilot,
+            boot_s: a.boot_time,
+            ..SitlConfig::default()
+        }
+    };
     let cfg = SitlConfig {
-        autopilot: a.autopilot,
         setpoint_timeout_s: a.setpoint_timeout,
         gcs_timeout_s: a.gcs_timeout,
-        home: a.home.unwrap_or_default(),
+        sysid_mygcs: a.sysid_mygcs,
+        anchor: a.anchor.unwrap_or_default(),
         injections,
+        ..base
     };
     let world = Sitl::new(&sc, a.seed, cfg);
     let stop = Arc::new(AtomicBool::new(false));

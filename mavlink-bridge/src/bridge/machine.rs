@@ -1,21 +1,51 @@
 //! The bridge as an I/O-free state machine, in the style of
 //! [`crate::sitl::Sitl`]: [`Bridge::handle`] takes each message a vehicle
-//! sent, [`Bridge::tick`] advances every vehicle's phase and, at each
-//! control tick, runs the actor and returns the messages to send. Time is
-//! passed in (a [`Duration`] since the bridge started), so tests drive it
-//! without sockets or clocks; [`super::run`] is the thin UDP driver.
+//! sent, [`Bridge::tick`] advances every vehicle's phase and returns the
+//! messages to send: commands, the setpoint stream, and at each control
+//! tick the actor's decisions. Time is passed in (a [`Duration`] since the
+//! bridge started), so tests drive it without sockets or clocks;
+//! [`super::run`] is the thin UDP driver.
 //!
-//! Per vehicle the phases go guided → armed → takeoff → climbing → ready;
-//! when every vehicle still heard is ready the swarm is grouped once and
-//! flown by the actor, until the faults are all inspected, the horizon
-//! passes, or a vehicle's energy nears what it needs to get home; then it
-//! returns and lands.
+//! Per vehicle, as the two autopilots need it:
+//!
+//! - **Preparing**: the streams it flies on are asked for
+//!   (MAV_CMD_SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED, BATTERY_STATUS,
+//!   EXTENDED_SYS_STATE) and its EKF origin (MAV_CMD_REQUEST_MESSAGE
+//!   GPS_GLOBAL_ORIGIN), each retried until it arrives; it may arm once
+//!   the origin and a position are known and SYS_STATUS (where it reports
+//!   the bit) says the pre-arm checks pass.
+//! - **ArduCopter**: GUIDED → arm → NAV_TAKEOFF (param7 above home) →
+//!   ready. **PX4**: arm → NAV_TAKEOFF (param7 AMSL: its origin's altitude
+//!   plus the mission's; param5/6 NaN, its own position) → OFFBOARD → ready.
+//! - When every vehicle still heard is ready, the swarm is grouped once and
+//!   flown by the actor; each vehicle is sent home when the faults are all
+//!   inspected, the horizon passes, or its energy nears what it needs to
+//!   get home. It flies home on the zone-avoiding route itself (not the
+//!   autopilot's straight-line RTL), then LANDs; it has landed when it
+//!   disarms.
+//!
+//! **Setpoints** stream at `stream_hz` from the start (PX4: OFFBOARD needs
+//! them before the switch; ArduCopter: paused during its guided takeoff,
+//! which a velocity target would end) until landing: zero velocity before
+//! the mission, the last decision between two control ticks, the route
+//! home when returning.
+//!
+//! **Commands** are retried until answered: with MAVLink's `confirmation`
+//! counting retransmissions when no COMMAND_ACK came, with doubling
+//! back-off after TEMPORARILY_REJECTED, DENIED or FAILED, and a longer
+//! wait after IN_PROGRESS or ACCEPTED (the phase advances on telemetry).
+//!
+//! **Frames.** Each vehicle reports LOCAL_POSITION_NED from its own EKF
+//! origin; GPS_GLOBAL_ORIGIN places that origin in the mission frame
+//! through the mission's [`Anchor`]. Velocity setpoints are rotated back
+//! into each vehicle's NED frame.
 
 use super::{mission_grouping, BridgeConfig, BridgeReport, BridgeVehicle, Phase};
+use crate::geo::Anchor;
 use crate::link::LinkStats;
 use crate::mission::{Mission, VehicleState};
 use crate::modes::{Autopilot, FlightMode};
-use crate::report::{fault_outcome, ALTITUDE_TOLERANCE_M, TAKEOFF_DONE_M};
+use crate::report::{fault_outcome, ALTITUDE_TOLERANCE_M};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use std::time::{Duration, Instant};
@@ -34,14 +64,21 @@ pub const VELOCITY_TYPE_MASK: u16 = 0x0DC7;
 pub const RESERVE_DESCENT_MPS: f32 = 1.0;
 /// Position stream the bridge asks each vehicle for (µs of vehicle time).
 pub const POSITION_INTERVAL_US: f32 = 100_000.0;
+/// Battery and landed-state streams it asks for (µs).
+pub const STATUS_INTERVAL_US: f32 = 1_000_000.0;
 /// A vehicle counts as airborne above this altitude (m) after a takeoff.
 pub const AIRBORNE_M: f32 = 0.3;
-/// A disarmed vehicle at or below this altitude (m) has landed.
-pub const LANDED_M: f32 = 0.05;
+/// A vehicle whose reported altitude is this close to the mission's has
+/// finished its takeoff (m): wider than a real EKF's altitude noise.
+pub const AT_ALTITUDE_M: f32 = 0.3;
+/// A returning vehicle this close to home lands (m).
+pub const HOME_RADIUS_M: f32 = 1.0;
 /// The component whose heartbeat states a vehicle's mode and arming
 /// (MAV_COMP_ID_AUTOPILOT1); other components (cameras, gimbals) of the
 /// same system do not.
 pub const AUTOPILOT_COMPONENT: u8 = 1;
+/// Longest back-off after a refusal, in multiples of the retry interval.
+pub const MAX_BACKOFF_RETRIES: u32 = 16;
 
 /// What [`Bridge::handle`] made of a message (for the link's counters).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,6 +104,64 @@ pub enum Status {
     TimedOut,
 }
 
+/// What a vehicle is asked for while preparing, in order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Want {
+    /// LOCAL_POSITION_NED at [`POSITION_INTERVAL_US`] (required).
+    Position,
+    /// Its EKF origin, GPS_GLOBAL_ORIGIN (required).
+    Origin,
+    /// BATTERY_STATUS (energy; optional: without it, SYS_STATUS's
+    /// percentage or full).
+    Battery,
+    /// EXTENDED_SYS_STATE (the landed state; optional).
+    LandedState,
+}
+
+impl Want {
+    const ALL: [Want; 4] = [
+        Want::Position,
+        Want::Origin,
+        Want::Battery,
+        Want::LandedState,
+    ];
+
+    fn required(self) -> bool {
+        matches!(self, Want::Position | Want::Origin)
+    }
+
+    fn request(self) -> (MavCmd, [f32; 7]) {
+        let interval = |id: f32, us: f32| {
+            (
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [id, us, 0.0, 0.0, 0.0, 0.0, 0.0],
+            )
+        };
+        match self {
+            Want::Position => interval(32.0, POSITION_INTERVAL_US),
+            Want::Origin => (
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [49.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            Want::Battery => interval(147.0, STATUS_INTERVAL_US),
+            Want::LandedState => interval(245.0, STATUS_INTERVAL_US),
+        }
+    }
+}
+
+/// The command a vehicle was last sent, awaiting or answered.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Pending {
+    cmd: MavCmd,
+    params: [f32; 7],
+    /// MAVLink's `confirmation`: retransmissions of this command.
+    confirmation: u8,
+    /// No COMMAND_ACK yet.
+    awaiting: bool,
+    /// The last answer.
+    result: Option<MavResult>,
+}
+
 /// One vehicle as the bridge tracks it: its telemetry and its phase.
 #[derive(Clone, Debug)]
 pub struct Vehicle {
@@ -82,20 +177,24 @@ pub struct Vehicle {
     pub rejoins: u32,
     /// Its phase.
     pub phase: Phase,
-    last_cmd: Option<Duration>,
     /// Its autopilot, from its heartbeat.
     pub autopilot: Autopilot,
     /// Motors armed, from its heartbeat.
     pub armed: bool,
     /// Its custom mode, from its heartbeat.
     pub custom_mode: u32,
-    /// A LOCAL_POSITION_NED has arrived.
+    /// Its local origin in the mission frame, from GPS_GLOBAL_ORIGIN.
+    pub origin: Option<Vec2>,
+    /// Its origin's altitude AMSL (m).
+    pub origin_amsl_m: Option<f32>,
+    /// A position in the mission frame is known (origin and a
+    /// LOCAL_POSITION_NED).
     pub have_pos: bool,
-    /// `[east, north]` (m).
+    /// `[east, north]`-like mission-frame position `[x, y]` (m).
     pub pos: Vec2,
-    /// `[east, north]` (m/s).
+    /// Mission-frame velocity (m/s).
     pub vel: Vec2,
-    /// Altitude above its origin (m).
+    /// Altitude above its origin, as it reports it (m).
     pub alt: f32,
     /// Its clock (`time_boot_ms` of the last position).
     pub time_ms: u32,
@@ -103,11 +202,29 @@ pub struct Vehicle {
     pub energy_used_j: Option<f32>,
     /// Battery left (%).
     pub battery_pct: Option<i8>,
-    workload: f32,
-    /// Its first reported position: where it returns to.
+    /// Pre-arm checks, where SYS_STATUS reports them.
+    pub prearm_ok: Option<bool>,
+    /// Its landed state, from EXTENDED_SYS_STATE.
+    pub landed_state: Option<MavLandedState>,
+    /// Its first position: where it returns to.
     pub home: Option<Vec2>,
     /// Why it was sent home.
     pub return_reason: Option<&'static str>,
+    /// Commands retransmitted for want of an ACK.
+    pub retransmissions: u32,
+    /// Commands answered with anything but ACCEPTED or IN_PROGRESS.
+    pub refusals: u32,
+    /// Since when setpoints stream to it without a pause (its clock,
+    /// `time_boot_ms`).
+    pub streaming_since_ms: Option<u32>,
+    workload: f32,
+    pending: Option<Pending>,
+    next_send: Duration,
+    backoff_retries: u32,
+    wants: [bool; Want::ALL.len()],
+    /// The velocity setpoint it streams (mission frame, m/s).
+    setpoint: Vec2,
+    local: Option<LOCAL_POSITION_NED_DATA>,
 }
 
 impl Vehicle {
@@ -119,10 +236,11 @@ impl Vehicle {
             lost_events: 0,
             rejoins: 0,
             phase: Phase::Waiting,
-            last_cmd: None,
             autopilot: Autopilot::Ardupilot,
             armed: false,
             custom_mode: 0,
+            origin: None,
+            origin_amsl_m: None,
             have_pos: false,
             pos: [0.0; 2],
             vel: [0.0; 2],
@@ -130,9 +248,20 @@ impl Vehicle {
             time_ms: 0,
             energy_used_j: None,
             battery_pct: None,
-            workload: 0.0,
+            prearm_ok: None,
+            landed_state: None,
             home: None,
             return_reason: None,
+            retransmissions: 0,
+            refusals: 0,
+            workload: 0.0,
+            pending: None,
+            next_send: Duration::ZERO,
+            backoff_retries: 0,
+            wants: [false; Want::ALL.len()],
+            streaming_since_ms: None,
+            setpoint: [0.0; 2],
+            local: None,
         }
     }
 
@@ -151,8 +280,48 @@ impl Vehicle {
         }
     }
 
-    fn due(&self, now: Duration, retry: Duration) -> bool {
-        self.last_cmd.is_none_or(|t| now.saturating_sub(t) >= retry)
+    /// May it arm: origin and position known, every required stream
+    /// arrived, and pre-arm checks passing where reported.
+    pub fn ready_to_arm(&self) -> bool {
+        self.have_pos
+            && Want::ALL
+                .iter()
+                .zip(&self.wants)
+                .all(|(w, &got)| got || !w.required())
+            && self.prearm_ok != Some(false)
+    }
+
+    /// Whether a vehicle that has flown is down: disarmed, and not in the
+    /// air by its landed state.
+    fn down(&self) -> bool {
+        !self.armed && self.landed_state != Some(MavLandedState::MAV_LANDED_STATE_IN_AIR)
+    }
+
+    fn due(&self, now: Duration) -> bool {
+        now >= self.next_send
+    }
+
+    /// A new phase: its first command goes out at once.
+    fn enter(&mut self, phase: Phase, now: Duration) {
+        self.phase = phase;
+        self.pending = None;
+        self.next_send = now;
+        self.backoff_retries = 0;
+    }
+
+    /// Maps the last LOCAL_POSITION_NED into the mission frame (once the
+    /// origin is known).
+    fn locate(&mut self, anchor: &Anchor) {
+        let (Some(p), Some(origin)) = (self.local.as_ref(), self.origin) else {
+            return;
+        };
+        let d = anchor.enu_to_mission([f64::from(p.y), f64::from(p.x)]);
+        self.pos = [origin[0] + d[0], origin[1] + d[1]];
+        self.vel = anchor.enu_to_mission([f64::from(p.vy), f64::from(p.vx)]);
+        self.alt = -p.z;
+        self.time_ms = p.time_boot_ms;
+        self.have_pos = true;
+        self.home.get_or_insert(self.pos);
     }
 }
 
@@ -179,8 +348,10 @@ pub struct Bridge<'p> {
     send_home: Option<&'static str>,
     new_pos: bool,
     next_tick: Duration,
+    next_stream: Duration,
     control_ticks: u64,
     setpoints: u64,
+    actor_steps: u64,
     actor_ns: u128,
     scratch: Scratch,
     obs: [f32; OBS_DIM],
@@ -217,8 +388,10 @@ impl<'p> Bridge<'p> {
             send_home: None,
             new_pos: false,
             next_tick: Duration::ZERO,
+            next_stream: Duration::ZERO,
             control_ticks: 0,
             setpoints: 0,
+            actor_steps: 0,
             actor_ns: 0,
             scratch: Scratch::new(),
             obs: [0.0; OBS_DIM],
@@ -246,14 +419,15 @@ impl<'p> Bridge<'p> {
         self.mission_time_s
     }
 
-    /// When the next control tick is due (bridge time): the driver may
-    /// sleep until then.
-    pub fn next_tick(&self) -> Duration {
-        self.next_tick
+    /// When the bridge next has something to send (bridge time): the
+    /// driver may sleep until then.
+    pub fn next_wake(&self) -> Duration {
+        self.next_tick.min(self.next_stream)
     }
 
     /// Takes the log lines written since the last call (phase changes,
-    /// inspections, vehicles' STATUSTEXTs, lost and found).
+    /// refused commands, inspections, vehicles' STATUSTEXTs, lost and
+    /// found).
     pub fn take_log(&mut self) -> Vec<String> {
         std::mem::take(&mut self.log)
     }
@@ -267,6 +441,8 @@ impl<'p> Bridge<'p> {
         msg: &MavMessage,
         now: Duration,
     ) -> Handled {
+        let anchor = self.cfg.anchor;
+        let retry = self.cfg.retry;
         let Some(tr) = self.vehicles.get_mut(i) else {
             return Handled::Foreign;
         };
@@ -294,23 +470,37 @@ impl<'p> Bridge<'p> {
                 }
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
-                tr.pos = [p.y, p.x];
-                tr.vel = [p.vy, p.vx];
-                tr.alt = -p.z;
-                tr.time_ms = p.time_boot_ms;
-                tr.have_pos = true;
-                tr.home.get_or_insert(tr.pos);
+                tr.local = Some(p.clone());
+                tr.wants[0] = true;
+                tr.locate(&anchor);
                 self.new_pos = true;
+            }
+            MavMessage::GPS_GLOBAL_ORIGIN(o) => {
+                let lat = f64::from(o.latitude) * 1e-7;
+                let lon = f64::from(o.longitude) * 1e-7;
+                tr.origin = Some(anchor.mission_of_geodetic(lat, lon));
+                tr.origin_amsl_m = Some(o.altitude as f32 / 1000.0);
+                tr.wants[1] = true;
+                tr.locate(&anchor);
             }
             MavMessage::BATTERY_STATUS(b) => {
                 if b.energy_consumed >= 0 {
                     tr.energy_used_j = Some(b.energy_consumed as f32 * 100.0);
                 }
                 tr.battery_pct = (b.battery_remaining >= 0).then_some(b.battery_remaining);
+                tr.wants[2] = true;
+            }
+            MavMessage::EXTENDED_SYS_STATE(x) => {
+                tr.landed_state = Some(x.landed_state);
+                tr.wants[3] = true;
             }
             MavMessage::SYS_STATUS(s) => {
-                if s.battery_remaining >= 0 {
+                if s.battery_remaining >= 0 && tr.energy_used_j.is_none() {
                     tr.battery_pct = Some(s.battery_remaining);
+                }
+                let bit = MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+                if s.onboard_control_sensors_present.contains(bit) {
+                    tr.prearm_ok = Some(s.onboard_control_sensors_health.contains(bit));
                 }
             }
             MavMessage::STATUSTEXT(t) => {
@@ -318,19 +508,51 @@ impl<'p> Bridge<'p> {
                 let line = format!("vehicle {}: {text}", tr.sys);
                 self.log.push(line);
             }
-            MavMessage::COMMAND_ACK(_)
-            | MavMessage::GLOBAL_POSITION_INT(_)
-            | MavMessage::ATTITUDE(_) => {}
+            MavMessage::COMMAND_ACK(a) => {
+                let Some(p) = tr.pending.as_mut().filter(|p| p.cmd == a.command) else {
+                    return Handled::Used; // an answer to an older command
+                };
+                p.awaiting = false;
+                p.result = Some(a.result);
+                use MavResult::*;
+                match a.result {
+                    MAV_RESULT_ACCEPTED => {
+                        tr.backoff_retries = 0;
+                        tr.next_send = now + retry * 4;
+                    }
+                    MAV_RESULT_IN_PROGRESS => tr.next_send = now + retry * 10,
+                    r => {
+                        tr.refusals += 1;
+                        tr.backoff_retries = (tr.backoff_retries * 2).clamp(1, MAX_BACKOFF_RETRIES);
+                        tr.next_send = now + retry * tr.backoff_retries;
+                        let line = format!("vehicle {}: {:?} answered {r:?}", tr.sys, a.command);
+                        // An optional stream the vehicle does not give is
+                        // not asked for again.
+                        if matches!(r, MAV_RESULT_UNSUPPORTED | MAV_RESULT_DENIED) {
+                            for (k, w) in Want::ALL.iter().enumerate() {
+                                if !w.required() && w.request() == (p.cmd, p.params) {
+                                    tr.wants[k] = true;
+                                }
+                            }
+                        }
+                        self.log.push(line);
+                    }
+                }
+            }
+            MavMessage::GLOBAL_POSITION_INT(_)
+            | MavMessage::ATTITUDE(_)
+            | MavMessage::HOME_POSITION(_) => {}
             _ => return Handled::Unhandled,
         }
         Handled::Used
     }
 
     /// Advances the bridge to bridge time `now`: lost and found, the
-    /// inspections telemetry shows, every vehicle's phase, the mission
-    /// start (grouping the swarm with `grouper`), and, when a control tick
-    /// is due, the heartbeat and one actor step per flying vehicle.
-    /// Messages to send are appended to `out` as `(vehicle index, message)`.
+    /// inspections telemetry shows, every vehicle's phase and the command
+    /// it needs, the mission start (grouping the swarm with `grouper`), at
+    /// a control tick the bridge's heartbeat and one actor step per flying
+    /// vehicle, and the setpoint stream. Messages to send are appended to
+    /// `out` as `(vehicle index, message)`.
     pub fn tick(
         &mut self,
         now: Duration,
@@ -344,7 +566,7 @@ impl<'p> Bridge<'p> {
         for i in 0..self.vehicles.len() {
             self.advance(i, now, out);
         }
-        self.start_mission(grouper);
+        self.start_mission(grouper, now);
         if self.groups.is_some() && self.send_home.is_none() {
             if self.done_t.iter().all(|t| t.is_finite()) {
                 self.send_home = Some("mission_done");
@@ -359,6 +581,14 @@ impl<'p> Bridge<'p> {
                 self.next_tick = now + tick;
             }
             self.control(out);
+        }
+        if now >= self.next_stream {
+            let period = Duration::from_secs_f64(1.0 / self.cfg.stream_hz.max(1e-3));
+            self.next_stream += period;
+            if self.next_stream < now {
+                self.next_stream = now + period;
+            }
+            self.stream(out);
         }
     }
 
@@ -405,8 +635,8 @@ impl<'p> Bridge<'p> {
             grouping_error: self.grouping_error.clone(),
             control_ticks: self.control_ticks,
             setpoints: self.setpoints,
-            actor_us: if self.setpoints > 0 {
-                self.actor_ns as f64 / self.setpoints as f64 / 1000.0
+            actor_us: if self.actor_steps > 0 {
+                self.actor_ns as f64 / self.actor_steps as f64 / 1000.0
             } else {
                 0.0
             },
@@ -425,6 +655,10 @@ impl<'p> Bridge<'p> {
                     battery_pct: t.battery_pct,
                     return_reason: t.return_reason,
                     group: self.groups.as_ref().map_or(0, |g| g.label(i)),
+                    autopilot: t.autopilot,
+                    origin: t.origin,
+                    retransmissions: t.retransmissions,
+                    refusals: t.refusals,
                     link: links.get(i).copied().unwrap_or_default(),
                 })
                 .collect(),
@@ -443,7 +677,7 @@ impl<'p> Bridge<'p> {
             } else if tr.lost && !silent {
                 tr.lost = false;
                 tr.rejoins += 1;
-                tr.last_cmd = None;
+                tr.next_send = now;
                 self.log.push(format!("vehicle {} rejoined", tr.sys));
             }
         }
@@ -505,6 +739,8 @@ impl<'p> Bridge<'p> {
         }
     }
 
+    /// Sends `cmd` to vehicle `i` (a retransmission, with `confirmation`
+    /// counting up, if it is the command still awaiting its ACK).
     fn command(
         &mut self,
         i: usize,
@@ -513,8 +749,23 @@ impl<'p> Bridge<'p> {
         p: [f32; 7],
         out: &mut Vec<(usize, MavMessage)>,
     ) {
+        let retry = self.cfg.retry;
         let tr = &mut self.vehicles[i];
-        tr.last_cmd = Some(now);
+        let confirmation = match tr.pending {
+            Some(q) if q.cmd == cmd && q.params == p && q.awaiting => {
+                tr.retransmissions += 1;
+                q.confirmation.saturating_add(1)
+            }
+            _ => 0,
+        };
+        tr.pending = Some(Pending {
+            cmd,
+            params: p,
+            confirmation,
+            awaiting: true,
+            result: None,
+        });
+        tr.next_send = now + retry;
         out.push((
             i,
             MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -528,7 +779,7 @@ impl<'p> Bridge<'p> {
                 command: cmd,
                 target_system: tr.sys,
                 target_component: AUTOPILOT_COMPONENT,
-                confirmation: 0,
+                confirmation,
             }),
         ));
     }
@@ -540,12 +791,12 @@ impl<'p> Bridge<'p> {
         m: FlightMode,
         out: &mut Vec<(usize, MavMessage)>,
     ) {
-        let custom = self.vehicles[i].autopilot.custom_mode(m, false);
+        let [p1, p2, p3] = self.vehicles[i].autopilot.set_mode_params(m);
         self.command(
             i,
             now,
             MavCmd::MAV_CMD_DO_SET_MODE,
-            [1.0, custom as f32, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [p1, p2, p3, 0.0, 0.0, 0.0, 0.0],
             out,
         );
     }
@@ -557,36 +808,43 @@ impl<'p> Bridge<'p> {
             return;
         }
         let before = tr.phase;
-        let due = tr.due(now, self.cfg.retry);
+        let due = tr.due(now);
+        let px4 = tr.autopilot == Autopilot::Px4;
         let h = self.sc.world.altitude_m;
         let (vmax, emax) = (self.sc.uav.v_max_mps, self.sc.uav.e_max_j);
         match before {
-            Phase::Waiting => {
-                self.command(
-                    i,
-                    now,
-                    MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                    [32.0, POSITION_INTERVAL_US, 0.0, 0.0, 0.0, 0.0, 0.0],
-                    out,
-                );
-                let tr = &mut self.vehicles[i];
-                tr.phase = Phase::SetGuided;
-                tr.last_cmd = None;
+            Phase::Waiting => self.vehicles[i].enter(Phase::Preparing, now),
+            Phase::Preparing => {
+                if tr.ready_to_arm() {
+                    let next = if px4 { Phase::Arm } else { Phase::SetGuided };
+                    self.vehicles[i].enter(next, now);
+                } else if due {
+                    // The first stream or message not yet arrived; the
+                    // optional ones once the required ones have.
+                    let want = Want::ALL.iter().zip(&tr.wants).find(|(_, &got)| !got);
+                    if let Some((w, _)) = want {
+                        let (cmd, p) = w.request();
+                        self.command(i, now, cmd, p, out);
+                    }
+                }
             }
             Phase::SetGuided => {
+                // PX4 accepts OFFBOARD only once setpoints stream: give the
+                // stream a second of the vehicle's time first.
+                let streamed = tr
+                    .streaming_since_ms
+                    .is_some_and(|t| tr.time_ms.saturating_sub(t) >= 1000);
                 if tr.mode() == Some(FlightMode::Guided) {
-                    let tr = &mut self.vehicles[i];
-                    tr.phase = Phase::Arm;
-                    tr.last_cmd = None;
-                } else if due {
+                    // ArduCopter arms next; PX4 has taken off already.
+                    let next = if px4 { Phase::Ready } else { Phase::Arm };
+                    self.vehicles[i].enter(next, now);
+                } else if due && (streamed || !px4) {
                     self.set_mode(i, now, FlightMode::Guided, out);
                 }
             }
             Phase::Arm => {
                 if tr.armed {
-                    let tr = &mut self.vehicles[i];
-                    tr.phase = Phase::Takeoff;
-                    tr.last_cmd = None;
+                    self.vehicles[i].enter(Phase::Takeoff, now);
                 } else if due {
                     self.command(
                         i,
@@ -599,37 +857,48 @@ impl<'p> Bridge<'p> {
             }
             Phase::Takeoff => {
                 if tr.alt > AIRBORNE_M {
-                    self.vehicles[i].phase = Phase::Climbing;
+                    self.vehicles[i].enter(Phase::Climbing, now);
                 } else if !tr.armed {
-                    self.vehicles[i].phase = Phase::Arm; // auto-disarmed: arm again
+                    self.vehicles[i].enter(Phase::Arm, now); // auto-disarmed: arm again
                 } else if due {
-                    self.command(
-                        i,
-                        now,
-                        MavCmd::MAV_CMD_NAV_TAKEOFF,
-                        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, h],
-                        out,
-                    );
+                    // PX4: param7 AMSL, NaN latitude/longitude (here);
+                    // ArduCopter: param7 above home.
+                    let p = if px4 {
+                        let amsl = tr.origin_amsl_m.unwrap_or(0.0) + h;
+                        [0.0, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, amsl]
+                    } else {
+                        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, h]
+                    };
+                    self.command(i, now, MavCmd::MAV_CMD_NAV_TAKEOFF, p, out);
                 }
             }
             Phase::Climbing => {
-                if (tr.alt - h).abs() <= TAKEOFF_DONE_M {
-                    self.vehicles[i].phase = if self.groups.is_some() {
+                if (tr.alt - h).abs() <= AT_ALTITUDE_M {
+                    let next = if px4 {
+                        Phase::SetGuided
+                    } else if self.groups.is_some() {
                         Phase::Flying
                     } else {
                         Phase::Ready
                     };
+                    self.vehicles[i].enter(next, now);
+                } else if !tr.armed && tr.down() {
+                    self.vehicles[i].enter(Phase::Arm, now);
                 }
             }
-            Phase::Ready | Phase::Landed => {}
+            Phase::Ready => {
+                if self.groups.is_some() {
+                    self.vehicles[i].enter(Phase::Flying, now);
+                }
+            }
+            Phase::Landed => {}
             Phase::Flying => {
-                if !tr.armed && tr.alt <= LANDED_M {
-                    self.vehicles[i].phase = Phase::Landed; // its own failsafe landed it
+                if tr.down() {
+                    self.vehicles[i].enter(Phase::Landed, now); // its own failsafe landed it
                 } else if let Some(reason) = self.send_home {
                     let tr = &mut self.vehicles[i];
                     tr.return_reason = Some(reason);
-                    tr.phase = Phase::Returning;
-                    tr.last_cmd = None;
+                    tr.enter(Phase::Returning, now);
                 } else {
                     // Energy for the way home and the descent, with margin.
                     let (d, _) = self.nav.route(tr.pos, tr.home.unwrap_or(tr.pos));
@@ -639,8 +908,7 @@ impl<'p> Bridge<'p> {
                     if left <= self.cfg.reserve_factor * need {
                         let tr = &mut self.vehicles[i];
                         tr.return_reason = Some("low_energy");
-                        tr.phase = Phase::Returning;
-                        tr.last_cmd = None;
+                        tr.enter(Phase::Returning, now);
                     } else if tr.mode() != Some(FlightMode::Guided) && due {
                         // Rejoined after a failsafe: take it back.
                         self.set_mode(i, now, FlightMode::Guided, out);
@@ -648,14 +916,21 @@ impl<'p> Bridge<'p> {
                 }
             }
             Phase::Returning => {
-                if !tr.armed && tr.alt <= LANDED_M {
-                    self.vehicles[i].phase = Phase::Landed;
-                } else if !matches!(
-                    tr.mode(),
-                    Some(FlightMode::ReturnToLaunch | FlightMode::Land)
-                ) && due
-                {
-                    self.command(i, now, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7], out);
+                let home = tr.home.unwrap_or(tr.pos);
+                let d = (home[0] - tr.pos[0]).hypot(home[1] - tr.pos[1]);
+                if tr.down() {
+                    self.vehicles[i].enter(Phase::Landed, now);
+                } else if d <= HOME_RADIUS_M {
+                    self.vehicles[i].enter(Phase::Landing, now);
+                } else if tr.mode() != Some(FlightMode::Guided) && due {
+                    self.set_mode(i, now, FlightMode::Guided, out);
+                }
+            }
+            Phase::Landing => {
+                if tr.down() {
+                    self.vehicles[i].enter(Phase::Landed, now);
+                } else if tr.mode() != Some(FlightMode::Land) && due {
+                    self.command(i, now, MavCmd::MAV_CMD_NAV_LAND, [0.0; 7], out);
                 }
             }
         }
@@ -668,7 +943,7 @@ impl<'p> Bridge<'p> {
 
     /// Mission start: once every vehicle still heard is at altitude, the
     /// swarm is grouped (as the blob was trained) and flown.
-    fn start_mission(&mut self, grouper: &mut dyn Grouper) {
+    fn start_mission(&mut self, grouper: &mut dyn Grouper, now: Duration) {
         let mut live = self
             .vehicles
             .iter()
@@ -716,13 +991,16 @@ impl<'p> Bridge<'p> {
         self.groups = Some(g);
         for tr in &mut self.vehicles {
             if tr.phase == Phase::Ready {
-                tr.phase = Phase::Flying;
+                tr.enter(Phase::Flying, now);
             }
         }
+        // The first decisions go out with this tick.
+        self.next_tick = now;
     }
 
     /// A control tick: the bridge's heartbeat to every vehicle, and one
-    /// actor step (a velocity setpoint) per flying vehicle in guided mode.
+    /// actor step per flying vehicle in guided mode (the velocity the
+    /// stream then sends).
     fn control(&mut self, out: &mut Vec<(usize, MavMessage)>) {
         self.control_ticks += 1;
         let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -761,8 +1039,8 @@ impl<'p> Bridge<'p> {
             .max()
             .unwrap_or(0);
         self.t0_ms.get_or_insert(tick_ms);
-        for (i, tr) in self.vehicles.iter().enumerate() {
-            if tr.lost || tr.phase != Phase::Flying || tr.mode() != Some(FlightMode::Guided) {
+        for (i, tr) in self.vehicles.iter_mut().enumerate() {
+            if tr.lost || tr.phase != Phase::Flying {
                 continue;
             }
             if self
@@ -775,14 +1053,57 @@ impl<'p> Bridge<'p> {
             let t_act = Instant::now();
             let a = self.policy.act(&self.obs, g.label(i), &mut self.scratch);
             self.actor_ns += t_act.elapsed().as_nanos();
+            self.actor_steps += 1;
             let (theta, v) = heading_and_speed(a[0], a[1], vmax);
-            let (sin, cos) = (theta.sin(), theta.cos());
+            tr.setpoint = [v * theta.cos(), v * theta.sin()];
+        }
+        // The decisions go out now, not at the next stream slot.
+        self.next_stream = Duration::ZERO;
+    }
+
+    /// The setpoint stream: each vehicle's current velocity in its own NED
+    /// frame. Zero before the mission, the actor's decision while flying
+    /// (in guided mode), the zone-avoiding route home when returning;
+    /// nothing while an ArduCopter takes off or once landing.
+    fn stream(&mut self, out: &mut Vec<(usize, MavMessage)>) {
+        let vmax = self.sc.uav.v_max_mps;
+        let anchor = self.cfg.anchor;
+        for (i, tr) in self.vehicles.iter_mut().enumerate() {
+            let px4 = tr.autopilot == Autopilot::Px4;
+            let paused = tr.lost
+                || tr.heard.is_none()
+                || matches!(tr.phase, Phase::Waiting | Phase::Landing | Phase::Landed)
+                || (!px4 && matches!(tr.phase, Phase::Takeoff | Phase::Climbing));
+            if paused {
+                tr.streaming_since_ms = None;
+                continue;
+            }
+            tr.streaming_since_ms.get_or_insert(tr.time_ms);
+            let v: Vec2 = match tr.phase {
+                Phase::Flying if tr.mode() == Some(FlightMode::Guided) => tr.setpoint,
+                Phase::Returning => {
+                    let home = tr.home.unwrap_or(tr.pos);
+                    let (_, wp) = self.nav.route(tr.pos, home);
+                    let d = [wp[0] - tr.pos[0], wp[1] - tr.pos[1]];
+                    let dist = d[0].hypot(d[1]);
+                    if dist > 1e-3 {
+                        // At most v_max, and slow enough to stop at home
+                        // within a second.
+                        let s = dist.min(vmax) / dist;
+                        [d[0] * s, d[1] * s]
+                    } else {
+                        [0.0; 2]
+                    }
+                }
+                _ => [0.0; 2],
+            };
+            let en = anchor.mission_to_enu(v);
             out.push((
                 i,
                 MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
                     time_boot_ms: tr.time_ms,
-                    vx: v * sin,
-                    vy: v * cos,
+                    vx: en[1] as f32,
+                    vy: en[0] as f32,
                     vz: 0.0,
                     type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_TYPE_MASK),
                     target_system: tr.sys,
@@ -821,11 +1142,11 @@ mod tests {
         }
     }
 
-    fn heartbeat(custom_mode: u32, armed: bool) -> MavMessage {
+    fn heartbeat_of(ap: Autopilot, custom_mode: u32, armed: bool) -> MavMessage {
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            autopilot: ap.mav_autopilot(),
             base_mode: if armed {
                 MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
             } else {
@@ -836,85 +1157,138 @@ mod tests {
         })
     }
 
-    fn position(p: Vec2, alt: f32, ms: u32) -> MavMessage {
+    fn heartbeat(custom_mode: u32, armed: bool) -> MavMessage {
+        heartbeat_of(Autopilot::Ardupilot, custom_mode, armed)
+    }
+
+    fn local(ne: [f32; 2], alt: f32, ms: u32) -> MavMessage {
         MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
             time_boot_ms: ms,
-            x: p[1],
-            y: p[0],
+            x: ne[0],
+            y: ne[1],
             z: -alt,
             ..Default::default()
         })
     }
 
-    fn commands(out: &[(usize, MavMessage)], i: usize) -> Vec<(MavCmd, [f32; 7])> {
+    fn origin_at(anchor: &Anchor, p: Vec2) -> MavMessage {
+        let (lat, lon) = anchor.geodetic_of_mission(p);
+        MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+            latitude: (lat * 1e7).round() as i32,
+            longitude: (lon * 1e7).round() as i32,
+            altitude: (anchor.alt_m * 1000.0) as i32,
+        })
+    }
+
+    fn ack(cmd: MavCmd, result: MavResult) -> MavMessage {
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: cmd,
+            result,
+        })
+    }
+
+    fn commands(out: &[(usize, MavMessage)], i: usize) -> Vec<COMMAND_LONG_DATA> {
         out.iter()
             .filter(|(j, _)| *j == i)
             .filter_map(|(_, m)| match m {
-                MavMessage::COMMAND_LONG(c) => Some((
-                    c.command,
-                    [
-                        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
-                    ],
-                )),
+                MavMessage::COMMAND_LONG(c) => Some(c.clone()),
                 _ => None,
             })
             .collect()
     }
 
-    fn setpoints(out: &[(usize, MavMessage)]) -> Vec<usize> {
+    fn setpoints(out: &[(usize, MavMessage)], i: usize) -> Vec<SET_POSITION_TARGET_LOCAL_NED_DATA> {
         out.iter()
-            .filter(|(_, m)| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
-            .map(|(i, _)| *i)
+            .filter(|(j, _)| *j == i)
+            .filter_map(|(_, m)| match m {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => Some(s.clone()),
+                _ => None,
+            })
             .collect()
     }
 
-    /// A scripted swarm: each vehicle answers the bridge's last command the
-    /// way an ArduCopter in GUIDED does, instantly.
+    /// A scripted swarm of one autopilot kind: each vehicle booted at its
+    /// launch point (its own origin) and answers every command ACCEPTED,
+    /// doing at once what it asks.
     struct Script {
+        ap: Autopilot,
+        anchor: Anchor,
+        boot: Vec<Vec2>,
         mode: Vec<u32>,
         armed: Vec<bool>,
         alt: Vec<f32>,
-        pos: Vec<Vec2>,
+        ne: Vec<[f32; 2]>,
+        acks: Vec<(usize, MavCmd)>,
     }
 
     impl Script {
-        fn new(sc: &Scenario) -> Self {
+        fn new(sc: &Scenario, ap: Autopilot) -> Self {
             let n = sc.n_uavs;
             Script {
+                ap,
+                anchor: Anchor::default(),
+                boot: Layout::of_seed(sc, 0).uavs,
                 mode: vec![0; n],
                 armed: vec![false; n],
                 alt: vec![0.0; n],
-                pos: Layout::of_seed(sc, 0).uavs,
+                ne: vec![[0.0; 2]; n],
+                acks: Vec::new(),
             }
         }
 
-        fn obey(&mut self, out: &[(usize, MavMessage)], h: f32) {
+        fn obey(&mut self, out: &[(usize, MavMessage)], h: f32, ground_amsl: f32) {
             for (i, m) in out {
-                if let MavMessage::COMMAND_LONG(c) = m {
-                    match c.command {
-                        MavCmd::MAV_CMD_DO_SET_MODE => self.mode[*i] = c.param2 as u32,
-                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => self.armed[*i] = c.param1 == 1.0,
-                        MavCmd::MAV_CMD_NAV_TAKEOFF => self.alt[*i] = h,
-                        _ => {}
+                let MavMessage::COMMAND_LONG(c) = m else {
+                    continue;
+                };
+                match c.command {
+                    MavCmd::MAV_CMD_DO_SET_MODE => {
+                        self.mode[*i] = match self.ap {
+                            Autopilot::Ardupilot => c.param2 as u32,
+                            Autopilot::Px4 => ((c.param2 as u32) << 16) | ((c.param3 as u32) << 24),
+                        }
                     }
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => self.armed[*i] = c.param1 == 1.0,
+                    MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                        self.alt[*i] = match self.ap {
+                            Autopilot::Ardupilot => c.param7,
+                            Autopilot::Px4 => c.param7 - ground_amsl,
+                        };
+                        if self.ap == Autopilot::Px4 {
+                            self.mode[*i] = self.ap.custom_mode(FlightMode::Hold, false);
+                        }
+                    }
+                    MavCmd::MAV_CMD_NAV_LAND => {
+                        self.alt[*i] = 0.0;
+                        self.armed[*i] = false;
+                    }
+                    _ => {}
                 }
+                let _ = h;
+                self.acks.push((*i, c.command));
             }
         }
 
-        fn report(&self, b: &mut Bridge<'_>, now: Duration) {
+        fn report(&mut self, b: &mut Bridge<'_>, now: Duration) {
+            let ms = now.as_millis() as u32;
             for i in 0..self.mode.len() {
                 let sys = (i + 1) as u8;
-                let ms = now.as_millis() as u32;
+                let a = from(sys, 1);
                 b.handle(
                     i,
-                    &from(sys, 1),
-                    &heartbeat(self.mode[i], self.armed[i]),
+                    &a,
+                    &heartbeat_of(self.ap, self.mode[i], self.armed[i]),
                     now,
                 );
+                b.handle(i, &a, &origin_at(&self.anchor, self.boot[i]), now);
+                b.handle(i, &a, &local(self.ne[i], self.alt[i], ms), now);
+            }
+            for (i, cmd) in self.acks.drain(..) {
+                let sys = (i + 1) as u8;
                 b.handle(
                     i,
                     &from(sys, 1),
-                    &position(self.pos[i], self.alt[i], ms),
+                    &ack(cmd, MavResult::MAV_RESULT_ACCEPTED),
                     now,
                 );
             }
@@ -931,86 +1305,274 @@ mod tests {
         until: impl Fn(&Bridge<'_>) -> bool,
     ) -> Duration {
         let h = b.sc.world.altitude_m;
+        let ground = s.anchor.alt_m as f32;
         let mut now = from_t;
         let mut out = Vec::new();
         while now < limit && !until(b) {
             s.report(b, now);
             out.clear();
             b.tick(now, &mut HeuristicGrouper, &mut out);
-            s.obey(&out, h);
+            s.obey(&out, h, ground);
             now += Duration::from_millis(50);
         }
         now
     }
 
-    #[test]
-    fn takes_every_vehicle_from_the_ground_to_the_mission() {
+    fn flies_the_swarm_up(ap: Autopilot) {
         let sc = Scenario::load("3x8").unwrap();
         let bytes = blob(&sc);
         let policy = Policy::from_bytes(&bytes).unwrap();
         let cfg = BridgeConfig::default();
         let mut b = Bridge::new(&policy, &sc, 0, &cfg);
         assert_eq!(b.faults(), Layout::of_seed(&sc, 0).faults.as_slice());
-        let mut out = Vec::new();
-        // Nothing heard: nothing but heartbeats to send.
-        b.tick(Duration::ZERO, &mut HeuristicGrouper, &mut out);
-        assert!(out
-            .iter()
-            .all(|(_, m)| matches!(m, MavMessage::HEARTBEAT(_))));
-        assert_eq!(b.status(Duration::from_secs(1)), Status::Running);
-        // Vehicle 1 heard: the position stream is asked for, then GUIDED.
-        let t = Duration::from_millis(100);
-        b.handle(0, &from(1, 1), &heartbeat(0, false), t);
-        out.clear();
-        b.tick(t, &mut HeuristicGrouper, &mut out);
-        assert_eq!(
-            commands(&out, 0),
-            [(
-                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [32.0, POSITION_INTERVAL_US, 0.0, 0.0, 0.0, 0.0, 0.0]
-            )]
+        let mut s = Script::new(&sc, ap);
+        let now = drive(
+            &mut b,
+            &mut s,
+            Duration::ZERO,
+            Duration::from_secs(30),
+            |b| b.groups().is_some(),
         );
-        out.clear();
-        b.tick(t, &mut HeuristicGrouper, &mut out);
-        assert_eq!(commands(&out, 0)[0].0, MavCmd::MAV_CMD_DO_SET_MODE);
-        assert_eq!(commands(&out, 0)[0].1[1], 4.0, "GUIDED's custom mode");
-        // Unanswered: resent only once `retry` has passed.
-        out.clear();
-        b.tick(t + cfg.retry / 2, &mut HeuristicGrouper, &mut out);
-        assert!(commands(&out, 0).is_empty());
-        b.tick(t + cfg.retry, &mut HeuristicGrouper, &mut out);
-        assert_eq!(commands(&out, 0).len(), 1);
-        assert_eq!(b.vehicles()[0].phase, Phase::SetGuided);
-
-        // The whole swarm, answering as a scripted ArduCopter.
-        let mut s = Script::new(&sc);
-        let now = drive(&mut b, &mut s, t, Duration::from_secs(30), |b| {
-            b.groups().is_some()
-        });
         let g = b
             .groups()
             .expect("the mission starts once all are at altitude");
+        // Each vehicle reports (0, 0) from its own origin: the bridge places
+        // it at its launch point in the mission frame.
+        for (v, p) in b.vehicles().iter().zip(&s.boot) {
+            assert!(
+                (v.pos[0] - p[0]).abs() < 0.05 && (v.pos[1] - p[1]).abs() < 0.05,
+                "{v:?}"
+            );
+            assert_eq!(v.autopilot, ap);
+        }
         assert_eq!(
             g,
-            &HeuristicGrouper::group_points_into(&s.pos, b.faults(), policy.groups())
+            &HeuristicGrouper::group_points_into(&s.boot, b.faults(), policy.groups())
         );
         assert!(b
             .vehicles()
             .iter()
             .all(|v| v.phase == Phase::Flying && v.armed));
         assert_eq!(s.alt, vec![sc.world.altitude_m; 3]);
-        // The next control tick sends every vehicle a velocity setpoint.
-        out.clear();
-        b.tick(b.next_tick(), &mut HeuristicGrouper, &mut out);
-        assert!(b.next_tick() > now);
-        assert_eq!(setpoints(&out), [0, 1, 2]);
-        assert_eq!(b.report(false, &[]).setpoints, 3);
+        assert!(s
+            .mode
+            .iter()
+            .all(|&m| ap.mode_of(m) == Some(FlightMode::Guided)));
+        // The next control tick decides, and the stream sends each vehicle
+        // its velocity at once.
+        let mut out = Vec::new();
+        b.tick(b.next_wake().max(now), &mut HeuristicGrouper, &mut out);
+        for i in 0..3 {
+            assert_eq!(setpoints(&out, i).len(), 1, "vehicle {i}: {out:?}");
+        }
         let log = b.take_log();
         assert!(
             log.iter().any(|l| l.starts_with("mission start")),
             "{log:?}"
         );
         assert!(b.take_log().is_empty());
+    }
+
+    #[test]
+    fn takes_ardupilot_vehicles_from_the_ground_to_the_mission() {
+        flies_the_swarm_up(Autopilot::Ardupilot);
+    }
+
+    #[test]
+    fn takes_px4_vehicles_from_the_ground_to_the_mission() {
+        flies_the_swarm_up(Autopilot::Px4);
+    }
+
+    #[test]
+    fn px4_gets_its_modes_as_main_and_sub_and_a_stream_before_offboard() {
+        let sc = Scenario::load("3x8").unwrap();
+        let bytes = blob(&sc);
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        let cfg = BridgeConfig::default();
+        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
+        let mut s = Script::new(&sc, Autopilot::Px4);
+        let mut sent = Vec::new();
+        let h = sc.world.altitude_m;
+        let mut now = Duration::ZERO;
+        while now < Duration::from_secs(20) && b.groups().is_none() {
+            s.report(&mut b, now);
+            let mut out = Vec::new();
+            b.tick(now, &mut HeuristicGrouper, &mut out);
+            s.obey(&out, h, s.anchor.alt_m as f32);
+            sent.extend(out.into_iter().map(|(i, m)| (now, i, m)));
+            now += Duration::from_millis(50);
+        }
+        let of0: Vec<&(Duration, usize, MavMessage)> =
+            sent.iter().filter(|(_, i, _)| *i == 0).collect();
+        let takeoff = of0
+            .iter()
+            .find_map(|(_, _, m)| match m {
+                MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                    Some(c.clone())
+                }
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(takeoff.param7, s.anchor.alt_m as f32 + h, "AMSL");
+        assert!(takeoff.param5.is_nan() && takeoff.param6.is_nan());
+        let (t_mode, mode) = of0
+            .iter()
+            .find_map(|(t, _, m)| match m {
+                MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
+                    Some((*t, c.clone()))
+                }
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(
+            (mode.param1, mode.param2, mode.param3),
+            (1.0, 6.0, 0.0),
+            "OFFBOARD"
+        );
+        // Before asking for OFFBOARD, setpoints streamed at `stream_hz`.
+        let before: Vec<Duration> = of0
+            .iter()
+            .filter(|(t, _, m)| {
+                *t < t_mode && matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))
+            })
+            .map(|(t, _, _)| *t)
+            .collect();
+        let last_second = before
+            .iter()
+            .filter(|&&t| t + Duration::from_secs(1) >= t_mode)
+            .count();
+        assert!(
+            last_second >= 9,
+            "{last_second} setpoints in the second before OFFBOARD"
+        );
+    }
+
+    #[test]
+    fn refusals_back_off_and_unanswered_commands_are_retransmitted() {
+        let sc = Scenario::load("3x8").unwrap();
+        let bytes = blob(&sc);
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        let cfg = BridgeConfig::default();
+        let r = cfg.retry;
+        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
+        let a = Anchor::default();
+        let v1 = from(1, 1);
+        let mut t = Duration::from_millis(10);
+        let mut out = Vec::new();
+        let step = |b: &mut Bridge<'_>, t: Duration, out: &mut Vec<(usize, MavMessage)>| {
+            out.clear();
+            b.handle(0, &v1, &heartbeat(0, false), t);
+            b.tick(t, &mut HeuristicGrouper, out);
+            commands(out, 0)
+        };
+        step(&mut b, t, &mut out); // Waiting -> Preparing
+        let first = step(&mut b, t, &mut out);
+        assert_eq!(first.len(), 1);
+        assert_eq!(first[0].command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+        assert_eq!((first[0].param1, first[0].confirmation), (32.0, 0));
+        // No ACK: the same command again after `retry`, confirmation 1.
+        assert!(step(&mut b, t + r / 2, &mut out).is_empty());
+        t += r;
+        let again = step(&mut b, t, &mut out);
+        assert_eq!((again[0].param1, again[0].confirmation), (32.0, 1));
+        assert_eq!(b.vehicles()[0].retransmissions, 1);
+        // The stream and the origin arrive: the bridge moves on to GUIDED.
+        b.handle(0, &v1, &local([0.0; 2], 0.0, 1), t);
+        b.handle(0, &v1, &origin_at(&a, [10.0, 20.0]), t);
+        b.handle(
+            0,
+            &v1,
+            &ack(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                MavResult::MAV_RESULT_UNSUPPORTED,
+            ),
+            t,
+        );
+        for _ in 0..4 {
+            t += r * 32;
+            step(&mut b, t, &mut out);
+        }
+        assert_eq!(
+            b.vehicles()[0].phase,
+            Phase::SetGuided,
+            "{:?}",
+            b.vehicles()[0]
+        );
+        // GUIDED refused as not ready yet (TEMPORARILY_REJECTED): no resend
+        // within the back-off, which doubles with each refusal.
+        t += r * 32;
+        let asked = step(&mut b, t, &mut out);
+        assert_eq!(asked[0].command, MavCmd::MAV_CMD_DO_SET_MODE);
+        let mut waits = Vec::new();
+        let refused_before = b.vehicles()[0].refusals;
+        for _ in 0..3 {
+            b.handle(
+                0,
+                &v1,
+                &ack(
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                ),
+                t,
+            );
+            let refused_at = t;
+            loop {
+                t += r / 4;
+                let c = step(&mut b, t, &mut out);
+                if !c.is_empty() {
+                    assert_eq!(c[0].confirmation, 0, "a new attempt, not a retransmission");
+                    break;
+                }
+            }
+            waits.push(t - refused_at);
+        }
+        assert!(
+            waits[0] >= r && waits[1] >= 2 * r && waits[2] >= 4 * r,
+            "{waits:?}"
+        );
+        assert_eq!(b.vehicles()[0].refusals, refused_before + 3);
+        assert!(b
+            .take_log()
+            .iter()
+            .any(|l| l.contains("TEMPORARILY_REJECTED")));
+    }
+
+    #[test]
+    fn vehicles_booted_apart_share_the_mission_frame() {
+        let sc = Scenario::load("3x8").unwrap();
+        let bytes = blob(&sc);
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        // An area rotated by 90°: its y axis points east.
+        let anchor = Anchor {
+            rotation_deg: 90.0,
+            ..Anchor::default()
+        };
+        let cfg = BridgeConfig {
+            anchor,
+            ..BridgeConfig::default()
+        };
+        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
+        let t = Duration::from_millis(5);
+        // Vehicle 1 booted at (10, 20), vehicle 2 at (80, 60); both report
+        // 3 m north and 4 m east of their origins.
+        for (i, p) in [(0usize, [10.0f32, 20.0]), (1, [80.0, 60.0])] {
+            let h = from((i + 1) as u8, 1);
+            b.handle(i, &h, &local([0.0; 2], 0.0, 1), t);
+            assert!(!b.vehicles()[i].have_pos, "no origin, no position");
+            b.handle(i, &h, &origin_at(&anchor, p), t);
+            b.handle(i, &h, &local([3.0, 4.0], 0.0, 2), t);
+            let v = &b.vehicles()[i];
+            // North is the area's −x, east its +y.
+            let want = [p[0] - 3.0, p[1] + 4.0];
+            assert!(
+                (v.pos[0] - want[0]).abs() < 0.01 && (v.pos[1] - want[1]).abs() < 0.01,
+                "{:?} vs {want:?}",
+                v.pos
+            );
+        }
+        // A mission-frame velocity along +y goes out as east.
+        let en = anchor.mission_to_enu([0.0, 2.0]);
+        assert!((en[0] - 2.0).abs() < 1e-9 && en[1].abs() < 1e-9);
     }
 
     #[test]
@@ -1078,20 +1640,23 @@ mod tests {
     }
 
     #[test]
-    fn low_energy_sends_a_vehicle_home() {
+    fn low_energy_flies_a_vehicle_home_and_lands_it() {
         let sc = Scenario::load("3x8").unwrap();
         let bytes = blob(&sc);
         let policy = Policy::from_bytes(&bytes).unwrap();
         let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
-        let mut s = Script::new(&sc);
-        let now = drive(
+        let mut s = Script::new(&sc, Autopilot::Ardupilot);
+        let mut now = drive(
             &mut b,
             &mut s,
             Duration::ZERO,
             Duration::from_secs(30),
             |b| b.groups().is_some(),
         );
-        // Vehicle 3 reports its battery all but spent (hectojoules).
+        // Vehicle 3 is 12 m north-east of home and reports its battery all
+        // but spent (hectojoules).
+        s.ne[2] = [12.0, 12.0];
+        s.report(&mut b, now);
         let spent = MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
             energy_consumed: (sc.uav.e_max_j / 100.0) as i32,
             battery_remaining: 1,
@@ -1105,13 +1670,26 @@ mod tests {
             (v.phase, v.return_reason),
             (Phase::Returning, Some("low_energy"))
         );
+        // Its setpoints point home (south-west), at most v_max.
+        now += Duration::from_millis(200);
         out.clear();
         b.tick(now, &mut HeuristicGrouper, &mut out);
-        assert_eq!(commands(&out, 2)[0].0, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH);
+        let sp = setpoints(&out, 2);
+        let last = sp.last().expect("streams the way home");
+        assert!(last.vx < 0.0 && last.vy < 0.0, "{last:?}");
+        assert!(last.vx.hypot(last.vy) <= sc.uav.v_max_mps + 1e-4);
         assert_eq!(b.vehicles()[0].phase, Phase::Flying, "the others fly on");
-        // Landed and disarmed: settled.
-        b.handle(2, &from(3, 1), &heartbeat(6, false), now);
-        b.handle(2, &from(3, 1), &position(s.pos[2], 0.0, 1), now);
+        // Home: it lands, then has landed once disarmed.
+        s.ne[2] = [0.2, 0.1];
+        s.report(&mut b, now);
+        out.clear();
+        b.tick(now, &mut HeuristicGrouper, &mut out);
+        assert_eq!(b.vehicles()[2].phase, Phase::Landing);
+        out.clear();
+        b.tick(now, &mut HeuristicGrouper, &mut out);
+        assert_eq!(commands(&out, 2)[0].command, MavCmd::MAV_CMD_NAV_LAND);
+        s.obey(&out, 0.0, 0.0);
+        s.report(&mut b, now);
         b.tick(now, &mut HeuristicGrouper, &mut out);
         assert_eq!(b.vehicles()[2].phase, Phase::Landed);
         assert_eq!(

@@ -23,11 +23,14 @@
 pub mod machine;
 
 pub use machine::{
-    Bridge, Handled, Status, Vehicle, AIRBORNE_M, AUTOPILOT_COMPONENT, LANDED_M,
-    POSITION_INTERVAL_US, RESERVE_DESCENT_MPS, VELOCITY_TYPE_MASK,
+    Bridge, Handled, Status, Vehicle, AIRBORNE_M, AT_ALTITUDE_M, AUTOPILOT_COMPONENT,
+    HOME_RADIUS_M, MAX_BACKOFF_RETRIES, POSITION_INTERVAL_US, RESERVE_DESCENT_MPS,
+    STATUS_INTERVAL_US, VELOCITY_TYPE_MASK,
 };
 
+use crate::geo::Anchor;
 use crate::link::{Link, LinkStats, Received};
+use crate::modes::Autopilot;
 use crate::report::{write_json_atomic, FaultReport};
 use mavlink::dialects::common::MavMessage;
 use serde::Serialize;
@@ -40,7 +43,10 @@ use swarmpilot_runtime::Vec2;
 use swarmpilot_sim::grouping::{GroupNumbering, Grouper, Grouping};
 use swarmpilot_sim::{Scenario, Swarm, UavSnapshot};
 
-/// The bridge's MAVLink system id (MAVSDK's default for companion software).
+/// The bridge's default MAVLink system id (MAVSDK's default for companion
+/// software). ArduCopter's GCS failsafe counts heartbeats only from
+/// SYSID_MYGCS (255 by default): set that parameter to this id where the
+/// failsafe is to watch the bridge.
 pub const BRIDGE_SYSTEM_ID: u8 = 245;
 /// Its component id (MAV_COMP_ID_ONBOARD_COMPUTER).
 pub const BRIDGE_COMPONENT_ID: u8 = 191;
@@ -53,6 +59,15 @@ pub struct BridgeConfig {
     /// Control ticks per wall-clock second (one actor step per flying
     /// vehicle each).
     pub rate_hz: f64,
+    /// Setpoints per wall-clock second to each vehicle, from before the
+    /// mode switch until landing (between two control ticks the last
+    /// decision repeats). PX4 needs more than 2 Hz for OFFBOARD.
+    pub stream_hz: f64,
+    /// Where the mission area is on Earth: each vehicle's telemetry is
+    /// mapped into the mission frame from its own origin through it.
+    pub anchor: Anchor,
+    /// The bridge's MAVLink system id.
+    pub system_id: u8,
     /// A vehicle silent this long is lost.
     pub lost_after: Duration,
     /// Wait this long for the first heartbeats.
@@ -77,6 +92,9 @@ impl Default for BridgeConfig {
         BridgeConfig {
             base_port: 14540,
             rate_hz: 1.0,
+            stream_hz: 10.0,
+            anchor: Anchor::default(),
+            system_id: BRIDGE_SYSTEM_ID,
             lost_after: Duration::from_secs(3),
             connect_timeout: Duration::from_secs(30),
             retry: Duration::from_millis(500),
@@ -95,7 +113,10 @@ impl Default for BridgeConfig {
 pub enum Phase {
     /// No heartbeat yet.
     Waiting,
-    /// Asking for guided mode.
+    /// Asking for the telemetry streams and the vehicle's origin, waiting
+    /// for its pre-arm checks.
+    Preparing,
+    /// Asking for guided mode (PX4: OFFBOARD, after the takeoff).
     SetGuided,
     /// Arming.
     Arm,
@@ -107,8 +128,10 @@ pub enum Phase {
     Ready,
     /// Flown by the actor.
     Flying,
-    /// Returning to launch and landing.
+    /// Flying home on the zone-avoiding route.
     Returning,
+    /// Landing (MAV_CMD_NAV_LAND at home).
+    Landing,
     /// Landed and disarmed.
     Landed,
 }
@@ -134,6 +157,14 @@ pub struct BridgeVehicle {
     pub return_reason: Option<&'static str>,
     /// Group label the actor used.
     pub group: usize,
+    /// Its autopilot, from its heartbeat.
+    pub autopilot: Autopilot,
+    /// Its local origin in the mission frame (from GPS_GLOBAL_ORIGIN).
+    pub origin: Option<Vec2>,
+    /// Commands retransmitted for want of an ACK.
+    pub retransmissions: u32,
+    /// Commands answered TEMPORARILY_REJECTED, DENIED or FAILED.
+    pub refusals: u32,
     /// What its link saw.
     pub link: LinkStats,
 }
@@ -242,7 +273,7 @@ pub fn run(
     for i in 0..sc.n_uavs {
         let port = cfg.base_port + i as u16;
         let bind: SocketAddr = ([127, 0, 0, 1], port).into();
-        let mut link = Link::udpin(bind, BRIDGE_SYSTEM_ID, BRIDGE_COMPONENT_ID)
+        let mut link = Link::udpin(bind, cfg.system_id, BRIDGE_COMPONENT_ID)
             .map_err(|err| BridgeError::Bind { port, err })?;
         if let Some(k) = cfg.signing_key {
             link = link.with_signing(k, i as u8);
@@ -277,7 +308,7 @@ pub fn run(
         }
         if cfg.verbose {
             for line in bridge.take_log() {
-                eprintln!("swarmpilot-bridge: {line}");
+                eprintln!("swarmpilot-bridge: [{:8.3} s] {line}", now.as_secs_f64());
             }
         } else {
             bridge.take_log();
@@ -297,7 +328,7 @@ pub fn run(
             break false;
         }
         let wait = bridge
-            .next_tick()
+            .next_wake()
             .saturating_sub(started.elapsed())
             .min(Duration::from_millis(1));
         std::thread::sleep(wait);

@@ -2,6 +2,7 @@
 
 use super::*;
 use mavlink::{MavHeader, MavlinkVersion};
+use swarmpilot_sim::VecEnv;
 
 fn gcs(msg: MavMessage) -> Received {
     Received {
@@ -76,8 +77,16 @@ fn velocity(target: u8, north: f32, east: f32) -> Received {
     ))
 }
 
-/// Guided, armed and at mission altitude.
+/// Steps past the strict vehicles' boot (GPS fix, EKF origin).
+fn booted(s: &mut Sitl) {
+    while s.time_s() < SitlConfig::default().boot_s + TICK_S {
+        s.step();
+    }
+}
+
+/// Guided, armed and at mission altitude (after the boot).
 fn airborne(s: &mut Sitl, i: usize) {
+    booted(s);
     let sys = (i + 1) as u8;
     s.handle(
         i,
@@ -105,11 +114,14 @@ fn airborne(s: &mut Sitl, i: usize) {
     for _ in 0..60 {
         s.step();
     }
+    // The estimate is at altitude; the truth is off by the bias.
     let h = s.scenario().world.altitude_m;
+    let v = &s.vehicles[i];
     assert!(
-        (s.vehicles[i].alt - h).abs() < 0.06,
-        "alt {}",
-        s.vehicles[i].alt
+        (v.alt + v.alt_bias - h).abs() < 0.06,
+        "alt {} bias {}",
+        v.alt,
+        v.alt_bias
     );
     s.drain(i);
 }
@@ -350,6 +362,13 @@ fn inspections_follow_the_simulator_rule() {
     airborne(&mut s, 0);
     // Fly vehicle 1 straight over fault 0 with position targets.
     let f = s.faults()[0];
+    // Targets are in the vehicle's own frame, from where it booted.
+    let o = s.vehicles[0].origin;
+    assert_eq!(
+        o, s.vehicles[0].home,
+        "strict: the origin is the boot point"
+    );
+    let f = [f[0] - o[0], f[1] - o[1]];
     for _ in 0..400 {
         s.handle(
             0,
@@ -450,7 +469,8 @@ fn parameters_list_read_and_set() {
         vec![
             ("SYSID_THISMAV".to_string(), 2.0),
             ("GUID_TIMEOUT".to_string(), 3.0),
-            ("FS_GCS_TIMEOUT".to_string(), 5.0)
+            ("FS_GCS_TIMEOUT".to_string(), 5.0),
+            ("SYSID_MYGCS".to_string(), 255.0)
         ]
     );
     s.handle(
@@ -493,4 +513,273 @@ fn parameters_list_read_and_set() {
         param_id: "NOPE".into(),
     }));
     assert_eq!(s.handle(1, &unknown), Handled::Unhandled);
+}
+
+// ---- Strict: each old failure mode of a ground side is refused. ----
+
+fn px4_world() -> Sitl {
+    let sc = Scenario::load("3x8").unwrap();
+    let cfg = SitlConfig {
+        autopilot: Autopilot::Px4,
+        ..SitlConfig::default()
+    };
+    Sitl::new(&sc, 0, cfg)
+}
+
+fn command(s: &mut Sitl, i: usize, cmd: MavCmd, p: [f32; 7]) -> MavResult {
+    s.drain(i);
+    s.handle(i, &long((i + 1) as u8, cmd, p));
+    let r = acks(s, i);
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!(r[0].0, cmd);
+    r[0].1
+}
+
+const ARM: [f32; 7] = [1.0, 0., 0., 0., 0., 0., 0.];
+
+#[test]
+fn arming_before_the_pre_arm_checks_pass_is_refused() {
+    use MavResult::*;
+    let arm = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+    let mut px4 = px4_world();
+    assert_eq!(
+        command(&mut px4, 0, arm, ARM),
+        MAV_RESULT_TEMPORARILY_REJECTED
+    );
+    let mut ap = world();
+    let guided = [1.0, 4.0, 0., 0., 0., 0., 0.];
+    assert_eq!(
+        command(&mut ap, 0, MavCmd::MAV_CMD_DO_SET_MODE, guided),
+        MAV_RESULT_FAILED
+    );
+    assert_eq!(command(&mut ap, 0, arm, ARM), MAV_RESULT_FAILED);
+    ap.handle(0, &long(1, arm, ARM));
+    assert!(texts(&mut ap, 0).iter().any(|t| t.starts_with("PreArm:")));
+    // SYS_STATUS says so, and the origin is not available yet.
+    let health = |s: &Sitl| match s.stream_message(0, 1) {
+        Some(MavMessage::SYS_STATUS(x)) => x
+            .onboard_control_sensors_health
+            .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK),
+        m => panic!("{m:?}"),
+    };
+    assert!(!health(&ap));
+    let origin = [49.0, 0., 0., 0., 0., 0., 0.];
+    assert_eq!(
+        command(&mut ap, 0, MavCmd::MAV_CMD_REQUEST_MESSAGE, origin),
+        MAV_RESULT_FAILED
+    );
+    booted(&mut ap);
+    booted(&mut px4);
+    assert!(health(&ap));
+    assert_eq!(
+        command(&mut ap, 0, MavCmd::MAV_CMD_REQUEST_MESSAGE, origin),
+        MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        command(&mut ap, 0, MavCmd::MAV_CMD_DO_SET_MODE, guided),
+        MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(command(&mut ap, 0, arm, ARM), MAV_RESULT_ACCEPTED);
+    assert_eq!(command(&mut px4, 0, arm, ARM), MAV_RESULT_ACCEPTED);
+}
+
+#[test]
+fn px4_refuses_a_packed_mode_and_offboard_without_a_stream() {
+    use MavResult::*;
+    let mut s = px4_world();
+    booted(&mut s);
+    let set_mode = MavCmd::MAV_CMD_DO_SET_MODE;
+    // OFFBOARD packed into param2 (6 << 16) reads as main mode 0.
+    let packed = [1.0, (6u32 << 16) as f32, 0., 0., 0., 0., 0.];
+    assert_eq!(command(&mut s, 0, set_mode, packed), MAV_RESULT_DENIED);
+    let offboard = [1.0, 6.0, 0., 0., 0., 0., 0.];
+    assert_eq!(
+        command(&mut s, 0, set_mode, offboard),
+        MAV_RESULT_TEMPORARILY_REJECTED
+    );
+    // A 1 Hz stream is not a stream.
+    for k in 0..30 {
+        if k % 10 == 0 {
+            s.handle(0, &velocity(1, 0.0, 0.0));
+        }
+        s.step();
+    }
+    assert_eq!(
+        command(&mut s, 0, set_mode, offboard),
+        MAV_RESULT_TEMPORARILY_REJECTED
+    );
+    // 10 Hz for a second is.
+    for _ in 0..10 {
+        s.handle(0, &velocity(1, 0.0, 0.0));
+        s.step();
+    }
+    assert_eq!(command(&mut s, 0, set_mode, offboard), MAV_RESULT_ACCEPTED);
+    // AUTO.LOITER as main 4, sub 3.
+    let hold = [1.0, 4.0, 3.0, 0., 0., 0., 0.];
+    assert_eq!(command(&mut s, 0, set_mode, hold), MAV_RESULT_ACCEPTED);
+    assert_eq!(s.vehicles[0].mode, FlightMode::Hold);
+}
+
+#[test]
+fn px4_takes_off_to_an_amsl_altitude_and_leaves_offboard_when_the_stream_stops() {
+    use MavResult::*;
+    let mut s = px4_world();
+    booted(&mut s);
+    let ground = SitlConfig::default().anchor.alt_m as f32;
+    let h = s.scenario().world.altitude_m;
+    assert_eq!(
+        command(&mut s, 0, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, ARM),
+        MAV_RESULT_ACCEPTED
+    );
+    // From POSCTL (no GUIDED needed), param7 AMSL, NaN lat/lon.
+    let nan = f32::NAN;
+    let takeoff = [0., 0., 0., nan, nan, nan, ground + h];
+    assert_eq!(
+        command(&mut s, 0, MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff),
+        MAV_RESULT_ACCEPTED
+    );
+    for _ in 0..60 {
+        s.step();
+    }
+    let v = &s.vehicles[0];
+    assert!(
+        (v.alt + v.alt_bias - h).abs() < 0.06,
+        "alt {} bias {}",
+        v.alt,
+        v.alt_bias
+    );
+    assert_eq!(v.mode, FlightMode::Hold, "AUTO.LOITER after AUTO.TAKEOFF");
+    // Offboard with a stream, then the stream stops: Hold after COM_OF_LOSS_T.
+    for _ in 0..12 {
+        s.handle(0, &velocity(1, 1.0, 0.0));
+        s.step();
+    }
+    let offboard = [1.0, 6.0, 0., 0., 0., 0., 0.];
+    assert_eq!(
+        command(&mut s, 0, MavCmd::MAV_CMD_DO_SET_MODE, offboard),
+        MAV_RESULT_ACCEPTED
+    );
+    s.handle(0, &velocity(1, 1.0, 0.0));
+    for _ in 0..5 {
+        s.step();
+    }
+    assert_eq!(s.vehicles[0].mode, FlightMode::Guided);
+    for _ in 0..10 {
+        s.step();
+    }
+    assert_eq!(s.vehicles[0].mode, FlightMode::Hold);
+    assert!(s.vehicles[0]
+        .events
+        .iter()
+        .any(|e| e.kind == EventKind::OffboardLost));
+}
+
+#[test]
+fn each_vehicle_reports_from_its_own_origin() {
+    let mut s = world();
+    booted(&mut s);
+    let a = SitlConfig::default().anchor;
+    let mut origins = Vec::new();
+    for i in 0..3 {
+        match s.stream_message(i, 32) {
+            Some(MavMessage::LOCAL_POSITION_NED(p)) => {
+                assert!(p.x.abs() < 1e-4 && p.y.abs() < 1e-4)
+            }
+            m => panic!("{m:?}"),
+        }
+        match s.stream_message(i, 49) {
+            Some(MavMessage::GPS_GLOBAL_ORIGIN(o)) => {
+                let p = a.mission_of_geodetic(
+                    f64::from(o.latitude) * 1e-7,
+                    f64::from(o.longitude) * 1e-7,
+                );
+                let home = s.vehicles[i].home;
+                assert!((p[0] - home[0]).abs() < 0.02 && (p[1] - home[1]).abs() < 0.02);
+                origins.push(p);
+            }
+            m => panic!("{m:?}"),
+        }
+    }
+    assert!(
+        origins[0] != origins[1] && origins[1] != origins[2],
+        "booted apart"
+    );
+    // Lenient: one shared origin, the area's corner.
+    let sc = Scenario::load("3x8").unwrap();
+    let l = Sitl::new(&sc, 0, SitlConfig::lenient(Autopilot::Ardupilot));
+    match l.stream_message(1, 32) {
+        Some(MavMessage::LOCAL_POSITION_NED(p)) => {
+            assert_eq!([p.y, p.x], l.vehicles[1].home);
+        }
+        m => panic!("{m:?}"),
+    }
+}
+
+#[test]
+fn a_stream_faster_than_the_vehicle_can_give_is_refused() {
+    use MavResult::*;
+    let fast = [32.0, 50_000.0, 0., 0., 0., 0., 0.]; // 20 Hz
+    let ok = [32.0, 100_000.0, 0., 0., 0., 0., 0.];
+    let mut s = world();
+    assert_eq!(
+        command(&mut s, 0, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, fast),
+        MAV_RESULT_DENIED
+    );
+    assert_eq!(
+        command(&mut s, 0, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, ok),
+        MAV_RESULT_ACCEPTED
+    );
+    let sc = Scenario::load("3x8").unwrap();
+    let mut l = Sitl::new(&sc, 0, SitlConfig::lenient(Autopilot::Ardupilot));
+    assert_eq!(
+        command(&mut l, 0, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, fast),
+        MAV_RESULT_ACCEPTED
+    );
+}
+
+#[test]
+fn ardupilot_counts_only_sysid_mygcs_heartbeats() {
+    let from_245 = Received {
+        header: MavHeader {
+            system_id: 245,
+            component_id: 191,
+            sequence: 0,
+        },
+        msg: MavMessage::HEARTBEAT(Default::default()),
+        version: MavlinkVersion::V2,
+    };
+    let mut s = world();
+    airborne(&mut s, 0);
+    s.handle(0, &from_245);
+    for _ in 0..80 {
+        s.step();
+    }
+    assert!(
+        s.vehicles[0]
+            .events
+            .iter()
+            .all(|e| e.kind != EventKind::GcsLost),
+        "not its GCS"
+    );
+    // SYSID_MYGCS = 245: now the bridge's silence is a lost GCS.
+    let mut name = [0u8; 16];
+    name[..11].copy_from_slice(b"SYSID_MYGCS");
+    s.handle(
+        0,
+        &gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: 245.0,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })),
+    );
+    s.handle(0, &from_245);
+    for _ in 0..80 {
+        s.step();
+    }
+    assert!(s.vehicles[0]
+        .events
+        .iter()
+        .any(|e| e.kind == EventKind::GcsLost));
 }
