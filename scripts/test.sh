@@ -33,14 +33,15 @@ else
   echo "rustup not found: the thumbv7em-none-eabihf target must already be installed" >&2
 fi
 
-step "Python venv with pymavlink (the independent ground station of the interop test)"
+step "Python venv with pymavlink and MAVSDK (the independent ground stations of the interop tests)"
 pyenv=target/pyenv
-if ! "$pyenv/bin/python" -c "import pymavlink" >/dev/null 2>&1; then
+if ! "$pyenv/bin/python" -c "import pymavlink, mavsdk" >/dev/null 2>&1; then
   python3 -m venv "$pyenv"
-  "$pyenv/bin/pip" install --quiet --disable-pip-version-check pymavlink
+  "$pyenv/bin/pip" install --quiet --disable-pip-version-check pymavlink mavsdk
 fi
 export SWARMPILOT_PYTHON="$PWD/$pyenv/bin/python"
 export SWARMPILOT_REQUIRE_PYMAVLINK=1
+export SWARMPILOT_REQUIRE_MAVSDK=1
 
 step "cargo fmt --check"
 cargo fmt --all -- --check

@@ -2,7 +2,7 @@
 //! HEARTBEAT's `custom_mode` and in MAV_CMD_DO_SET_MODE.
 //!
 //! - ArduPilot (ArduCopter): `custom_mode` is the mode number: STABILIZE 0,
-//!   GUIDED 4, LOITER 5, RTL 6, LAND 9. Takeoff happens in GUIDED.
+//!   GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17 (held as LOITER). Takeoff happens in GUIDED.
 //! - PX4: `custom_mode = main << 16 | sub << 24` with main modes POSCTL 3,
 //!   AUTO 4, OFFBOARD 6 and AUTO sub-modes TAKEOFF 2, LOITER 3, RTL 5,
 //!   LAND 6.
@@ -105,7 +105,9 @@ impl Autopilot {
             Autopilot::Ardupilot => match custom_mode {
                 0 => Some(FlightMode::Manual),
                 4 => Some(FlightMode::Guided),
-                5 => Some(FlightMode::Hold),
+                // LOITER, and BRAKE (17), which MAVSDK's Offboard.stop asks
+                // an ArduCopter for: both hold position (reported as LOITER).
+                5 | 17 => Some(FlightMode::Hold),
                 6 => Some(FlightMode::ReturnToLaunch),
                 9 => Some(FlightMode::Land),
                 _ => None,
@@ -155,7 +157,12 @@ mod tests {
             Autopilot::Px4.custom_mode(FlightMode::Guided, false),
             6 << 16
         );
-        assert_eq!(Autopilot::Ardupilot.mode_of(17), None);
+        assert_eq!(Autopilot::Ardupilot.mode_of(99), None);
+        assert_eq!(
+            Autopilot::Ardupilot.mode_of(17),
+            Some(FlightMode::Hold),
+            "BRAKE"
+        );
         assert_eq!(
             Autopilot::Px4.set_mode_params(FlightMode::Guided),
             [1.0, 6.0, 0.0],

@@ -51,7 +51,7 @@
 //!   number (GCS_MAVLINK `handle_command_do_set_mode`).
 //! - **PX4 offboard** (PX4 user guide, "Offboard Mode"): OFFBOARD is
 //!   accepted, and arming in it, only while setpoints stream at more than
-//!   2 Hz ([`OFFBOARD_STREAM`]); without a setpoint for `COM_OF_LOSS_T`
+//!   2 Hz (one within [`OFFBOARD_STREAM_S`]); without a setpoint for `COM_OF_LOSS_T`
 //!   ([`SitlConfig::offboard_loss_s`], 1 s) the vehicle leaves OFFBOARD for
 //!   Hold (AUTO.LOITER). Setpoints count for the stream in any mode.
 //! - **ArduCopter guided** (ArduCopter docs, "Guided Mode"; GUID_TIMEOUT):
@@ -115,10 +115,9 @@ pub const HOME_RADIUS_M: f32 = 0.5;
 pub const ZONE_TEXT_PERIOD_S: f32 = 2.0;
 /// PX4's MIS_TAKEOFF_ALT: the takeoff altitude when param7 is NaN (m).
 pub const PX4_DEFAULT_TAKEOFF_M: f32 = 2.5;
-/// What PX4 counts as a setpoint stream for OFFBOARD: at least
-/// `OFFBOARD_STREAM.0` setpoints within the last `OFFBOARD_STREAM.1` s
-/// (more than 2 Hz).
-pub const OFFBOARD_STREAM: (usize, f32) = (3, 1.0);
+/// What PX4 counts as a setpoint stream for OFFBOARD: a setpoint within
+/// the last this many seconds (the docs' "more than 2 Hz").
+pub const OFFBOARD_STREAM_S: f32 = 0.5;
 /// Nominal pack voltage full / empty (V) of the battery telemetry (a 3S
 /// LiPo, linear in the remaining energy).
 pub const PACK_V: (f32, f32) = (12.6, 10.5);
@@ -142,14 +141,22 @@ pub const STREAMS: [(u32, i64); 7] = [
     (245, 1_000_000), // EXTENDED_SYS_STATE
 ];
 
-/// The parameters a vehicle answers (ArduCopter's names): its system id
-/// (read-only) and the two failsafe timeouts (s), which PARAM_SET changes
-/// per vehicle.
+/// The parameters an ArduCopter vehicle answers: its system id
+/// (read-only), the two failsafe timeouts (s) and its ground station's
+/// system id, which PARAM_SET changes per vehicle.
 pub const PARAMS: [(&str, MavParamType); 4] = [
     ("SYSID_THISMAV", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("GUID_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("FS_GCS_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("SYSID_MYGCS", MavParamType::MAV_PARAM_TYPE_REAL32),
+];
+
+/// The parameters a PX4 vehicle answers: MIS_TAKEOFF_ALT (the takeoff
+/// altitude when NAV_TAKEOFF's param7 is NaN; MAVSDK's
+/// `set_takeoff_altitude` sets it) and COM_OF_LOSS_T (s).
+pub const PX4_PARAMS: [(&str, MavParamType); 2] = [
+    ("MIS_TAKEOFF_ALT", MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("COM_OF_LOSS_T", MavParamType::MAV_PARAM_TYPE_REAL32),
 ];
 
 /// A uniform number in `[-1, 1]` from a splitmix64 state.
@@ -162,11 +169,19 @@ fn uniform(state: &mut u64) -> f32 {
     ((z >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
 }
 
-/// Index in [`PARAMS`] of a 16-byte, NUL-padded parameter id.
-fn param_index(id: &[u8]) -> Option<usize> {
+/// The parameter table of `autopilot`.
+pub fn params_of(autopilot: Autopilot) -> &'static [(&'static str, MavParamType)] {
+    match autopilot {
+        Autopilot::Ardupilot => &PARAMS,
+        Autopilot::Px4 => &PX4_PARAMS,
+    }
+}
+
+/// Index in `table` of a 16-byte, NUL-padded parameter id.
+fn param_index(table: &[(&str, MavParamType)], id: &[u8]) -> Option<usize> {
     let end = id.iter().position(|&b| b == 0).unwrap_or(id.len());
     let name = std::str::from_utf8(&id[..end]).ok()?;
-    PARAMS.iter().position(|(n, _)| *n == name)
+    table.iter().position(|(n, _)| *n == name)
 }
 
 /// A scheduled fault injection, for tests and demonstrations. Times are
@@ -336,13 +351,17 @@ pub struct Vehicle {
     pub gcs_timeout_s: f32,
     /// ArduCopter's SYSID_MYGCS.
     pub sysid_mygcs: u8,
+    /// PX4's MIS_TAKEOFF_ALT (m).
+    pub takeoff_alt_m: f32,
+    /// PX4's COM_OF_LOSS_T (s).
+    pub offboard_loss_s: f32,
     /// Its local origin in the mission frame (strict: where it booted).
     pub origin: Vec2,
     /// Bias of its reported altitude (m).
     pub alt_bias: f32,
     noise: u64,
-    /// Arrival times of its last setpoints (any mode), newest last.
-    setpoint_times: [f32; OFFBOARD_STREAM.0],
+    /// Arrival time of its last setpoint (any mode).
+    last_setpoint_t: f32,
     takeoff_to: Option<f32>,
     hold_alt: f32,
     target: Option<Target>,
@@ -379,10 +398,12 @@ impl Vehicle {
             setpoint_timeout_s: cfg.setpoint_timeout_s,
             gcs_timeout_s: cfg.gcs_timeout_s,
             sysid_mygcs: cfg.sysid_mygcs,
+            takeoff_alt_m: PX4_DEFAULT_TAKEOFF_M,
+            offboard_loss_s: cfg.offboard_loss_s,
             origin: if cfg.strict { pos } else { [0.0; 2] },
             alt_bias,
             noise,
-            setpoint_times: [f32::NEG_INFINITY; OFFBOARD_STREAM.0],
+            last_setpoint_t: f32::NEG_INFINITY,
             sys,
             pos,
             alt: 0.0,
@@ -421,7 +442,7 @@ impl Vehicle {
 
     /// Whether setpoints stream as PX4's OFFBOARD needs at time `t`.
     pub fn streaming(&self, t: f32) -> bool {
-        self.setpoint_times[0] >= t - OFFBOARD_STREAM.1
+        t - self.last_setpoint_t <= OFFBOARD_STREAM_S + 1e-4
     }
 
     /// Its altitude as its estimator reports it at `time_boot_ms`: truth
@@ -627,7 +648,7 @@ impl Sitl {
                 if !for_us(r.target_system, r.target_component) {
                     return Handled::Foreign;
                 }
-                for k in 0..PARAMS.len() {
+                for k in 0..params_of(self.cfg.autopilot).len() {
                     let m = self.param_value(i, k);
                     self.vehicles[i].outbox.push(Out::Msg(m));
                 }
@@ -638,9 +659,10 @@ impl Sitl {
                     return Handled::Foreign;
                 }
                 let k = if r.param_index >= 0 {
-                    Some(r.param_index as usize).filter(|&k| k < PARAMS.len())
+                    Some(r.param_index as usize)
+                        .filter(|&k| k < params_of(self.cfg.autopilot).len())
                 } else {
-                    param_index(&r.param_id[..])
+                    param_index(params_of(self.cfg.autopilot), &r.param_id[..])
                 };
                 match k {
                     Some(k) => {
@@ -655,14 +677,17 @@ impl Sitl {
                 if !for_us(p.target_system, p.target_component) {
                     return Handled::Foreign;
                 }
-                let Some(k) = param_index(&p.param_id[..]) else {
+                let table = params_of(self.cfg.autopilot);
+                let Some(k) = param_index(table, &p.param_id[..]) else {
                     return Handled::Unhandled;
                 };
                 let v = &mut self.vehicles[i];
                 let x = p.param_value;
                 // Read-only or out of range: unchanged, and the reply says so.
                 if x.is_finite() && x > 0.0 && x <= 3600.0 {
-                    match PARAMS[k].0 {
+                    match table[k].0 {
+                        "MIS_TAKEOFF_ALT" => v.takeoff_alt_m = x,
+                        "COM_OF_LOSS_T" => v.offboard_loss_s = x,
                         "GUID_TIMEOUT" => v.setpoint_timeout_s = x,
                         "FS_GCS_TIMEOUT" => v.gcs_timeout_s = x,
                         "SYSID_MYGCS" if x.fract() == 0.0 && x <= 255.0 => v.sysid_mygcs = x as u8,
@@ -769,7 +794,7 @@ impl Sitl {
                     if p[6].is_finite() {
                         p[6] - ground_amsl
                     } else {
-                        PX4_DEFAULT_TAKEOFF_M
+                        v.takeoff_alt_m
                     }
                 } else if p[6].is_finite() && p[6] > 0.0 {
                     p[6]
@@ -808,6 +833,16 @@ impl Sitl {
                     let main = (p[1].max(0.0) as u32) as u8;
                     let sub = (p[2].max(0.0) as u32) as u8;
                     let custom = (u32::from(main) << 16) | (u32::from(sub) << 24);
+                    if (main, sub) == (4, 2) {
+                        // AUTO.TAKEOFF (what MAVSDK's takeoff asks PX4 for):
+                        // a takeoff to MIS_TAKEOFF_ALT.
+                        let nan = f32::NAN;
+                        return self.command(
+                            i,
+                            MavCmd::MAV_CMD_NAV_TAKEOFF,
+                            [0.0, 0.0, 0.0, nan, nan, nan, nan],
+                        );
+                    }
                     let Some(m) = self.cfg.autopilot.mode_of(custom) else {
                         let text = format!("unknown mode: main {main}, sub {sub}");
                         self.vehicles[i].text(MavSeverity::MAV_SEVERITY_WARNING, &text);
@@ -883,8 +918,11 @@ impl Sitl {
     /// PARAM_VALUE of parameter `k` of vehicle `i`.
     fn param_value(&self, i: usize, k: usize) -> MavMessage {
         let v = &self.vehicles[i];
-        let (name, ty) = PARAMS[k];
+        let table = params_of(self.cfg.autopilot);
+        let (name, ty) = table[k];
         let value = match name {
+            "MIS_TAKEOFF_ALT" => v.takeoff_alt_m,
+            "COM_OF_LOSS_T" => v.offboard_loss_s,
             "SYSID_THISMAV" => f32::from(v.sys),
             "GUID_TIMEOUT" => v.setpoint_timeout_s,
             "SYSID_MYGCS" => f32::from(v.sysid_mygcs),
@@ -892,7 +930,7 @@ impl Sitl {
         };
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
             param_value: value,
-            param_count: PARAMS.len() as u16,
+            param_count: table.len() as u16,
             param_index: k as u16,
             param_id: name.into(),
             param_type: ty,
@@ -927,8 +965,7 @@ impl Sitl {
         let t = self.t;
         let v = &mut self.vehicles[i];
         // Every setpoint counts for PX4's offboard stream, in any mode.
-        v.setpoint_times.rotate_left(1);
-        v.setpoint_times[OFFBOARD_STREAM.0 - 1] = t;
+        v.last_setpoint_t = t;
         if s.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED {
             v.text(
                 MavSeverity::MAV_SEVERITY_WARNING,
@@ -1007,7 +1044,6 @@ impl Sitl {
         let size = self.sc.world.size_m;
         let strict = self.cfg.strict;
         let strict_px4 = strict && self.cfg.autopilot == Autopilot::Px4;
-        let offboard_loss_s = self.cfg.offboard_loss_s;
         for v in &mut self.vehicles {
             if v.killed {
                 continue;
@@ -1043,11 +1079,11 @@ impl Sitl {
                     );
                 }
             }
-            let last_setpoint = v.setpoint_times[OFFBOARD_STREAM.0 - 1];
+            let last_setpoint = v.last_setpoint_t;
             if strict_px4
                 && v.mode == FlightMode::Guided
                 && v.airborne()
-                && t - last_setpoint > offboard_loss_s
+                && t - last_setpoint > v.offboard_loss_s
             {
                 v.mode = FlightMode::Hold;
                 v.target = None;

@@ -71,6 +71,12 @@ pub const AIRBORNE_M: f32 = 0.3;
 /// A vehicle whose reported altitude is this close to the mission's has
 /// finished its takeoff (m): wider than a real EKF's altitude noise.
 pub const AT_ALTITUDE_M: f32 = 0.3;
+/// A takeoff that has climbed this long (s of the vehicle's clock) ends
+/// within [`CLIMB_TIMEOUT_TOLERANCE`] of the mission altitude too: an
+/// estimate that settles a little off the target does not hold the swarm.
+pub const CLIMB_TIMEOUT_S: f32 = 20.0;
+/// The fraction of the mission altitude a timed-out climb may be off.
+pub const CLIMB_TIMEOUT_TOLERANCE: f32 = 0.1;
 /// A returning vehicle this close to home lands (m).
 pub const HOME_RADIUS_M: f32 = 1.0;
 /// The component whose heartbeat states a vehicle's mode and arming
@@ -224,6 +230,8 @@ pub struct Vehicle {
     wants: [bool; Want::ALL.len()],
     /// The velocity setpoint it streams (mission frame, m/s).
     setpoint: Vec2,
+    /// Its clock when it entered its phase.
+    phase_since_ms: u32,
     local: Option<LOCAL_POSITION_NED_DATA>,
 }
 
@@ -261,6 +269,7 @@ impl Vehicle {
             wants: [false; Want::ALL.len()],
             streaming_since_ms: None,
             setpoint: [0.0; 2],
+            phase_since_ms: 0,
             local: None,
         }
     }
@@ -304,6 +313,7 @@ impl Vehicle {
     /// A new phase: its first command goes out at once.
     fn enter(&mut self, phase: Phase, now: Duration) {
         self.phase = phase;
+        self.phase_since_ms = self.time_ms;
         self.pending = None;
         self.next_send = now;
         self.backoff_retries = 0;
@@ -873,7 +883,10 @@ impl<'p> Bridge<'p> {
                 }
             }
             Phase::Climbing => {
-                if (tr.alt - h).abs() <= AT_ALTITUDE_M {
+                let climbing_s = tr.time_ms.saturating_sub(tr.phase_since_ms) as f32 / 1000.0;
+                let off = (tr.alt - h).abs();
+                let timed_out = climbing_s >= CLIMB_TIMEOUT_S && off <= CLIMB_TIMEOUT_TOLERANCE * h;
+                if off <= AT_ALTITUDE_M || timed_out {
                     let next = if px4 {
                         Phase::SetGuided
                     } else if self.groups.is_some() {
@@ -1696,5 +1709,38 @@ mod tests {
             b.report(false, &[]).vehicles[2].return_reason,
             Some("low_energy")
         );
+    }
+
+    #[test]
+    fn a_climb_that_settles_off_target_ends_after_its_timeout() {
+        let sc = Scenario::load("3x8").unwrap();
+        let bytes = blob(&sc);
+        let policy = Policy::from_bytes(&bytes).unwrap();
+        let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+        let mut s = Script::new(&sc, Autopilot::Ardupilot);
+        let h = sc.world.altitude_m;
+        // Vehicle 1's estimate settles 0.6 m low: beyond AT_ALTITUDE_M.
+        let mut now = Duration::ZERO;
+        let mut out = Vec::new();
+        let climbing = |b: &Bridge<'_>| b.vehicles()[0].phase == Phase::Climbing;
+        while now < Duration::from_secs(10) && !climbing(&b) {
+            s.report(&mut b, now);
+            out.clear();
+            b.tick(now, &mut HeuristicGrouper, &mut out);
+            s.obey(&out, h, 0.0);
+            s.alt[0] = s.alt[0].min(h - 0.6);
+            now += Duration::from_millis(50);
+        }
+        assert!(climbing(&b));
+        let entered = now;
+        while now < entered + Duration::from_secs(40) && climbing(&b) {
+            s.report(&mut b, now);
+            out.clear();
+            b.tick(now, &mut HeuristicGrouper, &mut out);
+            now += Duration::from_millis(50);
+        }
+        let waited = (now - entered).as_secs_f32();
+        assert!(!climbing(&b), "still climbing after {waited} s");
+        assert!(waited >= CLIMB_TIMEOUT_S - 0.1, "{waited}");
     }
 }
