@@ -9,9 +9,14 @@
 //!   finds the vehicles, takes them off, and flies each with the runtime's
 //!   int8 actor on an observation built from telemetry only.
 //!
-//! Shared parts: [`link`] (UDP MAVLink with signing and counters),
-//! [`modes`] (ArduPilot and PX4 flight-mode numbers) and [`mission`] (the
-//! observation of a vehicle from telemetry).
+//! Both are I/O-free state machines ([`sitl::Sitl`], [`bridge::Bridge`])
+//! under thin UDP drivers. Shared parts: [`link`] (UDP MAVLink with signing
+//! and counters), [`modes`] (ArduPilot and PX4 flight-mode numbers and
+//! their MAV_CMD_DO_SET_MODE encodings), [`mission`] (the observation of a
+//! vehicle from telemetry), [`geo`] (the mission's geodetic anchor and the
+//! frame conversions) and [`report`] (what both reports share: the fault
+//! outcome, the tolerances, atomic JSON). The bridge never imports from
+//! [`sitl`].
 //!
 //! It depends on the runtime and the simulator, never on the trainer or
 //! candle: the bridge is what runs on a companion computer.

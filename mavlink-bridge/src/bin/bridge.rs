@@ -47,7 +47,7 @@ struct Args {
     /// with a SITL at --speedup X, use 10·X).
     #[arg(long, default_value_t = 10.0)]
     stream_rate: f64,
-    /// Where the mission area is: LAT,LON,ALT[,ROTATION] of its south-west
+    /// Where the mission area is: LAT,LON,ALT or LAT,LON,ALT,ROTATION of its south-west
     /// corner (degrees, metres AMSL, bearing of its y axis in degrees).
     /// Each vehicle's telemetry is placed in the area from its own origin
     /// (GPS_GLOBAL_ORIGIN) through it. Default: the SITL's default.

@@ -47,7 +47,7 @@ struct Args {
     /// Autopilot to impersonate (mode numbers and autopilot id).
     #[arg(long, value_enum, default_value_t = Autopilot::Ardupilot)]
     autopilot: Autopilot,
-    /// Where the area's south-west corner is: LAT,LON,ALT[,ROTATION]
+    /// Where the area's south-west corner is: LAT,LON,ALT or LAT,LON,ALT,ROTATION
     /// (degrees, metres AMSL, bearing of the area's y axis in degrees).
     #[arg(long, alias = "home", value_parser = Anchor::parse)]
     anchor: Option<Anchor>,
