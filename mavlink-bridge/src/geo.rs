@@ -3,16 +3,14 @@
 //! the mission frame (`x`, `y` in metres from the area's south-west
 //! corner).
 //!
-//! Conversions are flat-earth (a local tangent plane at the anchor, the
-//! WGS-84 equatorial radius scaled by the latitude's cosine for longitude),
-//! as PX4's and ArduPilot's own local frames are for distances of this
-//! size: over an area of a few hundred metres the error is millimetres.
+//! Geodetic positions go to and from the anchor's local east-north-up
+//! tangent plane on the WGS-84 ellipsoid through ECEF (the `map_3d`
+//! crate), the frame PX4's and ArduPilot's local NED is (with north and
+//! east swapped and up negated) for areas of this size.
 
+use map_3d::{enu2geodetic, geodetic2enu, Ellipsoid};
 use serde::Serialize;
 use swarmpilot_runtime::Vec2;
-
-/// Earth radius of the flat-earth conversion (m, WGS-84 equatorial).
-pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
 
 /// The mission area on Earth: its south-west corner (the mission frame's
 /// origin) and its rotation.
@@ -68,22 +66,34 @@ impl Anchor {
         })
     }
 
-    /// `[east, north]` (m) of a geodetic position, from the anchor.
+    /// `[east, north]` (m) of a geodetic position at the anchor's
+    /// altitude, in the anchor's tangent plane.
     pub fn enu_of(&self, lat_deg: f64, lon_deg: f64) -> [f64; 2] {
-        let north = (lat_deg - self.lat_deg).to_radians() * EARTH_RADIUS_M;
-        let east = (lon_deg - self.lon_deg).to_radians()
-            * EARTH_RADIUS_M
-            * self.lat_deg.to_radians().cos();
-        [east, north]
+        let (e, n, _) = geodetic2enu(
+            lat_deg.to_radians(),
+            lon_deg.to_radians(),
+            self.alt_m,
+            self.lat_deg.to_radians(),
+            self.lon_deg.to_radians(),
+            self.alt_m,
+            Ellipsoid::WGS84,
+        );
+        [e, n]
     }
 
     /// Latitude and longitude (degrees) of `[east, north]` metres from the
-    /// anchor.
+    /// anchor in its tangent plane.
     pub fn geodetic_of(&self, en: [f64; 2]) -> (f64, f64) {
-        let lat = self.lat_deg + (en[1] / EARTH_RADIUS_M).to_degrees();
-        let lon = self.lon_deg
-            + (en[0] / (EARTH_RADIUS_M * self.lat_deg.to_radians().cos())).to_degrees();
-        (lat, lon)
+        let (lat, lon, _) = enu2geodetic(
+            en[0],
+            en[1],
+            0.0,
+            self.lat_deg.to_radians(),
+            self.lon_deg.to_radians(),
+            self.alt_m,
+            Ellipsoid::WGS84,
+        );
+        (lat.to_degrees(), lon.to_degrees())
     }
 
     /// A mission-frame vector (a position from the area's corner, or a
@@ -132,11 +142,18 @@ mod tests {
                 assert!((back[0] - p[0]).abs() < 1e-3 && (back[1] - p[1]).abs() < 1e-3);
             }
         }
-        // Unrotated: x is east, y north; 1e-5° of latitude is about 1.11 m.
+        // Unrotated: x is east, y north; at 47.4° N, 1e-5° of latitude is
+        // 1.1124 m on WGS-84 (the meridian's radius of curvature there), and
+        // 1e-5° of longitude 0.7550 m (the parallel's radius).
         let a = Anchor::default();
         let en = a.enu_of(a.lat_deg + 1e-5, a.lon_deg);
         assert!(
-            en[0].abs() < 1e-9 && (en[1] - 1.1132).abs() < 1e-3,
+            en[0].abs() < 1e-6 && (en[1] - 1.1124).abs() < 1e-3,
+            "{en:?}"
+        );
+        let en = a.enu_of(a.lat_deg, a.lon_deg + 1e-5);
+        assert!(
+            (en[0] - 0.7550).abs() < 1e-3 && en[1].abs() < 1e-6,
             "{en:?}"
         );
         // Rotated by 90°: the area's y axis points east.
