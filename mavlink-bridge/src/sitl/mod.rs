@@ -1,0 +1,531 @@
+//! SITL-style simulated vehicles: one per UAV of a scenario, in the
+//! simulator's physics, that look like an autopilot over MAVLink.
+//!
+//! [`Sitl`] is the world and every vehicle's autopilot logic, with no I/O:
+//! [`Sitl::handle`] takes a received message and queues the replies,
+//! [`Sitl::step`] advances the physics by one tick and queues the telemetry
+//! that is due, [`Sitl::drain`] hands a vehicle's outgoing messages to its
+//! link. [`run`] drives it over UDP in (scaled) real time.
+//!
+//! ## Physics
+//! The horizontal motion, the zones and the energy of every airborne tick
+//! are [`swarmpilot_sim::physics::fly`] (eq. 1–4) at the commanded
+//! velocity, clamped to `v_max` (return-to-launch follows the shortest
+//! path around the zones, [`Navigator`]); inspections are
+//! [`swarmpilot_sim::physics::assign_inspections`] (9b)–(9c) over the
+//! vehicles at mission altitude; collisions are counted as events (a pair
+//! coming closer than the collision distance). The layout (launch points
+//! and faults) is the simulator's episode 0 of `--seed`, the one
+//! `swarmpilot eval --seed N` draws first. What the 2-D simulator does not
+//! have is modelled simply and documented here: vertical motion at
+//! [`CLIMB_MPS`] / [`DESCENT_MPS`], paid at the hover power `P(0)` of eq. (3);
+//! no propulsion energy on the ground; velocity commands are followed
+//! without lag.
+//!
+//! ## Time
+//! Everything runs on simulated time (ticks of [`TICK_S`]), as ArduPilot's
+//! SITL does: with `--speedup X` the failsafe timers and telemetry rates
+//! are X times faster in wall time, so a ground station must talk X times
+//! faster too. `time_boot_ms` is simulated time.
+//!
+//! ## Frames
+//! LOCAL_POSITION_NED `x` is north, `y` east, `z` down, from the vehicle's
+//! local origin. Strict (the default), as on a real autopilot, that origin
+//! is where the vehicle booted (its EKF origin, its launch point), so every
+//! vehicle has its own; GPS_GLOBAL_ORIGIN and HOME_POSITION say where it is
+//! on Earth, and GLOBAL_POSITION_INT places the vehicle there through the
+//! area's [`Anchor`] (flat earth). Lenient, all vehicles share the area's
+//! south-west corner as origin.
+//!
+//! ## Strict and lenient
+//! By default each vehicle behaves as the autopilot it impersonates
+//! (`--autopilot px4 | ardupilot`) on the points a companion computer
+//! depends on; `--lenient` keeps the permissive vehicle of earlier
+//! versions for quick loops. What strict imitates, and where upstream
+//! documents it:
+//!
+//! - **Mode changes.** PX4 reads MAV_CMD_DO_SET_MODE as param2 = main mode
+//!   and param3 = sub mode, each cast to a byte (PX4 `Commander.cpp`,
+//!   `VEHICLE_CMD_DO_SET_MODE`); a packed `custom_mode` in param2 reads as
+//!   main mode 0 and is refused. ArduCopter reads param2 as its flat mode
+//!   number (GCS_MAVLINK `handle_command_do_set_mode`).
+//! - **PX4 offboard** (PX4 user guide, "Offboard Mode"): OFFBOARD is
+//!   accepted, and arming in it, only while setpoints stream at more than
+//!   2 Hz (one within [`OFFBOARD_STREAM_S`]); without a setpoint for `COM_OF_LOSS_T`
+//!   ([`SitlConfig::offboard_loss_s`], 1 s) the vehicle leaves OFFBOARD for
+//!   Hold (AUTO.LOITER). Setpoints count for the stream in any mode.
+//! - **ArduCopter guided** (ArduCopter docs, "Guided Mode"; GUID_TIMEOUT):
+//!   without a new setpoint for 3 s the vehicle holds.
+//! - **Pre-arm checks.** For [`SitlConfig::boot_s`] after boot the GPS has
+//!   no fix and the EKF no origin: arming is refused (PX4:
+//!   TEMPORARILY_REJECTED, its answer to a denied arming transition;
+//!   ArduCopter: FAILED with a "PreArm:" STATUSTEXT), SYS_STATUS reports
+//!   the pre-arm check unhealthy, and GPS_GLOBAL_ORIGIN and HOME_POSITION
+//!   are not available yet (REQUEST_MESSAGE answers FAILED).
+//! - **Takeoff.** PX4: MAV_CMD_NAV_TAKEOFF in any mode once armed; param7
+//!   is an AMSL altitude (NaN: MIS_TAKEOFF_ALT, 2.5 m), the vehicle flies
+//!   AUTO.TAKEOFF and then holds (AUTO.LOITER). ArduCopter: in GUIDED and
+//!   armed only; param7 is the altitude above home.
+//! - **Altitude estimate.** Reported altitudes carry a per-vehicle bias
+//!   (up to [`SitlConfig::alt_bias_m`]) and noise
+//!   ([`SitlConfig::alt_noise_m`], uniform); the vehicle holds its
+//!   estimate at the target, so its true altitude is off by the bias.
+//! - **RTL.** Both fly a straight line home at the current altitude (in
+//!   the 2-D world: no climb to RTL_ALT / RTL_RETURN_ALT), which a
+//!   restricted zone in the way blocks; then land and disarm.
+//! - **GCS heartbeats** (ArduCopter): only those from SYSID_MYGCS (255 by
+//!   default, parameter and `--sysid-mygcs`) count for the GCS failsafe.
+//! - **Stream rates.** MAV_CMD_SET_MESSAGE_INTERVAL faster than the
+//!   physics tick ([`TICK_S`]) is refused (DENIED), never acknowledged and
+//!   then not delivered.
+//! - **Landed state**: EXTENDED_SYS_STATE streams it.
+//!
+//! Not imitated: RC, geofences, missions, the climb of RTL, wind, the
+//! attitude loop, EKF resets, PX4's arming in OFFBOARD from a stick input.
+
+pub use crate::geo::Anchor;
+use crate::link::{Link, RawFrame, Received};
+use crate::modes::{Autopilot, FlightMode};
+use mavlink::dialects::common::*;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use swarmpilot_runtime::{Rect, Vec2};
+use swarmpilot_sim::baselines::Navigator;
+use swarmpilot_sim::physics::{assign_inspections, fly, PowerModel};
+use swarmpilot_sim::{Layout, Scenario};
+
+use crate::report::{
+    fault_outcome, write_json_atomic, FaultReport, ALTITUDE_TOLERANCE_M, TAKEOFF_DONE_M,
+};
+
+/// Physics tick (simulated seconds).
+pub const TICK_S: f32 = 0.1;
+/// Climb rate of a takeoff (m/s, ArduPilot's default WPNAV_SPEED_UP).
+pub const CLIMB_MPS: f32 = 2.5;
+/// Descent rate when landing (m/s).
+pub const DESCENT_MPS: f32 = 1.5;
+/// Armed on the ground without taking off for this long: disarm (s,
+/// ArduPilot's DISARM_DELAY).
+pub const AUTO_DISARM_S: f32 = 10.0;
+/// RTL switches to landing this close to home (m).
+pub const HOME_RADIUS_M: f32 = 0.5;
+/// A zone STATUSTEXT is repeated at most this often per vehicle (s).
+pub const ZONE_TEXT_PERIOD_S: f32 = 2.0;
+/// PX4's MIS_TAKEOFF_ALT: the takeoff altitude when param7 is NaN (m).
+pub const PX4_DEFAULT_TAKEOFF_M: f32 = 2.5;
+/// What PX4 counts as a setpoint stream for OFFBOARD: a setpoint within
+/// the last this many seconds (the docs' "more than 2 Hz").
+pub const OFFBOARD_STREAM_S: f32 = 0.5;
+/// Nominal pack voltage full / empty (V) of the battery telemetry (a 3S
+/// LiPo, linear in the remaining energy).
+pub const PACK_V: (f32, f32) = (12.6, 10.5);
+/// With `--exit-when-done`, the vehicles keep talking this long after the
+/// mission is done, so that ground stations see the final state (s).
+pub const EXIT_GRACE_S: f32 = 3.0;
+/// Our component id (MAV_COMP_ID_AUTOPILOT1).
+pub const COMPONENT_ID: u8 = 1;
+/// `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
+pub const FORCE_DISARM_MAGIC: f32 = 21196.0;
+
+/// The world of simulated vehicles.
+#[derive(Debug)]
+pub struct Sitl {
+    sc: Scenario,
+    seed: u64,
+    zones: Vec<Rect>,
+    nav: Navigator,
+    power: PowerModel,
+    cfg: SitlConfig,
+    /// The vehicles, index `i` is system `i + 1`.
+    pub vehicles: Vec<Vehicle>,
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+    done_t: Vec<f32>,
+    done_by: Vec<Option<u8>>,
+    t: f32,
+    mission_start_t: Option<f32>,
+    contact: Vec<bool>,
+    collisions: u32,
+    /// Scratch of the inspection rule, per vehicle.
+    scratch: (Vec<f32>, Vec<f32>, Vec<bool>, Vec<f32>),
+}
+
+impl Sitl {
+    /// The vehicles of `sc` at the launch points of the simulator's episode
+    /// 0 for `seed` (the first episode `swarmpilot eval --seed` draws), on
+    /// the ground and disarmed.
+    pub fn new(sc: &Scenario, seed: u64, cfg: SitlConfig) -> Self {
+        let layout = Layout::of_seed(sc, seed);
+        let vehicles = (0..sc.n_uavs)
+            .map(|j| Vehicle::new((j + 1) as u8, layout.uavs[j], seed, &cfg))
+            .collect();
+        let faults = layout.faults;
+        let n = sc.n_uavs;
+        Sitl {
+            sc: sc.clone(),
+            seed,
+            zones: sc.zone_rects(),
+            nav: Navigator::new(&sc.zone_rects(), sc.world.size_m),
+            power: PowerModel::new(&sc.energy),
+            cfg,
+            vehicles,
+            fx: faults.iter().map(|f| f[0]).collect(),
+            fy: faults.iter().map(|f| f[1]).collect(),
+            done_t: vec![f32::INFINITY; sc.n_faults],
+            done_by: vec![None; sc.n_faults],
+            t: 0.0,
+            mission_start_t: None,
+            contact: vec![false; n * n],
+            collisions: 0,
+            scratch: (vec![0.0; n], vec![0.0; n], vec![false; n], vec![0.0; n]),
+        }
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.sc
+    }
+
+    /// Simulated time (s).
+    pub fn time_s(&self) -> f32 {
+        self.t
+    }
+
+    /// Fault positions.
+    pub fn faults(&self) -> Vec<Vec2> {
+        self.fx
+            .iter()
+            .zip(&self.fy)
+            .map(|(&x, &y)| [x, y])
+            .collect()
+    }
+
+    fn time_boot_ms(&self) -> u32 {
+        (self.t as f64 * 1000.0).round() as u32
+    }
+
+    /// Whether vehicle `i` is on the air (not killed, not in a link outage).
+    pub fn link_up(&self, i: usize) -> bool {
+        let v = &self.vehicles[i];
+        !v.killed
+            && !self.cfg.injections.iter().any(|inj| match *inj {
+                Injection::Outage { sys, from_s, to_s } => {
+                    let m = self.mission_time_s();
+                    sys == v.sys && m.is_some_and(|m| m >= from_s && m < to_s)
+                }
+                Injection::Kill { .. } => false,
+            })
+    }
+
+    /// Mission time (s since the first honoured setpoint), once started.
+    pub fn mission_time_s(&self) -> Option<f32> {
+        self.mission_start_t.map(|s| self.t - s)
+    }
+
+    /// Takes the messages vehicle `i` has to send.
+    pub fn drain(&mut self, i: usize) -> Vec<Out> {
+        std::mem::take(&mut self.vehicles[i].outbox)
+    }
+
+    /// Advances the world by one tick of [`TICK_S`] and queues the telemetry
+    /// that is due.
+    pub fn step(&mut self) {
+        let dt = TICK_S;
+        let t0 = self.t;
+        self.t = t0 + dt;
+        let t = self.t;
+        // Injections, on mission time.
+        let mission = self.mission_time_s();
+        for inj in &self.cfg.injections {
+            if let Injection::Kill { sys, at_s } = *inj {
+                if let Some(v) = self.vehicles.iter_mut().find(|v| v.sys == sys) {
+                    if !v.killed && mission.is_some_and(|m| m >= at_s) {
+                        v.killed = true;
+                        v.armed = false;
+                        v.alt = 0.0;
+                        v.vel = [0.0; 2];
+                        v.event(t, EventKind::Killed);
+                    }
+                }
+            }
+        }
+        let vmax = self.sc.uav.v_max_mps;
+        let emax = self.sc.uav.e_max_j;
+        let size = self.sc.world.size_m;
+        let strict = self.cfg.strict;
+        let strict_px4 = strict && self.cfg.autopilot == Autopilot::Px4;
+        for v in &mut self.vehicles {
+            if v.killed {
+                continue;
+            }
+            if !v.airborne() {
+                v.vel = [0.0; 2];
+                v.climb = 0.0;
+                if v.armed && v.takeoff_to.is_none() && t - v.ground_since_t >= AUTO_DISARM_S {
+                    v.armed = false;
+                    v.event(t, EventKind::AutoDisarm);
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "auto-disarmed on the ground",
+                    );
+                }
+                if v.takeoff_to.is_none() || !v.armed {
+                    continue;
+                }
+            }
+            // Failsafes.
+            if let Some(heard) = v.gcs_heard_t {
+                let flying_mode = !matches!(v.mode, FlightMode::ReturnToLaunch | FlightMode::Land);
+                if v.airborne() && !v.gcs_lost && t - heard > v.gcs_timeout_s && flying_mode {
+                    v.gcs_lost = true;
+                    v.mode = FlightMode::ReturnToLaunch;
+                    v.takeoff_to = None;
+                    v.target = None;
+                    v.hold_alt = v.alt;
+                    v.event(t, EventKind::GcsLost);
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "failsafe: GCS heartbeat lost, returning to launch",
+                    );
+                }
+            }
+            let last_setpoint = v.last_setpoint_t;
+            if strict_px4
+                && v.mode == FlightMode::Guided
+                && v.airborne()
+                && t - last_setpoint > v.offboard_loss_s
+            {
+                v.mode = FlightMode::Hold;
+                v.target = None;
+                v.hold_alt = v.alt;
+                v.event(t, EventKind::OffboardLost);
+                v.text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Failsafe: offboard control lost, holding",
+                );
+            }
+            if v.mode == FlightMode::Guided
+                && v.target.is_some()
+                && !v.target_timed_out
+                && t - v.last_target_t > v.setpoint_timeout_s
+            {
+                v.target_timed_out = true;
+                v.target = None;
+                v.hold_alt = v.alt;
+                v.event(t, EventKind::SetpointTimeout);
+                v.text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "failsafe: no setpoint, holding position",
+                );
+            }
+            // What the mode asks for: horizontal velocity, vertical rate.
+            let mut hv: Vec2 = [0.0; 2];
+            let mut climb: f32;
+            let toward_alt =
+                |alt: f32, goal: f32| ((goal - alt) / dt).clamp(-DESCENT_MPS, CLIMB_MPS);
+            match v.mode {
+                FlightMode::Guided => {
+                    if let Some(to) = v.takeoff_to {
+                        climb = toward_alt(v.alt, to);
+                    } else {
+                        match v.target {
+                            Some(Target::Velocity { v: vel, climb: c }) => {
+                                hv = vel;
+                                match c {
+                                    Some(c) => {
+                                        climb = c.clamp(-DESCENT_MPS, CLIMB_MPS);
+                                        v.hold_alt = v.alt + climb * dt;
+                                    }
+                                    None => climb = toward_alt(v.alt, v.hold_alt),
+                                }
+                            }
+                            Some(Target::Position { p, alt }) => {
+                                let d = [p[0] - v.pos[0], p[1] - v.pos[1]];
+                                let dist = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                                if dist > 1e-3 {
+                                    let s = (dist / dt).min(vmax) / dist;
+                                    hv = [d[0] * s, d[1] * s];
+                                }
+                                if let Some(a) = alt {
+                                    v.hold_alt = a.max(0.5);
+                                }
+                                climb = toward_alt(v.alt, v.hold_alt);
+                            }
+                            None => climb = toward_alt(v.alt, v.hold_alt),
+                        }
+                    }
+                }
+                FlightMode::Manual | FlightMode::Hold => climb = toward_alt(v.alt, v.hold_alt),
+                FlightMode::ReturnToLaunch => {
+                    let d = [v.home[0] - v.pos[0], v.home[1] - v.pos[1]];
+                    let dist = (d[0] * d[0] + d[1] * d[1]).sqrt();
+                    if dist <= HOME_RADIUS_M {
+                        v.mode = FlightMode::Land;
+                        climb = -DESCENT_MPS;
+                    } else {
+                        // Strict: straight home, as both autopilots fly it
+                        // (a zone in the way blocks it); lenient: on the
+                        // shortest path around the zones.
+                        let wp = if strict {
+                            v.home
+                        } else {
+                            self.nav.route(v.pos, v.home).1
+                        };
+                        let d = [wp[0] - v.pos[0], wp[1] - v.pos[1]];
+                        let dist = (d[0] * d[0] + d[1] * d[1]).sqrt().max(1e-6);
+                        let s = (dist / dt).min(vmax) / dist;
+                        hv = [d[0] * s, d[1] * s];
+                        climb = toward_alt(v.alt, v.hold_alt);
+                    }
+                }
+                FlightMode::Land => climb = -DESCENT_MPS,
+            }
+            if v.exhausted {
+                hv = [0.0; 2];
+                climb = -DESCENT_MPS;
+            }
+            // Horizontal motion and energy: the simulator's flight step.
+            let speed = (hv[0] * hv[0] + hv[1] * hv[1]).sqrt().min(vmax);
+            let theta = libm::atan2f(hv[1], hv[0]);
+            if !v.exhausted {
+                let f = fly(
+                    v.pos,
+                    theta,
+                    speed,
+                    dt,
+                    size,
+                    &self.zones,
+                    &self.power,
+                    emax - v.energy_used_j,
+                );
+                if f.blocked {
+                    v.zone_blocks += 1;
+                    if t - v.last_zone_text_t >= ZONE_TEXT_PERIOD_S {
+                        v.last_zone_text_t = t;
+                        v.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "restricted zone ahead: entry blocked",
+                        );
+                    }
+                }
+                v.distance_m += f.speed * dt;
+                v.pos = f.to;
+                v.vel = f.vel;
+                if f.exhausted {
+                    v.energy_used_j = emax;
+                    v.exhausted = true;
+                    v.mode = FlightMode::Land;
+                    v.takeoff_to = None;
+                    v.target = None;
+                    v.event(t, EventKind::BatteryExhausted);
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_EMERGENCY,
+                        "failsafe: battery exhausted, landing",
+                    );
+                } else {
+                    v.energy_used_j += f.energy_j;
+                }
+            } else {
+                v.vel = [0.0; 2];
+            }
+            // Vertical motion.
+            v.alt = (v.alt + climb * dt).max(0.0);
+            v.climb = climb;
+            if let Some(to) = v.takeoff_to {
+                if (to - v.alt).abs() < TAKEOFF_DONE_M {
+                    v.takeoff_to = None; // guided setpoints count from now on
+                    v.hold_alt = to;
+                }
+            }
+            if v.alt > 0.0 {
+                v.flew = true;
+            } else if v.flew {
+                // Touchdown: landing modes disarm, as autopilots do.
+                v.alt = 0.0;
+                v.climb = 0.0;
+                v.vel = [0.0; 2];
+                v.takeoff_to = None;
+                if matches!(v.mode, FlightMode::Land | FlightMode::ReturnToLaunch) || v.exhausted {
+                    v.armed = false;
+                    v.text(MavSeverity::MAV_SEVERITY_INFO, "landed, disarmed");
+                }
+                v.ground_since_t = t;
+            }
+        }
+        self.inspect();
+        self.count_collision_events();
+        self.queue_streams();
+    }
+
+    fn inspect(&mut self) {
+        let h = self.sc.world.altitude_m;
+        let (ux, uy, active, workload) = &mut self.scratch;
+        for (j, v) in self.vehicles.iter().enumerate() {
+            ux[j] = v.pos[0];
+            uy[j] = v.pos[1];
+            active[j] = v.airborne() && !v.exhausted && (v.alt - h).abs() <= ALTITUDE_TOLERANCE_M;
+            workload[j] = v.workload_s;
+        }
+        let t_end = self.mission_start_t.map_or(0.0, |s| (self.t - s).max(0.0));
+        let mut done = Vec::new();
+        assign_inspections(
+            &self.sc,
+            ux,
+            uy,
+            active,
+            workload,
+            &self.fx,
+            &self.fy,
+            &mut self.done_t,
+            t_end,
+            |f, j| done.push((f, j)),
+        );
+        for (j, v) in self.vehicles.iter_mut().enumerate() {
+            v.workload_s = workload[j];
+        }
+        for (f, j) in done {
+            self.done_by[f] = Some(self.vehicles[j].sys);
+            let text = format!("fault {f} inspected");
+            self.vehicles[j].text(MavSeverity::MAV_SEVERITY_INFO, &text);
+        }
+    }
+
+    fn count_collision_events(&mut self) {
+        let n = self.vehicles.len();
+        let d2 = self.sc.uav.collision_distance_m * self.sc.uav.collision_distance_m;
+        for a in 0..n {
+            for b in a + 1..n {
+                let (va, vb) = (&self.vehicles[a], &self.vehicles[b]);
+                let near = va.airborne() && vb.airborne() && {
+                    let dx = va.pos[0] - vb.pos[0];
+                    let dy = va.pos[1] - vb.pos[1];
+                    let dz = va.alt - vb.alt;
+                    dx * dx + dy * dy + dz * dz < d2
+                };
+                let k = a * n + b;
+                if near && !self.contact[k] {
+                    self.collisions += 1;
+                }
+                self.contact[k] = near;
+            }
+        }
+    }
+}
+
+mod protocol;
+mod run;
+mod telemetry;
+mod truth;
+mod vehicle;
+
+pub use protocol::{params_of, Handled, PARAMS, PX4_PARAMS};
+pub use run::{run, RunOptions};
+pub use telemetry::STREAMS;
+pub use truth::{SitlReport, VehicleReport};
+use vehicle::Target;
+pub use vehicle::{Event, EventKind, Injection, Out, SitlConfig, Vehicle};
+
+#[cfg(test)]
+mod tests;
