@@ -11,6 +11,7 @@
 //! - [`env`](mod@env): the batched environment;
 //! - [`baselines`]: the planners that are not learned (random, greedy,
 //!   optimal) and the lower bound on inspection delay;
+//! - [`navigation`]: shortest zone-free paths (planners and flying code);
 //! - [`grouping`]: group labels (the partition the actor and critic read),
 //!   the deterministic heuristic grouper and partition validation;
 //! - [`swarm`]: a plain snapshot of a swarm and its world (what groupers
@@ -23,6 +24,7 @@ pub mod baselines;
 pub mod env;
 pub mod fsutil;
 pub mod grouping;
+pub mod navigation;
 pub mod physics;
 pub mod scenario;
 pub mod stats;

@@ -51,8 +51,8 @@ use mavlink::MavHeader;
 use std::time::{Duration, Instant};
 use swarmpilot_runtime::policy::{Policy, Scratch};
 use swarmpilot_runtime::{Vec2, OBS_DIM};
-use swarmpilot_sim::baselines::Navigator;
 use swarmpilot_sim::grouping::{Grouper, Grouping};
+use swarmpilot_sim::navigation::Navigator;
 use swarmpilot_sim::physics::{assign_inspections, heading_and_speed, PowerModel};
 use swarmpilot_sim::{Layout, Scenario, UavSnapshot};
 

@@ -92,7 +92,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarmpilot_runtime::{Rect, Vec2};
-use swarmpilot_sim::baselines::Navigator;
+use swarmpilot_sim::navigation::Navigator;
 use swarmpilot_sim::physics::{assign_inspections, fly, PowerModel};
 use swarmpilot_sim::{Layout, Scenario};
 
