@@ -205,7 +205,7 @@ pub fn ckpt_err(path: &Path, reason: String) -> TrainError {
 }
 
 fn parse_config(path: &Path, meta: &HashMap<String, String>) -> Result<TrainConfig, TrainError> {
-    TrainConfig::from_toml(meta_get(path, meta, "config")?, &path.display().to_string())
+    TrainConfig::from_stored_toml(meta_get(path, meta, "config")?, &path.display().to_string())
         .map_err(|reason| ckpt_err(path, reason))
 }
 

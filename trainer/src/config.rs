@@ -104,10 +104,12 @@ impl ActionHeadKind {
 pub enum ContrastTarget {
     /// The actor's last hidden layer `h` (after ReLU), the layer the action
     /// head reads: the first reading.
-    #[default]
     LastHidden,
     /// A projection head `g(h)` (Linear → ReLU → Linear) used only by the
-    /// loss, as in SimCLR; it is trained but never exported.
+    /// loss, as in SimCLR; it is trained but never exported. The default:
+    /// on 5×12 it ties MAPPO (6.09 s both, 8 seeds) where the last hidden
+    /// layer loses (6.56 s; `results/fidelity/`).
+    #[default]
     Projection,
     /// The group embedding rows `z = E[ℓ]` of eq. (14): the literal
     /// reading. Positives are identical rows, so the loss only pushes the
@@ -388,16 +390,17 @@ pub struct TrainConfig {
     pub contrast_coef: f64,
     /// Contrastive temperature χ, eq. (22).
     pub contrast_temperature: f64,
-    /// What the contrastive loss acts on: `last-hidden` (default),
-    /// `projection`, `embedding` or `first-hidden`.
+    /// What the contrastive loss acts on: `projection` (default since
+    /// results/fidelity: it ties MAPPO on 5×12 where `last-hidden`, the
+    /// first reading, loses), `last-hidden`, `embedding` or `first-hidden`.
     pub contrast_target: ContrastTarget,
     /// Where the attention removes the UAV's own term: `before` the
     /// softmax (default) or `after` it (the paper's text).
     pub self_attention: SelfAttention,
-    /// How group labels are numbered: `first-appearance` (default: label 0
-    /// is the group of UAV 0) or `spatial` (by the angle of the group's
-    /// centroid around the area's centre, so a label means the same part
-    /// of the area in every episode). Every grouper's partition, LLM
+    /// How group labels are numbered: `spatial` (default since
+    /// results/fidelity: by the angle of the group's centroid around the
+    /// area's centre, so a label means the same part of the area in every
+    /// episode) or `first-appearance` (label 0 is the group of UAV 0). Every grouper's partition, LLM
     /// replies included, is renumbered this way.
     pub group_numbering: GroupNumbering,
     /// Groups per swarm, `1..=4`; 0 (default) is the heuristic's rule
@@ -455,9 +458,9 @@ impl Default for TrainConfig {
             entropy_coef: 0.01,
             contrast_coef: 0.2,
             contrast_temperature: 0.5,
-            contrast_target: ContrastTarget::LastHidden,
+            contrast_target: ContrastTarget::Projection,
             self_attention: SelfAttention::Before,
-            group_numbering: GroupNumbering::FirstAppearance,
+            group_numbering: GroupNumbering::Spatial,
             groups: 0,
             max_grad_norm: 10.0,
             log_std_init: -0.5,
@@ -665,6 +668,33 @@ impl TrainConfig {
         Ok(c)
     }
 
+    /// Parses a config a checkpoint stored: a reading the writing version
+    /// did not have yet is the one that version used
+    /// ([`TrainConfig::LEGACY_READINGS`]), not today's default, so an old
+    /// run resumes and evaluates as it was trained.
+    pub fn from_stored_toml(text: &str, origin: &str) -> Result<Self, String> {
+        let mut t: toml::Table = toml::from_str(text).map_err(|e| format!("{origin}: {e}"))?;
+        for (key, legacy) in Self::LEGACY_READINGS {
+            t.entry(key)
+                .or_insert_with(|| toml::Value::String(legacy.to_string()));
+        }
+        let c: TrainConfig = t
+            .try_into()
+            .map_err(|e: toml::de::Error| format!("{origin}: {e}"))?;
+        c.validate().map_err(|e| format!("{origin}: {e}"))?;
+        Ok(c)
+    }
+
+    /// The readings before each became a switch (session of the velocity
+    /// head and of the fidelity study): what a stored config without the
+    /// field was trained with.
+    pub const LEGACY_READINGS: [(&'static str, &'static str); 4] = [
+        ("action_head", "squash"),
+        ("contrast_target", "last-hidden"),
+        ("group_numbering", "first-appearance"),
+        ("self_attention", "before"),
+    ];
+
     /// Reads and parses a config file.
     pub fn load(path: &Path) -> Result<Self, String> {
         let text = std::fs::read_to_string(path)
@@ -684,6 +714,33 @@ impl TrainConfig {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_stored_config_without_a_reading_means_the_reading_it_was_trained_with() {
+        // A checkpoint written before the readings were switches: none of
+        // the four keys.
+        let mut t: toml::Table = toml::from_str(&TrainConfig::default().to_toml()).unwrap();
+        for (k, _) in TrainConfig::LEGACY_READINGS {
+            t.remove(k);
+        }
+        let old = toml::to_string(&t).unwrap();
+        let stored = TrainConfig::from_stored_toml(&old, "old").unwrap();
+        assert_eq!(stored.action_head, ActionHeadKind::Squash);
+        assert_eq!(stored.contrast_target, ContrastTarget::LastHidden);
+        assert_eq!(stored.group_numbering, GroupNumbering::FirstAppearance);
+        assert_eq!(stored.self_attention, SelfAttention::Before);
+        // A fresh config file without them gets today's defaults; a stored
+        // one that has them keeps them.
+        let fresh = TrainConfig::from_toml(&old, "new").unwrap();
+        assert_eq!(fresh.contrast_target, ContrastTarget::Projection);
+        assert_eq!(fresh.group_numbering, GroupNumbering::Spatial);
+        assert_eq!(fresh.action_head, ActionHeadKind::Velocity);
+        let today = TrainConfig::default();
+        assert_eq!(
+            TrainConfig::from_stored_toml(&today.to_toml(), "now").unwrap(),
+            today
+        );
+    }
+
     use super::*;
 
     #[test]

@@ -1,10 +1,13 @@
 //! # swarmpilot-trainer
 //!
-//! The host side of swarmpilot and its `swarmpilot` command-line tool.
-//! Today: evaluation of the scripted baselines, blob inspection, the
-//! environment benchmark and the candle actor (the runtime's reference
-//! actor, batched and differentiable); the MAPPO-LLM training loop lands
-//! here next (see README).
+//! The host side of swarmpilot and its `swarmpilot` command-line tool:
+//! MAPPO-LLM and MAPPO ([`train`]), the QMIX and MADDPG baselines
+//! ([`qmix`], [`maddpg`], with [`replay`]), the candle networks
+//! ([`model`]: the runtime's actor, batched and differentiable, and the
+//! group-aware critic), the contrastive loss ([`contrastive`]), rollouts
+//! ([`rollout`]), checkpoints with bit-for-bit resume ([`checkpoint`]),
+//! export to policy blobs, evaluation, plots ([`plot`]), the paper's
+//! experiment and controlled studies ([`cli`]). See `docs/training.md`.
 #![warn(missing_docs)]
 
 pub mod checkpoint;

@@ -1051,9 +1051,9 @@ mod tests {
                 },
             ),
             (
-                "contrast_target = projection",
+                "contrast_target = last-hidden",
                 TrainConfig {
-                    contrast_target: ContrastTarget::Projection,
+                    contrast_target: ContrastTarget::LastHidden,
                     ..tiny()
                 },
             ),
@@ -1065,9 +1065,9 @@ mod tests {
                 },
             ),
             (
-                "group_numbering = spatial",
+                "group_numbering = first-appearance",
                 TrainConfig {
-                    group_numbering: GroupNumbering::Spatial,
+                    group_numbering: GroupNumbering::FirstAppearance,
                     ..tiny()
                 },
             ),
@@ -1108,11 +1108,15 @@ mod tests {
         // The stamp the blob carries.
         let one = after_one_step(TrainConfig {
             groups: 1,
-            group_numbering: GroupNumbering::Spatial,
+            group_numbering: GroupNumbering::FirstAppearance,
             ..tiny()
         });
-        assert_eq!((base.groups, base.numbering), (2, 0), "3×8: ⌈3/2⌉ groups");
-        assert_eq!((one.groups, one.numbering), (1, 1));
+        assert_eq!(
+            (base.groups, base.numbering),
+            (2, 1),
+            "3×8: ⌈3/2⌉ groups, spatial labels"
+        );
+        assert_eq!((one.groups, one.numbering), (1, 0));
     }
 
     #[test]
