@@ -89,6 +89,41 @@ impl std::str::FromStr for LlmMode {
     }
 }
 
+/// The form of the reply the prompt and the schema ask for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplyFormat {
+    /// One label per UAV, `{"uav_0": 0, "uav_1": 1, …}`: under
+    /// schema-constrained decoding (`json_schema`, `json_object_schema`)
+    /// every reply is a partition, each UAV exactly once.
+    #[default]
+    PerUav,
+    /// A list of groups, `{"groups": [[0, 2], [1]]}`: a model may repeat or
+    /// drop a UAV, which no schema can forbid (validated, retried once).
+    Groups,
+}
+
+impl ReplyFormat {
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ReplyFormat::PerUav => "per-uav",
+            ReplyFormat::Groups => "groups",
+        }
+    }
+}
+
+impl std::str::FromStr for ReplyFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        [ReplyFormat::PerUav, ReplyFormat::Groups]
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| format!("unknown reply format {s:?} (one of per-uav, groups)"))
+    }
+}
+
 /// The endpoint and how to talk to it (`[llm]` in a run's config).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -109,6 +144,8 @@ pub struct LlmConfig {
     pub temperature: f64,
     /// Structured-output mode.
     pub mode: LlmMode,
+    /// What the reply lists: one label per UAV (default) or the groups.
+    pub reply_format: ReplyFormat,
     /// Prompt template file; empty means the shipped default.
     pub prompt_template: String,
     /// Rounding of positions in the cache key (m).
@@ -127,6 +164,7 @@ impl Default for LlmConfig {
             max_tokens: 256,
             temperature: 0.2,
             mode: LlmMode::JsonObject,
+            reply_format: ReplyFormat::PerUav,
             prompt_template: String::new(),
             cache_grid_m: 5.0,
         }
@@ -215,6 +253,83 @@ impl LlmError {
     }
 }
 
+/// The content of a reply in `format` parsed into groups (by ascending
+/// label for the per-UAV format, empty labels dropped): code fences
+/// stripped, the first JSON object taken.
+pub fn parse_reply(
+    content: &str,
+    format: ReplyFormat,
+    n_uavs: usize,
+) -> Result<Vec<Vec<usize>>, LlmError> {
+    match format {
+        ReplyFormat::Groups => parse_groups(content),
+        ReplyFormat::PerUav => parse_labels(content, n_uavs).map_err(|e| with_excerpt(e, content)),
+    }
+}
+
+fn with_excerpt(e: LlmError, content: &str) -> LlmError {
+    match e {
+        LlmError::Malformed(m) => {
+            let excerpt: String = content.chars().take(80).collect();
+            LlmError::Malformed(format!("{m} (reply began {excerpt:?})"))
+        }
+        e => e,
+    }
+}
+
+/// The JSON object of a reply (code fences stripped, chatter around it
+/// ignored).
+fn reply_object(content: &str) -> Result<Value, LlmError> {
+    let text = strip_fences(content);
+    let start = text
+        .find('{')
+        .ok_or_else(|| LlmError::Malformed("no JSON object in the reply".into()))?;
+    let end = text
+        .rfind('}')
+        .filter(|&e| e > start)
+        .ok_or_else(|| LlmError::Malformed("unterminated JSON object".into()))?;
+    serde_json::from_str(&text[start..=end])
+        .map_err(|e| LlmError::Malformed(format!("not JSON: {e}")))
+}
+
+/// `{"uav_0": ℓ₀, …}` into groups: every UAV id of `0..n_uavs` needs a
+/// label in `0..G_max`; another key is an error.
+fn parse_labels(content: &str, n_uavs: usize) -> Result<Vec<Vec<usize>>, LlmError> {
+    let v = reply_object(content)?;
+    let obj = v
+        .as_object()
+        .ok_or_else(|| LlmError::Malformed("the reply is not a JSON object".into()))?;
+    let g_max = swarmpilot_runtime::actor::G_MAX.min(n_uavs.max(1));
+    if let Some(k) = obj.keys().find(|k| {
+        k.strip_prefix("uav_")
+            .and_then(|i| i.parse::<usize>().ok())
+            .is_none_or(|i| i >= n_uavs)
+    }) {
+        return Err(LlmError::Invalid(format!(
+            "unknown key {k:?}: the keys are uav_0 to uav_{}",
+            n_uavs.saturating_sub(1)
+        )));
+    }
+    let mut by_label: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
+    for j in 0..n_uavs {
+        let label = obj
+            .get(&format!("uav_{j}"))
+            .ok_or_else(|| LlmError::Invalid(format!("UAV {j} has no label")))?;
+        let l = label
+            .as_u64()
+            .map(|x| x as usize)
+            .filter(|&x| x < g_max)
+            .ok_or_else(|| {
+                LlmError::Invalid(format!(
+                    "UAV {j} has label {label}, not an integer from 0 to {}",
+                    g_max - 1
+                ))
+            })?;
+        by_label.entry(l).or_default().push(j);
+    }
+    Ok(by_label.into_values().collect())
+}
+
 /// The content of a reply parsed into groups: code fences stripped, the
 /// first JSON object taken, `{"groups": [[ids…], …]}` read.
 pub fn parse_groups(content: &str) -> Result<Vec<Vec<usize>>, LlmError> {
@@ -228,16 +343,7 @@ pub fn parse_groups(content: &str) -> Result<Vec<Vec<usize>>, LlmError> {
 }
 
 fn parse_groups_inner(content: &str) -> Result<Vec<Vec<usize>>, LlmError> {
-    let text = strip_fences(content);
-    let start = text
-        .find('{')
-        .ok_or_else(|| LlmError::Malformed("no JSON object in the reply".into()))?;
-    let end = text
-        .rfind('}')
-        .filter(|&e| e > start)
-        .ok_or_else(|| LlmError::Malformed("unterminated JSON object".into()))?;
-    let v: Value = serde_json::from_str(&text[start..=end])
-        .map_err(|e| LlmError::Malformed(format!("not JSON: {e}")))?;
+    let v = reply_object(content)?;
     let groups = v
         .get("groups")
         .and_then(Value::as_array)
@@ -293,6 +399,25 @@ impl LlmClient {
         &self.cfg
     }
 
+    /// The key, if its variable is set and not empty.
+    fn key(&self) -> Option<String> {
+        std::env::var(&self.cfg.api_key_env)
+            .ok()
+            .filter(|k| !k.is_empty())
+    }
+
+    /// Whether the API key variable is set, in words (never the key).
+    pub fn key_status(&self) -> String {
+        let var = &self.cfg.api_key_env;
+        if var.is_empty() {
+            "no API key variable configured".into()
+        } else if self.key().is_some() {
+            format!("{var} is set")
+        } else {
+            format!("{var} is unset: requests go without a key")
+        }
+    }
+
     /// The request body for a conversation.
     pub fn request_body(&self, messages: &[Value], n_uavs: usize) -> Value {
         let mut body = json!({
@@ -301,7 +426,7 @@ impl LlmClient {
             "max_tokens": self.cfg.max_tokens,
             "temperature": self.cfg.temperature,
         });
-        let schema = reply_schema(n_uavs);
+        let schema = reply_schema(n_uavs, self.cfg.reply_format);
         let rf = match self.cfg.mode {
             LlmMode::JsonSchema => Some(json!({
                 "type": "json_schema",
@@ -331,10 +456,7 @@ impl LlmClient {
         let mut waits = 0;
         loop {
             let mut req = self.http.post(&url).json(&body);
-            if let Some(key) = std::env::var(&self.cfg.api_key_env)
-                .ok()
-                .filter(|k| !k.is_empty())
-            {
+            if let Some(key) = self.key() {
                 req = req.bearer_auth(key);
             }
             let resp = req
@@ -368,9 +490,14 @@ impl LlmClient {
                 .text()
                 .map_err(|e| transport_error(&e, self.cfg.timeout_s))?;
             if !status.is_success() {
+                let mut body: String = text.chars().take(200).collect();
+                if !self.cfg.api_key_env.is_empty() && self.key().is_none() {
+                    // Keyless local servers work; a refusal says why it may be.
+                    body.push_str(&format!(" ({})", self.key_status()));
+                }
                 return Err(LlmError::Http {
                     status: status.as_u16(),
-                    body: text.chars().take(200).collect(),
+                    body,
                 });
             }
             let v: Value = serde_json::from_str(&text)
@@ -485,9 +612,16 @@ impl LlmGrouper {
         self.cache.len()
     }
 
+    /// Whether the API key variable is set, in words (never the key):
+    /// `"none configured"`, `"VAR is set"` or `"VAR is unset: requests go
+    /// without a key"`.
+    pub fn key_status(&self) -> String {
+        self.client.key_status()
+    }
+
     /// The prompt for `swarm`, exactly as sent.
     pub fn prompt(&self, swarm: &Swarm) -> String {
-        self.template.render(swarm)
+        self.template.render(swarm, self.client.cfg.reply_format)
     }
 
     /// The first request's body for `swarm`, exactly as sent.
@@ -514,7 +648,8 @@ impl LlmGrouper {
         n: usize,
     ) -> Result<(String, Grouping), (Option<String>, LlmError)> {
         let content = self.client.complete(messages, n).map_err(|e| (None, e))?;
-        let groups = parse_groups(&content).map_err(|e| (Some(content.clone()), e))?;
+        let groups = parse_reply(&content, self.client.cfg.reply_format, n)
+            .map_err(|e| (Some(content.clone()), e))?;
         let g = Grouping::from_groups(&groups, n)
             .map_err(|e| (Some(content.clone()), LlmError::Invalid(e.to_string())))?;
         Ok((content, g))
@@ -546,11 +681,20 @@ impl LlmGrouper {
             Ok((_, g)) => Ok((g, GroupingSource::Llm, None)),
             Err((content, e)) if e.is_reply_error() => {
                 messages.push(json!({"role": "assistant", "content": content.unwrap_or_default()}));
+                let g_max = swarmpilot_runtime::actor::G_MAX.min(n.max(1));
+                let rule = match self.client.cfg.reply_format {
+                    ReplyFormat::PerUav => format!(
+                        "Every UAV from uav_0 to uav_{} needs one group label from 0 to {}",
+                        n.saturating_sub(1),
+                        g_max - 1
+                    ),
+                    ReplyFormat::Groups => format!(
+                        "Every UAV id from 0 to {} must appear in exactly one group, with at most {g_max} non-empty groups",
+                        n.saturating_sub(1)
+                    ),
+                };
                 messages.push(json!({"role": "user", "content": format!(
-                    "That reply is not valid: {e}. Every UAV id from 0 to {} must appear in exactly one group, \
-                     with at most {} non-empty groups. Reply again with the JSON object only.",
-                    n.saturating_sub(1),
-                    swarmpilot_runtime::actor::G_MAX.min(n.max(1))
+                    "That reply is not valid: {e}. {rule}. Reply again with the JSON object only."
                 )}));
                 match self.ask(&messages, n) {
                     Ok((_, g)) => Ok((g, GroupingSource::LlmRetry, Some(e.to_string()))),
@@ -678,5 +822,49 @@ mod tests {
             sc.name
         );
         assert_eq!(k, want);
+    }
+
+    #[test]
+    fn per_uav_replies_parse_into_groups_or_say_what_is_wrong() {
+        let g = |t: &str| parse_reply(t, ReplyFormat::PerUav, 3);
+        assert_eq!(
+            g(r#"{"uav_0": 2, "uav_1": 0, "uav_2": 2}"#).unwrap(),
+            vec![vec![1], vec![0, 2]],
+            "by ascending label, the empty label 1 dropped"
+        );
+        assert_eq!(
+            g("```json\n{\"uav_2\": 0, \"uav_0\": 0, \"uav_1\": 0}\n```").unwrap(),
+            vec![vec![0, 1, 2]]
+        );
+        for (bad, needle) in [
+            (r#"{"uav_0": 0, "uav_1": 1}"#, "UAV 2 has no label"),
+            (
+                r#"{"uav_0": 0, "uav_1": 1, "uav_2": 3}"#,
+                "UAV 2 has label 3",
+            ),
+            (
+                r#"{"uav_0": 0, "uav_1": -1, "uav_2": 0}"#,
+                "UAV 1 has label -1",
+            ),
+            (
+                r#"{"uav_0": 0, "uav_1": "a", "uav_2": 0}"#,
+                "UAV 1 has label",
+            ),
+            (
+                r#"{"uav_0": 0, "uav_1": 0, "uav_2": 0, "uav_3": 1}"#,
+                "unknown key \"uav_3\"",
+            ),
+            (r#"{"groups": [[0, 1, 2]]}"#, "unknown key \"groups\""),
+            ("[0, 1]", "no JSON object"),
+        ] {
+            let e = g(bad).unwrap_err().to_string();
+            assert!(e.contains(needle), "{bad}: {e}");
+        }
+        assert_eq!(
+            prompt::reply_example(5, ReplyFormat::PerUav),
+            r#"{"uav_0": 0, "uav_1": 0, "uav_2": 1, "uav_3": 1, "uav_4": 2}"#
+        );
+        assert_eq!("groups".parse::<ReplyFormat>(), Ok(ReplyFormat::Groups));
+        assert!("list".parse::<ReplyFormat>().is_err());
     }
 }

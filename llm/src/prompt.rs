@@ -5,9 +5,11 @@
 //!
 //! Placeholders: `{{n_uavs}}`, `{{g_max}}`, `{{area_m}}`, `{{uav_ids}}`,
 //! `{{agents}}` (one line per UAV: id, position, velocity, remaining
-//! energy), `{{faults}}`, `{{zones}}`, `{{walls}}`. An unknown placeholder
+//! energy), `{{faults}}`, `{{zones}}`, `{{walls}}`, `{{reply_example}}`
+//! (an example reply in the configured format). An unknown placeholder
 //! is an error when the template is loaded, not a silent blank.
 
+use crate::ReplyFormat;
 use serde_json::{json, Value};
 use std::path::Path;
 use swarmpilot_runtime::actor::G_MAX;
@@ -17,8 +19,16 @@ use swarmpilot_sim::Swarm;
 pub const DEFAULT_TEMPLATE: &str = include_str!("../prompts/grouping.txt");
 
 /// The placeholders a template may use.
-pub const PLACEHOLDERS: [&str; 8] = [
-    "n_uavs", "g_max", "area_m", "uav_ids", "agents", "faults", "zones", "walls",
+pub const PLACEHOLDERS: [&str; 9] = [
+    "n_uavs",
+    "g_max",
+    "area_m",
+    "uav_ids",
+    "agents",
+    "faults",
+    "zones",
+    "walls",
+    "reply_example",
 ];
 
 /// A checked prompt template.
@@ -65,8 +75,8 @@ impl PromptTemplate {
         &self.text
     }
 
-    /// The prompt for `swarm`.
-    pub fn render(&self, swarm: &Swarm) -> String {
+    /// The prompt for `swarm`, its reply asked for in `format`.
+    pub fn render(&self, swarm: &Swarm, format: ReplyFormat) -> String {
         let n = swarm.n_uavs();
         let agents: Vec<String> = swarm
             .uavs
@@ -120,6 +130,7 @@ impl PromptTemplate {
             ("faults", list(faults)),
             ("zones", list(zones)),
             ("walls", list(walls)),
+            ("reply_example", reply_example(n, format)),
         ];
         let mut out = String::with_capacity(self.text.len() + 512);
         let mut rest = self.text.as_str();
@@ -141,11 +152,47 @@ impl PromptTemplate {
     }
 }
 
-/// The reply's JSON schema, bounded: agent ids as an enum of the swarm's
+/// An example reply in `format` for `n` UAVs (labels cycling over the
+/// allowed groups; groups of two).
+pub fn reply_example(n: usize, format: ReplyFormat) -> String {
+    let g_max = G_MAX.min(n.max(1));
+    match format {
+        ReplyFormat::PerUav => {
+            let pairs: Vec<String> = (0..n.max(1))
+                .map(|j| format!("\"uav_{j}\": {}", (j / 2) % g_max))
+                .collect();
+            format!("{{{}}}", pairs.join(", "))
+        }
+        ReplyFormat::Groups => "{\"groups\": [[0, 2], [1]]}".into(),
+    }
+}
+
+/// The reply's JSON schema in `format`, bounded. Per UAV: one required key
+/// per UAV id, each an integer label in `0..G_max`, no other key — every
+/// reply a schema admits is a partition. Groups: agent ids as an enum of the swarm's
 /// ids, at most `G_max` groups, no empty group, no group longer than the
 /// swarm (grammar-constrained decoders otherwise let a small model repeat
 /// ids until `max_tokens`).
-pub fn reply_schema(n_uavs: usize) -> Value {
+pub fn reply_schema(n_uavs: usize, format: ReplyFormat) -> Value {
+    if format == ReplyFormat::PerUav {
+        let g_max = G_MAX.min(n_uavs.max(1));
+        let props: serde_json::Map<String, Value> = (0..n_uavs)
+            .map(|j| {
+                (
+                    format!("uav_{j}"),
+                    json!({"type": "integer", "minimum": 0, "maximum": g_max - 1}),
+                )
+            })
+            .collect();
+        let required: Vec<String> = (0..n_uavs).map(|j| format!("uav_{j}")).collect();
+        return json!({
+            "type": "object",
+            "properties": props,
+            "required": required,
+            "additionalProperties": false
+        });
+    }
+
     let ids: Vec<usize> = (0..n_uavs).collect();
     json!({
         "type": "object",

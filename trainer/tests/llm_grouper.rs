@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use swarmpilot_sim::grouping::{Grouper, GroupingSource, HeuristicGrouper};
 use swarmpilot_sim::{Scenario, VecEnv};
-use swarmpilot_trainer::llm::{LlmConfig, LlmGrouper, LlmMode};
+use swarmpilot_trainer::llm::{LlmConfig, LlmGrouper, LlmMode, ReplyFormat};
 
 /// A request as the server saw it.
 #[derive(Clone, Debug)]
@@ -137,6 +137,8 @@ fn serve(handler: impl Fn(usize, &Seen) -> Act + Send + 'static) -> Server {
     }
 }
 
+/// A config for the list-of-groups reply format (most tests below); the
+/// per-UAV format's tests set `reply_format` back to the default.
 fn cfg(server: &Server, mode: LlmMode, key_env: &str, timeout_s: f64) -> LlmConfig {
     LlmConfig {
         base_url: server.base_url.clone(),
@@ -144,6 +146,7 @@ fn cfg(server: &Server, mode: LlmMode, key_env: &str, timeout_s: f64) -> LlmConf
         api_key_env: key_env.into(),
         timeout_s,
         mode,
+        reply_format: ReplyFormat::Groups,
         ..LlmConfig::default()
     }
 }
@@ -306,8 +309,107 @@ fn http_errors_fall_back_without_retrying() {
         let o = g.last_outcome();
         assert_eq!(o.source, GroupingSource::Fallback);
         assert!(o.error.as_deref().unwrap().contains(needle), "{o:?}");
+        // The key's variable was unset: the error says so (never a key).
+        assert!(
+            o.error
+                .as_deref()
+                .unwrap()
+                .contains("SWP_TEST_KEY_UNSET is unset"),
+            "{o:?}"
+        );
         assert_eq!(s.seen.lock().unwrap().len(), 1, "{status}: no retry");
     }
+}
+
+fn per_uav(server: &Server, mode: LlmMode) -> LlmConfig {
+    LlmConfig {
+        reply_format: ReplyFormat::PerUav,
+        ..cfg(server, mode, "SWP_TEST_KEY_UNSET", 5.0)
+    }
+}
+
+#[test]
+fn per_uav_labels_are_a_partition_by_construction() {
+    let s = serve(|_, _| ok_with(r#"{"uav_0": 1, "uav_1": 0, "uav_2": 1}"#));
+    let mut g = LlmGrouper::new(per_uav(&s, LlmMode::JsonSchema)).unwrap();
+    let e = env(2);
+    let grouping = g.group(&e.view(0).swarm());
+    assert_eq!(g.last_outcome().source, GroupingSource::Llm);
+    // Labels 1 and 0: the groups by ascending label, numbered canonically.
+    assert_eq!(grouping.groups(), vec![vec![0, 2], vec![1]]);
+    let seen = s.seen.lock().unwrap();
+    let schema = &seen[0].body["response_format"]["json_schema"]["schema"];
+    assert_eq!(schema["required"], json!(["uav_0", "uav_1", "uav_2"]));
+    assert_eq!(
+        schema["properties"]["uav_1"],
+        json!({"type": "integer", "minimum": 0, "maximum": 2})
+    );
+    assert_eq!(schema["additionalProperties"], false);
+    // The prompt shows the per-UAV form.
+    assert!(content(&seen[0], 1).contains(r#"{"uav_0": 0, "uav_1": 0, "uav_2": 1}"#));
+}
+
+#[test]
+fn a_per_uav_reply_out_of_range_or_short_is_retried() {
+    let s = serve(|i, _| {
+        if i == 0 {
+            ok_with(r#"{"uav_0": 0, "uav_1": 7}"#)
+        } else {
+            ok_with(r#"{"uav_0": 0, "uav_1": 0, "uav_2": 1}"#)
+        }
+    });
+    let mut g = LlmGrouper::new(per_uav(&s, LlmMode::JsonObject)).unwrap();
+    let e = env(3);
+    g.group(&e.view(0).swarm());
+    let o = g.last_outcome();
+    assert_eq!(o.source, GroupingSource::LlmRetry);
+    assert!(
+        o.error.as_deref().unwrap().contains("UAV 1 has label 7"),
+        "{o:?}"
+    );
+    let seen = s.seen.lock().unwrap();
+    assert!(content(&seen[1], 3).contains("uav_0 to uav_2 needs one group label from 0 to 2"));
+}
+
+#[test]
+fn show_prompt_prints_what_would_be_sent_and_sends_nothing() {
+    let s = serve(|_, _| ok_with(r#"{"uav_0": 0, "uav_1": 0, "uav_2": 1}"#));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args([
+            "group",
+            "--scenario",
+            "3x8",
+            "--grouper",
+            "llm",
+            "--show-prompt",
+            "--json",
+        ])
+        .args([
+            "--llm-base-url",
+            &s.base_url,
+            "--llm-api-key-env",
+            "SWP_TEST_KEY_UNSET",
+        ])
+        .args(["--llm-mode", "json_schema"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(v["prompt"].as_str().unwrap().contains("uav_0"));
+    assert_eq!(
+        v["request"]["response_format"]["json_schema"]["schema"]["required"][0],
+        "uav_0"
+    );
+    assert_eq!(
+        v["api_key"],
+        "SWP_TEST_KEY_UNSET is unset: requests go without a key"
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(s.seen.lock().unwrap().is_empty(), "nothing was sent");
 }
 
 #[test]

@@ -4,7 +4,7 @@
 
 use super::CliError;
 use crate::config::{GroupNumbering, GrouperKind, TrainConfig};
-use crate::llm::{LlmGrouper, LlmMode};
+use crate::llm::{LlmGrouper, LlmMode, ReplyFormat};
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
@@ -31,6 +31,11 @@ pub struct GrouperArgs {
     /// json_object_schema or none [config: llm.mode].
     #[arg(long, value_name = "MODE")]
     pub llm_mode: Option<LlmMode>,
+    /// What the reply lists: per-uav (one group label per UAV, valid by
+    /// construction under json_schema) or groups (a list of groups)
+    /// [config: llm.reply_format].
+    #[arg(long, value_name = "per-uav|groups")]
+    pub llm_reply_format: Option<ReplyFormat>,
     /// Per-request timeout in seconds [config: llm.timeout_s].
     #[arg(long, value_name = "SECONDS")]
     pub llm_timeout: Option<f64>,
@@ -74,6 +79,9 @@ impl GrouperArgs {
         if let Some(v) = self.llm_mode {
             c.llm.mode = v;
         }
+        if let Some(v) = self.llm_reply_format {
+            c.llm.reply_format = v;
+        }
         if let Some(v) = self.llm_timeout {
             c.llm.timeout_s = v;
         }
@@ -103,11 +111,13 @@ pub struct GroupArgs {
     config: Option<PathBuf>,
     #[command(flatten)]
     grouper: GrouperArgs,
-    /// Print the prompt and the request body exactly as sent.
+    /// Print the prompt and the request body exactly as they would be
+    /// sent, and send nothing (no key needed).
     #[arg(long)]
     show_prompt: bool,
     /// Print one JSON object: `groups` (lists of UAV indices from 0),
-    /// `source`, `error` (when any), and `request` with `--show-prompt`.
+    /// `source`, `error` (when any) and `api_key` (with the LLM grouper);
+    /// with `--show-prompt`, `url`, `prompt`, `request` and `api_key`.
     #[arg(long)]
     json: bool,
 }
@@ -125,18 +135,30 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
     env.reset(a.seed);
     let swarm = env.view(0).swarm();
     let mut llm = LlmGrouper::new(cfg.llm.clone()).map_err(CliError::Input)?;
-    let request = a.show_prompt.then(|| llm.request_body(&swarm));
-    if a.show_prompt && !a.json {
-        println!("{}", llm.prompt(&swarm));
-        println!(
-            "--- request body (POST {}/chat/completions) ---",
+    if a.show_prompt {
+        // What would be sent, and nothing sent.
+        let request = llm.request_body(&swarm);
+        let url = format!(
+            "{}/chat/completions",
             cfg.llm.base_url.trim_end_matches('/')
         );
-        println!(
-            "{}",
-            serde_json::to_string_pretty(request.as_ref().expect("requested")).expect("JSON")
-        );
-        println!("---");
+        if a.json {
+            let v = json!({
+                "scenario": sc.name,
+                "seed": a.seed,
+                "url": url,
+                "prompt": llm.prompt(&swarm),
+                "request": request,
+                "api_key": llm.key_status(),
+            });
+            println!("{v}");
+        } else {
+            println!("{}", llm.prompt(&swarm));
+            println!("--- request body (POST {url}) ---");
+            println!("{}", serde_json::to_string_pretty(&request).expect("JSON"));
+            println!("--- {} ---", llm.key_status());
+        }
+        return Ok(());
     }
     // Shaped as in training: at most the trained number of groups,
     // numbered by the config's `group_numbering`.
@@ -170,8 +192,8 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
         if let Some(e) = &outcome.error {
             v["error"] = json!(e);
         }
-        if let Some(r) = request {
-            v["request"] = r;
+        if cfg.grouper == GrouperKind::Llm {
+            v["api_key"] = json!(llm.key_status());
         }
         println!("{v}");
     } else {
@@ -179,6 +201,9 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
         println!("source: {}", outcome.source.name());
         if let Some(e) = &outcome.error {
             println!("error: {e}");
+        }
+        if cfg.grouper == GrouperKind::Llm {
+            println!("api key: {}", llm.key_status());
         }
     }
     Ok(())
