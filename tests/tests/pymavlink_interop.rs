@@ -32,6 +32,25 @@ fn python_with(module: &str, require: &str) -> Option<String> {
     }
 }
 
+/// A strict SITL of `autopilot` on `base..` at `speedup`, 3×8 seed 5,
+/// writing its ground truth to `truth` and exiting when the mission is done.
+fn spawn_sitl(
+    autopilot: &str,
+    base: u16,
+    speedup: &str,
+    truth: &std::path::Path,
+) -> std::process::Child {
+    Command::new(workspace_bin("swarmpilot-sitl", "swarmpilot-bridge"))
+        .args(["--scenario", "3x8", "--seed", "5", "--autopilot", autopilot])
+        .args(["--base-port", &base.to_string(), "--speedup", speedup])
+        .args(["--max-time", "400", "--exit-when-done"])
+        .arg("--report")
+        .arg(truth)
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start swarmpilot-sitl")
+}
+
 fn python() -> Option<String> {
     python_with("pymavlink", "SWARMPILOT_REQUIRE_PYMAVLINK")
 }
@@ -43,20 +62,7 @@ fn a_pymavlink_ground_station_flies_vehicle_2() {
     let truth = dir.join("truth.json");
     let base = "24600";
     let speedup = "4";
-    let mut sitl = Command::new(workspace_bin("swarmpilot-sitl", "swarmpilot-bridge"))
-        .args(["--scenario", "3x8", "--seed", "5", "--base-port", base])
-        .args([
-            "--speedup",
-            speedup,
-            "--max-time",
-            "400",
-            "--exit-when-done",
-        ])
-        .arg("--report")
-        .arg(&truth)
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start swarmpilot-sitl");
+    let mut sitl = spawn_sitl("ardupilot", base.parse().unwrap(), speedup, &truth);
     let out = Command::new(&py)
         .arg(workspace_root().join("tests/python/gcs_interop.py"))
         .args([base, "3", speedup])
@@ -95,15 +101,7 @@ fn mavsdk_flies_a_strict_vehicle_of_each_autopilot() {
         let dir = temp_dir(&format!("mavsdk-{autopilot}"));
         let truth = dir.join("truth.json");
         let speedup = "4";
-        let mut sitl = Command::new(workspace_bin("swarmpilot-sitl", "swarmpilot-bridge"))
-            .args(["--scenario", "3x8", "--seed", "5", "--autopilot", autopilot])
-            .args(["--base-port", &base.to_string(), "--speedup", speedup])
-            .args(["--max-time", "400", "--exit-when-done"])
-            .arg("--report")
-            .arg(&truth)
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start swarmpilot-sitl");
+        let mut sitl = spawn_sitl(autopilot, base, speedup, &truth);
         let out = Command::new(&py)
             .arg(workspace_root().join("tests/python/mavsdk_interop.py"))
             .args([&(base + 1).to_string(), speedup])

@@ -418,6 +418,26 @@ fn fmt_p(p: f64) -> String {
     }
 }
 
+/// The header and separator rows of a Markdown table: `first` columns,
+/// then one per name.
+fn table_head(first: &[&str], names: impl Iterator<Item = String>) -> String {
+    let names: Vec<String> = names.collect();
+    let mut md = String::from("|");
+    for c in first
+        .iter()
+        .map(|c| c.to_string())
+        .chain(names.iter().cloned())
+    {
+        md.push_str(&format!(" {c} |"));
+    }
+    md.push_str("\n|");
+    for _ in 0..first.len() + names.len() {
+        md.push_str("---|");
+    }
+    md.push('\n');
+    md
+}
+
 /// The mechanism's diagnostics of the trained arms in `sets` that logged
 /// them: a table of their values at the end of training (per run, the mean
 /// of its last [`DIAGNOSTIC_TAIL`] iterations; then mean ± 95 % CI over
@@ -461,16 +481,12 @@ fn diagnostics(sc: &str, sets: &[RunSet], dir: &Path) -> Result<String, CliError
          no cross-group pairs). Pairs closing on one fault: two UAVs whose nearest open fault in \
          view is the same and whose velocity points at it, over the rollouts' states. Latent: the \
          configured contrastive target (MAPPO: its last hidden layer), on the first epoch's \
-         minibatches.\n\n| arm | runs |"
+         minibatches.\n\n"
     );
-    for d in DIAGNOSTICS {
-        md.push_str(&format!(" {} |", d.2));
-    }
-    md.push_str("\n|---|---|");
-    for _ in DIAGNOSTICS {
-        md.push_str("---|");
-    }
-    md.push('\n');
+    md.push_str(&table_head(
+        &["arm", "runs"],
+        DIAGNOSTICS.iter().map(|d| d.2.to_string()),
+    ));
     for set in &logged {
         let runs: Vec<&Vec<IterationMetrics>> = set
             .runs
@@ -542,15 +558,13 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
     for sc_name in &scenarios {
         let sc = Scenario::load(sc_name)?;
         md.push_str(&format!("## {}\n\n", sc.name));
-        md.push_str("| arm | what it changes | seeds |");
-        for m in METRICS {
-            md.push_str(&format!(" {} |", m.1));
-        }
-        md.push_str(" p (delay) |\n|---|---|---|");
-        for _ in METRICS {
-            md.push_str("---|");
-        }
-        md.push_str("---|\n");
+        md.push_str(&table_head(
+            &["arm", "what it changes", "seeds"],
+            METRICS
+                .iter()
+                .map(|m| m.1.to_string())
+                .chain(["p (delay)".to_string()]),
+        ));
         for (i, a) in spec
             .arm
             .iter()
