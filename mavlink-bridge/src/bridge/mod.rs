@@ -413,7 +413,8 @@ mod tests {
                     }
                 }
             }
-            let content = r#"{\"groups\": [[0, 2], [1]]}"#;
+            // The default per-UAV reply: UAVs 0 and 2 in one group.
+            let content = r#"{\"uav_0\": 0, \"uav_1\": 1, \"uav_2\": 0}"#;
             let body = format!(
                 r#"{{"choices":[{{"message":{{"role":"assistant","content":"{content}"}}}}]}}"#
             );
