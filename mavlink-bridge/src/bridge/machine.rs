@@ -1548,6 +1548,29 @@ mod tests {
             .take_log()
             .iter()
             .any(|l| l.contains("TEMPORARILY_REJECTED")));
+        // IN_PROGRESS: no resend for ten retry intervals, then asked again.
+        b.handle(
+            0,
+            &v1,
+            &ack(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                MavResult::MAV_RESULT_IN_PROGRESS,
+            ),
+            t,
+        );
+        let answered = t;
+        loop {
+            t += r / 4;
+            if !step(&mut b, t, &mut out).is_empty() {
+                break;
+            }
+        }
+        assert!(t - answered >= 10 * r, "{:?}", t - answered);
+        assert_eq!(
+            b.vehicles()[0].refusals,
+            refused_before + 3,
+            "not a refusal"
+        );
     }
 
     #[test]
