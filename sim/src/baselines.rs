@@ -30,6 +30,12 @@ pub trait Policy {
     /// Writes the actions of env `e`'s agents, `[N_u, 2]`, into `out`; `obs`
     /// holds the env's observations `[N_u, OBS_DIM]`.
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]);
+    /// How this policy's group labels were obtained so far, as `(source,
+    /// episodes)` (`heuristic`, `llm`, `fallback`, …); empty for policies
+    /// that read no groups.
+    fn grouping_sources(&self) -> Vec<(String, u64)> {
+        Vec::new()
+    }
 }
 
 /// Uniform random actions: `σ¹ ~ U[−1, 1]`, `σ² ~ U[0, 1]`.
@@ -96,6 +102,10 @@ impl<P: Policy> Policy for JitteredPolicy<P> {
         self.inner.begin_episode(e, view, obs);
     }
 
+    fn grouping_sources(&self) -> Vec<(String, u64)> {
+        self.inner.grouping_sources()
+    }
+
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
         self.inner.act(e, view, obs, out);
         if self.eps == 0.0 {
@@ -119,6 +129,9 @@ impl Policy for Box<dyn Policy> {
     }
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
         self.as_mut().act(e, view, obs, out)
+    }
+    fn grouping_sources(&self) -> Vec<(String, u64)> {
+        self.as_ref().grouping_sources()
     }
 }
 

@@ -37,6 +37,8 @@ pub struct LearnedPolicy {
     weights: Weights,
     grouper: Box<dyn Grouper>,
     groups: Vec<Vec<u8>>,
+    /// Episodes per grouping source.
+    sources: std::collections::BTreeMap<String, u64>,
     scratch: Scratch,
 }
 
@@ -58,6 +60,7 @@ impl LearnedPolicy {
             weights: Weights::Float(Box::new(actor)),
             grouper,
             groups: Vec::new(),
+            sources: Default::default(),
             scratch: Scratch::new(),
         }
     }
@@ -80,6 +83,7 @@ impl LearnedPolicy {
             weights: Weights::Blob(bytes),
             grouper,
             groups: Vec::new(),
+            sources: Default::default(),
             scratch: Scratch::new(),
         })
     }
@@ -117,6 +121,12 @@ impl Policy for LearnedPolicy {
             self.groups.resize(e + 1, Vec::new());
         }
         self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
+        let source = self.grouper.last_outcome().source.name().to_string();
+        *self.sources.entry(source).or_insert(0) += 1;
+    }
+
+    fn grouping_sources(&self) -> Vec<(String, u64)> {
+        self.sources.iter().map(|(k, &v)| (k.clone(), v)).collect()
     }
 
     fn act(&mut self, e: usize, _view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {

@@ -543,3 +543,59 @@ fn training_records_every_grouping_outcome_and_never_stalls() {
     let line = serde_json::to_value(&m).unwrap();
     assert!(line["grouping"]["counts"]["fallback"].as_u64().unwrap() >= 1);
 }
+
+#[test]
+fn eval_flies_a_blob_with_llm_groups_and_counts_their_sources() {
+    let s = serve(|_, _| ok_with(r#"{"uav_0": 0, "uav_1": 1, "uav_2": 0}"#));
+    let blob =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/demo-3x8.blob");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args([
+            "eval",
+            "--scenario",
+            "3x8",
+            "--episodes",
+            "4",
+            "--seed",
+            "3",
+            "--json",
+        ])
+        .arg("--policy")
+        .arg(&blob)
+        .args(["--grouper", "llm", "--llm-base-url", &s.base_url])
+        .args([
+            "--llm-api-key-env",
+            "SWP_TEST_KEY_UNSET",
+            "--llm-mode",
+            "json_schema",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["grouping"]["llm"], 4, "{v}");
+    assert_eq!(
+        s.seen.lock().unwrap().len(),
+        4,
+        "one request per episode start"
+    );
+    // The policy's own shaping is not the command line's.
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
+        .args([
+            "eval",
+            "--scenario",
+            "3x8",
+            "--policy",
+            "greedy",
+            "--groups",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--groups and --group-numbering"));
+}

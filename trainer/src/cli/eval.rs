@@ -31,6 +31,17 @@ pub enum PolicyName {
 /// A policy named on the command line: a scripted one, a run directory
 /// (its float checkpoint) or a policy blob.
 pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Policy>, CliError> {
+    load_policy_grouped(spec, sc, seed, None)
+}
+
+/// [`load_policy`], a learned policy that reads groups getting them from
+/// `grouper` (shaped as it was trained) instead of the heuristic.
+pub fn load_policy_grouped(
+    spec: &str,
+    sc: &Scenario,
+    seed: u64,
+    grouper: Option<Box<dyn swarmpilot_sim::grouping::Grouper>>,
+) -> Result<Box<dyn Policy>, CliError> {
     if let Ok(p) = PolicyName::from_str(spec, true) {
         return Ok(match p {
             PolicyName::Random => Box::new(RandomPolicy::new(seed)),
@@ -49,7 +60,11 @@ pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Polic
             return Ok(Box::new(p));
         }
         let (_, actor) = load_actor(&ckpt)?;
-        let grouper = LearnedPolicy::default_grouper(actor.flags.group_embedding);
+        let uses_groups = actor.flags.group_embedding;
+        let grouper = match grouper {
+            Some(g) if uses_groups => g,
+            _ => LearnedPolicy::default_grouper(uses_groups),
+        };
         return Ok(Box::new(LearnedPolicy::float(
             format!("{spec} (float)"),
             actor,
@@ -57,8 +72,8 @@ pub fn load_policy(spec: &str, sc: &Scenario, seed: u64) -> Result<Box<dyn Polic
         )));
     }
     if path.is_file() {
-        let p = LearnedPolicy::blob_file(path, LearnedPolicy::default_grouper(true))
-            .map_err(CliError::Input)?;
+        let grouper = grouper.unwrap_or_else(|| LearnedPolicy::default_grouper(true));
+        let p = LearnedPolicy::blob_file(path, grouper).map_err(CliError::Input)?;
         return Ok(Box::new(p));
     }
     Err(CliError::Input(format!(
@@ -93,6 +108,12 @@ pub struct EvalArgs {
     /// comparing two policies, e.g. a float checkpoint and its int8 blob.
     #[arg(long, value_name = "EPS", default_value_t = 0.0, value_parser = parse_jitter)]
     action_jitter: f32,
+    /// Where a learned policy's group labels come from at each episode
+    /// start (default: the heuristic): `--grouper heuristic|oracle|anti|llm`
+    /// and the LLM flags, as for `swarmpilot group`; the groupings are
+    /// shaped as the policy was trained, and their sources counted.
+    #[command(flatten)]
+    grouper: super::group::GrouperArgs,
 }
 
 fn parse_jitter(s: &str) -> Result<f32, String> {
@@ -178,7 +199,23 @@ impl Trace {
 pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let sc = Scenario::load(&a.scenario)?;
     let episodes = a.episodes as usize;
-    let mut policy = load_policy(&a.policy, &sc, a.seed)?;
+    if a.grouper.groups.is_some() || a.grouper.group_numbering.is_some() {
+        return Err(CliError::Input(
+            "eval: --groups and --group-numbering are the policy's own (from its training); \
+             they cannot be set here"
+                .into(),
+        ));
+    }
+    let grouper = match a.grouper.grouper {
+        None => None,
+        Some(_) => {
+            let mut cfg = crate::config::TrainConfig::default();
+            a.grouper.apply(&mut cfg);
+            cfg.validate().map_err(CliError::Input)?;
+            Some(crate::train::base_grouper(&cfg, None)?)
+        }
+    };
+    let mut policy = load_policy_grouped(&a.policy, &sc, a.seed, grouper)?;
     if a.action_jitter > 0.0 {
         policy = Box::new(JitteredPolicy::new(policy, a.action_jitter, a.seed));
     }
@@ -223,6 +260,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     }
     let stats = summarise(&ev.episodes);
     let policy_name = policy.name().to_string();
+    let sources = policy.grouping_sources();
     let out = std::io::stdout();
     let mut out = out.lock();
     if a.json {
@@ -240,6 +278,11 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
                 json!({"mean": b.mean, "ci95": b.ci95}),
             );
         }
+        if !sources.is_empty() {
+            let m: serde_json::Map<String, Value> =
+                sources.iter().map(|(k, v)| (k.clone(), json!(v))).collect();
+            obj.insert("grouping".into(), Value::Object(m));
+        }
         writeln!(out, "{}", Value::Object(obj)).map_err(|e| CliError::Runtime(e.to_string()))?;
     } else {
         let mut text = format!(
@@ -254,6 +297,10 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
                 "  {:<26} {:>12.4} ± {:.4}  (lower bound on mean_inspection_delay_s)\n",
                 "delay_lower_bound_s", b.mean, b.ci95
             ));
+        }
+        if !sources.is_empty() {
+            let list: Vec<String> = sources.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            text.push_str(&format!("  groupings: {}\n", list.join(", ")));
         }
         out.write_all(text.as_bytes())
             .map_err(|e| CliError::Runtime(e.to_string()))?;
