@@ -282,10 +282,9 @@ impl Sitl {
                     v.gcs_lost = true;
                     v.mode = FlightMode::ReturnToLaunch;
                     v.takeoff_to = None;
-                    v.target = None;
-                    v.hold_alt = v.alt;
-                    v.event(t, EventKind::GcsLost);
-                    v.text(
+                    v.failsafe(
+                        t,
+                        EventKind::GcsLost,
                         MavSeverity::MAV_SEVERITY_CRITICAL,
                         "failsafe: GCS heartbeat lost, returning to launch",
                     );
@@ -298,10 +297,9 @@ impl Sitl {
                 && t - last_setpoint > v.offboard_loss_s
             {
                 v.mode = FlightMode::Hold;
-                v.target = None;
-                v.hold_alt = v.alt;
-                v.event(t, EventKind::OffboardLost);
-                v.text(
+                v.failsafe(
+                    t,
+                    EventKind::OffboardLost,
                     MavSeverity::MAV_SEVERITY_CRITICAL,
                     "Failsafe: offboard control lost, holding",
                 );
@@ -312,10 +310,9 @@ impl Sitl {
                 && t - v.last_target_t > v.setpoint_timeout_s
             {
                 v.target_timed_out = true;
-                v.target = None;
-                v.hold_alt = v.alt;
-                v.event(t, EventKind::SetpointTimeout);
-                v.text(
+                v.failsafe(
+                    t,
+                    EventKind::SetpointTimeout,
                     MavSeverity::MAV_SEVERITY_WARNING,
                     "failsafe: no setpoint, holding position",
                 );

@@ -292,6 +292,15 @@ impl Vehicle {
             })));
     }
 
+    /// A failsafe fires: the current target is dropped, the vehicle holds
+    /// its altitude, the event is recorded and announced.
+    pub(super) fn failsafe(&mut self, t: f32, kind: EventKind, severity: MavSeverity, text: &str) {
+        self.target = None;
+        self.hold_alt = self.alt;
+        self.event(t, kind);
+        self.text(severity, text);
+    }
+
     pub(super) fn event(&mut self, t: f32, kind: EventKind) {
         self.events.push(Event { t_s: t, kind });
     }
