@@ -3,7 +3,7 @@
 //! 5–9), actions are sampled from the pre-squash Gaussian, and group labels
 //! are queried from a [`Grouper`] whenever an env starts an episode.
 
-use crate::model::actor::{CandleActor, GraphBatch};
+use crate::model::actor::{CandleActor, EgoGraphRows, GraphBatch};
 use crate::ppo::gaussian_log_prob;
 use candle_core::{Device, Result, Tensor};
 use rand::Rng;
@@ -28,6 +28,10 @@ pub struct Rollout {
     pub states: Vec<f32>,
     /// Observations `[T][A][OBS_DIM]`.
     pub obs: Vec<f32>,
+    /// Their ego graphs `[T][A]` (empty when the actor has no GCN
+    /// message): built once for the rollout's forward passes and reused by
+    /// every minibatch of the update.
+    pub graphs: EgoGraphRows,
     /// Group labels `[T][A]`.
     pub groups: Vec<u32>,
     /// Pre-squash actions `[T][A][2]` (what the log-probabilities are of).
@@ -157,7 +161,14 @@ impl Collector {
         let mut env_actions = vec![0.0f32; agents * ACTION_DIM];
         for t in 0..steps {
             let obs = env.observations().to_vec();
-            let graph = GraphBatch::from_obs(&obs, &dev)?;
+            let graph = if actor.flags.gcn_message {
+                let rows = EgoGraphRows::from_obs(&obs);
+                let g = rows.to_batch(&dev)?;
+                r.graphs.append(&rows);
+                g
+            } else {
+                GraphBatch::none(agents)
+            };
             let obs_t = Tensor::from_vec(obs.clone(), (agents, OBS_DIM), &dev)?;
             let groups_t = Tensor::from_vec(self.groups.clone(), agents, &dev)?;
             let mean = actor.forward(&obs_t, &graph, &groups_t)?.mean;

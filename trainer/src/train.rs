@@ -29,7 +29,7 @@ use crate::contrastive::{
 };
 use crate::init::orthogonal_init;
 use crate::llm::LlmGrouper;
-use crate::model::actor::{CandleActor, GraphBatch, ProjectionHead};
+use crate::model::actor::{CandleActor, EgoGraphRows, GraphBatch, ProjectionHead};
 use crate::model::critic::{GroupBatch, GroupCritic};
 use crate::optim::{Adam, AdamParams};
 use crate::ppo::{
@@ -514,9 +514,14 @@ impl Trainer {
             Vec::new(),
         );
         let (mut states, mut ret, mut oldv) = (Vec::new(), Vec::new(), Vec::new());
+        let with_graphs = r.graphs.agents() > 0;
+        let mut graphs = EgoGraphRows::default();
         for &row in rows {
             // row = t·E + e; its agents are rows row·N_u .. (row+1)·N_u.
             let a0 = row * nu;
+            if with_graphs {
+                graphs.extend_from(&r.graphs, a0..a0 + nu);
+            }
             obs.extend_from_slice(&r.obs[a0 * OBS_DIM..(a0 + nu) * OBS_DIM]);
             groups.extend_from_slice(&r.groups[a0..a0 + nu]);
             actions.extend_from_slice(&r.actions[a0 * ACTION_DIM..(a0 + nu) * ACTION_DIM]);
@@ -530,7 +535,11 @@ impl Trainer {
             oldv.push(values_n[row]);
         }
         let n = rows.len();
-        let graph = GraphBatch::from_obs(&obs, &dev)?;
+        let graph = if with_graphs {
+            graphs.to_batch(&dev)?
+        } else {
+            GraphBatch::none(n * nu)
+        };
         let w = advantage_weights(&w_raw, 1e-8);
         Ok(Minibatch {
             obs: Tensor::from_vec(obs, (n * nu, OBS_DIM), &dev)?,

@@ -9,68 +9,121 @@
 //! Shapes: `B` agents, `N = NODES`, `F = NODE_FEAT`, `H = GCN_HIDDEN`,
 //! `D = GCN_OUT`.
 
+use super::attention::{self, GRAPH_COLS};
 use super::ops::{
     self,
     Activation::{Identity, Relu},
     Kernels,
 };
 use super::{linear, Dense};
-use candle_core::{DType, Device, Result, Tensor, D};
+use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::{
     aggregate, ego_graph, ActorF32, ActorFlags, Linear as RtLinear, ACTION_DIM, EMB_DIM,
     GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
 };
-use swarmpilot_runtime::obs::{K_NEIGHBOURS, OBS_DIM};
+use swarmpilot_runtime::obs::OBS_DIM;
 
-/// The graph inputs of a batch, built from observations.
+/// The ego graphs of a batch of agents as host rows, per agent
+/// `Â·X` (the runtime's [`aggregate`], `NODES × NODE_FEAT`) and the packed
+/// graph data of [`attention::pack_graph`] (`NODES × GRAPH_COLS`). A
+/// rollout builds them once, for its forward passes, and the update gathers
+/// minibatches from them instead of rebuilding graphs per minibatch.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EgoGraphRows {
+    /// `Â·X`, `[agents][NODES][NODE_FEAT]`.
+    pub ax: Vec<f32>,
+    /// Packed graph data, `[agents][NODES][GRAPH_COLS]`.
+    pub graph: Vec<f32>,
+}
+
+impl EgoGraphRows {
+    /// Floats of `ax` per agent.
+    pub const AX: usize = NODES * NODE_FEAT;
+    /// Floats of `graph` per agent.
+    pub const GRAPH: usize = NODES * GRAPH_COLS;
+
+    /// The ego graphs of `obs` (`[B · OBS_DIM]`, row-major), built with the
+    /// runtime's [`ego_graph`].
+    pub fn from_obs(obs: &[f32]) -> Self {
+        let b = obs.len() / OBS_DIM;
+        let mut rows = EgoGraphRows {
+            ax: Vec::with_capacity(b * Self::AX),
+            graph: Vec::with_capacity(b * Self::GRAPH),
+        };
+        for row in obs.chunks_exact(OBS_DIM) {
+            let o: &[f32; OBS_DIM] = row.try_into().expect("OBS_DIM chunk");
+            let g = ego_graph(o);
+            rows.ax.extend(aggregate(&g.a_hat, &g.x).iter().flatten());
+            attention::pack_graph(&g, &mut rows.graph);
+        }
+        rows
+    }
+
+    /// Agents held.
+    pub fn agents(&self) -> usize {
+        self.ax.len() / Self::AX
+    }
+
+    /// Appends all of `other`.
+    pub fn append(&mut self, other: &EgoGraphRows) {
+        self.ax.extend_from_slice(&other.ax);
+        self.graph.extend_from_slice(&other.graph);
+    }
+
+    /// Appends the rows of agents `agents` of `other`.
+    pub fn extend_from(&mut self, other: &EgoGraphRows, agents: std::ops::Range<usize>) {
+        self.ax
+            .extend_from_slice(&other.ax[agents.start * Self::AX..agents.end * Self::AX]);
+        self.graph
+            .extend_from_slice(&other.graph[agents.start * Self::GRAPH..agents.end * Self::GRAPH]);
+    }
+
+    /// The rows as the tensors a forward pass reads.
+    pub fn to_batch(&self, device: &Device) -> Result<GraphBatch> {
+        let b = self.agents();
+        Ok(GraphBatch {
+            agents: b,
+            ax: Some(Tensor::from_slice(&self.ax, (b, NODES, NODE_FEAT), device)?),
+            graph: Some(Tensor::from_slice(
+                &self.graph,
+                (b, NODES, GRAPH_COLS),
+                device,
+            )?),
+        })
+    }
+}
+
+/// The graph inputs of a forward pass.
 #[derive(Debug)]
 pub struct GraphBatch {
-    /// Node features `[B, N, F]`.
-    pub x: Tensor,
-    /// Their aggregation `Â·X` `[B, N, F]` (the runtime's [`aggregate`]):
-    /// graph data, so computed once here rather than per forward pass.
-    pub ax: Tensor,
-    /// Normalised adjacency `[B, N, N]`.
-    pub a_hat: Tensor,
-    /// 1 for present nodes, 0 for absent slots, `[B, N, 1]`.
-    pub present: Tensor,
-    /// 1 for present neighbour nodes (node 0 excluded), `[B, N]`.
-    pub neighbours: Tensor,
+    /// Agents in the batch.
+    pub agents: usize,
+    /// `Â·X` `[B, N, F]`: graph data, so computed once rather than per
+    /// forward pass (`None` for an actor without the message).
+    pub ax: Option<Tensor>,
+    /// The packed graph data `[B, N, GRAPH_COLS]` of
+    /// [`attention::ego_attention`] (`None` without the message).
+    pub graph: Option<Tensor>,
 }
 
 impl GraphBatch {
     /// Builds the ego graphs of `obs` (`[B · OBS_DIM]`, row-major) with the
     /// runtime's [`ego_graph`].
     pub fn from_obs(obs: &[f32], device: &Device) -> Result<Self> {
-        let b = obs.len() / OBS_DIM;
-        let mut x: Vec<f32> = Vec::with_capacity(b * NODES * NODE_FEAT);
-        let mut ax: Vec<f32> = Vec::with_capacity(b * NODES * NODE_FEAT);
-        let mut a: Vec<f32> = Vec::with_capacity(b * NODES * NODES);
-        let mut present = Vec::with_capacity(b * NODES);
-        let mut neighbours = Vec::with_capacity(b * NODES);
-        for row in obs.chunks_exact(OBS_DIM) {
-            let o: &[f32; OBS_DIM] = row.try_into().expect("OBS_DIM chunk");
-            let g = ego_graph(o);
-            x.extend(g.x.iter().flatten());
-            ax.extend(aggregate(&g.a_hat, &g.x).iter().flatten());
-            a.extend(g.a_hat.iter().flatten());
-            for (n, &p) in g.present.iter().enumerate() {
-                present.push(if p { 1.0f32 } else { 0.0 });
-                neighbours.push(if p && n > 0 { 1.0f32 } else { 0.0 });
-            }
-        }
-        Ok(GraphBatch {
-            x: Tensor::from_vec(x, (b, NODES, NODE_FEAT), device)?,
-            ax: Tensor::from_vec(ax, (b, NODES, NODE_FEAT), device)?,
-            a_hat: Tensor::from_vec(a, (b, NODES, NODES), device)?,
-            present: Tensor::from_vec(present, (b, NODES, 1), device)?,
-            neighbours: Tensor::from_vec(neighbours, (b, NODES), device)?,
-        })
+        EgoGraphRows::from_obs(obs).to_batch(device)
     }
-}
 
-impl GraphBatch {
+    /// No graphs, for `agents` agents of an actor without the message (its
+    /// message is zero; only the batch size is read).
+    pub fn none(agents: usize) -> Self {
+        GraphBatch {
+            agents,
+            ax: None,
+            graph: None,
+        }
+    }
+
     /// The graph inputs an actor with `flags` reads: the ego graphs when it
     /// computes the GCN message; without the message only the batch size
     /// is read (the message is zero), so no graph is built.
@@ -78,15 +131,7 @@ impl GraphBatch {
         if flags.gcn_message {
             return Self::from_obs(obs, device);
         }
-        let b = obs.len() / OBS_DIM;
-        let z = |shape: (usize, usize, usize)| Tensor::zeros(shape, DType::F32, device);
-        Ok(GraphBatch {
-            x: z((b, 1, 1))?,
-            ax: z((b, 1, 1))?,
-            a_hat: z((b, 1, 1))?,
-            present: z((b, 1, 1))?,
-            neighbours: Tensor::zeros((b, 1), DType::F32, device)?,
-        })
+        Ok(Self::none(obs.len() / OBS_DIM))
     }
 }
 
@@ -172,51 +217,30 @@ impl CandleActor {
         })
     }
 
-    /// The message `m` of eq. (16)–(18), `[B, MSG_DIM]`.
+    /// The message `m` of eq. (16)–(18), `[B, MSG_DIM]`: the first GCN
+    /// layers on `Â·X` (query and key layers as one product), then
+    /// [`attention::ego_attention`].
     fn message(&self, g: &GraphBatch) -> Result<Tensor> {
-        let b = g.x.dim(0)?;
-        if !self.flags.gcn_message {
-            return Tensor::zeros((b, MSG_DIM), DType::F32, g.x.device());
-        }
-        let kn = self.kernels;
-        // First layers on (Â·X), present nodes only: [B, N, H].
-        let hq = self
-            .q1
-            .forward_with(&g.ax, Relu, kn)?
-            .broadcast_mul(&g.present)?;
-        let hk = self
-            .k1
-            .forward_with(&g.ax, Relu, kn)?
-            .broadcast_mul(&g.present)?;
-        // Query of node 0: (Â[0]·H_q)·W + b, [B, D].
-        let a0 = g.a_hat.narrow(1, 0, 1)?; // [B, 1, N]
-        let q0 = self
-            .q2
-            .forward_with(&ops::bmm(&a0, &hq, kn)?, Identity, kn)?
-            .squeeze(1)?;
-        // Keys of every node: [B, N, D] (only neighbour rows are used).
-        let k = self
-            .k2
-            .forward_with(&ops::bmm(&g.a_hat, &hk, kn)?, Identity, kn)?;
-        let scores = ops::bmm(&k, &q0.unsqueeze(2)?, kn)?
-            .squeeze(2)?
-            .affine(1.0 / (GCN_OUT as f64).sqrt(), 0.0)?;
-        // Scores [B, N]. Absent slots are excluded (−∞ before the
-        // softmax); the self term is too, before the softmax, or only after
-        // it (`self_after_softmax`, the paper's reading); the weights of
-        // rows without neighbours are zeroed.
-        let neg = Tensor::full(-1e30f32, scores.shape(), scores.device())?;
-        let in_softmax = if self.flags.self_after_softmax {
-            g.present.squeeze(2)?
-        } else {
-            g.neighbours.clone()
+        let (ax, graph) = match (&g.ax, &g.graph) {
+            (Some(ax), Some(graph)) if self.flags.gcn_message => (ax, graph),
+            _ if !self.flags.gcn_message => {
+                return Tensor::zeros((g.agents, MSG_DIM), DType::F32, self.emb.device())
+            }
+            _ => {
+                return Err(candle_core::Error::Msg(
+                    "actor: the GCN message needs the ego graphs".into(),
+                ))
+            }
         };
-        let masked = in_softmax.gt(0.5)?.where_cond(&scores, &neg)?;
-        let alpha = candle_nn::ops::softmax(&masked, D::Minus1)?.mul(&g.neighbours)?;
-        // m = [α_k·Δx_k, α_k·Δy_k] over the neighbour slots.
-        let offsets = g.x.narrow(1, 1, K_NEIGHBOURS)?.narrow(2, 1, 2)?; // [B, K, 2]
-        let alpha_nb = alpha.narrow(1, 1, K_NEIGHBOURS)?.unsqueeze(2)?; // [B, K, 1]
-        offsets.broadcast_mul(&alpha_nb)?.reshape((b, MSG_DIM))
+        let kn = self.kernels;
+        let w1 = Tensor::cat(&[self.q1.weight(), self.k1.weight()], 0)?;
+        let b1 = Tensor::cat(&[self.q1.bias(), self.k1.bias()], 0)?;
+        let b = g.agents;
+        let x = ax.reshape((b * NODES, NODE_FEAT))?;
+        let h = ops::linear(&x, &w1, &b1, Relu, kn)?.reshape((b, NODES, 2 * GCN_HIDDEN))?;
+        let with_bias = |l: &Dense| Tensor::cat(&[l.weight(), &l.bias().unsqueeze(1)?], 1);
+        let w2 = Tensor::cat(&[with_bias(&self.q2)?, with_bias(&self.k2)?], 0)?;
+        attention::ego_attention(&h, &w2, graph, self.flags.self_after_softmax, kn)
     }
 
     /// The forward pass for observations `[B, OBS_DIM]`, their ego graphs
@@ -237,7 +261,10 @@ impl CandleActor {
             Tensor::zeros((b, EMB_DIM), DType::F32, obs.device())?
         };
         let x = Tensor::cat(&[obs, &msg, &z], 1)?;
-        let h1 = self.l1.forward_with(&x, Relu, self.kernels)?;
+        // The observation columns are data: no gradient is computed for them.
+        let h1 = self
+            .l1
+            .forward_data_prefix(&x, Relu, OBS_DIM, self.kernels)?;
         let latent = self.l2.forward_with(&h1, Relu, self.kernels)?;
         let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
         Ok(ActorForward {

@@ -4,6 +4,7 @@
 //! group-aware critic is training-only.
 
 pub mod actor;
+pub mod attention;
 pub mod critic;
 pub mod ops;
 
@@ -45,6 +46,20 @@ impl Dense {
         let mut out = dims;
         *out.last_mut().expect("an input has a dimension") = o;
         y.reshape(out)
+    }
+}
+
+impl Dense {
+    /// [`Dense::forward_with`] on a 2-D input whose first `data_cols`
+    /// columns get no gradient ([`ops::linear_data_prefix`]).
+    pub fn forward_data_prefix(
+        &self,
+        x: &Tensor,
+        act: ops::Activation,
+        data_cols: usize,
+        k: ops::Kernels,
+    ) -> Result<Tensor> {
+        ops::linear_data_prefix(x, &self.weight, &self.bias, act, data_cols, k)
     }
 }
 

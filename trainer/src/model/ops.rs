@@ -100,6 +100,22 @@ pub enum Activation {
 /// passes all of it; both are subgradients, and the two agree everywhere
 /// else.
 pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, act: Activation, k: Kernels) -> Result<Tensor> {
+    linear_data_prefix(x, w, b, act, 0, k)
+}
+
+/// [`linear`] for an input whose first `data_cols` columns are data (no
+/// gradient flows into them, like the observation part of the actor's
+/// `[o | m | z]`): the fused backward pass computes `dx` only for the
+/// columns after them (the columns before are zeros), a product with
+/// `i − data_cols` columns instead of `i`. Reference: [`linear`].
+pub fn linear_data_prefix(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    act: Activation,
+    data_cols: usize,
+    k: Kernels,
+) -> Result<Tensor> {
     if !k.fused_on(x) || x.dtype() != DType::F32 {
         let (rows, o) = (x.dim(0)?, w.dim(0)?);
         let ones = Tensor::ones((rows, 1), x.dtype(), x.device())?;
@@ -109,7 +125,7 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor, act: Activation, k: Kernels) -
             Activation::Relu => y.relu(),
         };
     }
-    x.apply_op3(w, b, Linear { act })
+    x.apply_op3(w, b, Linear { act, data_cols })
 }
 
 /// `C = A·B` `[m, n]`, row-major, for operands with their own strides
@@ -175,6 +191,8 @@ fn strides2(l: &Layout, op: &'static str) -> Result<(usize, usize, usize)> {
 /// The fused dense layer of [`linear`].
 struct Linear {
     act: Activation,
+    /// Leading columns of `x` that get no gradient ([`linear_data_prefix`]).
+    data_cols: usize,
 }
 
 impl CustomOp3 for Linear {
@@ -236,10 +254,16 @@ impl CustomOp3 for Linear {
             Activation::Identity => grad.clone(),
             Activation::Relu => y.apply_op2_no_bwd(grad, &ReluGrad { from_output: true })?,
         };
-        let dx = if x.track_op() {
+        let (rows, i) = x.dims2()?;
+        let dx = if !x.track_op() {
+            None
+        } else if self.data_cols == 0 || self.data_cols >= i {
             Some(dz.matmul(w)?)
         } else {
-            None
+            let c = self.data_cols;
+            let part = dz.matmul(&w.narrow(1, c, i - c)?.contiguous()?)?;
+            let zeros = Tensor::zeros((rows, c), dz.dtype(), dz.device())?;
+            Some(Tensor::cat(&[&zeros, &part], 1)?)
         };
         let dw = if w.track_op() {
             Some(dz.t()?.matmul(x)?)
@@ -360,7 +384,7 @@ impl CustomOp1 for Gram {
 }
 
 /// The `f32` slice of a CPU storage.
-fn f32_slice<'a>(s: &'a CpuStorage, op: &'static str) -> Result<&'a [f32]> {
+pub(crate) fn f32_slice<'a>(s: &'a CpuStorage, op: &'static str) -> Result<&'a [f32]> {
     match s {
         CpuStorage::F32(v) => Ok(v),
         _ => Err(candle_core::Error::Msg(format!("{op}: f32 tensors only"))),
@@ -369,7 +393,7 @@ fn f32_slice<'a>(s: &'a CpuStorage, op: &'static str) -> Result<&'a [f32]> {
 
 /// The elements of a tensor in row-major order: its own slice when it is
 /// contiguous, a copy gathered through its strides otherwise.
-fn row_major<'a>(v: &'a [f32], l: &Layout) -> Cow<'a, [f32]> {
+pub(crate) fn row_major<'a>(v: &'a [f32], l: &Layout) -> Cow<'a, [f32]> {
     if let Some((a, b)) = l.contiguous_offsets() {
         return Cow::Borrowed(&v[a..b]);
     }
@@ -663,12 +687,12 @@ impl CustomOp2 for Bmm {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use candle_core::{Device, Var};
     use rand::{Rng, SeedableRng};
 
-    fn rand_tensor(shape: &[usize], seed: u64, away_from_zero: bool) -> Tensor {
+    pub(crate) fn rand_tensor(shape: &[usize], seed: u64, away_from_zero: bool) -> Tensor {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let n: usize = shape.iter().product();
         let v: Vec<f32> = (0..n)
@@ -700,7 +724,7 @@ mod tests {
     /// Checks `d(Σ w·f(x))/dx` from backward against central differences
     /// in every coordinate of every input, and the fused values and
     /// gradients against the reference ones.
-    fn check(inputs: &[Tensor], f: impl Fn(&[Tensor], Kernels) -> Tensor, tol: f32) {
+    pub(crate) fn check(inputs: &[Tensor], f: impl Fn(&[Tensor], Kernels) -> Tensor, tol: f32) {
         let vars: Vec<Var> = inputs
             .iter()
             .map(|t| Var::from_tensor(t).unwrap())
@@ -836,6 +860,52 @@ mod tests {
             |t, k| linear(&t[0].t().unwrap(), &t[1], &t[2], Activation::Relu, k).unwrap(),
             1e-3,
         );
+    }
+
+    #[test]
+    fn linear_with_a_data_prefix_has_the_tail_gradient_and_zeros_before_it() {
+        // `x = [data | v]`, the data columns a constant: the gradients of
+        // `v`, `w` and `b` are those of the plain layer (finite
+        // differences, and against the reference through `cat`).
+        let data = rand_tensor(&[6, 3], 15, false);
+        let v = rand_tensor(&[6, 2], 16, false);
+        let w = rand_tensor(&[4, 5], 17, false);
+        let b = Tensor::new(&[10.0f32, -10.0, 12.0, -12.0], &Device::Cpu).unwrap();
+        for act in [Activation::Identity, Activation::Relu] {
+            check(
+                &[v.clone(), w.clone(), b.clone()],
+                |t, k| {
+                    let x = Tensor::cat(&[&data, &t[0]], 1).unwrap();
+                    linear_data_prefix(&x, &t[1], &t[2], act, 3, k).unwrap()
+                },
+                1e-3,
+            );
+        }
+        // The input's own gradient: zeros in the data columns.
+        let xv = Var::from_tensor(&Tensor::cat(&[&data, &v], 1).unwrap()).unwrap();
+        let y = linear_data_prefix(
+            xv.as_tensor(),
+            &w,
+            &b,
+            Activation::Identity,
+            3,
+            Kernels::Fused,
+        )
+        .unwrap();
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let dx: Vec<Vec<f32>> = g.get(xv.as_tensor()).unwrap().to_vec2().unwrap();
+        let full: Vec<Vec<f32>> = Tensor::ones((6, 4), DType::F32, &Device::Cpu)
+            .unwrap()
+            .matmul(&w)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        for (r, f) in dx.iter().zip(&full) {
+            assert_eq!(&r[..3], &[0.0; 3]);
+            for c in 3..5 {
+                assert!((r[c] - f[c]).abs() < 1e-6);
+            }
+        }
     }
 
     #[test]
