@@ -26,7 +26,6 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use swarmpilot_sim::fsutil::write_atomic;
 use swarmpilot_sim::grouping::{
     Grouper, Grouping, GroupingOutcome, GroupingSource, HeuristicGrouper,
 };
@@ -708,7 +707,7 @@ impl LlmGrouper {
                 self.cache.insert(key, g.groups());
                 if let Some(path) = &self.cache_file {
                     let text = serde_json::to_string_pretty(&self.cache).expect("cache serialises");
-                    if let Err(e) = write_atomic(path, text.as_bytes()) {
+                    if let Err(e) = write_cache(path, text.as_bytes()) {
                         eprintln!(
                             "swarmpilot: cannot write the grouping cache {}: {e}",
                             path.display()
@@ -741,6 +740,22 @@ impl Grouper for LlmGrouper {
     fn last_outcome(&self) -> GroupingOutcome {
         self.last.clone()
     }
+}
+
+/// Writes the cache file atomically (a temporary file in its directory,
+/// flushed, then renamed over it by `tempfile`): a crash never leaves a
+/// torn cache.
+fn write_cache(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut f = tempfile::NamedTempFile::new_in(dir)?;
+    f.write_all(bytes)?;
+    f.as_file().sync_all()?;
+    f.persist(path).map_err(|e| e.error)?;
+    Ok(())
 }
 
 #[cfg(test)]

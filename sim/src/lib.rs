@@ -15,19 +15,15 @@
 //! - [`grouping`]: group labels (the partition the actor and critic read),
 //!   the deterministic heuristic grouper and partition validation;
 //! - [`swarm`]: a plain snapshot of a swarm and its world (what groupers
-//!   read; the simulator and the bridge both produce it);
-//! - [`stats`]: means and confidence intervals of episode metrics;
-//! - [`fsutil`]: atomic file writes, for everything the tools write.
+//!   read; the simulator and the bridge both produce it).
 #![warn(missing_docs)]
 
 pub mod baselines;
 pub mod env;
-pub mod fsutil;
 pub mod grouping;
 pub mod navigation;
 pub mod physics;
 pub mod scenario;
-pub mod stats;
 pub mod swarm;
 
 pub use env::{EnvView, EpisodeMetrics, Layout, Step, VecEnv, ACTION_DIM};

@@ -14,8 +14,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod contrastive;
-/// Atomic file writes (the simulator crate's, shared with the bridge).
-pub use swarmpilot_sim::fsutil;
+pub mod fsutil;
 pub mod init;
 pub mod learned;
 pub mod learner;
@@ -29,4 +28,5 @@ pub mod ppo;
 pub mod qmix;
 pub mod replay;
 pub mod rollout;
+pub mod stats;
 pub mod train;

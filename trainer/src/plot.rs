@@ -287,7 +287,7 @@ pub fn band(
                 (mean, sd)
             }
             Band::Ci95 => {
-                let m = swarmpilot_sim::stats::MeanCi::of(&ys);
+                let m = crate::stats::MeanCi::of(&ys);
                 (m.mean, if m.ci95.is_finite() { m.ci95 } else { 0.0 })
             }
         };

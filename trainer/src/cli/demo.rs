@@ -14,13 +14,13 @@ use super::CliError;
 use crate::config::TrainConfig;
 use crate::fsutil::write_atomic;
 use crate::learner::Learner;
+use crate::stats::MeanCi;
 use crate::train::{IterationMetrics, Trainer};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::time::Instant;
 use swarmpilot_sim::baselines::evaluate;
-use swarmpilot_sim::stats::MeanCi;
 use swarmpilot_sim::Scenario;
 
 /// Arguments of `swarmpilot demo`.

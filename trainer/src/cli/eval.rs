@@ -2,6 +2,7 @@
 
 use super::CliError;
 use crate::learned::LearnedPolicy;
+use crate::stats::MeanCi;
 use crate::train::load_actor;
 use clap::{Args, ValueEnum};
 use serde_json::{json, Value};
@@ -11,7 +12,6 @@ use swarmpilot_sim::baselines::{
     delay_lower_bound, evaluate, GreedyPolicy, JitteredPolicy, LocalGreedyPolicy, OptimalPolicy,
     Policy, RandomPolicy, TraceEvent,
 };
-use swarmpilot_sim::stats::MeanCi;
 use swarmpilot_sim::{EpisodeMetrics, Scenario};
 
 /// The scripted policies.

@@ -24,6 +24,7 @@ use crate::config::{Algo, TrainConfig};
 use crate::fsutil::write_atomic;
 use crate::learner::new_learner;
 use crate::plot::{self, Band, Bar, Comparison, Metric, Reference, RunSet, XAxis};
+use crate::stats::MeanCi;
 use crate::train::IterationMetrics;
 use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
@@ -34,7 +35,6 @@ use std::time::Instant;
 use swarmpilot_sim::baselines::{
     evaluate, GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, Policy, RandomPolicy,
 };
-use swarmpilot_sim::stats::MeanCi;
 use swarmpilot_sim::Scenario;
 
 /// A named budget.

@@ -28,13 +28,13 @@ use super::CliError;
 use crate::config::TrainConfig;
 use crate::fsutil::write_atomic;
 use crate::plot::{self, Band, Comparison, Metric, Reference, RunSet, XAxis};
+use crate::stats::{welch_p, MeanCi};
 use crate::train::IterationMetrics;
 use clap::Args;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use swarmpilot_sim::stats::{welch_p, MeanCi};
 use swarmpilot_sim::Scenario;
 
 /// Arguments of `swarmpilot study`.

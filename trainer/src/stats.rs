@@ -3,25 +3,13 @@
 
 use serde::Serialize;
 
-/// Two-sided 97.5 % quantiles of Student's t for 1..=30 degrees of freedom.
-const T975: [f64; 30] = [
-    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-    2.052, 2.048, 2.045, 2.042,
-];
-
-/// The 97.5 % quantile of Student's t with `df` degrees of freedom: a table
-/// up to 30, then the Cornish–Fisher expansion to second order,
-/// `z + (z³ + z)/(4·df) + (5z⁵ + 16z³ + 3z)/(96·df²)` (error below 1e-3 there).
+/// The 97.5 % quantile of Student's t with `df` degrees of freedom
+/// (`statrs`; infinite for 0).
 pub fn t_quantile_975(df: usize) -> f64 {
-    match df {
-        0 => f64::INFINITY,
-        1..=30 => T975[df - 1],
-        _ => {
-            let z = 1.959_964;
-            let (z3, z5, n) = (z * z * z, z * z * z * z * z, df as f64);
-            z + (z3 + z) / (4.0 * n) + (5.0 * z5 + 16.0 * z3 + 3.0 * z) / (96.0 * n * n)
-        }
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    match StudentsT::new(0.0, 1.0, df as f64) {
+        Ok(t) if df > 0 => t.inverse_cdf(0.975),
+        _ => f64::INFINITY,
     }
 }
 
@@ -95,8 +83,18 @@ mod tests {
         assert_eq!(m.mean, 2.5);
         assert!((m.ci95 - 2.0540).abs() < 1e-3, "{}", m.ci95);
         assert_eq!(MeanCi::of(&[7.0]).ci95, 0.0);
-        assert!((t_quantile_975(31) - 2.0395).abs() < 1e-3);
-        assert!((t_quantile_975(1000) - 1.9623).abs() < 1e-3);
+        // Printed tables: t(1) = 12.706, t(4) = 2.776, t(7) = 2.365,
+        // t(31) = 2.040, t(1000) = 1.962.
+        for (df, t) in [
+            (1, 12.706),
+            (4, 2.776),
+            (7, 2.365),
+            (31, 2.0395),
+            (1000, 1.9623),
+        ] {
+            assert!((t_quantile_975(df) - t).abs() < 1e-3, "t({df})");
+        }
+        assert_eq!(t_quantile_975(0), f64::INFINITY);
     }
 
     #[test]
