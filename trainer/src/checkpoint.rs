@@ -5,8 +5,8 @@
 //! position) and its config. Written atomically.
 
 use crate::config::TrainConfig;
+use crate::error::TrainError;
 use crate::fsutil::write_atomic;
-use crate::train::TrainError;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarMap;
 use rand_chacha::ChaCha8Rng;

@@ -171,7 +171,7 @@ mod tests {
             minibatches: 1,
             ..TrainConfig::default()
         };
-        let mut t = crate::train::Trainer::new(cfg).unwrap();
+        let mut t = crate::mappo::MappoTrainer::new(cfg).unwrap();
         t.step().unwrap();
         let actor = t.runtime_actor().unwrap();
         assert_eq!(actor.groups, 3, "5×12 trains ⌈5/2⌉ = 3 labels");

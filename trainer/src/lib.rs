@@ -1,7 +1,7 @@
 //! # swarmpilot-trainer
 //!
 //! The host side of swarmpilot and its `swarmpilot` command-line tool:
-//! MAPPO-LLM and MAPPO ([`train`]), the QMIX and MADDPG baselines
+//! MAPPO-LLM and MAPPO ([`mappo`]), the shared interface and run seeds ([`learner`]), errors ([`error`]) and the per-iteration record ([`metrics`]), the QMIX and MADDPG baselines
 //! ([`qmix`], [`maddpg`], with [`replay`]), the candle networks
 //! ([`model`]: the runtime's actor, batched and differentiable, and the
 //! group-aware critic), the contrastive loss ([`contrastive`]), rollouts
@@ -14,6 +14,7 @@ pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod contrastive;
+pub mod error;
 pub mod fsutil;
 pub mod init;
 pub mod learned;
@@ -21,6 +22,8 @@ pub mod learner;
 /// LLM-guided grouping (the `swarmpilot-llm` crate, shared with the bridge).
 pub use swarmpilot_llm as llm;
 pub mod maddpg;
+pub mod mappo;
+pub mod metrics;
 pub mod model;
 pub mod optim;
 pub mod plot;
@@ -29,4 +32,3 @@ pub mod qmix;
 pub mod replay;
 pub mod rollout;
 pub mod stats;
-pub mod train;

@@ -23,14 +23,17 @@ use crate::checkpoint::{
     ckpt_err, load_vars, read_for_resume, sorted_vars, var_tensors, write_checkpoint, RngState,
 };
 use crate::config::{Algo, TrainConfig};
+use crate::error::TrainError;
 use crate::init::orthogonal_init;
+use crate::learner::iteration_seed;
+use crate::mappo::actor_flags;
+use crate::metrics::IterationMetrics;
 use crate::model::actor::{CandleActor, GraphBatch};
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
 use crate::replay::{
     collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
 };
-use crate::train::{actor_flags, iteration_seed, IterationMetrics, TrainError};
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
@@ -270,7 +273,7 @@ impl MaddpgTrainer {
     pub fn runtime_actor(&self) -> std::result::Result<ActorF32, TrainError> {
         let mut a = self.online.actor.to_runtime()?;
         // No groups: one trained label, whatever the swarm.
-        crate::train::stamp_groups(&mut a, &self.cfg, 1);
+        crate::mappo::stamp_groups(&mut a, &self.cfg, 1);
         Ok(a)
     }
 
@@ -356,32 +359,13 @@ impl MaddpgTrainer {
             rng: &mut self.rng,
         };
         let c = collect_episodes(&mut self.env, seed, &mut self.buf, &mut beh)?;
-        self.state.iteration += 1;
-        self.state.episodes += c.finished.len() as u64;
-        self.state.env_steps += c.env_steps;
-        let mut u = UpdateMeans::default();
-        let mut k = 0usize;
-        if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
-            for _ in 0..self.cfg.maddpg.updates_per_iteration {
-                let s = self.update()?;
-                u.policy_loss += s.policy_loss;
-                u.td_loss += s.td_loss;
-                u.q_mean += s.q_mean;
-                u.explained_variance += s.explained_variance;
-                u.grad_norm += s.grad_norm;
-                k += 1;
-            }
-        }
-        let kf = k.max(1) as f64;
-        for v in [
-            &mut u.policy_loss,
-            &mut u.td_loss,
-            &mut u.q_mean,
-            &mut u.explained_variance,
-            &mut u.grad_norm,
-        ] {
-            *v /= kf;
-        }
+        self.state.count(&c);
+        let n = if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
+            self.cfg.maddpg.updates_per_iteration
+        } else {
+            0
+        };
+        let u = UpdateMeans::of_updates(n, || self.update())?;
         Ok(iteration_record(
             &self.state,
             self.env.n_agents(),
@@ -495,12 +479,12 @@ mod tests {
         let mut b = MaddpgTrainer::resume(&p, None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
-        let strip = crate::train::without_timing;
+        let strip = crate::metrics::without_timing;
         assert_eq!(strip(m2), strip(m2b));
         // The exporter's loader reads the online actor out of the
         // checkpoint: the same weights the trainer had.
         a.save_checkpoint(&p).unwrap();
-        let (cfg, actor) = crate::train::load_actor(&p).unwrap();
+        let (cfg, actor) = crate::mappo::load_actor(&p).unwrap();
         assert_eq!(cfg.algo, Algo::Maddpg);
         assert_eq!(actor, a.runtime_actor().unwrap());
         assert!(!actor.flags.gcn_message && !actor.flags.group_embedding);

@@ -2,7 +2,7 @@
 //! DejaVu Sans, bundled (`assets/`, its licence beside it), so a machine
 //! without fonts can plot.
 
-use crate::train::IterationMetrics;
+use crate::metrics::IterationMetrics;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;

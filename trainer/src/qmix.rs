@@ -25,13 +25,15 @@ use crate::checkpoint::{
     write_checkpoint, Loaded, RngState,
 };
 use crate::config::{Algo, QmixConfig, TrainConfig};
+use crate::error::TrainError;
 use crate::init::orthogonal_init;
+use crate::learner::iteration_seed;
+use crate::metrics::IterationMetrics;
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
 use crate::replay::{
     collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
 };
-use crate::train::{iteration_seed, IterationMetrics, TrainError};
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
@@ -279,7 +281,7 @@ impl QmixTrainer {
     }
 
     /// One TD step on a minibatch; returns (loss, mean Q_tot, EV, grad norm).
-    fn update(&mut self) -> std::result::Result<(f64, f64, f64, f64), TrainError> {
+    fn update(&mut self) -> std::result::Result<UpdateMeans, TrainError> {
         let cfg = &self.cfg;
         let b = cfg.off_policy.batch_size;
         let nu = self.env.n_agents();
@@ -326,7 +328,13 @@ impl QmixTrainer {
         let yv: Vec<f32> = y.to_vec1()?;
         let ev = crate::ppo::explained_variance(&qv, &yv);
         let qm = qv.iter().map(|&x| x as f64).sum::<f64>() / qv.len().max(1) as f64;
-        Ok((loss.to_scalar::<f32>()? as f64, qm, ev, gn))
+        Ok(UpdateMeans {
+            policy_loss: 0.0,
+            td_loss: loss.to_scalar::<f32>()? as f64,
+            q_mean: qm,
+            explained_variance: ev,
+            grad_norm: gn,
+        })
     }
 
     /// Runs one iteration: an episode per env under ε-greedy, then the
@@ -342,26 +350,13 @@ impl QmixTrainer {
             rng: &mut self.rng,
         };
         let c = collect_episodes(&mut self.env, seed, &mut self.buf, &mut beh)?;
-        self.state.iteration += 1;
-        self.state.episodes += c.finished.len() as u64;
-        self.state.env_steps += c.env_steps;
-        let mut u = UpdateMeans::default();
-        let mut k = 0usize;
-        if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
-            for _ in 0..self.cfg.qmix.updates_per_iteration {
-                let (l, q, ev, gn) = self.update()?;
-                u.td_loss += l;
-                u.q_mean += q;
-                u.explained_variance += ev;
-                u.grad_norm += gn;
-                k += 1;
-            }
-        }
-        let kf = k.max(1) as f64;
-        u.td_loss /= kf;
-        u.q_mean /= kf;
-        u.explained_variance /= kf;
-        u.grad_norm /= kf;
+        self.state.count(&c);
+        let n = if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
+            self.cfg.qmix.updates_per_iteration
+        } else {
+            0
+        };
+        let u = UpdateMeans::of_updates(n, || self.update())?;
         Ok(iteration_record(
             &self.state,
             self.env.n_agents(),
@@ -557,7 +552,7 @@ mod tests {
         let mut b = QmixTrainer::resume(&p, None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
-        let strip = crate::train::without_timing;
+        let strip = crate::metrics::without_timing;
         assert_eq!(strip(m2), strip(m2b));
         assert!(b.step().is_ok(), "the ring wraps (6 slots, 12 episodes)");
         // The greedy policy loads from the checkpoint and acts in range.

@@ -10,7 +10,7 @@
 //! auto-reset while collecting).
 
 use crate::checkpoint::{ckpt_err, tensor};
-use crate::train::TrainError;
+use crate::error::TrainError;
 use candle_core::{Device, Tensor};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -415,6 +415,46 @@ pub struct UpdateMeans {
     pub grad_norm: f64,
 }
 
+impl OffPolicyState {
+    /// Counts a collection: one more iteration, its episodes and env steps.
+    pub fn count(&mut self, c: &Collected) {
+        self.iteration += 1;
+        self.episodes += c.finished.len() as u64;
+        self.env_steps += c.env_steps;
+    }
+}
+
+impl UpdateMeans {
+    /// Runs `update` `n` times (no times before the buffer holds
+    /// `learning_starts` episodes: pass 0) and averages its figures: the
+    /// update phase of every off-policy iteration.
+    pub fn of_updates(
+        n: usize,
+        mut update: impl FnMut() -> Result<UpdateMeans, TrainError>,
+    ) -> Result<UpdateMeans, TrainError> {
+        let mut u = UpdateMeans::default();
+        for _ in 0..n {
+            let s = update()?;
+            u.policy_loss += s.policy_loss;
+            u.td_loss += s.td_loss;
+            u.q_mean += s.q_mean;
+            u.explained_variance += s.explained_variance;
+            u.grad_norm += s.grad_norm;
+        }
+        let k = n.max(1) as f64;
+        for v in [
+            &mut u.policy_loss,
+            &mut u.td_loss,
+            &mut u.q_mean,
+            &mut u.explained_variance,
+            &mut u.grad_norm,
+        ] {
+            *v /= k;
+        }
+        Ok(u)
+    }
+}
+
 /// The iteration's record in the trainer's `metrics.jsonl` schema.
 pub fn iteration_record(
     s: &OffPolicyState,
@@ -424,10 +464,10 @@ pub fn iteration_record(
     exploration: f64,
     secs: f64,
     wall_s: f64,
-) -> crate::train::IterationMetrics {
+) -> crate::metrics::IterationMetrics {
     let fin = &c.finished;
-    let [reward, coverage, delay, energy] = crate::train::episode_means(fin);
-    crate::train::IterationMetrics {
+    let [reward, coverage, delay, energy] = crate::metrics::episode_means(fin);
+    crate::metrics::IterationMetrics {
         iteration: s.iteration,
         episodes: s.episodes,
         env_steps: s.env_steps,

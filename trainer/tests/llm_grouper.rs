@@ -512,7 +512,7 @@ fn repeated_states_come_from_the_cache_which_persists() {
 #[test]
 fn training_records_every_grouping_outcome_and_never_stalls() {
     use swarmpilot_trainer::config::{GrouperKind, TrainConfig};
-    use swarmpilot_trainer::train::Trainer;
+    use swarmpilot_trainer::mappo::MappoTrainer;
     // Every other request gets a valid partition, the rest a server error.
     let s = serve(|i, _| {
         if i % 2 == 0 {
@@ -530,7 +530,7 @@ fn training_records_every_grouping_outcome_and_never_stalls() {
         llm: cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0),
         ..TrainConfig::default()
     };
-    let mut t = Trainer::new(cfg).unwrap();
+    let mut t = MappoTrainer::new(cfg).unwrap();
     let m = t.step().unwrap();
     let g = &m.grouping;
     // One grouping per episode start (4 envs, plus the episodes begun after

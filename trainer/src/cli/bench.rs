@@ -154,7 +154,7 @@ fn bench_update(a: UpdateBenchArgs) -> Result<(), CliError> {
         kernels: a.kernels,
         ..Default::default()
     };
-    let mut t = crate::train::Trainer::new(cfg)?;
+    let mut t = crate::mappo::MappoTrainer::new(cfg)?;
     let mut times = t.time_update(batch, a.reps as usize)?;
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];

@@ -14,8 +14,9 @@ use super::CliError;
 use crate::config::TrainConfig;
 use crate::fsutil::write_atomic;
 use crate::learner::Learner;
+use crate::mappo::MappoTrainer;
+use crate::metrics::IterationMetrics;
 use crate::stats::MeanCi;
-use crate::train::{IterationMetrics, Trainer};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -81,7 +82,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
             episodes: a.episodes,
             ..TrainConfig::default()
         };
-        let t: Box<dyn Learner> = Box::new(Trainer::new(cfg)?);
+        let t: Box<dyn Learner> = Box::new(MappoTrainer::new(cfg)?);
         std::fs::create_dir_all(&dir)
             .map_err(|e| CliError::Runtime(format!("{}: {e}", dir.display())))?;
         let mpath = dir.join("metrics.jsonl");

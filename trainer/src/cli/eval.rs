@@ -2,8 +2,8 @@
 
 use super::CliError;
 use crate::learned::LearnedPolicy;
+use crate::mappo::load_actor;
 use crate::stats::MeanCi;
-use crate::train::load_actor;
 use clap::{Args, ValueEnum};
 use serde_json::{json, Value};
 use std::io::Write;
@@ -212,7 +212,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             let mut cfg = crate::config::TrainConfig::default();
             a.grouper.apply(&mut cfg);
             cfg.validate().map_err(CliError::Input)?;
-            Some(crate::train::base_grouper(&cfg, None)?)
+            Some(crate::mappo::base_grouper(&cfg, None)?)
         }
     };
     let mut policy = load_policy_grouped(&a.policy, &sc, a.seed, grouper)?;

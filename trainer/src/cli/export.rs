@@ -9,7 +9,7 @@
 use super::CliError;
 use crate::fsutil::write_atomic;
 use crate::learned::LearnedPolicy;
-use crate::train::load_actor;
+use crate::mappo::load_actor;
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;

@@ -175,7 +175,7 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
         }
         _ => {
             let mut g = Shaped {
-                inner: crate::train::base_grouper(&cfg, None)?,
+                inner: crate::mappo::base_grouper(&cfg, None)?,
                 max_groups,
                 numbering: cfg.group_numbering,
             };

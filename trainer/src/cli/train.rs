@@ -7,10 +7,11 @@
 
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
+use crate::error::TrainError;
 use crate::fsutil::write_atomic;
 use crate::learner::{new_learner, resume_learner, Learner};
-use crate::train::make_grouper;
-use crate::train::{IterationMetrics, TrainError};
+use crate::mappo::make_grouper;
+use crate::metrics::IterationMetrics;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::Write;

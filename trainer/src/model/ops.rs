@@ -24,7 +24,7 @@
 //! On devices other than the CPU (CUDA) the fused kernels do not exist and
 //! the reference ops run whatever [`Kernels`] says. Every fused op has a
 //! finite-difference gradient check and a check against its reference
-//! (below); `train::tests::fused_kernels_update_like_the_reference_ops`
+//! (below); `mappo::tests::fused_kernels_update_like_the_reference_ops`
 //! compares whole PPO updates (losses, diagnostics, every parameter).
 
 use candle_core::{

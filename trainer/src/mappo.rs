@@ -16,7 +16,7 @@
 //!
 //! The state of a run between iterations is its networks, optimiser
 //! moments, ValueNorm statistics, RNG position and counters: exactly what
-//! [`Trainer::save_checkpoint`] writes, so `--resume` continues
+//! [`MappoTrainer::save_checkpoint`] writes, so `--resume` continues
 //! bit-for-bit.
 
 use crate::checkpoint::{
@@ -27,8 +27,11 @@ use crate::config::{ContrastTarget, GrouperKind, SelfAttention, TrainConfig};
 use crate::contrastive::{
     advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks, GroupCosines,
 };
+use crate::error::TrainError;
 use crate::init::orthogonal_init;
+use crate::learner::iteration_seed;
 use crate::llm::LlmGrouper;
+use crate::metrics::{episode_means, IterationMetrics};
 use crate::model::actor::{CandleActor, EgoGraphRows, GraphBatch, ProjectionHead};
 use crate::model::critic::{GroupBatch, GroupCritic};
 use crate::optim::{Adam, AdamParams};
@@ -52,165 +55,6 @@ use swarmpilot_sim::grouping::{
 };
 use swarmpilot_sim::{Scenario, VecEnv};
 
-/// What can stop a run.
-#[derive(Debug, thiserror::Error)]
-pub enum TrainError {
-    /// The configuration or scenario is wrong.
-    #[error("{0}")]
-    Config(String),
-    /// A checkpoint could not be read or does not fit the run.
-    #[error("checkpoint {path}: {reason}")]
-    Checkpoint {
-        /// The file.
-        path: String,
-        /// What is wrong.
-        reason: String,
-    },
-    /// A tensor operation failed.
-    #[error("tensor: {0}")]
-    Tensor(#[from] candle_core::Error),
-    /// An I/O error.
-    #[error("{0}")]
-    Io(String),
-}
-
-/// An `f64` that JSON may hold as `null`: serde_json writes NaN (a mean
-/// over no episodes, a non-finite gradient norm) as `null`, and reads it
-/// back here as NaN.
-fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
-}
-
-/// One iteration's record in `metrics.jsonl`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct IterationMetrics {
-    /// Iteration (from 1).
-    pub iteration: u64,
-    /// Episodes finished so far.
-    pub episodes: u64,
-    /// Env steps so far.
-    pub env_steps: u64,
-    /// Agent steps so far (env steps × N_u).
-    pub agent_steps: u64,
-    /// Mean return of the episodes finished in this iteration.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub reward: f64,
-    /// Their mean coverage rate.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub coverage: f64,
-    /// Their mean inspection delay (s).
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub delay: f64,
-    /// Their mean energy (J).
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub energy: f64,
-    /// Episodes finished in this iteration.
-    pub iteration_episodes: u64,
-    /// Mean clipped-surrogate loss.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub policy_loss: f64,
-    /// Mean value loss (normalised targets).
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub value_loss: f64,
-    /// Mean contrastive loss (0 when off).
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub contrastive_loss: f64,
-    /// Entropy of the policy.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub entropy: f64,
-    /// Mean approximate KL (k3) between behaviour and updated policy.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub approx_kl: f64,
-    /// Mean fraction of clipped ratios.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub clip_fraction: f64,
-    /// Explained variance of the critic on this rollout's returns.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub explained_variance: f64,
-    /// Mean actor gradient norm before clipping.
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub actor_grad_norm: f64,
-    /// Agent steps per second of this iteration (rollout + update).
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub steps_per_s: f64,
-    /// Wall time of the run so far (s; resumed runs count from the resume).
-    #[serde(deserialize_with = "f64_or_nan")]
-    pub wall_s: f64,
-    /// How this iteration's groupings were obtained (counts per source,
-    /// distinct errors).
-    #[serde(default)]
-    pub grouping: crate::rollout::GroupingTally,
-    /// Exploration in force: QMIX's ε, MADDPG's noise σ (0 for the PPO
-    /// family, whose exploration is the entropy above).
-    #[serde(default)]
-    pub exploration: f64,
-    /// Mean value estimate on the update's minibatches: Q_tot (QMIX),
-    /// Q(s, a) (MADDPG), V(s) normalised (PPO family: 0, not recorded).
-    #[serde(default)]
-    pub q_mean: f64,
-    /// Seconds of this iteration spent collecting the rollout (actor
-    /// forward, grouping, env steps) and computing values and advantages.
-    #[serde(default)]
-    pub rollout_s: f64,
-    /// Seconds of this iteration spent in the update (minibatch
-    /// gathering, forward, backward, optimiser).
-    #[serde(default)]
-    pub update_s: f64,
-    /// Fraction of UAV pairs closing on the same open fault over the
-    /// rollout's states ([`swarmpilot_sim::env::EnvView::redundancy`]; NaN
-    /// where not recorded).
-    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
-    pub redundancy: f64,
-    /// The same over pairs of one group (for MAPPO, one group: equal to
-    /// `redundancy`).
-    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
-    pub group_redundancy: f64,
-    /// Mean cosine between the contrastive latents (the configured
-    /// `contrast_target`; the last hidden layer where the loss is off) of two
-    /// UAVs of one group at one step, over the update's minibatches.
-    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
-    pub latent_cos_within: f64,
-    /// The same for two UAVs of different groups (NaN with one group).
-    #[serde(default = "nan", deserialize_with = "f64_or_nan")]
-    pub latent_cos_cross: f64,
-}
-
-fn nan() -> f64 {
-    f64::NAN
-}
-
-/// Mean return, coverage, delay and energy of the episodes that finished in
-/// an iteration (NaN for none), as every algorithm's record reports them.
-pub(crate) fn episode_means(fin: &[swarmpilot_sim::EpisodeMetrics]) -> [f64; 4] {
-    let mean = |f: &dyn Fn(&swarmpilot_sim::EpisodeMetrics) -> f64| {
-        if fin.is_empty() {
-            f64::NAN
-        } else {
-            fin.iter().map(f).sum::<f64>() / fin.len() as f64
-        }
-    };
-    [
-        mean(&|m| m.episode_return as f64),
-        mean(&|m| m.coverage_rate as f64),
-        mean(&|m| m.mean_inspection_delay_s as f64),
-        mean(&|m| m.energy_j as f64),
-    ]
-}
-
-/// A record as JSON without its timing fields (which differ between two
-/// runs of the same iteration): what the bit-for-bit resume tests compare.
-#[cfg(test)]
-pub(crate) fn without_timing(m: IterationMetrics) -> String {
-    serde_json::to_string(&IterationMetrics {
-        steps_per_s: 0.0,
-        wall_s: 0.0,
-        rollout_s: 0.0,
-        update_s: 0.0,
-        ..m
-    })
-    .expect("metrics serialise")
-}
-
 /// The run's counters, saved with the checkpoint.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 struct Counters {
@@ -228,7 +72,7 @@ struct Counters {
 pub use crate::checkpoint::CHECKPOINT_FORMAT;
 
 /// A training run in memory.
-pub struct Trainer {
+pub struct MappoTrainer {
     /// The configuration.
     pub cfg: TrainConfig,
     /// The scenario.
@@ -250,21 +94,13 @@ pub struct Trainer {
     started: Instant,
 }
 
-impl std::fmt::Debug for Trainer {
+impl std::fmt::Debug for MappoTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Trainer")
+        f.debug_struct("MappoTrainer")
             .field("cfg", &self.cfg)
             .field("iteration", &self.counters.iteration)
             .finish_non_exhaustive()
     }
-}
-
-/// A SplitMix64 finaliser: the env seed of iteration `i` of run `seed`.
-pub(crate) fn iteration_seed(seed: u64, i: u64) -> u64 {
-    let mut z = seed ^ i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// The grouper a config asks for, unshaped; an LLM grouper persists its
@@ -358,7 +194,7 @@ struct Minibatch {
     old_values: Tensor,
 }
 
-impl Trainer {
+impl MappoTrainer {
     /// A fresh run (initialised networks, iteration 0).
     pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
         cfg.validate().map_err(TrainError::Config)?;
@@ -419,7 +255,7 @@ impl Trainer {
             },
         )?;
         let collector = Collector::new(&env);
-        Ok(Trainer {
+        Ok(MappoTrainer {
             grouper: make_grouper(&cfg, scenario.n_uavs, None)?,
             scenario,
             env,
@@ -825,12 +661,12 @@ impl Trainer {
         read_config(path)
     }
 
-    /// Restores a run from a checkpoint written by [`Trainer::save_checkpoint`].
+    /// Restores a run from a checkpoint written by [`MappoTrainer::save_checkpoint`].
     /// The checkpoint's config is used except for `episodes` (so a resumed
     /// run may be extended).
     pub fn resume(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
         let (cfg, c, tensors) = read_for_resume::<Counters>(path, episodes)?;
-        let mut t = Trainer::new(cfg)?;
+        let mut t = MappoTrainer::new(cfg)?;
         load_vars(path, &t.actor_vars, &tensors, "")?;
         load_vars(path, &t.critic_vars, &tensors, "")?;
         t.opt_actor
@@ -886,7 +722,7 @@ mod tests {
     use super::*;
 
     /// One rollout of `t`, gathered whole as one minibatch.
-    fn whole_rollout(t: &mut Trainer) -> Minibatch {
+    fn whole_rollout(t: &mut MappoTrainer) -> Minibatch {
         let p = t.prepare().unwrap();
         let rows: Vec<usize> = (0..p.rollout.steps * p.rollout.envs).collect();
         t.gather(
@@ -917,8 +753,8 @@ mod tests {
         // candle's plain ops: the losses, diagnostics and every parameter
         // after them agree to float rounding.
         use crate::model::ops::Kernels;
-        let mut fused = Trainer::new(tiny()).unwrap();
-        let mut reference = Trainer::new(TrainConfig {
+        let mut fused = MappoTrainer::new(tiny()).unwrap();
+        let mut reference = MappoTrainer::new(TrainConfig {
             kernels: Kernels::Reference,
             ..tiny()
         })
@@ -988,7 +824,7 @@ mod tests {
 
     #[test]
     fn an_iteration_updates_everything_and_reports_finite_diagnostics() {
-        let mut t = Trainer::new(tiny()).unwrap();
+        let mut t = MappoTrainer::new(tiny()).unwrap();
         let before = t.runtime_actor().unwrap();
         let m = t.step().unwrap();
         assert_eq!(m.iteration, 1);
@@ -1015,27 +851,27 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-ckpt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("c.safetensors");
-        let mut a = Trainer::new(tiny()).unwrap();
+        let mut a = MappoTrainer::new(tiny()).unwrap();
         a.step().unwrap();
         a.save_checkpoint(&p).unwrap();
         let ma = a.step().unwrap();
-        let mut b = Trainer::resume(&p, None).unwrap();
+        let mut b = MappoTrainer::resume(&p, None).unwrap();
         assert_eq!(b.iteration(), 1);
         let mb = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
-        let strip = crate::train::without_timing;
+        let strip = crate::metrics::without_timing;
         assert_eq!(strip(ma), strip(mb));
         assert_eq!(a.runtime_actor().unwrap(), b.runtime_actor().unwrap());
         // A corrupt file is an error naming the file, not a panic.
         std::fs::write(&p, b"not a checkpoint").unwrap();
-        let e = Trainer::resume(&p, None).unwrap_err().to_string();
+        let e = MappoTrainer::resume(&p, None).unwrap_err().to_string();
         assert!(e.contains("c.safetensors"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 
     /// One iteration of `cfg`, from the same seed: the actor it leaves.
     fn after_one_step(cfg: TrainConfig) -> ActorF32 {
-        let mut t = Trainer::new(cfg).unwrap();
+        let mut t = MappoTrainer::new(cfg).unwrap();
         t.step().unwrap();
         t.runtime_actor().unwrap()
     }
@@ -1131,7 +967,7 @@ mod tests {
     #[test]
     fn the_embedding_target_moves_only_the_embedding_and_the_projection_stays_out_of_the_blob() {
         let dev = Device::Cpu;
-        let mut t = Trainer::new(tiny()).unwrap();
+        let mut t = MappoTrainer::new(tiny()).unwrap();
         let mb = whole_rollout(&mut t);
         let out = t.actor.forward(&mb.obs, &mb.graph, &mb.groups_t).unwrap();
         let masks = ContrastMasks::new(&mb.groups, t.env.n_agents(), &dev).unwrap();
@@ -1167,8 +1003,8 @@ mod tests {
             contrast_target: ContrastTarget::Projection,
             ..tiny()
         };
-        let mut t = Trainer::new(cfg).unwrap();
-        let proj = |t: &Trainer| -> Vec<f32> {
+        let mut t = MappoTrainer::new(cfg).unwrap();
+        let proj = |t: &MappoTrainer| -> Vec<f32> {
             let d = t.actor_vars.data().lock().unwrap();
             d["contrast_proj.l2.weight"]
                 .as_tensor()
@@ -1183,7 +1019,7 @@ mod tests {
         let calib = swarmpilot_runtime::quant::synthetic_observations(1, 64);
         let with = swarmpilot_runtime::quant::quantize_to_blob(&t.runtime_actor().unwrap(), &calib)
             .unwrap();
-        let plain = Trainer::new(tiny()).unwrap().runtime_actor().unwrap();
+        let plain = MappoTrainer::new(tiny()).unwrap().runtime_actor().unwrap();
         let without = swarmpilot_runtime::quant::quantize_to_blob(&plain, &calib).unwrap();
         assert_eq!(
             with.len(),
