@@ -43,6 +43,9 @@ export SWARMPILOT_PYTHON="$PWD/$pyenv/bin/python"
 export SWARMPILOT_REQUIRE_PYMAVLINK=1
 export SWARMPILOT_REQUIRE_MAVSDK=1
 
+step "the vendored candle-core is upstream 0.11.1 plus trainer/vendor/candle-core.patch"
+git apply -R --check --directory=trainer/vendor/candle-core trainer/vendor/candle-core.patch
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 
