@@ -36,6 +36,11 @@ pub trait Policy {
     fn grouping_sources(&self) -> Vec<(String, u64)> {
         Vec::new()
     }
+    /// The group labels env `e`'s UAVs read in its current episode (one per
+    /// UAV); empty for policies that read no groups.
+    fn group_labels(&self, _e: usize) -> Vec<usize> {
+        Vec::new()
+    }
 }
 
 /// Uniform random actions: `σ¹ ~ U[−1, 1]`, `σ² ~ U[0, 1]`.
@@ -624,6 +629,9 @@ pub enum TraceEvent<'a> {
         episode: usize,
         /// Its state.
         view: EnvView<'a>,
+        /// The policy's group labels for the episode
+        /// ([`Policy::group_labels`]; empty without groups).
+        groups: Vec<usize>,
     },
     /// Env `e` completed step `view.t`.
     Step {
@@ -661,7 +669,11 @@ pub fn evaluate(
         let view = env.view(e);
         policy.begin_episode(e, &view, &env.observations()[e * row..(e + 1) * row]);
         if let Some(t) = trace.as_mut() {
-            t(TraceEvent::Start { episode: e, view });
+            t(TraceEvent::Start {
+                episode: e,
+                view,
+                groups: policy.group_labels(e),
+            });
         }
     }
     let mut actions = vec![0.0f32; episodes * nu * ACTION_DIM];

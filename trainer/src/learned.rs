@@ -112,6 +112,9 @@ impl LearnedPolicy {
 }
 
 impl Policy for LearnedPolicy {
+    fn group_labels(&self, e: usize) -> Vec<usize> {
+        self.labels(e).iter().map(|&l| l as usize).collect()
+    }
     fn name(&self) -> &str {
         &self.name
     }

@@ -29,6 +29,7 @@ pub mod optim;
 pub mod plot;
 pub mod ppo;
 pub mod qmix;
+pub mod render;
 pub mod replay;
 pub mod rollout;
 pub mod stats;

@@ -128,7 +128,9 @@ fn trace_has_layout_then_one_line_per_uav_per_step() {
         i += 1;
         let mut last_energy = [0.0f64; 3];
         let mut t_expected = 1;
-        while i < lines.len() && lines[i].get("faults").is_none() {
+        assert_eq!(layout["policy"], "greedy");
+        assert_eq!(layout["dt_s"], 1.0);
+        while i < lines.len() && lines[i].get("t").is_some() {
             for uav in 0..3u64 {
                 let l = &lines[i];
                 assert_eq!(l["episode"], ep);
@@ -146,6 +148,11 @@ fn trace_has_layout_then_one_line_per_uav_per_step() {
             }
             t_expected += 1;
         }
+        // The episode closes with its metrics.
+        assert_eq!(lines[i]["episode"], ep);
+        assert_eq!(lines[i]["metrics"]["coverage"], 1.0);
+        assert!(lines[i]["metrics"]["delay_s"].as_f64().unwrap() > 0.0);
+        i += 1;
     }
     assert_eq!(i, lines.len());
     assert_eq!(
@@ -353,5 +360,106 @@ fn inspect_prints_the_blob_and_rejects_bad_ones_with_exit_2() {
     assert_input_error(&["inspect", "/nonexistent.blob"], "cannot read");
     let err = String::from_utf8(swarmpilot(&["inspect", bad.to_str().unwrap()]).stderr).unwrap();
     assert_eq!(err.lines().count(), 1, "one-line error: {err}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn render_draws_traces_and_policies_and_rejects_bad_input_with_exit_2() {
+    let dir = tmpdir("render");
+    let trace = dir.join("t.jsonl");
+    let ok = |args: &[&str]| {
+        let out = swarmpilot(args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let t = trace.to_str().unwrap();
+    ok(&[
+        "eval",
+        "--scenario",
+        "3x8",
+        "--policy",
+        "greedy",
+        "--episodes",
+        "3",
+        "--trace",
+        t,
+    ]);
+    let png = dir.join("a.png");
+    let said = ok(&[
+        "render",
+        "--trace",
+        t,
+        "--episode",
+        "2",
+        "--scenario",
+        "3x8",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(said.contains("greedy on 3x8 episode 2"), "{said}");
+    assert!(said.contains("coverage 1.000"), "{said}");
+    assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    let gif = dir.join("b.gif");
+    let said = ok(&[
+        "render",
+        "--compare",
+        "local-greedy",
+        "greedy",
+        "--scenario",
+        "3x8",
+        "--seed",
+        "5",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert_eq!(said.lines().count(), 2, "{said}");
+    assert_eq!(&std::fs::read(&gif).unwrap()[..3], b"GIF");
+    // A trace cut mid-line, a trace of another scenario, an episode it
+    // does not hold, an unknown policy: one line each, exit 2.
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let cut = dir.join("cut.jsonl");
+    std::fs::write(&cut, &text[..text.len() / 2]).unwrap();
+    let out = dir.join("x.png");
+    let o = out.to_str().unwrap();
+    assert_input_error(
+        &[
+            "render",
+            "--trace",
+            cut.to_str().unwrap(),
+            "--episode",
+            "1",
+            "--out",
+            o,
+        ],
+        "not JSON",
+    );
+    assert_input_error(
+        &["render", "--trace", t, "--scenario", "5x12", "--out", o],
+        "is a trace of scenario 3x8, not 5x12",
+    );
+    assert_input_error(
+        &["render", "--trace", t, "--episode", "9", "--out", o],
+        "no episode 9 (it holds 3)",
+    );
+    assert_input_error(
+        &[
+            "render",
+            "--policy",
+            "no-such-policy",
+            "--scenario",
+            "3x8",
+            "--out",
+            o,
+        ],
+        "no-such-policy",
+    );
+    assert_input_error(
+        &["render", "--policy", "greedy", "--out", o],
+        "need --scenario",
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }

@@ -22,6 +22,21 @@ pub enum BenchCommand {
     /// and the rollout/update split, for comparing algorithms' cost side by
     /// side (`--algo mappo` then `--algo mappo-llm`, alternated).
     Train(TrainBenchArgs),
+    /// `swarmpilot render` of one episode (flown by the random policy, so
+    /// it lasts the whole horizon): the time to draw its PNG and its GIF,
+    /// and to read it back from a trace file of `--episodes` episodes.
+    Render(RenderBenchArgs),
+}
+
+/// Arguments of `swarmpilot bench render`.
+#[derive(Debug, Args)]
+pub struct RenderBenchArgs {
+    /// Built-in scenario name or path to a TOML file.
+    #[arg(long, default_value = "16x40")]
+    scenario: String,
+    /// Episodes in the trace file that is read back.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    episodes: u64,
 }
 
 /// Arguments of `swarmpilot bench train`.
@@ -97,7 +112,70 @@ pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
         BenchCommand::Env(a) => bench_env(a),
         BenchCommand::Update(a) => bench_update(a),
         BenchCommand::Train(a) => bench_train(a),
+        BenchCommand::Render(a) => bench_render(a),
     }
+}
+
+fn bench_render(a: RenderBenchArgs) -> Result<(), CliError> {
+    use swarmpilot_sim::baselines::{evaluate, RandomPolicy, TraceEvent};
+    let sc = Scenario::load(&a.scenario)?;
+    let dir = tempfile::tempdir().map_err(|e| CliError::Runtime(e.to_string()))?;
+    let flight = super::render::fly("random", &sc, 0, 0)?;
+    let t0 = Instant::now();
+    let png = dir.path().join("episode.png");
+    crate::render::render(std::slice::from_ref(&flight), &png, 100)
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let png_s = t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let gif = dir.path().join("episode.gif");
+    crate::render::render(std::slice::from_ref(&flight), &gif, 100)
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let gif_s = t0.elapsed().as_secs_f64();
+    // A trace of many episodes, in eval's line format, read back for the
+    // last one (the reader keeps only that episode).
+    let n = a.episodes as usize;
+    let mut text = String::new();
+    let mut hook = |ev: TraceEvent<'_>| {
+        let line = match ev {
+            TraceEvent::Start { episode, view, .. } => {
+                let s = view.scenario;
+                json!({"episode": episode, "scenario": s.name, "area_m": s.world.size_m,
+                    "faults": (0..s.n_faults).map(|i| view.fault_pos(i)).collect::<Vec<_>>(),
+                    "zones": s.zones.iter().map(|z| [z.x0, z.y0, z.x1, z.y1]).collect::<Vec<_>>(),
+                    "walls": s.walls.iter().map(|w| json!({"x0": w.x0, "y0": w.y0, "x1": w.x1, "y1": w.y1})).collect::<Vec<_>>(),
+                    "uavs": (0..s.n_uavs).map(|j| view.uav_pos(j)).collect::<Vec<_>>()})
+                .to_string()
+            }
+            TraceEvent::Step { episode, view } => (0..view.scenario.n_uavs)
+                .map(|j| {
+                    let p = view.uav_pos(j);
+                    json!({"episode": episode, "t": view.t, "uav": j, "x": p[0], "y": p[1], "inspected": []})
+                        .to_string()
+                })
+                .collect::<Vec<_>>()
+                .join("\n"),
+        };
+        text.push_str(&line);
+        text.push('\n');
+    };
+    evaluate(&sc, &mut RandomPolicy::new(0), n, 0, Some(&mut hook))
+        .map_err(|e| CliError::Input(e.to_string()))?;
+    let trace = dir.path().join("trace.jsonl");
+    std::fs::write(&trace, &text).map_err(|e| CliError::Runtime(e.to_string()))?;
+    let t0 = Instant::now();
+    let back = crate::render::Flight::from_trace(&trace, n - 1)
+        .map_err(|e| CliError::Runtime(e.to_string()))?;
+    let read_s = t0.elapsed().as_secs_f64();
+    println!(
+        "{}",
+        json!({
+            "bench": "render", "scenario": sc.name, "uavs": sc.n_uavs, "steps": flight.steps(),
+            "png_s": png_s, "gif_s": gif_s, "gif_frames": flight.steps() + 1,
+            "trace_episodes": n, "trace_bytes": text.len(), "trace_read_s": read_s,
+            "trace_steps_read": back.steps(),
+        })
+    );
+    Ok(())
 }
 
 fn bench_train(a: TrainBenchArgs) -> Result<(), CliError> {

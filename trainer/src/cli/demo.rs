@@ -208,6 +208,21 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
         ex["bytes"],
         ex["macs"],
     ));
+    // One episode of the evaluation, flown by the learned policy and by the
+    // greedy planner, drawn side by side.
+    let flights = vec![
+        super::render::fly(&specs[0].1, &sc, 0, 0)?,
+        super::render::fly("greedy", &sc, 0, 0)?,
+    ];
+    let picture = dir.join("episode.png");
+    crate::render::render(&flights, &picture, 120)
+        .map_err(|e| CliError::Runtime(format!("render: {e}")))?;
+    md.push_str(&format!(
+        "## One episode\n\nEpisode 0 of the evaluation, the learned policy (left) and the greedy \
+         planner (right); `swarmpilot render --compare {} greedy --scenario {} --out episode.gif` \
+         animates it.\n\n![episode 0](episode.png)\n\n",
+        specs[0].1, cfg.scenario
+    ));
     md.push_str("## Learning\n\n![training curves](curves.png)\n\n");
     match episodes_to(&metrics, 0.9) {
         Some((e, s)) => md.push_str(&format!(

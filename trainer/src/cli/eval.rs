@@ -154,12 +154,17 @@ pub fn summarise(episodes: &[EpisodeMetrics]) -> Vec<(&'static str, MeanCi)> {
 /// Per-episode trace lines, grouped by episode.
 struct Trace {
     per_episode: Vec<Vec<String>>,
+    policy: String,
 }
 
 impl Trace {
     fn record(&mut self, ev: TraceEvent<'_>) {
         match ev {
-            TraceEvent::Start { episode, view } => {
+            TraceEvent::Start {
+                episode,
+                view,
+                groups,
+            } => {
                 let sc = view.scenario;
                 let faults: Vec<[f32; 2]> = (0..sc.n_faults).map(|i| view.fault_pos(i)).collect();
                 let uavs: Vec<[f32; 2]> = (0..sc.n_uavs).map(|j| view.uav_pos(j)).collect();
@@ -173,6 +178,8 @@ impl Trace {
                 let line = json!({
                     "episode": episode, "scenario": sc.name, "area_m": sc.world.size_m,
                     "faults": faults, "zones": zones, "walls": walls, "uavs": uavs,
+                    "groups": groups, "dt_s": sc.world.dt_s,
+                    "collision_m": sc.uav.collision_distance_m, "policy": self.policy,
                 });
                 self.per_episode[episode].push(line.to_string());
             }
@@ -235,6 +242,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     };
     let mut trace = a.trace.as_ref().map(|_| Trace {
         per_episode: vec![Vec::new(); episodes],
+        policy: policy.name().to_string(),
     });
     let mut record = |ev: TraceEvent<'_>| {
         if let Some(t) = trace.as_mut() {
@@ -248,7 +256,21 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     };
     let ev = evaluate(&sc, policy.as_mut(), episodes, a.seed, hook)
         .map_err(|e| CliError::Input(e.to_string()))?;
-    if let (Some(path), Some(t)) = (&a.trace, trace) {
+    if let (Some(path), Some(mut t)) = (&a.trace, trace) {
+        // Each episode closes with its metrics (what `render` captions).
+        for (episode, (lines, m)) in t.per_episode.iter_mut().zip(&ev.episodes).enumerate() {
+            lines.push(
+                json!({
+                    "episode": episode,
+                    "metrics": {
+                        "coverage": m.coverage_rate, "delay_s": m.mean_inspection_delay_s,
+                        "energy_j": m.energy_j, "return": m.episode_return,
+                        "collisions": m.collisions, "zone_violations": m.zone_violations,
+                    },
+                })
+                .to_string(),
+            );
+        }
         let mut buf = Vec::new();
         for line in t.per_episode.iter().flatten() {
             buf.extend_from_slice(line.as_bytes());

@@ -880,7 +880,40 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
         &fig.join("energy.png"),
     )
     .map_err(CliError::Runtime)?;
+    // One evaluation episode per scenario: the best finished run (lowest
+    // mean delay on its own scenario) beside local-greedy.
+    let mut episodes_md = String::new();
+    for sc in &exp.scenarios {
+        let best = fin
+            .iter()
+            .filter(|f| f.run.job.scenario == *sc && f.run.job.label != "qmix")
+            .filter_map(|f| {
+                let d = eval_mean(f.result.get("eval")?.get(sc)?, "mean_inspection_delay_s")?;
+                Some((d, f))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let Some((delay, f)) = best else { continue };
+        let scenario = Scenario::load(sc)?;
+        let run_dir = dir.join(&f.run.dir);
+        let flights = vec![
+            super::render::fly(&run_dir.display().to_string(), &scenario, exp.eval_seed, 0)?,
+            super::render::fly("local-greedy", &scenario, exp.eval_seed, 0)?,
+        ];
+        let name = format!("episode_{}.png", sanitize(sc));
+        crate::render::render(&flights, &fig.join(&name), 120)
+            .map_err(|e| CliError::Runtime(format!("render: {e}")))?;
+        episodes_md.push_str(&format!(
+            "- {sc}: [{}]({}) (best run, mean delay {delay:.2} s) beside local-greedy, \
+             evaluation episode 0: ![{sc}](figures/{name})\n",
+            f.run.dir, f.run.dir
+        ));
+    }
     md.push_str("## Figures\n\n");
+    if !episodes_md.is_empty() {
+        md.push_str("One episode per scenario:\n\n");
+        md.push_str(&episodes_md);
+        md.push('\n');
+    }
     for sc in &exp.scenarios {
         let s = sanitize(sc);
         md.push_str(&format!(

@@ -15,6 +15,7 @@ pub mod export;
 pub mod group;
 mod inspect;
 mod plot;
+pub mod render;
 pub mod study;
 pub mod train;
 
@@ -82,6 +83,10 @@ enum Command {
     Group(group::GroupArgs),
     /// Run episodes under a policy and print each metric's mean and 95 % CI.
     Eval(eval::EvalArgs),
+    /// Draw one episode over the factory (PNG, or an animated GIF): from
+    /// an `eval --trace` file, or flown here by a policy; two side by side
+    /// with --compare.
+    Render(render::RenderArgs),
     /// Print what a policy blob holds: header, layer sizes, parameters,
     /// MACs per inference, checksum.
     Inspect(inspect::InspectArgs),
@@ -104,6 +109,7 @@ pub fn main() -> ExitCode {
         Command::Plot(a) => plot::run(a),
         Command::Bench(b) => bench::run(b),
         Command::Inspect(a) => inspect::run(a),
+        Command::Render(a) => render::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

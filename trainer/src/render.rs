@@ -1,0 +1,713 @@
+//! Pictures of flights: one episode over the factory, as a PNG (the whole
+//! flight) or an animated GIF (one frame per step, the trail fading).
+//!
+//! A [`Flight`] is read from an `eval --trace` file ([`Flight::from_trace`],
+//! streaming, keeping only the episode asked for) or recorded while a policy
+//! flies ([`FlightRecorder`], the same lines in memory). Drawn: the area,
+//! restricted zones, walls, faults (open as rings; inspected filled in the
+//! colour of the group of the UAV that took them, with the time and the
+//! UAV), each UAV's path in its group's colour with its launch point
+//! (square) and final position (triangle), collisions (red crosses) and
+//! zone entries (orange rings), a legend and a caption with the scenario,
+//! the policy and the episode's metrics. Several flights are drawn side by
+//! side on one image (`render --compare`).
+
+use plotters::coord::types::RangedCoordf32;
+use plotters::prelude::*;
+use serde::Deserialize;
+use std::io::BufRead;
+use std::path::Path;
+
+/// One fault of a flight.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FaultMark {
+    /// Position `[x, y]` (m).
+    pub pos: [f32; 2],
+    /// The UAV that inspected it and the step its inspection completed.
+    pub inspected: Option<(usize, u32)>,
+}
+
+/// The episode's figures, as `eval` reports them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Deserialize)]
+pub struct FlightMetrics {
+    /// Fraction of faults inspected.
+    pub coverage: f32,
+    /// Mean inspection delay (s).
+    pub delay_s: f32,
+    /// Energy used by the swarm (J).
+    pub energy_j: f32,
+}
+
+/// One episode, everything a picture of it needs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Flight {
+    /// Scenario name.
+    pub scenario: String,
+    /// Policy name (as `eval` prints it).
+    pub policy: String,
+    /// Episode index.
+    pub episode: usize,
+    /// Side of the square area (m).
+    pub area_m: f32,
+    /// Restricted zones `[x0, y0, x1, y1]`.
+    pub zones: Vec<[f32; 4]>,
+    /// Walls as segments `[x0, y0, x1, y1]`.
+    pub walls: Vec<[f32; 4]>,
+    /// Faults.
+    pub faults: Vec<FaultMark>,
+    /// Each UAV's positions, launch first, one per step after it.
+    pub tracks: Vec<Vec<[f32; 2]>>,
+    /// Each UAV's group label (all 0 when the policy reads no groups).
+    pub groups: Vec<usize>,
+    /// Step length (s).
+    pub dt_s: f32,
+    /// Collision distance (m).
+    pub collision_m: f32,
+    /// The episode's figures, when the trace has them.
+    pub metrics: Option<FlightMetrics>,
+}
+
+/// What can go wrong reading or drawing a flight.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    /// The trace cannot be read or is not a trace of one episode.
+    #[error("{0}")]
+    Trace(String),
+    /// The image cannot be drawn or written.
+    #[error("{0}")]
+    Draw(String),
+}
+
+/// The layout line that starts an episode in a trace.
+#[derive(Deserialize)]
+struct StartLine {
+    episode: usize,
+    scenario: String,
+    area_m: f32,
+    faults: Vec<[f32; 2]>,
+    zones: Vec<[f32; 4]>,
+    walls: Vec<WallLine>,
+    uavs: Vec<[f32; 2]>,
+    #[serde(default)]
+    groups: Vec<usize>,
+    #[serde(default = "one")]
+    dt_s: f32,
+    #[serde(default = "two")]
+    collision_m: f32,
+    #[serde(default)]
+    policy: String,
+}
+
+fn one() -> f32 {
+    1.0
+}
+
+fn two() -> f32 {
+    2.0
+}
+
+#[derive(Deserialize)]
+struct WallLine {
+    x0: f32,
+    y0: f32,
+    x1: f32,
+    y1: f32,
+}
+
+/// One UAV's state after a step.
+#[derive(Deserialize)]
+struct StepLine {
+    t: u32,
+    uav: usize,
+    x: f32,
+    y: f32,
+    #[serde(default)]
+    inspected: Vec<usize>,
+}
+
+/// The closing line of an episode: its metrics.
+#[derive(Deserialize)]
+struct EndLine {
+    metrics: FlightMetrics,
+}
+
+impl Flight {
+    /// Builds a flight from its layout line (the one that starts an episode).
+    fn start(s: StartLine) -> Result<Self, String> {
+        let n = s.uavs.len();
+        if !s.groups.is_empty() && s.groups.len() != n {
+            return Err(format!("{} group labels for {n} UAVs", s.groups.len()));
+        }
+        Ok(Flight {
+            scenario: s.scenario,
+            policy: s.policy,
+            episode: s.episode,
+            area_m: s.area_m,
+            zones: s.zones,
+            walls: s.walls.iter().map(|w| [w.x0, w.y0, w.x1, w.y1]).collect(),
+            faults: s
+                .faults
+                .iter()
+                .map(|&pos| FaultMark {
+                    pos,
+                    inspected: None,
+                })
+                .collect(),
+            tracks: s.uavs.iter().map(|&p| vec![p]).collect(),
+            groups: if s.groups.is_empty() {
+                vec![0; n]
+            } else {
+                s.groups
+            },
+            dt_s: s.dt_s,
+            collision_m: s.collision_m,
+            metrics: None,
+        })
+    }
+
+    /// Adds one UAV's state after step `t`.
+    fn step(&mut self, s: StepLine) -> Result<(), String> {
+        let n = self.tracks.len();
+        let track = self
+            .tracks
+            .get_mut(s.uav)
+            .ok_or_else(|| format!("UAV {} of a swarm of {n}", s.uav))?;
+        if track.len() != s.t as usize {
+            return Err(format!(
+                "UAV {} at step {} after {} steps (a trace out of order or cut)",
+                s.uav,
+                s.t,
+                track.len() - 1
+            ));
+        }
+        track.push([s.x, s.y]);
+        for i in s.inspected {
+            let nf = self.faults.len();
+            let f = self
+                .faults
+                .get_mut(i)
+                .ok_or_else(|| format!("fault {i} of {nf}"))?;
+            f.inspected = Some((s.uav, s.t));
+        }
+        Ok(())
+    }
+
+    /// Reads episode `episode` of an `eval --trace` file, line by line
+    /// (only that episode is kept, so a long trace costs no memory).
+    pub fn from_trace(path: &Path, episode: usize) -> Result<Self, RenderError> {
+        let f = std::fs::File::open(path)
+            .map_err(|e| RenderError::Trace(format!("trace {}: {e}", path.display())))?;
+        let mut flight: Option<Flight> = None;
+        let mut episodes = 0usize;
+        for (k, line) in std::io::BufReader::new(f).lines().enumerate() {
+            let err = |m: String| {
+                RenderError::Trace(format!("trace {} line {}: {m}", path.display(), k + 1))
+            };
+            let line = line.map_err(|e| err(e.to_string()))?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            let v: serde_json::Value =
+                serde_json::from_str(&line).map_err(|e| err(format!("not JSON ({e})")))?;
+            let ep = v
+                .get("episode")
+                .and_then(|e| e.as_u64())
+                .ok_or_else(|| err("no \"episode\"".into()))? as usize;
+            episodes = episodes.max(ep + 1);
+            if ep != episode {
+                continue;
+            }
+            if v.get("scenario").is_some() {
+                let s: StartLine =
+                    serde_json::from_value(v).map_err(|e| err(format!("layout line: {e}")))?;
+                flight = Some(Flight::start(s).map_err(err)?);
+            } else if v.get("metrics").is_some() {
+                let s: EndLine =
+                    serde_json::from_value(v).map_err(|e| err(format!("metrics line: {e}")))?;
+                if let Some(f) = flight.as_mut() {
+                    f.metrics = Some(s.metrics);
+                }
+            } else {
+                let s: StepLine =
+                    serde_json::from_value(v).map_err(|e| err(format!("step line: {e}")))?;
+                let f = flight
+                    .as_mut()
+                    .ok_or_else(|| err("a step before the episode's layout line".into()))?;
+                f.step(s).map_err(err)?;
+            }
+        }
+        let f = flight.ok_or_else(|| {
+            RenderError::Trace(format!(
+                "trace {}: no episode {episode} (it holds {episodes})",
+                path.display()
+            ))
+        })?;
+        let steps: Vec<usize> = f.tracks.iter().map(Vec::len).collect();
+        if steps.iter().any(|&s| s != steps[0]) || steps.first().is_some_and(|&s| s < 2) {
+            return Err(RenderError::Trace(format!(
+                "trace {}: episode {episode} is cut short (steps per UAV: {steps:?})",
+                path.display()
+            )));
+        }
+        Ok(f)
+    }
+
+    /// Steps flown.
+    pub fn steps(&self) -> usize {
+        self.tracks.first().map_or(0, |t| t.len().saturating_sub(1))
+    }
+
+    /// Collisions: `(step, midpoint)` for each pair of UAVs closer than the
+    /// collision distance at a step.
+    pub fn collisions(&self) -> Vec<(usize, [f32; 2])> {
+        let mut out = Vec::new();
+        let d2 = self.collision_m * self.collision_m;
+        for t in 1..=self.steps() {
+            for a in 0..self.tracks.len() {
+                for b in a + 1..self.tracks.len() {
+                    let (p, q) = (self.tracks[a][t], self.tracks[b][t]);
+                    let (dx, dy) = (p[0] - q[0], p[1] - q[1]);
+                    if dx * dx + dy * dy < d2 {
+                        out.push((t, [(p[0] + q[0]) / 2.0, (p[1] + q[1]) / 2.0]));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Zone entries: `(uav, step, position)` where a UAV is inside a zone
+    /// and was not at the step before.
+    pub fn zone_entries(&self) -> Vec<(usize, usize, [f32; 2])> {
+        let inside = |p: [f32; 2]| {
+            self.zones
+                .iter()
+                .any(|z| p[0] > z[0] && p[0] < z[2] && p[1] > z[1] && p[1] < z[3])
+        };
+        let mut out = Vec::new();
+        for (j, tr) in self.tracks.iter().enumerate() {
+            for t in 1..tr.len() {
+                if inside(tr[t]) && !inside(tr[t - 1]) {
+                    out.push((j, t, tr[t]));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Collects a [`Flight`] from `evaluate`'s trace events (what
+/// `render --policy` flies).
+#[derive(Debug)]
+pub struct FlightRecorder {
+    /// The episode to keep.
+    pub episode: usize,
+    /// The flight, once its episode started.
+    pub flight: Option<Flight>,
+}
+
+impl FlightRecorder {
+    /// Records `ev` if it belongs to the episode.
+    pub fn record(&mut self, ev: swarmpilot_sim::baselines::TraceEvent<'_>, policy: &str) {
+        use swarmpilot_sim::baselines::TraceEvent;
+        match ev {
+            TraceEvent::Start {
+                episode,
+                view,
+                groups,
+            } if episode == self.episode => {
+                let sc = view.scenario;
+                let n = sc.n_uavs;
+                self.flight = Some(Flight {
+                    scenario: sc.name.clone(),
+                    policy: policy.to_string(),
+                    episode,
+                    area_m: sc.world.size_m,
+                    zones: sc.zones.iter().map(|z| [z.x0, z.y0, z.x1, z.y1]).collect(),
+                    walls: sc.walls.iter().map(|w| [w.x0, w.y0, w.x1, w.y1]).collect(),
+                    faults: (0..sc.n_faults)
+                        .map(|i| FaultMark {
+                            pos: view.fault_pos(i),
+                            inspected: None,
+                        })
+                        .collect(),
+                    tracks: (0..n).map(|j| vec![view.uav_pos(j)]).collect(),
+                    groups: if groups.len() == n {
+                        groups
+                    } else {
+                        vec![0; n]
+                    },
+                    dt_s: sc.world.dt_s,
+                    collision_m: sc.uav.collision_distance_m,
+                    metrics: None,
+                });
+            }
+            TraceEvent::Step { episode, view } if episode == self.episode => {
+                if let Some(f) = self.flight.as_mut() {
+                    for (j, tr) in f.tracks.iter_mut().enumerate() {
+                        tr.push(view.uav_pos(j));
+                    }
+                    for (i, fm) in f.faults.iter_mut().enumerate() {
+                        if fm.inspected.is_none() {
+                            fm.inspected = view.fault_inspection(i);
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Group colours (Okabe–Ito, readable by colour-blind viewers).
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(0, 114, 178),
+    RGBColor(230, 159, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(86, 180, 233),
+    RGBColor(213, 94, 0),
+    RGBColor(240, 228, 66),
+    RGBColor(0, 0, 0),
+];
+
+fn group_colour(g: usize) -> RGBColor {
+    PALETTE[g % PALETTE.len()]
+}
+
+/// Pixel width of one flight's panel.
+pub const PANEL_PX: u32 = 640;
+/// Pixel height of one flight's panel (the map, the caption and the legend).
+pub const PANEL_HEIGHT_PX: u32 = 760;
+
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf32, RangedCoordf32>>;
+
+/// Draws `f` up to step `upto` into `area` (the trail's last `fade` steps
+/// full colour, older ones lighter; `fade = 0` draws every step alike).
+fn draw_flight<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    f: &Flight,
+    upto: usize,
+    fade: usize,
+) -> Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    crate::plot::register_font();
+    // Colour by group; a policy without groups (one label) by UAV.
+    let by_uav = f.groups.iter().all(|&g| g == f.groups[0]);
+    let colour = |j: usize| group_colour(if by_uav { j } else { f.groups[j] });
+    area.fill(&WHITE).map_err(e)?;
+    let (map, below) = area.split_vertically(PANEL_PX);
+    // A long policy name (a run directory's path) keeps its end.
+    let chars: Vec<char> = f.policy.chars().collect();
+    let policy: String = if chars.len() > 48 {
+        std::iter::once('…')
+            .chain(chars[chars.len() - 47..].iter().copied())
+            .collect()
+    } else {
+        f.policy.clone()
+    };
+    let caption = format!("{} · {policy} · episode {}", f.scenario, f.episode);
+    let mut chart: Chart<'_, DB> = ChartBuilder::on(&map)
+        .caption(&caption, ("sans-serif", 16))
+        .margin(8)
+        .x_label_area_size(28)
+        .y_label_area_size(36)
+        .build_cartesian_2d(0f32..f.area_m, 0f32..f.area_m)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style(("sans-serif", 11))
+        .x_label_formatter(&|v| format!("{v:.0}"))
+        .y_label_formatter(&|v| format!("{v:.0}"))
+        .draw()
+        .map_err(e)?;
+    let plot = chart.plotting_area();
+    for z in &f.zones {
+        plot.draw(&Rectangle::new(
+            [(z[0], z[1]), (z[2], z[3])],
+            RGBColor(255, 205, 205).filled(),
+        ))
+        .map_err(e)?;
+        plot.draw(&Rectangle::new(
+            [(z[0], z[1]), (z[2], z[3])],
+            RGBColor(200, 60, 60).stroke_width(1),
+        ))
+        .map_err(e)?;
+    }
+    for w in &f.walls {
+        plot.draw(&PathElement::new(
+            vec![(w[0], w[1]), (w[2], w[3])],
+            RGBColor(70, 70, 70).stroke_width(4),
+        ))
+        .map_err(e)?;
+    }
+    // Paths, each in its group's colour; the older part of a fading trail
+    // lighter.
+    for (j, tr) in f.tracks.iter().enumerate() {
+        let c = colour(j);
+        let end = upto.min(tr.len() - 1);
+        let split = if fade == 0 {
+            0
+        } else {
+            end.saturating_sub(fade)
+        };
+        if split > 0 {
+            let old: Vec<(f32, f32)> = tr[..=split].iter().map(|p| (p[0], p[1])).collect();
+            plot.draw(&PathElement::new(old, c.mix(0.25).stroke_width(1)))
+                .map_err(e)?;
+        }
+        let new: Vec<(f32, f32)> = tr[split..=end].iter().map(|p| (p[0], p[1])).collect();
+        plot.draw(&PathElement::new(new, c.stroke_width(2)))
+            .map_err(e)?;
+        let s = tr[0];
+        plot.draw(&Rectangle::new(
+            [(s[0] - 1.2, s[1] - 1.2), (s[0] + 1.2, s[1] + 1.2)],
+            c.filled(),
+        ))
+        .map_err(e)?;
+        let p = tr[end];
+        plot.draw(&TriangleMarker::new((p[0], p[1]), 6, c.filled()))
+            .map_err(e)?;
+    }
+    // Faults: open rings, inspected filled with the time and the UAV.
+    for fm in &f.faults {
+        let at = (fm.pos[0], fm.pos[1]);
+        match fm.inspected {
+            Some((j, t)) if (t as usize) <= upto => {
+                let c = colour(j);
+                plot.draw(&Circle::new(at, 5, c.filled())).map_err(e)?;
+                plot.draw(&Circle::new(at, 5, BLACK.stroke_width(1)))
+                    .map_err(e)?;
+                let label = format!("{:.0} s · U{j}", t as f32 * f.dt_s);
+                plot.draw(&Text::new(
+                    label,
+                    (at.0 + 1.5, at.1 + 1.5),
+                    ("sans-serif", 10),
+                ))
+                .map_err(e)?;
+            }
+            _ => {
+                plot.draw(&Circle::new(at, 5, BLACK.stroke_width(2)))
+                    .map_err(e)?;
+            }
+        }
+    }
+    for (t, p) in f.collisions() {
+        if t <= upto {
+            plot.draw(&Cross::new((p[0], p[1]), 6, RED.stroke_width(2)))
+                .map_err(e)?;
+        }
+    }
+    for (_, t, p) in f.zone_entries() {
+        if t <= upto {
+            plot.draw(&Circle::new(
+                (p[0], p[1]),
+                8,
+                RGBColor(230, 120, 0).stroke_width(2),
+            ))
+            .map_err(e)?;
+        }
+    }
+    // Below the map: the figures and a legend.
+    let inspected = f
+        .faults
+        .iter()
+        .filter(|x| x.inspected.is_some_and(|(_, t)| t as usize <= upto))
+        .count();
+    let mut lines = vec![format!(
+        "step {upto} of {} ({:.0} s) · {inspected} of {} faults inspected · {} collisions · {} zone entries",
+        f.steps(),
+        upto as f32 * f.dt_s,
+        f.faults.len(),
+        f.collisions().iter().filter(|(t, _)| *t <= upto).count(),
+        f.zone_entries().iter().filter(|(_, t, _)| *t <= upto).count(),
+    )];
+    if let Some(m) = f.metrics {
+        lines.push(format!(
+            "episode: coverage {:.3} · mean delay {:.2} s · energy {:.0} J",
+            m.coverage, m.delay_s, m.energy_j
+        ));
+    }
+    let keys: Vec<(RGBColor, String)> = if by_uav {
+        (0..f.tracks.len())
+            .map(|j| (colour(j), format!("UAV {j}")))
+            .collect()
+    } else {
+        let mut g: Vec<usize> = f.groups.clone();
+        g.sort_unstable();
+        g.dedup();
+        g.iter()
+            .map(|&g| (group_colour(g), format!("group {g}")))
+            .collect()
+    };
+    let style = ("sans-serif", 12).into_font();
+    for (k, l) in lines.iter().enumerate() {
+        below
+            .draw(&Text::new(
+                l.clone(),
+                (12, 6 + 18 * k as i32),
+                style.clone(),
+            ))
+            .map_err(e)?;
+    }
+    let y = 6 + 18 * lines.len() as i32 + 6;
+    let mut x = 12;
+    let mut y = y;
+    for (c, label) in &keys {
+        if x + 80 > PANEL_PX as i32 {
+            (x, y) = (12, y + 18);
+        }
+        below
+            .draw(&Rectangle::new([(x, y), (x + 12, y + 12)], c.filled()))
+            .map_err(e)?;
+        below
+            .draw(&Text::new(label.clone(), (x + 16, y), style.clone()))
+            .map_err(e)?;
+        x += 80;
+    }
+    let y = y + 20;
+    below
+        .draw(&Text::new(
+            "■ launch  ▲ now  ○ open fault  ● inspected (time, UAV)  ✕ collision  ◯ zone entry  ▬ wall",
+            (12, y),
+            style,
+        ))
+        .map_err(e)?;
+    Ok(())
+}
+
+/// Draws the whole of each flight, side by side, into a PNG.
+pub fn render_png(flights: &[Flight], path: &Path) -> Result<(), RenderError> {
+    let w = PANEL_PX * flights.len().max(1) as u32;
+    let root = BitMapBackend::new(path, (w, PANEL_HEIGHT_PX)).into_drawing_area();
+    let panels = root.split_evenly((1, flights.len().max(1)));
+    for (area, f) in panels.iter().zip(flights) {
+        draw_flight(area, f, f.steps(), 0).map_err(RenderError::Draw)?;
+    }
+    root.present()
+        .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))
+}
+
+/// Steps of trail drawn at full colour in an animation.
+pub const TRAIL_STEPS: usize = 10;
+
+/// Draws each flight step by step, side by side, into an animated GIF
+/// (`frame_ms` per frame; the longest flight sets the frame count).
+pub fn render_gif(flights: &[Flight], path: &Path, frame_ms: u32) -> Result<(), RenderError> {
+    let w = PANEL_PX * flights.len().max(1) as u32;
+    let root = BitMapBackend::gif(path, (w, PANEL_HEIGHT_PX), frame_ms)
+        .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))?
+        .into_drawing_area();
+    let steps = flights.iter().map(Flight::steps).max().unwrap_or(0);
+    for t in 0..=steps {
+        let panels = root.split_evenly((1, flights.len().max(1)));
+        for (area, f) in panels.iter().zip(flights) {
+            draw_flight(area, f, t.min(f.steps()), TRAIL_STEPS).map_err(RenderError::Draw)?;
+        }
+        root.present()
+            .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))?;
+    }
+    Ok(())
+}
+
+/// Draws `flights` into `path`: an animated GIF when it ends in `.gif`, a
+/// PNG otherwise.
+pub fn render(flights: &[Flight], path: &Path, frame_ms: u32) -> Result<(), RenderError> {
+    let gif = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("gif"));
+    if gif {
+        render_gif(flights, path, frame_ms)
+    } else {
+        render_png(flights, path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flight() -> Flight {
+        Flight {
+            scenario: "t".into(),
+            policy: "p".into(),
+            episode: 0,
+            area_m: 100.0,
+            zones: vec![[40.0, 40.0, 60.0, 60.0]],
+            walls: vec![[10.0, 80.0, 30.0, 80.0]],
+            faults: vec![
+                FaultMark {
+                    pos: [50.0, 20.0],
+                    inspected: Some((0, 2)),
+                },
+                FaultMark {
+                    pos: [90.0, 90.0],
+                    inspected: None,
+                },
+            ],
+            tracks: vec![
+                vec![[10.0, 10.0], [30.0, 15.0], [50.0, 20.0], [50.0, 45.0]],
+                vec![[10.0, 12.0], [30.0, 16.0], [35.0, 30.0], [36.0, 31.0]],
+            ],
+            groups: vec![0, 1],
+            dt_s: 1.0,
+            collision_m: 2.0,
+            metrics: None,
+        }
+    }
+
+    #[test]
+    fn collisions_and_zone_entries_are_found() {
+        let f = flight();
+        // Step 1: (30, 15) and (30, 16) are 1 m apart.
+        assert_eq!(f.collisions(), vec![(1, [30.0, 15.5])]);
+        assert_eq!(f.zone_entries(), vec![(0, 3, [50.0, 45.0])]);
+        assert_eq!(f.steps(), 3);
+    }
+
+    #[test]
+    fn png_and_gif_are_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = flight();
+        let png = dir.path().join("a.png");
+        render(&[f.clone(), f.clone()], &png, 100).unwrap();
+        assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+        let gif = dir.path().join("a.gif");
+        render(&[f], &gif, 100).unwrap();
+        assert_eq!(&std::fs::read(&gif).unwrap()[..3], b"GIF");
+    }
+
+    #[test]
+    fn bad_traces_are_clear_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.jsonl");
+        let layout = r#"{"episode":0,"scenario":"t","area_m":100,"faults":[[5,5]],"zones":[],"walls":[],"uavs":[[1,1],[2,2]]}"#;
+        let step = |t: u32, u: usize| {
+            format!(r#"{{"episode":0,"t":{t},"uav":{u},"x":3,"y":3,"inspected":[]}}"#)
+        };
+        let write = |lines: &[String]| std::fs::write(&p, lines.join("\n")).unwrap();
+        let msg = |ep: usize| Flight::from_trace(&p, ep).unwrap_err().to_string();
+        write(&[layout.into(), step(1, 0), step(1, 1)]);
+        assert_eq!(Flight::from_trace(&p, 0).unwrap().steps(), 1);
+        assert!(msg(3).contains("no episode 3 (it holds 1)"), "{}", msg(3));
+        write(&[layout.into(), step(1, 0)]);
+        assert!(msg(0).contains("cut short"), "{}", msg(0));
+        write(&[
+            layout.into(),
+            step(1, 0),
+            "{\"episode\":0,\"t\":1,\"ua".into(),
+        ]);
+        assert!(msg(0).contains("line 3: not JSON"), "{}", msg(0));
+        write(&[layout.into(), step(2, 0)]);
+        assert!(msg(0).contains("out of order or cut"), "{}", msg(0));
+        write(&[layout.into(), step(1, 7)]);
+        assert!(msg(0).contains("UAV 7 of a swarm of 2"), "{}", msg(0));
+        assert!(Flight::from_trace(&dir.path().join("none"), 0)
+            .unwrap_err()
+            .to_string()
+            .contains("none"));
+    }
+}
