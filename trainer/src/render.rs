@@ -668,16 +668,63 @@ mod tests {
         assert_eq!(f.steps(), 3);
     }
 
+    /// Width, height and RGB(A) pixels of a PNG.
+    pub(crate) fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
+        let dec = png::Decoder::new(std::fs::File::open(path).unwrap());
+        let mut reader = dec.read_info().unwrap();
+        let mut buf = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut buf).unwrap();
+        buf.truncate(info.buffer_size());
+        (info.width, info.height, buf)
+    }
+
+    /// Width, height and frame count of a GIF.
+    pub(crate) fn decode_gif(path: &Path) -> (u16, u16, usize) {
+        let mut opts = gif::DecodeOptions::new();
+        opts.set_color_output(gif::ColorOutput::RGBA);
+        let mut dec = opts.read_info(std::fs::File::open(path).unwrap()).unwrap();
+        let (w, h) = (dec.width(), dec.height());
+        let mut frames = 0;
+        while dec.read_next_frame().unwrap().is_some() {
+            frames += 1;
+        }
+        (w, h, frames)
+    }
+
     #[test]
-    fn png_and_gif_are_written() {
+    fn png_and_gif_decode_with_their_sizes_and_frames() {
         let dir = tempfile::tempdir().unwrap();
         let f = flight();
         let png = dir.path().join("a.png");
         render(&[f.clone(), f.clone()], &png, 100).unwrap();
-        assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+        let (w, h, px) = decode_png(&png);
+        assert_eq!((w, h), (2 * PANEL_PX, PANEL_HEIGHT_PX));
+        assert!(px.iter().any(|&v| v != 255), "something is drawn");
         let gif = dir.path().join("a.gif");
-        render(&[f], &gif, 100).unwrap();
-        assert_eq!(&std::fs::read(&gif).unwrap()[..3], b"GIF");
+        render(std::slice::from_ref(&f), &gif, 100).unwrap();
+        // One frame per step and one for the launch.
+        let (w, h, frames) = decode_gif(&gif);
+        assert_eq!(
+            (w as u32, h as u32, frames),
+            (PANEL_PX, PANEL_HEIGHT_PX, f.steps() + 1)
+        );
+    }
+
+    #[test]
+    fn another_trajectory_is_another_picture() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = flight();
+        let mut b = a.clone();
+        b.tracks[1][2] = [60.0, 80.0];
+        let (pa, pb) = (dir.path().join("a.png"), dir.path().join("b.png"));
+        render(std::slice::from_ref(&a), &pa, 100).unwrap();
+        render(std::slice::from_ref(&b), &pb, 100).unwrap();
+        let (da, db) = (decode_png(&pa).2, decode_png(&pb).2);
+        let changed = da.iter().zip(&db).filter(|(x, y)| x != y).count();
+        assert!(changed > 100, "{changed} bytes differ");
+        // And the same flight draws the same picture.
+        render(std::slice::from_ref(&a), &pb, 100).unwrap();
+        assert_eq!(decode_png(&pb).2, da);
     }
 
     #[test]

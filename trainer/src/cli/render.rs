@@ -40,6 +40,10 @@ pub struct RenderArgs {
     /// frame per step).
     #[arg(long, value_name = "FILE.png|FILE.gif")]
     out: PathBuf,
+    /// Write an animated GIF (as an `--out` ending in `.gif` does; the
+    /// extension is then set to `.gif`).
+    #[arg(long)]
+    gif: bool,
     /// Milliseconds per frame of a GIF.
     #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u32).range(10..=10_000))]
     frame_ms: u32,
@@ -117,11 +121,15 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
             .map(|p| fly(p, &sc, a.seed, episode))
             .collect::<Result<_, _>>()?
     };
-    if let Some(d) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+    let mut out = a.out.clone();
+    if a.gif {
+        out.set_extension("gif");
+    }
+    if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(d)
             .map_err(|e| CliError::Runtime(format!("render: {}: {e}", d.display())))?;
     }
-    render(&flights, &a.out, a.frame_ms).map_err(input)?;
+    render(&flights, &out, a.frame_ms).map_err(input)?;
     for f in &flights {
         let m = f
             .metrics
@@ -129,7 +137,7 @@ pub fn run(a: RenderArgs) -> Result<(), CliError> {
             .unwrap_or_default();
         println!(
             "{}: {} on {} episode {} ({} steps{m})",
-            a.out.display(),
+            out.display(),
             f.policy,
             f.scenario,
             f.episode,
