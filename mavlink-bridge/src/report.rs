@@ -65,6 +65,53 @@ pub struct FaultReport {
     pub done_s: Option<f32>,
 }
 
+/// A vehicle's track for the reports, downsampled: a point `[t, east,
+/// north]` (s, m) at most every `period_s`; past [`Track::MAX_POINTS`]
+/// every other point is dropped and the period doubles, so a long flight
+/// costs bounded memory. `swarmpilot render --report` draws it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Track {
+    /// The points, oldest first.
+    pub points: Vec<[f32; 3]>,
+    /// The current sampling period (s).
+    pub period_s: f32,
+}
+
+impl Default for Track {
+    fn default() -> Self {
+        Track {
+            points: Vec::new(),
+            period_s: Track::PERIOD_S,
+        }
+    }
+}
+
+impl Track {
+    /// The first sampling period (s): one point per second.
+    pub const PERIOD_S: f32 = 1.0;
+    /// Points kept at most.
+    pub const MAX_POINTS: usize = 2048;
+
+    /// Records the position `pos` at time `t` if a period has passed since
+    /// the last point (the first point always).
+    pub fn record(&mut self, t: f32, pos: Vec2) {
+        if let Some(last) = self.points.last() {
+            if t - last[0] < self.period_s {
+                return;
+            }
+        }
+        self.points.push([t, pos[0], pos[1]]);
+        if self.points.len() > Self::MAX_POINTS {
+            let mut k = 0;
+            self.points.retain(|_| {
+                k += 1;
+                k % 2 == 1
+            });
+            self.period_s *= 2.0;
+        }
+    }
+}
+
 /// Writes `value` as pretty JSON to `path` atomically (a temporary file in
 /// its directory, flushed, then renamed over it by `tempfile`), creating
 /// the directory.
@@ -83,4 +130,26 @@ pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> std::io::Resul
     f.as_file().sync_all()?;
     f.persist(path).map_err(|e| e.error)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_track_samples_by_period_and_stays_bounded() {
+        let mut t = Track::default();
+        for k in 0..40 {
+            t.record(k as f32 * 0.25, [k as f32, 0.0]);
+        }
+        // 10 s at 4 ticks per second: one point per second.
+        assert_eq!(t.points.len(), 10);
+        assert_eq!(t.points[1], [1.0, 4.0, 0.0]);
+        for k in 0..100_000 {
+            t.record(10.0 + k as f32, [0.0, 0.0]);
+        }
+        assert!(t.points.len() <= Track::MAX_POINTS);
+        assert!(t.period_s > Track::PERIOD_S);
+        assert!(t.points.windows(2).all(|w| w[1][0] > w[0][0]));
+    }
 }

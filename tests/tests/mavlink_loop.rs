@@ -182,6 +182,31 @@ fn flies_as_the_simulator_does(autopilot: &str, port0: u16) {
         for v in t["vehicles"].as_array().unwrap() {
             assert_eq!(v["state"], "landed", "seed {seed}: {v}");
         }
+        // Both reports carry each vehicle's track, ending where the truth
+        // says the vehicle is (the bridge's within its view's lag).
+        for (vt, vb) in t["vehicles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(b["vehicles"].as_array().unwrap())
+        {
+            let (tt, tb) = (
+                vt["track"].as_array().unwrap(),
+                vb["track"].as_array().unwrap(),
+            );
+            assert!(
+                tt.len() >= 3 && tb.len() >= 3,
+                "seed {seed}: tracks {} and {}",
+                tt.len(),
+                tb.len()
+            );
+            let last = tt.last().unwrap();
+            let pos = &vt["pos"];
+            for k in 0..2 {
+                let d = (last[k + 1].as_f64().unwrap() - pos[k].as_f64().unwrap()).abs();
+                assert!(d < 10.0, "seed {seed}: track ends {d} m from the vehicle");
+            }
+        }
         // The bridge's own view matches the ground truth, fault by fault.
         assert_eq!(t["inspected"], b["inspected"], "seed {seed}");
         for (ft, fb) in t["faults"]

@@ -296,6 +296,111 @@ impl Flight {
     }
 }
 
+impl Flight {
+    /// A MAVLink flight from a `swarmpilot-sitl --report` (the SITL's
+    /// ground truth) or `swarmpilot-bridge --report` (the bridge's view)
+    /// file: the faults with who inspected them and when, each vehicle's
+    /// track; zones and walls from `scenario` (the report's own, unless
+    /// the caller chose another file of the same name). Tracks end at
+    /// different times; a shorter one holds its last point.
+    pub fn from_report(
+        path: &Path,
+        scenario: &swarmpilot_sim::Scenario,
+    ) -> Result<Self, RenderError> {
+        let err = |m: String| RenderError::Trace(format!("report {}: {m}", path.display()));
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| err(format!("not JSON ({e})")))?;
+        let name = v["scenario"]
+            .as_str()
+            .ok_or_else(|| err("no \"scenario\"".into()))?;
+        if name != scenario.name {
+            return Err(err(format!(
+                "a report of scenario {name}, not {}",
+                scenario.name
+            )));
+        }
+        let vehicles = v["vehicles"]
+            .as_array()
+            .ok_or_else(|| err("no \"vehicles\"".into()))?;
+        let mut tracks = Vec::new();
+        let mut ids = Vec::new();
+        let mut groups = Vec::new();
+        for (k, veh) in vehicles.iter().enumerate() {
+            let pts: Vec<[f32; 3]> = serde_json::from_value(veh["track"].clone())
+                .map_err(|e| err(format!("vehicle {k}: no track ({e})")))?;
+            let mut tr: Vec<[f32; 2]> = pts.iter().map(|p| [p[1], p[2]]).collect();
+            if tr.is_empty() {
+                let home: [f32; 2] =
+                    serde_json::from_value(veh["home"].clone()).unwrap_or([0.0; 2]);
+                tr.push(home);
+            }
+            tracks.push(tr);
+            ids.push(veh["system_id"].as_u64().unwrap_or(k as u64));
+            groups.push(veh["group"].as_u64().unwrap_or(0) as usize);
+        }
+        if tracks.is_empty() {
+            return Err(err("no vehicle".into()));
+        }
+        let len = tracks.iter().map(Vec::len).max().unwrap_or(1).max(2);
+        for tr in &mut tracks {
+            let last = *tr.last().expect("a point");
+            tr.resize(len, last);
+        }
+        let faults_v = v["faults"]
+            .as_array()
+            .ok_or_else(|| err("no \"faults\"".into()))?;
+        let mut faults = Vec::new();
+        for (i, f) in faults_v.iter().enumerate() {
+            let pos: [f32; 2] = serde_json::from_value(f["pos"].clone())
+                .map_err(|e| err(format!("fault {i}: no position ({e})")))?;
+            let by = f["inspected_by"].as_u64();
+            let done = f["done_s"].as_f64();
+            let inspected = match (by, done) {
+                (Some(id), Some(t)) => ids
+                    .iter()
+                    .position(|&x| x == id)
+                    .map(|j| (j, t.round().max(0.0) as u32)),
+                _ => None,
+            };
+            faults.push(FaultMark { pos, inspected });
+        }
+        let bridge = v.get("blob_crc32").is_some();
+        let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN) as f32;
+        Ok(Flight {
+            scenario: name.to_string(),
+            policy: if bridge {
+                format!("bridge (seed {})", v["seed"])
+            } else {
+                format!("SITL ground truth (seed {})", v["seed"])
+            },
+            episode: 0,
+            area_m: scenario.world.size_m,
+            zones: scenario
+                .zones
+                .iter()
+                .map(|z| [z.x0, z.y0, z.x1, z.y1])
+                .collect(),
+            walls: scenario
+                .walls
+                .iter()
+                .map(|w| [w.x0, w.y0, w.x1, w.y1])
+                .collect(),
+            faults,
+            tracks,
+            groups,
+            // One track point per second; fault times are in seconds.
+            dt_s: 1.0,
+            collision_m: scenario.uav.collision_distance_m,
+            metrics: Some(FlightMetrics {
+                coverage: num("coverage_rate"),
+                delay_s: num("mean_inspection_delay_s"),
+                energy_j: num("energy_j"),
+            }),
+        })
+    }
+}
+
 /// Collects a [`Flight`] from `evaluate`'s trace events (what
 /// `render --policy` flies).
 #[derive(Debug)]
@@ -725,6 +830,43 @@ mod tests {
         // And the same flight draws the same picture.
         render(std::slice::from_ref(&a), &pb, 100).unwrap();
         assert_eq!(decode_png(&pb).2, da);
+    }
+
+    #[test]
+    fn a_mavlink_report_is_a_flight() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.json");
+        let sc = swarmpilot_sim::Scenario::load("3x8").unwrap();
+        let report = serde_json::json!({
+            "scenario": "3x8", "seed": 4, "coverage_rate": 0.5,
+            "mean_inspection_delay_s": 30.0, "energy_j": 900.0,
+            "faults": [
+                {"pos": [10.0, 10.0], "inspected_by": 2, "done_s": 4.2},
+                {"pos": [90.0, 90.0], "inspected_by": null, "done_s": null},
+            ],
+            "vehicles": [
+                {"system_id": 1, "track": [[0.0, 5.0, 5.0], [1.0, 6.0, 5.0], [2.0, 7.0, 5.0]]},
+                {"system_id": 2, "track": [[0.0, 8.0, 8.0], [1.0, 9.0, 9.0]]},
+            ],
+        });
+        std::fs::write(&p, report.to_string()).unwrap();
+        let f = Flight::from_report(&p, &sc).unwrap();
+        assert_eq!(f.tracks.len(), 2);
+        // The shorter track holds its last point.
+        assert_eq!(f.tracks[1], vec![[8.0, 8.0], [9.0, 9.0], [9.0, 9.0]]);
+        // System id 2 is the second vehicle; 4.2 s is step 4 at 1 s.
+        assert_eq!(f.faults[0].inspected, Some((1, 4)));
+        assert_eq!(f.faults[1].inspected, None);
+        assert_eq!(f.zones.len(), sc.zones.len());
+        assert!(f.policy.starts_with("SITL ground truth"));
+        let other = swarmpilot_sim::Scenario::load("5x12").unwrap();
+        let e = Flight::from_report(&p, &other).unwrap_err().to_string();
+        assert!(e.contains("a report of scenario 3x8, not 5x12"), "{e}");
+        std::fs::write(&p, "{").unwrap();
+        assert!(Flight::from_report(&p, &sc)
+            .unwrap_err()
+            .to_string()
+            .contains("not JSON"));
     }
 
     #[test]

@@ -173,6 +173,8 @@ struct Pending {
 pub struct Vehicle {
     /// Its MAVLink system id.
     pub sys: u8,
+    /// Where it flew in the mission frame (for the report).
+    pub track: crate::report::Track,
     /// When it was last heard (bridge time).
     pub heard: Option<Duration>,
     /// Silent for longer than `lost_after`.
@@ -250,6 +252,7 @@ impl Vehicle {
             origin: None,
             origin_amsl_m: None,
             have_pos: false,
+            track: crate::report::Track::default(),
             pos: [0.0; 2],
             vel: [0.0; 2],
             alt: 0.0,
@@ -331,6 +334,7 @@ impl Vehicle {
         self.alt = -p.z;
         self.time_ms = p.time_boot_ms;
         self.have_pos = true;
+        self.track.record(p.time_boot_ms as f32 / 1000.0, self.pos);
         self.home.get_or_insert(self.pos);
     }
 }
@@ -670,6 +674,7 @@ impl<'p> Bridge<'p> {
                     retransmissions: t.retransmissions,
                     refusals: t.refusals,
                     link: links.get(i).copied().unwrap_or_default(),
+                    track: t.track.points.clone(),
                 })
                 .collect(),
         }

@@ -167,6 +167,10 @@ pub struct BridgeVehicle {
     pub refusals: u32,
     /// What its link saw.
     pub link: LinkStats,
+    /// Where it flew, as the bridge saw it in the mission frame: `[t,
+    /// east, north]` (vehicle clock s, m), one point per second
+    /// (downsampled past 2048 points).
+    pub track: Vec<[f32; 3]>,
 }
 
 /// The bridge's own view of the mission, written by `--report`.

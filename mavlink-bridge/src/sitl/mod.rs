@@ -409,6 +409,7 @@ impl Sitl {
                 }
                 v.distance_m += f.speed * dt;
                 v.pos = f.to;
+                v.track.record(t, v.pos);
                 v.vel = f.vel;
                 if f.exhausted {
                     v.energy_used_j = emax;

@@ -50,6 +50,7 @@ impl Sitl {
                     zone_blocks: v.zone_blocks,
                     home: v.home,
                     pos: v.pos,
+                    track: v.track.points.clone(),
                     events: v.events.clone(),
                     link: None,
                     gcs_link: None,
@@ -85,6 +86,9 @@ pub struct VehicleReport {
     pub home: Vec2,
     /// Last position `[east, north]`.
     pub pos: Vec2,
+    /// Where it flew: `[t, east, north]` (simulated s, m), one point per
+    /// second while it moved (downsampled past 2048 points).
+    pub track: Vec<[f32; 3]>,
     /// Failsafes and injections.
     pub events: Vec<Event>,
     /// What its offboard link (base port + i) saw.

@@ -167,6 +167,8 @@ pub struct Vehicle {
     pub workload_s: f32,
     /// Horizontal distance flown (m).
     pub distance_m: f32,
+    /// Where it flew (simulated time, downsampled).
+    pub track: crate::report::Track,
     /// Blocked zone entries.
     pub zone_blocks: u32,
     /// Failsafes and injections, in order.
@@ -244,6 +246,7 @@ impl Vehicle {
             energy_used_j: 0.0,
             workload_s: 0.0,
             distance_m: 0.0,
+            track: crate::report::Track::default(),
             zone_blocks: 0,
             events: Vec::new(),
             killed: false,

@@ -16,6 +16,11 @@ pub struct RenderArgs {
     /// side).
     #[arg(long, value_name = "FILE.jsonl", conflicts_with_all = ["policy", "compare"])]
     trace: Vec<PathBuf>,
+    /// Draw a MAVLink flight from a `swarmpilot-sitl --report` or
+    /// `swarmpilot-bridge --report` file (give it twice: the SITL's truth
+    /// beside the bridge's view).
+    #[arg(long, value_name = "FILE.json", conflicts_with_all = ["policy", "compare", "trace"])]
+    report: Vec<PathBuf>,
     /// Fly this policy (random, greedy, local-greedy, optimal, a run
     /// directory or a policy blob) on `--scenario`, episode `--episode` of
     /// `--seed`.
@@ -56,6 +61,18 @@ fn input(e: RenderError) -> CliError {
     }
 }
 
+/// The scenario name a report states.
+fn report_scenario(path: &std::path::Path) -> Result<String, CliError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| CliError::Input(format!("report {}: {e}", path.display())))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| CliError::Input(format!("report {}: not JSON ({e})", path.display())))?;
+    v["scenario"]
+        .as_str()
+        .map(str::to_string)
+        .ok_or_else(|| CliError::Input(format!("report {}: no \"scenario\"", path.display())))
+}
+
 /// Flies `spec` on episode `episode` of `seed` and records it.
 pub fn fly(spec: &str, sc: &Scenario, seed: u64, episode: usize) -> Result<Flight, CliError> {
     let mut policy = load_policy_grouped(spec, sc, seed, None)?;
@@ -82,7 +99,21 @@ pub fn fly(spec: &str, sc: &Scenario, seed: u64, episode: usize) -> Result<Fligh
 /// Runs `swarmpilot render`.
 pub fn run(a: RenderArgs) -> Result<(), CliError> {
     let episode = a.episode as usize;
-    let flights: Vec<Flight> = if !a.trace.is_empty() {
+    let flights: Vec<Flight> = if !a.report.is_empty() {
+        if a.report.len() > 2 {
+            return Err(CliError::Input("render: at most two --report files".into()));
+        }
+        let mut fs = Vec::new();
+        for r in &a.report {
+            let name = match &a.scenario {
+                Some(s) => s.clone(),
+                None => report_scenario(r)?,
+            };
+            let sc = Scenario::load(&name)?;
+            fs.push(Flight::from_report(r, &sc).map_err(input)?);
+        }
+        fs
+    } else if !a.trace.is_empty() {
         if a.trace.len() > 2 {
             return Err(CliError::Input("render: at most two --trace files".into()));
         }
