@@ -707,7 +707,10 @@ impl LlmGrouper {
                 self.cache.insert(key, g.groups());
                 if let Some(path) = &self.cache_file {
                     let text = serde_json::to_string_pretty(&self.cache).expect("cache serialises");
-                    if let Err(e) = write_cache(path, text.as_bytes()) {
+                    // Atomically: a crash never leaves a torn cache.
+                    let written = atomicwrites::AtomicFile::new(path, atomicwrites::AllowOverwrite)
+                        .write(|f| std::io::Write::write_all(f, text.as_bytes()));
+                    if let Err(e) = written {
                         eprintln!(
                             "swarmpilot: cannot write the grouping cache {}: {e}",
                             path.display()
@@ -740,22 +743,6 @@ impl Grouper for LlmGrouper {
     fn last_outcome(&self) -> GroupingOutcome {
         self.last.clone()
     }
-}
-
-/// Writes the cache file atomically (a temporary file in its directory,
-/// flushed, then renamed over it by `tempfile`): a crash never leaves a
-/// torn cache.
-fn write_cache(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let mut f = tempfile::NamedTempFile::new_in(dir)?;
-    f.write_all(bytes)?;
-    f.as_file().sync_all()?;
-    f.persist(path).map_err(|e| e.error)?;
-    Ok(())
 }
 
 #[cfg(test)]

@@ -112,24 +112,18 @@ impl Track {
     }
 }
 
-/// Writes `value` as pretty JSON to `path` atomically (a temporary file in
-/// its directory, flushed, then renamed over it by `tempfile`), creating
-/// the directory.
+/// Writes `value` as pretty JSON to `path` atomically
+/// (`atomicwrites`: a temporary file beside it, synced and renamed over
+/// it), creating the directory.
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> std::io::Result<()> {
     use std::io::Write;
     let text = serde_json::to_string_pretty(value).map_err(std::io::Error::other)?;
-    let dir = match path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        Some(d) => {
-            std::fs::create_dir_all(d)?;
-            d
-        }
-        None => Path::new("."),
-    };
-    let mut f = tempfile::NamedTempFile::new_in(dir)?;
-    f.write_all((text + "\n").as_bytes())?;
-    f.as_file().sync_all()?;
-    f.persist(path).map_err(|e| e.error)?;
-    Ok(())
+    if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d)?;
+    }
+    atomicwrites::AtomicFile::new(path, atomicwrites::AllowOverwrite)
+        .write(|f| f.write_all((text + "\n").as_bytes()))
+        .map_err(std::io::Error::other)
 }
 
 #[cfg(test)]

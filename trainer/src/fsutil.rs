@@ -1,24 +1,17 @@
-//! File writing that never leaves a half-written file behind, on
-//! `tempfile`'s persist (a temporary file in the target's directory,
-//! renamed over it).
+//! File writing that never leaves a half-written file behind, on the
+//! `atomicwrites` crate (a temporary file beside the target, synced and
+//! renamed over it, the directory synced; removed if anything fails).
 
 use std::io::Write;
 use std::path::Path;
 
-/// Writes `bytes` to `path` atomically: into a temporary file in the same
-/// directory, flushed to disk, then renamed over `path`. A crash leaves
-/// either the old file or the new one, never a torn one; a failed write
-/// leaves no temporary file.
+/// Writes `bytes` to `path` atomically: a crash leaves either the old file
+/// or the new one, never a torn one; a failed write leaves no temporary
+/// file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let mut f = tempfile::NamedTempFile::new_in(dir)?;
-    f.write_all(bytes)?;
-    f.as_file().sync_all()?;
-    f.persist(path).map_err(|e| e.error)?;
-    Ok(())
+    atomicwrites::AtomicFile::new(path, atomicwrites::AllowOverwrite)
+        .write(|f| f.write_all(bytes))
+        .map_err(std::io::Error::other)
 }
 
 #[cfg(test)]
