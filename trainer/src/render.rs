@@ -487,11 +487,28 @@ pub const PANEL_HEIGHT_PX: u32 = 760;
 
 type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf32, RangedCoordf32>>;
 
+/// A flight's events, found once per picture (an animation draws every
+/// frame from them).
+struct Marks {
+    collisions: Vec<(usize, [f32; 2])>,
+    zone_entries: Vec<(usize, usize, [f32; 2])>,
+}
+
+impl Marks {
+    fn of(f: &Flight) -> Self {
+        Marks {
+            collisions: f.collisions(),
+            zone_entries: f.zone_entries(),
+        }
+    }
+}
+
 /// Draws `f` up to step `upto` into `area` (the trail's last `fade` steps
 /// full colour, older ones lighter; `fade = 0` draws every step alike).
 fn draw_flight<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     f: &Flight,
+    marks: &Marks,
     upto: usize,
     fade: usize,
 ) -> Result<(), String> {
@@ -600,13 +617,13 @@ fn draw_flight<DB: DrawingBackend>(
             }
         }
     }
-    for (t, p) in f.collisions() {
+    for &(t, p) in &marks.collisions {
         if t <= upto {
             plot.draw(&Cross::new((p[0], p[1]), 6, RED.stroke_width(2)))
                 .map_err(e)?;
         }
     }
-    for (_, t, p) in f.zone_entries() {
+    for &(_, t, p) in &marks.zone_entries {
         if t <= upto {
             plot.draw(&Circle::new(
                 (p[0], p[1]),
@@ -627,8 +644,8 @@ fn draw_flight<DB: DrawingBackend>(
         f.steps(),
         upto as f32 * f.dt_s,
         f.faults.len(),
-        f.collisions().iter().filter(|(t, _)| *t <= upto).count(),
-        f.zone_entries().iter().filter(|(_, t, _)| *t <= upto).count(),
+        marks.collisions.iter().filter(|(t, _)| *t <= upto).count(),
+        marks.zone_entries.iter().filter(|(_, t, _)| *t <= upto).count(),
     )];
     if let Some(m) = f.metrics {
         lines.push(format!(
@@ -690,7 +707,7 @@ pub fn render_png(flights: &[Flight], path: &Path) -> Result<(), RenderError> {
     let root = BitMapBackend::new(path, (w, PANEL_HEIGHT_PX)).into_drawing_area();
     let panels = root.split_evenly((1, flights.len().max(1)));
     for (area, f) in panels.iter().zip(flights) {
-        draw_flight(area, f, f.steps(), 0).map_err(RenderError::Draw)?;
+        draw_flight(area, f, &Marks::of(f), f.steps(), 0).map_err(RenderError::Draw)?;
     }
     root.present()
         .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))
@@ -699,18 +716,32 @@ pub fn render_png(flights: &[Flight], path: &Path) -> Result<(), RenderError> {
 /// Steps of trail drawn at full colour in an animation.
 pub const TRAIL_STEPS: usize = 10;
 
+/// Most frames of an animation: a longer flight (a MAVLink track of
+/// thousands of points) is drawn at evenly spaced steps.
+pub const MAX_GIF_FRAMES: usize = 400;
+
 /// Draws each flight step by step, side by side, into an animated GIF
-/// (`frame_ms` per frame; the longest flight sets the frame count).
+/// (`frame_ms` per frame; the longest flight sets the frame count, one
+/// per step up to [`MAX_GIF_FRAMES`]).
 pub fn render_gif(flights: &[Flight], path: &Path, frame_ms: u32) -> Result<(), RenderError> {
     let w = PANEL_PX * flights.len().max(1) as u32;
     let root = BitMapBackend::gif(path, (w, PANEL_HEIGHT_PX), frame_ms)
         .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))?
         .into_drawing_area();
+    let marks: Vec<Marks> = flights.iter().map(Marks::of).collect();
     let steps = flights.iter().map(Flight::steps).max().unwrap_or(0);
-    for t in 0..=steps {
+    let frames = (steps + 1).min(MAX_GIF_FRAMES);
+    for k in 0..frames {
+        // Frame k shows step round(k·steps/(frames−1)): every step when
+        // they fit, the first and the last always.
+        let t = if frames > 1 {
+            (k * steps + (frames - 1) / 2) / (frames - 1)
+        } else {
+            0
+        };
         let panels = root.split_evenly((1, flights.len().max(1)));
-        for (area, f) in panels.iter().zip(flights) {
-            draw_flight(area, f, t.min(f.steps()), TRAIL_STEPS).map_err(RenderError::Draw)?;
+        for ((area, f), m) in panels.iter().zip(flights).zip(&marks) {
+            draw_flight(area, f, m, t.min(f.steps()), TRAIL_STEPS).map_err(RenderError::Draw)?;
         }
         root.present()
             .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))?;

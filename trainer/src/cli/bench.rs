@@ -131,35 +131,15 @@ fn bench_render(a: RenderBenchArgs) -> Result<(), CliError> {
     crate::render::render(std::slice::from_ref(&flight), &gif, 100)
         .map_err(|e| CliError::Runtime(e.to_string()))?;
     let gif_s = t0.elapsed().as_secs_f64();
-    // A trace of many episodes, in eval's line format, read back for the
+    // A trace of many episodes (eval's `--trace` format), read back for the
     // last one (the reader keeps only that episode).
     let n = a.episodes as usize;
-    let mut text = String::new();
-    let mut hook = |ev: TraceEvent<'_>| {
-        let line = match ev {
-            TraceEvent::Start { episode, view, .. } => {
-                let s = view.scenario;
-                json!({"episode": episode, "scenario": s.name, "area_m": s.world.size_m,
-                    "faults": (0..s.n_faults).map(|i| view.fault_pos(i)).collect::<Vec<_>>(),
-                    "zones": s.zones.iter().map(|z| [z.x0, z.y0, z.x1, z.y1]).collect::<Vec<_>>(),
-                    "walls": s.walls.iter().map(|w| json!({"x0": w.x0, "y0": w.y0, "x1": w.x1, "y1": w.y1})).collect::<Vec<_>>(),
-                    "uavs": (0..s.n_uavs).map(|j| view.uav_pos(j)).collect::<Vec<_>>()})
-                .to_string()
-            }
-            TraceEvent::Step { episode, view } => (0..view.scenario.n_uavs)
-                .map(|j| {
-                    let p = view.uav_pos(j);
-                    json!({"episode": episode, "t": view.t, "uav": j, "x": p[0], "y": p[1], "inspected": []})
-                        .to_string()
-                })
-                .collect::<Vec<_>>()
-                .join("\n"),
-        };
-        text.push_str(&line);
-        text.push('\n');
-    };
-    evaluate(&sc, &mut RandomPolicy::new(0), n, 0, Some(&mut hook))
+    let mut policy = RandomPolicy::new(0);
+    let mut tr = super::eval::Trace::new(n, "random");
+    let mut hook = |ev: TraceEvent<'_>| tr.record(ev);
+    let ev = evaluate(&sc, &mut policy, n, 0, Some(&mut hook))
         .map_err(|e| CliError::Input(e.to_string()))?;
+    let text = tr.finish(&ev.episodes);
     let trace = dir.path().join("trace.jsonl");
     std::fs::write(&trace, &text).map_err(|e| CliError::Runtime(e.to_string()))?;
     let t0 = Instant::now();

@@ -151,14 +151,48 @@ pub fn summarise(episodes: &[EpisodeMetrics]) -> Vec<(&'static str, MeanCi)> {
         .collect()
 }
 
-/// Per-episode trace lines, grouped by episode.
-struct Trace {
+/// Per-episode trace lines, grouped by episode: the `--trace` format
+/// (`render` reads it).
+pub(crate) struct Trace {
     per_episode: Vec<Vec<String>>,
     policy: String,
 }
 
 impl Trace {
-    fn record(&mut self, ev: TraceEvent<'_>) {
+    /// An empty trace of `episodes` episodes of `policy`.
+    pub(crate) fn new(episodes: usize, policy: &str) -> Self {
+        Trace {
+            per_episode: vec![Vec::new(); episodes],
+            policy: policy.to_string(),
+        }
+    }
+
+    /// The file's bytes: every episode's lines, each episode closed by its
+    /// metrics.
+    pub(crate) fn finish(mut self, metrics: &[EpisodeMetrics]) -> Vec<u8> {
+        for (episode, (lines, m)) in self.per_episode.iter_mut().zip(metrics).enumerate() {
+            lines.push(
+                json!({
+                    "episode": episode,
+                    "metrics": {
+                        "coverage": m.coverage_rate, "delay_s": m.mean_inspection_delay_s,
+                        "energy_j": m.energy_j, "return": m.episode_return,
+                        "collisions": m.collisions, "zone_violations": m.zone_violations,
+                    },
+                })
+                .to_string(),
+            );
+        }
+        let mut buf = Vec::new();
+        for line in self.per_episode.iter().flatten() {
+            buf.extend_from_slice(line.as_bytes());
+            buf.push(b'\n');
+        }
+        buf
+    }
+
+    /// Records one event.
+    pub(crate) fn record(&mut self, ev: TraceEvent<'_>) {
         match ev {
             TraceEvent::Start {
                 episode,
@@ -240,10 +274,10 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     } else {
         None
     };
-    let mut trace = a.trace.as_ref().map(|_| Trace {
-        per_episode: vec![Vec::new(); episodes],
-        policy: policy.name().to_string(),
-    });
+    let mut trace = a
+        .trace
+        .as_ref()
+        .map(|_| Trace::new(episodes, policy.name()));
     let mut record = |ev: TraceEvent<'_>| {
         if let Some(t) = trace.as_mut() {
             t.record(ev)
@@ -256,26 +290,8 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     };
     let ev = evaluate(&sc, policy.as_mut(), episodes, a.seed, hook)
         .map_err(|e| CliError::Input(e.to_string()))?;
-    if let (Some(path), Some(mut t)) = (&a.trace, trace) {
-        // Each episode closes with its metrics (what `render` captions).
-        for (episode, (lines, m)) in t.per_episode.iter_mut().zip(&ev.episodes).enumerate() {
-            lines.push(
-                json!({
-                    "episode": episode,
-                    "metrics": {
-                        "coverage": m.coverage_rate, "delay_s": m.mean_inspection_delay_s,
-                        "energy_j": m.energy_j, "return": m.episode_return,
-                        "collisions": m.collisions, "zone_violations": m.zone_violations,
-                    },
-                })
-                .to_string(),
-            );
-        }
-        let mut buf = Vec::new();
-        for line in t.per_episode.iter().flatten() {
-            buf.extend_from_slice(line.as_bytes());
-            buf.push(b'\n');
-        }
+    if let (Some(path), Some(t)) = (&a.trace, trace) {
+        let buf = t.finish(&ev.episodes);
         crate::fsutil::write_atomic(path, &buf).map_err(|e| {
             CliError::Runtime(format!("cannot write trace {}: {e}", path.display()))
         })?;
