@@ -418,10 +418,25 @@ impl EgoAttention {
     }
 }
 
-/// Whether the CPU runs the AVX2 + FMA versions.
-#[cfg(target_arch = "x86_64")]
+/// Whether the CPU runs the AVX2 + FMA versions (never off x86-64).
 fn avx2_fma() -> bool {
-    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    #[cfg(target_arch = "x86_64")]
+    return std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// The three operands of a fused op in row-major order.
+fn operands<'a>(
+    name: &'static str,
+    ops: [(&'a CpuStorage, &Layout); 3],
+) -> Result<[std::borrow::Cow<'a, [f32]>; 3]> {
+    let [a, b, c] = ops;
+    Ok([
+        row_major(f32_slice(a.0, name)?, a.1),
+        row_major(f32_slice(b.0, name)?, b.1),
+        row_major(f32_slice(c.0, name)?, c.1),
+    ])
 }
 
 impl CustomOp3 for EgoAttention {
@@ -438,20 +453,19 @@ impl CustomOp3 for EgoAttention {
         sg: &CpuStorage,
         lg: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let name = self.name();
         let b = self.shapes.b;
-        let h = row_major(f32_slice(sh, name)?, lh);
-        let w2 = row_major(f32_slice(sw, name)?, lw);
-        let g = row_major(f32_slice(sg, name)?, lg);
+        let [h, w2, g] = operands(self.name(), [(sh, lh), (sw, lw), (sg, lg)])?;
         let k = NODES - 1;
         let mut out = vec![0.0f32; b * 2 * k];
-        #[cfg(target_arch = "x86_64")]
         if avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA.
-            unsafe { self.forward_avx2(&h, &w2, &g, &mut out) };
-            return Ok((CpuStorage::F32(out), Shape::from((b, 2 * k))));
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                self.forward_avx2(&h, &w2, &g, &mut out)
+            };
+        } else {
+            self.forward_all(&h, &w2, &g, &mut out);
         }
-        self.forward_all(&h, &w2, &g, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((b, 2 * k))))
     }
 
@@ -509,22 +523,20 @@ impl CustomOp3 for EgoAttentionGrad {
         sg: &CpuStorage,
         lg: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let name = self.name();
         let b = self.fwd.shapes.b;
-        let h = row_major(f32_slice(sh, name)?, lh);
-        let w2 = row_major(f32_slice(sw, name)?, lw);
-        let gg = row_major(f32_slice(sg, name)?, lg);
+        let [h, w2, gg] = operands(self.name(), [(sh, lh), (sw, lw), (sg, lg)])?;
         let nh = b * NODES * 2 * GCN_HIDDEN;
         let mut out = vec![0.0f32; nh + 2 * GCN_OUT * (GCN_HIDDEN + 1)];
         let (dh, dw2) = out.split_at_mut(nh);
-        #[cfg(target_arch = "x86_64")]
         if avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA.
-            unsafe { self.fwd.backward_avx2(&h, &w2, &gg, dh, dw2) };
-            let len = out.len();
-            return Ok((CpuStorage::F32(out), Shape::from(len)));
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                self.fwd.backward_avx2(&h, &w2, &gg, dh, dw2)
+            };
+        } else {
+            self.fwd.backward_all(&h, &w2, &gg, dh, dw2);
         }
-        self.fwd.backward_all(&h, &w2, &gg, dh, dw2);
         let len = out.len();
         Ok((CpuStorage::F32(out), Shape::from(len)))
     }
