@@ -11,6 +11,8 @@
 //! - [`env`](mod@env): the batched environment;
 //! - [`baselines`]: the planners that are not learned (random, greedy,
 //!   optimal) and the lower bound on inspection delay;
+//! - [`diagnostics`]: where an evaluation's delay goes (time to a fault
+//!   in view, from view to inspected, speed, heading, repeated visits);
 //! - [`navigation`]: shortest zone-free paths (planners and flying code);
 //! - [`grouping`]: group labels (the partition the actor and critic read),
 //!   the deterministic heuristic grouper and partition validation;
@@ -19,6 +21,7 @@
 #![warn(missing_docs)]
 
 pub mod baselines;
+pub mod diagnostics;
 pub mod env;
 pub mod grouping;
 pub mod navigation;

@@ -69,6 +69,17 @@ fn eval_json_has_every_key_and_greedy_beats_random() {
     let o = eval_json("3x8", "optimal", "30");
     let bound = o["delay_lower_bound_s"]["mean"].as_f64().unwrap();
     assert!(bound <= delay(&o) && bound <= delay(&g));
+    // Where the delay goes: the two parts add up to the delay (every fault
+    // is inspected, so none counts as the episode length in either).
+    let d = |v: &Value, k: &str| v["diagnostics"][k]["mean"].as_f64().unwrap();
+    let parts = d(&g, "discovery_s") + d(&g, "view_to_inspected_s");
+    assert!((parts - delay(&g)).abs() < 1e-3, "{parts} vs {}", delay(&g));
+    assert!(d(&g, "approach_full_speed_share") > d(&r, "approach_full_speed_share"));
+    assert!(d(&g, "heading_error_deg") < d(&r, "heading_error_deg"));
+    let sectors = g["heading_error_by_bearing"]["mean_deg"]
+        .as_array()
+        .unwrap();
+    assert_eq!(sectors.len(), 8);
 }
 
 #[test]

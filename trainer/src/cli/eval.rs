@@ -12,6 +12,9 @@ use swarmpilot_sim::baselines::{
     delay_lower_bound, evaluate, GreedyPolicy, JitteredPolicy, LocalGreedyPolicy, OptimalPolicy,
     Policy, RandomPolicy, TraceEvent,
 };
+use swarmpilot_sim::diagnostics::{
+    self, Diagnostics, EpisodeDiagnostics, HeadingByBearing, BEARING_SECTORS,
+};
 use swarmpilot_sim::{EpisodeMetrics, Scenario};
 
 /// The scripted policies.
@@ -151,6 +154,48 @@ pub fn summarise(episodes: &[EpisodeMetrics]) -> Vec<(&'static str, MeanCi)> {
         .collect()
 }
 
+/// Mean and 95 % CI of every diagnostic over the episodes where it is
+/// defined (a share with nothing to count is left out, not taken as 0).
+pub fn summarise_diagnostics(per: &[EpisodeDiagnostics]) -> Vec<(&'static str, MeanCi)> {
+    diagnostics::COLUMNS
+        .iter()
+        .map(|(name, f)| {
+            let xs: Vec<f64> = per
+                .iter()
+                .map(|d| f(d) as f64)
+                .filter(|x| x.is_finite())
+                .collect();
+            (*name, MeanCi::of(&xs))
+        })
+        .collect()
+}
+
+/// The diagnostics as JSON: `{name: {mean, ci95}}` and the heading error
+/// by the target's bearing (`sector_deg`, `mean_deg`, `steps`).
+pub(crate) fn diagnostics_json(
+    diag: &[(&'static str, MeanCi)],
+    by_bearing: &HeadingByBearing,
+) -> (Value, Value) {
+    let d: serde_json::Map<String, Value> = diag
+        .iter()
+        .map(|(k, m)| ((*k).to_string(), json!({"mean": m.mean, "ci95": m.ci95})))
+        .collect();
+    let h = json!({
+        "sector_deg": (0..BEARING_SECTORS).map(|s| 45 * s).collect::<Vec<_>>(),
+        "mean_deg": by_bearing.mean_deg.iter().map(|&x| finite_or_null(x)).collect::<Vec<_>>(),
+        "steps": by_bearing.steps,
+    });
+    (Value::Object(d), h)
+}
+
+fn finite_or_null(x: f32) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
 /// Per-episode trace lines, grouped by episode: the `--trace` format
 /// (`render` reads it).
 pub(crate) struct Trace {
@@ -278,18 +323,17 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         .trace
         .as_ref()
         .map(|_| Trace::new(episodes, policy.name()));
+    let mut diagnostics = Diagnostics::new();
     let mut record = |ev: TraceEvent<'_>| {
+        diagnostics.record(&ev);
         if let Some(t) = trace.as_mut() {
             t.record(ev)
         }
     };
-    let hook: Option<&mut dyn FnMut(TraceEvent<'_>)> = if a.trace.is_some() {
-        Some(&mut record)
-    } else {
-        None
-    };
-    let ev = evaluate(&sc, policy.as_mut(), episodes, a.seed, hook)
+    let ev = evaluate(&sc, policy.as_mut(), episodes, a.seed, Some(&mut record))
         .map_err(|e| CliError::Input(e.to_string()))?;
+    let (per_episode, by_bearing) = diagnostics.finish();
+    let diag = summarise_diagnostics(&per_episode);
     if let (Some(path), Some(t)) = (&a.trace, trace) {
         let buf = t.finish(&ev.episodes);
         crate::fsutil::write_atomic(path, &buf).map_err(|e| {
@@ -310,6 +354,9 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         for (name, m) in &stats {
             obj.insert((*name).into(), json!({"mean": m.mean, "ci95": m.ci95}));
         }
+        let (d, h) = diagnostics_json(&diag, &by_bearing);
+        obj.insert("diagnostics".into(), d);
+        obj.insert("heading_error_by_bearing".into(), h);
         if let Some(b) = bound {
             obj.insert(
                 "delay_lower_bound_s".into(),
@@ -336,6 +383,23 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
                 "delay_lower_bound_s", b.mean, b.ci95
             ));
         }
+        text.push_str("  diagnostics\n");
+        for (name, m) in &diag {
+            text.push_str(&format!(
+                "    {name:<26} {:>10.4} ± {:.4}\n",
+                m.mean, m.ci95
+            ));
+        }
+        let sectors: Vec<String> = by_bearing
+            .mean_deg
+            .iter()
+            .enumerate()
+            .map(|(s, d)| format!("{}°: {d:.0}", 45 * s))
+            .collect();
+        text.push_str(&format!(
+            "    heading error by the target's bearing (deg): {}\n",
+            sectors.join(", ")
+        ));
         if !sources.is_empty() {
             let list: Vec<String> = sources.iter().map(|(k, v)| format!("{k} {v}")).collect();
             text.push_str(&format!("  groupings: {}\n", list.join(", ")));

@@ -16,7 +16,7 @@
 //! - `--collect DIR` builds `DIR/report.md` and the figures from whatever
 //!   runs have finished.
 
-use super::eval::{load_policy, summarise};
+use super::eval::{diagnostics_json, load_policy, summarise, summarise_diagnostics};
 use super::export::{export, ExportArgs};
 use super::train::{checkpoint_path, read_metrics, resume_run, run_training};
 use super::CliError;
@@ -33,8 +33,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use swarmpilot_sim::baselines::{
-    evaluate, GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, Policy, RandomPolicy,
+    evaluate, GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, Policy, RandomPolicy, TraceEvent,
 };
+use swarmpilot_sim::diagnostics::Diagnostics;
 use swarmpilot_sim::Scenario;
 
 /// A named budget.
@@ -470,19 +471,26 @@ fn read_experiment(dir: &Path) -> Result<Experiment, CliError> {
     toml::from_str(&text).map_err(|e| CliError::Input(format!("{}: {e}", p.display())))
 }
 
-/// Metric means of one evaluation, by JSON key.
+/// Metric means of one evaluation, by JSON key, and its diagnostics
+/// (`diagnostics`, `heading_error_by_bearing`: as `swarmpilot eval --json`).
 pub(crate) fn eval_json(
     sc: &Scenario,
     policy: &mut dyn Policy,
     episodes: u64,
     seed: u64,
 ) -> Result<Value, CliError> {
-    let ev = evaluate(sc, policy, episodes as usize, seed, None)
+    let mut diagnostics = Diagnostics::new();
+    let mut hook = |ev: TraceEvent<'_>| diagnostics.record(&ev);
+    let ev = evaluate(sc, policy, episodes as usize, seed, Some(&mut hook))
         .map_err(|e| CliError::Input(e.to_string()))?;
     let mut obj = serde_json::Map::new();
     for (name, m) in summarise(&ev.episodes) {
         obj.insert(name.into(), json!({"mean": m.mean, "ci95": m.ci95}));
     }
+    let (per, by_bearing) = diagnostics.finish();
+    let (d, h) = diagnostics_json(&summarise_diagnostics(&per), &by_bearing);
+    obj.insert("diagnostics".into(), d);
+    obj.insert("heading_error_by_bearing".into(), h);
     Ok(Value::Object(obj))
 }
 

@@ -338,13 +338,43 @@ const METRICS: [(&str, &str, usize); 4] = [
     ("episode_return", "return", 1),
 ];
 
+/// The evaluation diagnostics a report shows (key in the evaluation's
+/// `diagnostics`, column head, decimals): where the delay goes.
+const EVAL_DIAGNOSTICS: [(&str, &str, usize); 7] = [
+    ("discovery_s", "until in view (s)", 2),
+    ("view_to_inspected_s", "in view → inspected (s)", 2),
+    ("full_speed_share", "full speed", 2),
+    ("approach_full_speed_share", "full speed, approaching", 2),
+    ("approach_hover_share", "hovering, approaching", 3),
+    ("heading_error_deg", "heading error (°)", 1),
+    ("revisit_share", "repeated visits", 3),
+];
+
 /// An arm's results so far.
 struct ArmResult {
     seeds_done: usize,
     /// Per metric key, the per-seed means.
     metrics: BTreeMap<&'static str, Sample>,
+    /// Per evaluation diagnostic, the per-seed means (runs evaluated before
+    /// the diagnostics existed have none).
+    diagnostics: BTreeMap<&'static str, Sample>,
     curves: Vec<Vec<IterationMetrics>>,
     train_s: Vec<f64>,
+}
+
+impl ArmResult {
+    /// Takes one evaluation's means (an `eval_json` object).
+    fn push_eval(&mut self, v: &Value) {
+        let mean = |m: Option<&Value>| m.and_then(|m| m.get("mean")).and_then(Value::as_f64);
+        for (k, s) in self.metrics.iter_mut() {
+            s.values.extend(mean(v.get(*k)));
+        }
+        for (k, s) in self.diagnostics.iter_mut() {
+            s.values.extend(
+                mean(v.get("diagnostics").and_then(|d| d.get(*k))).filter(|x| x.is_finite()),
+            );
+        }
+    }
 }
 
 fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, CliError> {
@@ -355,6 +385,10 @@ fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, CliErro
             .iter()
             .map(|m| (m.0, Sample { values: Vec::new() }))
             .collect(),
+        diagnostics: EVAL_DIAGNOSTICS
+            .iter()
+            .map(|m| (m.0, Sample { values: Vec::new() }))
+            .collect(),
         curves: Vec::new(),
         train_s: Vec::new(),
     };
@@ -362,15 +396,7 @@ fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, CliErro
         let sc = arm.scenario().map_err(CliError::Input)?;
         let mut pol = load_policy(p, &sc, spec.eval_seed)?;
         let v = eval_json(&sc, pol.as_mut(), spec.eval_episodes, spec.eval_seed)?;
-        for (k, s) in r.metrics.iter_mut() {
-            if let Some(x) = v
-                .get(*k)
-                .and_then(|m| m.get("mean"))
-                .and_then(Value::as_f64)
-            {
-                s.values.push(x);
-            }
-        }
+        r.push_eval(&v);
         r.seeds_done = 1;
         return Ok(r);
     }
@@ -389,15 +415,7 @@ fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, CliErro
             .and_then(|o| o.values().next())
             .cloned()
             .unwrap_or(Value::Null);
-        for (k, s) in r.metrics.iter_mut() {
-            if let Some(x) = ev
-                .get(*k)
-                .and_then(|m| m.get("mean"))
-                .and_then(Value::as_f64)
-            {
-                s.values.push(x);
-            }
-        }
+        r.push_eval(&ev);
         if let Some(t) = v["train"]["wall_s_this_process"].as_f64() {
             r.train_s.push(t);
         }
@@ -516,6 +534,56 @@ fn diagnostics(sc: &str, sets: &[RunSet], dir: &Path) -> Result<String, CliError
     Ok(md)
 }
 
+/// The evaluation diagnostics of one scenario's arms (those whose runs
+/// recorded them) and references: where each policy's delay goes.
+fn delay_breakdown(
+    spec: &StudySpec,
+    results: &[ArmResult],
+    sc_name: &str,
+    refs: &[(String, Value)],
+) -> String {
+    let arms: Vec<(&Arm, &ArmResult)> = spec
+        .arm
+        .iter()
+        .zip(results)
+        .filter(|(a, r)| a.scenario == sc_name && !r.diagnostics["discovery_s"].values.is_empty())
+        .collect();
+    if arms.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from(
+        "### Where the delay goes
+
+From the same evaluation episodes (`swarmpilot eval --json`'s          `diagnostics`): a fault's delay is the time until it is first in view of a UAV plus the          time from then until it is inspected. Approaching: the UAV's nearest open fault is in          view but beyond the sensing range. Full speed: at least 95 % of v_max; hovering: below          5 %; heading error: the angle between an approaching UAV's move and the bearing to that          fault; repeated visits: entries into a cell (the sensing range's side) the team had          visited before. Cells: mean over seeds ± 95 % CI.\n\n",
+    );
+    md.push_str(&table_head(
+        &["arm", "seeds"],
+        EVAL_DIAGNOSTICS.iter().map(|d| d.1.to_string()),
+    ));
+    for (a, r) in arms {
+        md.push_str(&format!(
+            "| {} | {} |",
+            a.name,
+            r.diagnostics["discovery_s"].values.len()
+        ));
+        for (k, _, prec) in EVAL_DIAGNOSTICS {
+            let s = &r.diagnostics[k];
+            md.push_str(&format!(" {} |", fmt_ci(&s.ci(), s.values.len(), prec)));
+        }
+        md.push('\n');
+    }
+    for (name, v) in refs {
+        md.push_str(&format!("| *{name}* | – |"));
+        for (k, _, prec) in EVAL_DIAGNOSTICS {
+            let x = v["diagnostics"][k]["mean"].as_f64().unwrap_or(f64::NAN);
+            md.push_str(&format!(" {x:.prec$} |"));
+        }
+        md.push('\n');
+    }
+    md.push('\n');
+    md
+}
+
 /// Iterations at the end of a run its diagnostics are averaged over.
 pub const DIAGNOSTIC_TAIL: usize = 10;
 
@@ -602,6 +670,7 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
             summary.insert(a.name.clone(), Value::Object(row));
         }
         let mut refs = Vec::new();
+        let mut ref_evals = Vec::new();
         for name in &spec.references {
             let Ok(mut pol) = load_policy(name, &sc, spec.eval_seed) else {
                 continue;
@@ -619,9 +688,11 @@ pub fn collect(dir: &Path) -> Result<(), CliError> {
                     .as_f64()
                     .unwrap_or(f64::NAN),
             });
+            ref_evals.push((name.clone(), v.clone()));
             summary.insert(format!("{}/{name}", sc.name), v);
         }
         md.push('\n');
+        md.push_str(&delay_breakdown(&spec, &results, sc_name, &ref_evals));
         let sets: Vec<RunSet> = spec
             .arm
             .iter()
