@@ -514,8 +514,14 @@ mod tests {
     fn reward_and_coverage() {
         let w = Reward::default();
         // 2 faults inspected this step, 4 of 8 left, 1 penalty:
-        // −0.1·4·1/8 + 10·2 − 1 = 18.95.
-        assert!((step_reward(&w, 4, 8, 1.0, 2, 1) - 18.95).abs() < 1e-5);
+        // −3·4·1/8 + 10·2 − 1 = 17.5.
+        assert!((step_reward(&w, 4, 8, 1.0, 2, 1) - 17.5).abs() < 1e-5);
+        // The first reading's w1 = 0.1: −0.1·4·1/8 + 10·2 − 1 = 18.95.
+        let first = Reward {
+            w_delay: 0.1,
+            ..Reward::default()
+        };
+        assert!((step_reward(&first, 4, 8, 1.0, 2, 1) - 18.95).abs() < 1e-5);
         assert_eq!(coverage_rate(6, 8), 0.75);
         assert_eq!(coverage_rate(9, 8), 1.0);
     }

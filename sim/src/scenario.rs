@@ -206,7 +206,10 @@ impl Default for Inspection {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Reward {
-    /// `w1`, per second of pending inspection delay averaged over faults.
+    /// `w1`, per second of pending inspection delay averaged over faults
+    /// (the paper gives no value): 3.0 (default since results/quality: it
+    /// cut learned policies' delay by 12–18 % against 0.1, the first
+    /// reading, which made a fault's bonus w2 dwarf the time taken).
     pub w_delay: f32,
     /// `w2`, per fault newly inspected.
     pub w_coverage: f32,
@@ -217,7 +220,7 @@ pub struct Reward {
 impl Default for Reward {
     fn default() -> Self {
         Reward {
-            w_delay: 0.1,
+            w_delay: 3.0,
             w_coverage: 10.0,
             w_penalty: 1.0,
         }

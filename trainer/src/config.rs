@@ -368,7 +368,9 @@ pub struct TrainConfig {
     pub critic_lr: f64,
     /// Adam's ε (on-policy: 1e-5).
     pub adam_eps: f64,
-    /// Discount γ.
+    /// Discount γ: 0.97 (default since results/quality: with the entropy
+    /// and σ below it cut MAPPO's 3×8 delay below local-greedy's) or
+    /// Table I's 0.99.
     pub gamma: f32,
     /// GAE λ, eq. (34).
     pub gae_lambda: f32,
@@ -384,7 +386,8 @@ pub struct TrainConfig {
     /// Minibatches per pass (split by env-step: all agents of a step stay
     /// together, as the contrastive loss and the critic's pooling need).
     pub minibatches: usize,
-    /// Entropy bonus coefficient.
+    /// Entropy bonus coefficient: 0.03 (default since results/quality;
+    /// the first runs used 0.01).
     pub entropy_coef: f64,
     /// Contrastive loss coefficient λ_contrast, eq. (26) (Table I: 0.2).
     pub contrast_coef: f64,
@@ -409,7 +412,9 @@ pub struct TrainConfig {
     pub groups: usize,
     /// Global gradient-norm clip (on-policy: 10).
     pub max_grad_norm: f64,
-    /// Initial log σ of the pre-squash Gaussian.
+    /// Initial log σ of the actor's Gaussian (state-independent, learnt):
+    /// 0.5 (default since results/quality: more exploration early finds
+    /// faster flight; −1 was worse, −0.5 was the first default).
     pub log_std_init: f32,
     /// How the actor's output maps to the action (MAPPO and MAPPO-LLM;
     /// MADDPG always uses the squash): `velocity` (the default, measured
@@ -449,13 +454,13 @@ impl Default for TrainConfig {
             actor_lr: 3e-4,
             critic_lr: 3e-4,
             adam_eps: 1e-5,
-            gamma: 0.99,
+            gamma: 0.97,
             gae_lambda: 0.95,
             clip: 0.2,
             value_clip: 0.2,
             epochs: 5,
             minibatches: 8,
-            entropy_coef: 0.01,
+            entropy_coef: 0.03,
             contrast_coef: 0.2,
             contrast_temperature: 0.5,
             contrast_target: ContrastTarget::Projection,
@@ -463,7 +468,7 @@ impl Default for TrainConfig {
             group_numbering: GroupNumbering::Spatial,
             groups: 0,
             max_grad_norm: 10.0,
-            log_std_init: -0.5,
+            log_std_init: 0.5,
             action_head: ActionHeadKind::Velocity,
             value_norm: true,
             advantage_norm: true,

@@ -1021,10 +1021,21 @@ mod tests {
             .unwrap();
         let plain = MappoTrainer::new(tiny()).unwrap().runtime_actor().unwrap();
         let without = swarmpilot_runtime::quant::quantize_to_blob(&plain, &calib).unwrap();
+        // The blob's integers are varints, so its length depends on the
+        // values; what it holds is the runtime's fixed actor, nothing more.
+        let (with, without) = (
+            swarmpilot_runtime::Policy::from_bytes(&with)
+                .unwrap()
+                .info(),
+            swarmpilot_runtime::Policy::from_bytes(&without)
+                .unwrap()
+                .info(),
+        );
         assert_eq!(
-            with.len(),
-            without.len(),
+            (with.parameters, with.flags, with.groups),
+            (without.parameters, without.flags, without.groups),
             "no projection weights in the blob"
         );
+        assert_eq!(with.parameters, swarmpilot_runtime::policy::PARAMETERS);
     }
 }

@@ -290,9 +290,13 @@ fn write_plan(dir: &Path, spec: &StudySpec) -> Result<Vec<String>, CliError> {
         std::fs::create_dir_all(&rd).map_err(io(&rd))?;
         let abs = std::fs::canonicalize(&rd).map_err(io(&rd))?;
         let sc_path = abs.join("scenario.toml");
-        let sc = arm.scenario().map_err(CliError::Input)?;
-        let sc_text = toml::to_string(&sc).expect("a scenario serialises");
-        write_atomic(&sc_path, sc_text.as_bytes()).map_err(io(&sc_path))?;
+        // Written once, like the config: a planned or finished run keeps
+        // the scenario it was planned with when defaults change later.
+        if !sc_path.exists() {
+            let sc = arm.scenario().map_err(CliError::Input)?;
+            let sc_text = toml::to_string(&sc).expect("a scenario serialises");
+            write_atomic(&sc_path, sc_text.as_bytes()).map_err(io(&sc_path))?;
+        }
         let sc_str = sc_path.display().to_string();
         let cpath = rd.join("config.toml");
         if !cpath.exists() {
