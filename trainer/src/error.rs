@@ -14,6 +14,14 @@ pub enum TrainError {
         /// What is wrong.
         reason: String,
     },
+    /// A file of a run directory is missing or malformed.
+    #[error("{path}: {reason}")]
+    Run {
+        /// The file (and line, where one is at fault).
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// A tensor operation failed.
     #[error("tensor: {0}")]
     Tensor(#[from] candle_core::Error),

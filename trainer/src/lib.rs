@@ -6,7 +6,8 @@
 //! ([`model`]: the runtime's actor, batched and differentiable, and the
 //! group-aware critic), the contrastive loss ([`contrastive`]), rollouts
 //! ([`rollout`]), checkpoints with bit-for-bit resume ([`checkpoint`]),
-//! export to policy blobs, evaluation, plots ([`plot`]), the paper's
+//! run directories and the training loop that writes them ([`run_dir`]),
+//! export to policy blobs ([`export`]), evaluation, plots ([`plot`]), the paper's
 //! experiment and controlled studies ([`cli`]). See `docs/training.md`.
 #![warn(missing_docs)]
 
@@ -15,6 +16,7 @@ pub mod cli;
 pub mod config;
 pub mod contrastive;
 pub mod error;
+pub mod export;
 pub mod fsutil;
 pub mod init;
 pub mod learned;
@@ -32,4 +34,5 @@ pub mod qmix;
 pub mod render;
 pub mod replay;
 pub mod rollout;
+pub mod run_dir;
 pub mod stats;

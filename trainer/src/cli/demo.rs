@@ -8,14 +8,12 @@
 //! short resumes from its checkpoint.
 
 use super::eval::{load_policy, summarise};
-use super::export::{export, ExportArgs};
-use super::train::{checkpoint_path, read_metrics, resume_run, run_training};
 use super::CliError;
 use crate::config::TrainConfig;
+use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
-use crate::learner::Learner;
-use crate::mappo::MappoTrainer;
 use crate::metrics::IterationMetrics;
+use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
 use crate::stats::MeanCi;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -82,21 +80,9 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
             episodes: a.episodes,
             ..TrainConfig::default()
         };
-        let t: Box<dyn Learner> = Box::new(MappoTrainer::new(cfg)?);
-        std::fs::create_dir_all(&dir)
-            .map_err(|e| CliError::Runtime(format!("{}: {e}", dir.display())))?;
-        let mpath = dir.join("metrics.jsonl");
-        if mpath.exists() {
-            // A log without a checkpoint belongs to no resumable run.
-            std::fs::remove_file(&mpath)
-                .map_err(|e| CliError::Runtime(format!("{}: {e}", mpath.display())))?;
-        }
-        t
+        restart_run(&dir, cfg)?
     };
-    let cpath = dir.join("config.toml");
     let cfg = t.config().clone();
-    write_atomic(&cpath, cfg.to_toml().as_bytes())
-        .map_err(|e| CliError::Runtime(format!("{}: {e}", cpath.display())))?;
     // Train.
     let bar = if a.quiet {
         ProgressBar::hidden()
@@ -125,7 +111,7 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
     let train_s = metrics.last().map(|m| m.wall_s).unwrap_or(0.0);
     // Export.
     let blob = dir.join("policy.blob");
-    let ex = export(&ExportArgs {
+    let ex = export(&ExportOptions {
         dir: dir.clone(),
         out: Some(blob.clone()),
         calibration_episodes: 32,
@@ -203,10 +189,10 @@ pub fn run(a: DemoArgs) -> Result<(), CliError> {
          per step).\n\n",
         100.0 * (cov(1) - cov(0)),
         100.0 * (del(1) - del(0)) / del(0),
-        ex["action_abs_error_max"].as_f64().unwrap_or(f64::NAN),
-        ex["action_abs_error_mean"].as_f64().unwrap_or(f64::NAN),
-        ex["bytes"],
-        ex["macs"],
+        ex.action_abs_error_max,
+        ex.action_abs_error_mean,
+        ex.bytes,
+        ex.macs,
     ));
     // One episode of the evaluation, flown by the learned policy and by the
     // greedy planner, drawn side by side.

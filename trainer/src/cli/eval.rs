@@ -57,7 +57,7 @@ pub fn load_policy_grouped(
     }
     let path = Path::new(spec);
     if path.is_dir() {
-        let ckpt = super::train::checkpoint_path(path);
+        let ckpt = crate::run_dir::checkpoint_path(path);
         if crate::checkpoint::read_config(&ckpt)?.algo == crate::config::Algo::Qmix {
             let p = crate::qmix::QmixPolicy::load(&ckpt, format!("{spec} (qmix, greedy)"))?;
             return Ok(Box::new(p));

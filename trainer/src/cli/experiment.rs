@@ -17,14 +17,13 @@
 //!   runs have finished.
 
 use super::eval::{diagnostics_json, load_policy, summarise, summarise_diagnostics};
-use super::export::{export, ExportArgs};
-use super::train::{checkpoint_path, read_metrics, resume_run, run_training};
 use super::CliError;
 use crate::config::{Algo, TrainConfig};
+use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
-use crate::learner::new_learner;
 use crate::metrics::IterationMetrics;
 use crate::plot::{self, Band, Bar, Comparison, Metric, Reference, RunSet, XAxis};
+use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
 use crate::stats::MeanCi;
 use clap::{Args, ValueEnum};
 use serde::{Deserialize, Serialize};
@@ -515,12 +514,7 @@ pub fn run_one(dir: &Path) -> Result<(), CliError> {
         resume_run(dir, None)?
     } else {
         let cfg = TrainConfig::load(&dir.join("config.toml")).map_err(CliError::Input)?;
-        let mpath = dir.join("metrics.jsonl");
-        if mpath.exists() {
-            // A log without a checkpoint belongs to no resumable run.
-            std::fs::remove_file(&mpath).map_err(io(&mpath))?;
-        }
-        new_learner(cfg)?
+        restart_run(dir, cfg)?
     };
     let cfg = t.config().clone();
     run_training(t.as_mut(), dir, |_, _| {})?;
@@ -545,7 +539,7 @@ pub fn run_one(dir: &Path) -> Result<(), CliError> {
     let (mut int8, mut exported) = (Value::Null, Value::Null);
     if job.export && cfg.algo != Algo::Qmix {
         let blob = dir.join("policy.blob");
-        exported = export(&ExportArgs {
+        let report = export(&ExportOptions {
             dir: dir.to_path_buf(),
             out: Some(blob.clone()),
             calibration_episodes: job.export_episodes[0],
@@ -553,6 +547,7 @@ pub fn run_one(dir: &Path) -> Result<(), CliError> {
             seed: 1_000_003,
             scenario: None,
         })?;
+        exported = serde_json::to_value(report).expect("the report serialises");
         let sc = Scenario::load(&job.scenario)?;
         let mut p = load_policy(&blob.display().to_string(), &sc, job.eval_seed)?;
         int8 = eval_json(&sc, p.as_mut(), job.eval_episodes, job.eval_seed)?;

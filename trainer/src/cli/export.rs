@@ -1,24 +1,11 @@
-//! `swarmpilot export`: post-training int8 quantisation of a run's actor
-//! into the runtime's policy blob.
-//!
-//! Activation scales are calibrated on observations from rollouts of the
-//! float policy itself (its own state distribution, with the grouper's
-//! labels); the float-vs-int8 action error is then measured on held-out
-//! rollouts (other seeds) and printed.
+//! `swarmpilot export`: a run's actor quantised to an int8 policy blob
+//! ([`crate::export`]); prints what was written and the float-vs-int8
+//! action error.
 
 use super::CliError;
-use crate::fsutil::write_atomic;
-use crate::learned::LearnedPolicy;
-use crate::mappo::load_actor;
+use crate::export::{export, ExportOptions};
 use clap::Args;
-use serde_json::json;
 use std::path::PathBuf;
-use swarmpilot_runtime::actor::ActorF32;
-use swarmpilot_runtime::policy::{Policy as BlobPolicy, Scratch};
-use swarmpilot_runtime::quant::quantize_to_blob;
-use swarmpilot_runtime::OBS_DIM;
-use swarmpilot_sim::baselines::{evaluate, Policy};
-use swarmpilot_sim::{EnvView, Scenario};
 
 /// Arguments of `swarmpilot export`.
 #[derive(Debug, Args)]
@@ -42,115 +29,19 @@ pub struct ExportArgs {
     pub scenario: Option<String>,
 }
 
-/// Runs a policy and records every agent's (observation, group label).
-struct Recorder {
-    inner: LearnedPolicy,
-    rows: Vec<([f32; OBS_DIM], usize)>,
-    groups: Vec<Vec<u8>>,
-    grouper: Box<dyn swarmpilot_sim::grouping::Grouper>,
-}
-
-impl Policy for Recorder {
-    fn name(&self) -> &str {
-        "recorder"
-    }
-    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32]) {
-        if self.groups.len() <= e {
-            self.groups.resize(e + 1, Vec::new());
-        }
-        self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
-        self.inner.begin_episode(e, view, obs);
-    }
-    fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
-        for (j, o) in obs.chunks_exact(OBS_DIM).enumerate() {
-            let o: [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-            self.rows.push((o, self.groups[e][j] as usize));
-        }
-        self.inner.act(e, view, obs, out);
-    }
-}
-
-/// Observations (with labels) of `episodes` episodes of the float actor.
-pub fn record_rollouts(
-    sc: &Scenario,
-    actor: &ActorF32,
-    episodes: usize,
-    seed: u64,
-) -> Result<Vec<([f32; OBS_DIM], usize)>, CliError> {
-    let uses = actor.flags.group_embedding;
-    let mut rec = Recorder {
-        inner: LearnedPolicy::float(
-            "float".into(),
-            actor.clone(),
-            LearnedPolicy::default_grouper(uses),
-        ),
-        rows: Vec::new(),
-        groups: Vec::new(),
-        grouper: LearnedPolicy::default_grouper(uses),
-    };
-    evaluate(sc, &mut rec, episodes, seed, None).map_err(|e| CliError::Input(e.to_string()))?;
-    Ok(rec.rows)
-}
-
-/// Float-vs-int8 action error over `rows`: (max, mean) of `|Δ|` over both
-/// action components; the heading's `σ¹` is compared on its circle
-/// (`σ¹ = −1` and `σ¹ = 1` are both east: `min(|Δ|, 2 − |Δ|)`).
-pub fn action_error(actor: &ActorF32, blob: &[u8], rows: &[([f32; OBS_DIM], usize)]) -> (f64, f64) {
-    let p = BlobPolicy::from_bytes(blob).expect("a blob just written");
-    let mut s = Scratch::new();
-    let (mut max, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
-    for (o, g) in rows {
-        let a = actor.forward(o, *g).action;
-        let b = p.act(o, *g, &mut s);
-        for k in 0..a.len() {
-            let mut d = (a[k] - b[k]).abs() as f64;
-            if k == 0 {
-                d = d.min(2.0 - d);
-            }
-            max = max.max(d);
-            sum += d;
-            n += 1;
-        }
-    }
-    (max, sum / n.max(1) as f64)
-}
-
-/// Quantises the actor of run `dir` and writes the blob; returns the
-/// report printed by the command.
-pub fn export(a: &ExportArgs) -> Result<serde_json::Value, CliError> {
-    let ckpt = super::train::checkpoint_path(&a.dir);
-    let (cfg, actor) = load_actor(&ckpt)?;
-    let sc = Scenario::load(a.scenario.as_deref().unwrap_or(&cfg.scenario))?;
-    let calib = record_rollouts(&sc, &actor, a.calibration_episodes as usize, a.seed)?;
-    let blob = quantize_to_blob(&actor, &calib).map_err(|e| CliError::Runtime(e.to_string()))?;
-    let out = a.out.clone().unwrap_or_else(|| a.dir.join("policy.blob"));
-    write_atomic(&out, &blob).map_err(|e| CliError::Runtime(format!("{}: {e}", out.display())))?;
-    let test = record_rollouts(
-        &sc,
-        &actor,
-        a.test_episodes as usize,
-        a.seed.wrapping_add(1),
-    )?;
-    let (max, mean) = action_error(&actor, &blob, &test);
-    let parsed = BlobPolicy::from_bytes(&blob).map_err(|e| CliError::Runtime(e.to_string()))?;
-    let info = parsed.info();
-    let in_scale = parsed.payload().in_scale;
-    Ok(json!({
-        "blob": out.display().to_string(),
-        "bytes": blob.len(),
-        "parameters": info.parameters,
-        "macs": info.macs,
-        "calibration_rows": calib.len(),
-        "test_rows": test.len(),
-        "action_abs_error_max": max,
-        "action_abs_error_mean": mean,
-        "mlp_input_absmax": in_scale * 127.0,
-    }))
-}
-
 /// Runs `swarmpilot export`.
 pub fn run(a: ExportArgs) -> Result<(), CliError> {
-    let report = export(&a)?;
-    println!("{report}");
+    let report = export(&ExportOptions {
+        dir: a.dir,
+        out: a.out,
+        calibration_episodes: a.calibration_episodes,
+        test_episodes: a.test_episodes,
+        seed: a.seed,
+        scenario: a.scenario,
+    })?;
+    println!(
+        "{}",
+        serde_json::to_string(&report).expect("the report serialises")
+    );
     Ok(())
 }

@@ -2,10 +2,10 @@
 //! band (± 1 s.d.) per configuration: runs whose `config.toml` agree on
 //! everything but the seed and the budget are pooled.
 
-use super::train::read_metrics;
 use super::CliError;
 use crate::config::TrainConfig;
 use crate::plot::{compare_runs, Metric, RunSet};
+use crate::run_dir::read_metrics;
 use clap::Args;
 use std::path::PathBuf;
 

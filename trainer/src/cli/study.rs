@@ -23,12 +23,12 @@
 
 use super::eval::load_policy;
 use super::experiment::{eval_json, failures, fmt_ci, run_all, sanitize, write_job_scripts, Job};
-use super::train::read_metrics;
 use super::CliError;
 use crate::config::TrainConfig;
 use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
 use crate::plot::{self, Band, Comparison, Metric, Reference, RunSet, XAxis};
+use crate::run_dir::read_metrics;
 use crate::stats::{welch_p, MeanCi};
 use clap::Args;
 use serde::{Deserialize, Serialize};

@@ -8,14 +8,11 @@
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
 use crate::error::TrainError;
-use crate::fsutil::write_atomic;
-use crate::learner::{new_learner, resume_learner, Learner};
 use crate::mappo::make_grouper;
-use crate::metrics::IterationMetrics;
+use crate::run_dir::{checkpoint_path, create_run, read_metrics, resume_run, run_training};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Arguments of `swarmpilot train`.
 #[derive(Debug, Args)]
@@ -93,15 +90,12 @@ impl From<TrainError> for CliError {
     fn from(e: TrainError) -> Self {
         match e {
             TrainError::Config(m) => CliError::Input(m),
-            e @ TrainError::Checkpoint { .. } => CliError::Input(e.to_string()),
+            e @ (TrainError::Checkpoint { .. } | TrainError::Run { .. }) => {
+                CliError::Input(e.to_string())
+            }
             e => CliError::Runtime(e.to_string()),
         }
     }
-}
-
-/// The checkpoint of a run directory.
-pub fn checkpoint_path(dir: &Path) -> PathBuf {
-    dir.join("checkpoint.safetensors")
 }
 
 fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
@@ -151,80 +145,6 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     Ok(c)
 }
 
-/// Reads a run's `metrics.jsonl` (lines that do not parse are an error).
-pub fn read_metrics(dir: &Path) -> Result<Vec<IterationMetrics>, CliError> {
-    let p = dir.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&p)
-        .map_err(|e| CliError::Input(format!("cannot read {}: {e}", p.display())))?;
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| {
-            serde_json::from_str(l)
-                .map_err(|e| CliError::Input(format!("{}:{}: {e}", p.display(), i + 1)))
-        })
-        .collect()
-}
-
-fn io(p: &Path) -> impl Fn(std::io::Error) -> CliError + '_ {
-    move |e| CliError::Runtime(format!("{}: {e}", p.display()))
-}
-
-/// A finished iteration's JSON line (NaN, for no finished episode, as null).
-fn metrics_line(m: &IterationMetrics) -> String {
-    serde_json::to_string(m).expect("metrics serialise")
-}
-
-/// Runs a training loop to the end of its budget, appending to
-/// `metrics.jsonl` and checkpointing; `on_iter` sees every record.
-pub fn run_training(
-    t: &mut dyn Learner,
-    dir: &Path,
-    mut on_iter: impl FnMut(&dyn Learner, &IterationMetrics),
-) -> Result<Vec<IterationMetrics>, CliError> {
-    let mpath = dir.join("metrics.jsonl");
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&mpath)
-        .map_err(io(&mpath))?;
-    let ckpt = checkpoint_path(dir);
-    let mut out = Vec::new();
-    while !t.done() {
-        let m = t.step()?;
-        writeln!(log, "{}", metrics_line(&m)).map_err(io(&mpath))?;
-        log.flush().map_err(io(&mpath))?;
-        if t.iteration() % t.config().checkpoint_every == 0 || t.done() {
-            t.save_checkpoint(&ckpt)?;
-        }
-        on_iter(&*t, &m);
-        out.push(m);
-    }
-    Ok(out)
-}
-
-/// Continues the run in `dir` from its checkpoint (`episodes` may extend
-/// the budget). Metrics lines written after the checkpoint will be
-/// replayed bit for bit, so they are dropped: the log keeps each iteration
-/// once.
-pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, CliError> {
-    let t = resume_learner(&checkpoint_path(dir), episodes)?;
-    let mpath = dir.join("metrics.jsonl");
-    let kept: Vec<String> = if mpath.exists() {
-        read_metrics(dir)?
-            .into_iter()
-            .filter(|m| m.iteration <= t.iteration())
-            .map(|m| metrics_line(&m) + "\n")
-            .collect()
-    } else {
-        Vec::new()
-    };
-    write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
-    let cpath = dir.join("config.toml");
-    write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
-    Ok(t)
-}
-
 /// Runs `swarmpilot train`.
 pub fn run(a: TrainArgs) -> Result<(), CliError> {
     let dir = a.out.clone();
@@ -238,18 +158,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         }
         resume_run(&dir, a.episodes)?
     } else {
-        let cfg = build_config(&a)?;
-        if ckpt.exists() || dir.join("metrics.jsonl").exists() {
-            return Err(CliError::Input(format!(
-                "{} already holds a run: pass --resume to continue it, or another --out",
-                dir.display()
-            )));
-        }
-        let t = new_learner(cfg)?;
-        std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-        let cpath = dir.join("config.toml");
-        write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
-        t
+        create_run(&dir, build_config(&a)?)?
     };
     let cfg = t.config().clone();
     if cfg.grouper == GrouperKind::Llm && cfg.effective_features().llm_groups {

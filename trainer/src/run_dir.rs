@@ -1,0 +1,143 @@
+//! A run directory: what a training run leaves on disk, and the loop that
+//! writes it.
+//!
+//! - `config.toml`: every hyperparameter ([`TrainConfig::to_toml`]);
+//! - `metrics.jsonl`: one [`IterationMetrics`] line per iteration, each
+//!   iteration once (a resumed run drops the lines past its checkpoint,
+//!   which it will replay bit for bit);
+//! - `checkpoint.safetensors`: written atomically every `checkpoint_every`
+//!   iterations and at the end.
+//!
+//! `swarmpilot train`, `demo`, `experiment` and `study` all go through
+//! [`create_run`] or [`resume_run`], then [`run_training`].
+
+use crate::config::TrainConfig;
+use crate::error::TrainError;
+use crate::fsutil::write_atomic;
+use crate::learner::{new_learner, resume_learner, Learner};
+use crate::metrics::IterationMetrics;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The checkpoint of a run directory.
+pub fn checkpoint_path(dir: &Path) -> PathBuf {
+    dir.join("checkpoint.safetensors")
+}
+
+/// The per-iteration log of a run directory.
+pub fn metrics_path(dir: &Path) -> PathBuf {
+    dir.join("metrics.jsonl")
+}
+
+/// The configuration of a run directory.
+pub fn config_path(dir: &Path) -> PathBuf {
+    dir.join("config.toml")
+}
+
+fn io(p: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::Io(format!("{}: {e}", p.display()))
+}
+
+/// Reads a run's `metrics.jsonl` (lines that do not parse are an error).
+pub fn read_metrics(dir: &Path) -> Result<Vec<IterationMetrics>, TrainError> {
+    let p = metrics_path(dir);
+    let text = std::fs::read_to_string(&p).map_err(|e| TrainError::Run {
+        path: p.display().to_string(),
+        reason: format!("cannot read: {e}"),
+    })?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| TrainError::Run {
+                path: format!("{}:{}", p.display(), i + 1),
+                reason: e.to_string(),
+            })
+        })
+        .collect()
+}
+
+/// A finished iteration's JSON line (NaN, for no finished episode, as null).
+fn metrics_line(m: &IterationMetrics) -> String {
+    serde_json::to_string(m).expect("metrics serialise")
+}
+
+/// Starts a new run of `cfg` in `dir` (created if missing; its
+/// `config.toml` written). A directory that already holds a run (a
+/// checkpoint or a metrics log) is refused: resume it instead.
+pub fn create_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
+    if checkpoint_path(dir).exists() || metrics_path(dir).exists() {
+        return Err(TrainError::Config(format!(
+            "{} already holds a run: pass --resume to continue it, or another --out",
+            dir.display()
+        )));
+    }
+    let t = new_learner(cfg)?;
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let cpath = config_path(dir);
+    write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
+    Ok(t)
+}
+
+/// Starts `cfg` afresh in `dir` whatever it holds short of a checkpoint:
+/// a metrics log without one belongs to no resumable run and is removed
+/// (what an interrupted first iteration leaves); `config.toml` is written.
+/// For planned runs (`experiment`, `study`, `demo`), which resume when a
+/// checkpoint exists and restart otherwise.
+pub fn restart_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
+    let mpath = metrics_path(dir);
+    if mpath.exists() {
+        std::fs::remove_file(&mpath).map_err(io(&mpath))?;
+    }
+    create_run(dir, cfg)
+}
+
+/// Continues the run in `dir` from its checkpoint (`episodes` may extend
+/// the budget). Metrics lines written after the checkpoint will be
+/// replayed bit for bit, so they are dropped: the log keeps each iteration
+/// once.
+pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, TrainError> {
+    let t = resume_learner(&checkpoint_path(dir), episodes)?;
+    let mpath = metrics_path(dir);
+    let kept: Vec<String> = if mpath.exists() {
+        read_metrics(dir)?
+            .into_iter()
+            .filter(|m| m.iteration <= t.iteration())
+            .map(|m| metrics_line(&m) + "\n")
+            .collect()
+    } else {
+        Vec::new()
+    };
+    write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
+    let cpath = config_path(dir);
+    write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
+    Ok(t)
+}
+
+/// Runs a training loop to the end of its budget, appending to
+/// `metrics.jsonl` and checkpointing; `on_iter` sees every record.
+pub fn run_training(
+    t: &mut dyn Learner,
+    dir: &Path,
+    mut on_iter: impl FnMut(&dyn Learner, &IterationMetrics),
+) -> Result<Vec<IterationMetrics>, TrainError> {
+    let mpath = metrics_path(dir);
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&mpath)
+        .map_err(io(&mpath))?;
+    let ckpt = checkpoint_path(dir);
+    let mut out = Vec::new();
+    while !t.done() {
+        let m = t.step()?;
+        writeln!(log, "{}", metrics_line(&m)).map_err(io(&mpath))?;
+        log.flush().map_err(io(&mpath))?;
+        if t.iteration() % t.config().checkpoint_every == 0 || t.done() {
+            t.save_checkpoint(&ckpt)?;
+        }
+        on_iter(&*t, &m);
+        out.push(m);
+    }
+    Ok(out)
+}
