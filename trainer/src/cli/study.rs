@@ -556,9 +556,13 @@ fn delay_breakdown(
         return String::new();
     }
     let mut md = String::from(
-        "### Where the delay goes
-
-From the same evaluation episodes (`swarmpilot eval --json`'s          `diagnostics`): a fault's delay is the time until it is first in view of a UAV plus the          time from then until it is inspected. Approaching: the UAV's nearest open fault is in          view but beyond the sensing range. Full speed: at least 95 % of v_max; hovering: below          5 %; heading error: the angle between an approaching UAV's move and the bearing to that          fault; repeated visits: entries into a cell (the sensing range's side) the team had          visited before. Cells: mean over seeds ± 95 % CI.\n\n",
+        "### Where the delay goes\n\nFrom the same evaluation episodes (`swarmpilot eval --json`'s \
+         `diagnostics`): a fault's delay is the time until it is first in view of a UAV plus the \
+         time from then until it is inspected. Approaching: the UAV's nearest open fault is in \
+         view but beyond the sensing range. Full speed: at least 95 % of v_max; hovering: below \
+         5 %; heading error: the angle between an approaching UAV's move and the bearing to that \
+         fault; repeated visits: entries into a cell (the sensing range's side) the team had \
+         visited before. Cells: mean over seeds ± 95 % CI.\n\n",
     );
     md.push_str(&table_head(
         &["arm", "seeds"],
