@@ -19,9 +19,7 @@
 //!   episodes, then `squash(μ(o)) + 𝒩(0, σ²)` per component (σ scaled to
 //!   each component's half range), clamped into the action ranges.
 
-use crate::checkpoint::{
-    ckpt_err, load_vars, read_for_resume, sorted_vars, var_tensors, write_checkpoint, RngState,
-};
+use crate::checkpoint::{ckpt_err, load_vars, read_for_resume, sorted_vars, var_tensors};
 use crate::config::{Algo, TrainConfig};
 use crate::error::TrainError;
 use crate::init::orthogonal_init;
@@ -32,7 +30,8 @@ use crate::model::actor::{CandleActor, GraphBatch};
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
 use crate::replay::{
-    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
+    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, OffPolicyTrainer,
+    UpdateMeans,
 };
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -377,24 +376,6 @@ impl MaddpgTrainer {
         ))
     }
 
-    /// Writes the checkpoint: online (`actor.*`, `critic.*`, the names the
-    /// exporter reads) and target (`target.*`) networks, Adam moments, the
-    /// replay buffer, counters and RNG position.
-    pub fn save_checkpoint(&self, path: &Path) -> std::result::Result<(), TrainError> {
-        let mut t = var_tensors(&self.online.actor_vars, "");
-        t.extend(var_tensors(&self.online.critic_vars, ""));
-        t.extend(var_tensors(&self.target.actor_vars, "target."));
-        t.extend(var_tensors(&self.target.critic_vars, "target."));
-        t.extend(self.opt_actor.state("opt_actor"));
-        t.extend(self.opt_critic.state("opt_critic"));
-        t.extend(self.buf.tensors()?);
-        let mut s = self.state.clone();
-        s.rng = RngState::of(&self.rng);
-        s.replay = self.buf.position();
-        let json = serde_json::to_string(&s).expect("state serialises");
-        write_checkpoint(path, &t, json, &self.cfg)
-    }
-
     /// Restores a run from its checkpoint (`episodes` may extend it).
     pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
         let (cfg, s, tensors) = read_for_resume::<OffPolicyState>(path, episodes)?;
@@ -409,34 +390,41 @@ impl MaddpgTrainer {
         t.opt_critic
             .load_state("opt_critic", &tensors, s.updates)
             .map_err(|r| ckpt_err(path, r))?;
-        t.buf.load(path, &tensors, s.replay)?;
-        t.rng = s.rng.restore(path)?;
-        t.state = s;
+        t.restore_parts(path, &tensors, s)?;
         Ok(t)
     }
 }
 
-impl crate::learner::Learner for MaddpgTrainer {
-    fn config(&self) -> &TrainConfig {
+impl OffPolicyTrainer for MaddpgTrainer {
+    fn cfg(&self) -> &TrainConfig {
         &self.cfg
     }
-    fn step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
+    fn parts(&self) -> (&EpisodeReplay, &ChaCha8Rng, &OffPolicyState) {
+        (&self.buf, &self.rng, &self.state)
+    }
+    fn parts_mut(&mut self) -> (&mut EpisodeReplay, &mut ChaCha8Rng, &mut OffPolicyState) {
+        (&mut self.buf, &mut self.rng, &mut self.state)
+    }
+    fn train_step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
         MaddpgTrainer::step(self)
     }
-    fn save_checkpoint(&self, path: &Path) -> std::result::Result<(), TrainError> {
-        MaddpgTrainer::save_checkpoint(self, path)
-    }
-    fn episodes(&self) -> u64 {
-        self.state.episodes
-    }
-    fn iteration(&self) -> u64 {
-        self.state.iteration
+    /// Online (`actor.*`, `critic.*`, the names the exporter reads) and
+    /// target (`target.*`) networks, Adam moments.
+    fn network_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut t = var_tensors(&self.online.actor_vars, "");
+        t.extend(var_tensors(&self.online.critic_vars, ""));
+        t.extend(var_tensors(&self.target.actor_vars, "target."));
+        t.extend(var_tensors(&self.target.critic_vars, "target."));
+        t.extend(self.opt_actor.state("opt_actor"));
+        t.extend(self.opt_critic.state("opt_critic"));
+        t
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learner::Learner;
 
     fn tiny() -> TrainConfig {
         let mut c = TrainConfig {

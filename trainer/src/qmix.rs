@@ -21,8 +21,7 @@
 //! discrete head in the blob format: `|A|` outputs and an argmax).
 
 use crate::checkpoint::{
-    ckpt_err, load_vars, read_checkpoint, read_for_resume, sorted_vars, var_tensors,
-    write_checkpoint, Loaded, RngState,
+    ckpt_err, load_vars, read_checkpoint, read_for_resume, sorted_vars, var_tensors, Loaded,
 };
 use crate::config::{Algo, QmixConfig, TrainConfig};
 use crate::error::TrainError;
@@ -32,7 +31,8 @@ use crate::metrics::IterationMetrics;
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
 use crate::replay::{
-    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, UpdateMeans,
+    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, OffPolicyTrainer,
+    UpdateMeans,
 };
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
@@ -368,20 +368,6 @@ impl QmixTrainer {
         ))
     }
 
-    /// Writes the checkpoint: online and target networks, Adam moments,
-    /// the replay buffer, counters and RNG position.
-    pub fn save_checkpoint(&self, path: &Path) -> std::result::Result<(), TrainError> {
-        let mut t = var_tensors(&self.online.vars, "");
-        t.extend(var_tensors(&self.target.vars, "target."));
-        t.extend(self.opt.state("opt"));
-        t.extend(self.buf.tensors()?);
-        let mut s = self.state.clone();
-        s.rng = RngState::of(&self.rng);
-        s.replay = self.buf.position();
-        let json = serde_json::to_string(&s).expect("state serialises");
-        write_checkpoint(path, &t, json, &self.cfg)
-    }
-
     /// Restores a run from its checkpoint (`episodes` may extend it).
     pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
         let (cfg, s, tensors) = read_for_resume::<OffPolicyState>(path, episodes)?;
@@ -391,28 +377,30 @@ impl QmixTrainer {
         t.opt
             .load_state("opt", &tensors, s.updates)
             .map_err(|r| ckpt_err(path, r))?;
-        t.buf.load(path, &tensors, s.replay)?;
-        t.rng = s.rng.restore(path)?;
-        t.state = s;
+        t.restore_parts(path, &tensors, s)?;
         Ok(t)
     }
 }
 
-impl crate::learner::Learner for QmixTrainer {
-    fn config(&self) -> &TrainConfig {
+impl OffPolicyTrainer for QmixTrainer {
+    fn cfg(&self) -> &TrainConfig {
         &self.cfg
     }
-    fn step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
+    fn parts(&self) -> (&EpisodeReplay, &ChaCha8Rng, &OffPolicyState) {
+        (&self.buf, &self.rng, &self.state)
+    }
+    fn parts_mut(&mut self) -> (&mut EpisodeReplay, &mut ChaCha8Rng, &mut OffPolicyState) {
+        (&mut self.buf, &mut self.rng, &mut self.state)
+    }
+    fn train_step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
         QmixTrainer::step(self)
     }
-    fn save_checkpoint(&self, path: &Path) -> std::result::Result<(), TrainError> {
-        QmixTrainer::save_checkpoint(self, path)
-    }
-    fn episodes(&self) -> u64 {
-        self.state.episodes
-    }
-    fn iteration(&self) -> u64 {
-        self.state.iteration
+    /// Online and target networks, Adam moments.
+    fn network_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut t = var_tensors(&self.online.vars, "");
+        t.extend(var_tensors(&self.target.vars, "target."));
+        t.extend(self.opt.state("opt"));
+        t
     }
 }
 
@@ -477,6 +465,7 @@ impl Policy for QmixPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learner::Learner;
 
     fn tiny() -> TrainConfig {
         let mut c = TrainConfig {

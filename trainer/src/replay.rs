@@ -400,6 +400,76 @@ pub struct OffPolicyState {
     pub replay: ReplayPos,
 }
 
+/// What an off-policy trainer (QMIX, MADDPG) keeps besides its networks:
+/// the replay buffer, the run's generator and its counters. From these,
+/// [`OffPolicyTrainer`] gives the checkpoint's state, the restore and the
+/// whole [`crate::learner::Learner`] interface.
+pub(crate) trait OffPolicyTrainer {
+    /// The run's configuration.
+    fn cfg(&self) -> &crate::config::TrainConfig;
+    /// The buffer, the generator and the counters.
+    fn parts(&self) -> (&EpisodeReplay, &rand_chacha::ChaCha8Rng, &OffPolicyState);
+    /// The same, to restore into.
+    fn parts_mut(
+        &mut self,
+    ) -> (
+        &mut EpisodeReplay,
+        &mut rand_chacha::ChaCha8Rng,
+        &mut OffPolicyState,
+    );
+    /// One iteration (collection + updates).
+    fn train_step(&mut self) -> Result<crate::metrics::IterationMetrics, TrainError>;
+    /// The checkpoint's tensors: networks and optimiser moments (the
+    /// buffer's are added by [`OffPolicyTrainer::write_to`]).
+    fn network_tensors(&self) -> Vec<(String, Tensor)>;
+
+    /// Writes the checkpoint: [`OffPolicyTrainer::network_tensors`], the
+    /// replay buffer, the counters and the generator's position.
+    fn write_to(&self, path: &Path) -> Result<(), TrainError> {
+        let (buf, rng, state) = self.parts();
+        let mut t = self.network_tensors();
+        t.extend(buf.tensors()?);
+        let mut s = state.clone();
+        s.rng = crate::checkpoint::RngState::of(rng);
+        s.replay = buf.position();
+        let json = serde_json::to_string(&s).expect("state serialises");
+        crate::checkpoint::write_checkpoint(path, &t, json, self.cfg())
+    }
+
+    /// Restores the buffer, the generator and the counters `s` read from
+    /// the checkpoint at `path` (the networks are the trainer's to load).
+    fn restore_parts(
+        &mut self,
+        path: &Path,
+        tensors: &HashMap<String, Tensor>,
+        s: OffPolicyState,
+    ) -> Result<(), TrainError> {
+        let (buf, rng, state) = self.parts_mut();
+        buf.load(path, tensors, s.replay)?;
+        *rng = s.rng.restore(path)?;
+        *state = s;
+        Ok(())
+    }
+}
+
+impl<T: OffPolicyTrainer> crate::learner::Learner for T {
+    fn config(&self) -> &crate::config::TrainConfig {
+        self.cfg()
+    }
+    fn step(&mut self) -> Result<crate::metrics::IterationMetrics, TrainError> {
+        self.train_step()
+    }
+    fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        self.write_to(path)
+    }
+    fn episodes(&self) -> u64 {
+        self.parts().2.episodes
+    }
+    fn iteration(&self) -> u64 {
+        self.parts().2.iteration
+    }
+}
+
 /// Means over the updates of one iteration.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct UpdateMeans {
