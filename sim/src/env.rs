@@ -157,6 +157,14 @@ pub enum EnvError {
     /// The worker pool could not be started.
     #[error("cannot start {0} worker threads: {1}")]
     Threads(usize, String),
+    /// An env index past the batch.
+    #[error("env {index} does not exist: the batch has {n_envs}")]
+    EnvIndex {
+        /// The index given.
+        index: usize,
+        /// Envs in the batch.
+        n_envs: usize,
+    },
 }
 
 impl VecEnv {
@@ -265,6 +273,33 @@ impl VecEnv {
             }
         }
         &self.obs
+    }
+
+    /// Starts env `e`'s next episode from its own stream, as auto-reset
+    /// does when an episode ends: after [`VecEnv::reset`]`(seed)`, the
+    /// episodes env `e` goes through are the same whether they are started
+    /// by auto-reset or by this call. An episode in progress is abandoned
+    /// (no metrics). Its observations are updated.
+    pub fn reset_env(&mut self, e: usize) -> Result<(), EnvError> {
+        if e >= self.n_envs {
+            return Err(EnvError::EnvIndex {
+                index: e,
+                n_envs: self.n_envs,
+            });
+        }
+        let (s, k) = self.locate(e);
+        let sh = &mut self.shards[s];
+        if sh.running[k] {
+            sh.episode[k] += 1;
+        }
+        sh.start_episode(&self.ctx, k);
+        self.rewards[e] = 0.0;
+        self.terminated[e] = false;
+        self.truncated[e] = false;
+        self.finished[e] = None;
+        let row = self.ctx.nu * OBS_DIM;
+        sh.write_obs(&self.ctx, k, &mut self.obs[e * row..(e + 1) * row]);
+        Ok(())
     }
 
     /// The current observations `[n_envs·N_u, OBS_DIM]`.

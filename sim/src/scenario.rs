@@ -386,6 +386,28 @@ impl Scenario {
         Err(ScenarioError::Unknown(name_or_path.to_string()))
     }
 
+    /// This scenario with some of its fields replaced: `overrides` is a
+    /// TOML table shaped like a scenario file (tables merge key by key,
+    /// other values replace), checked like a file; `origin` names the
+    /// result in errors. Study arms and the Python package use it.
+    pub fn with_overrides(
+        &self,
+        overrides: &toml::Table,
+        origin: &str,
+    ) -> Result<Self, ScenarioError> {
+        if overrides.is_empty() {
+            return Ok(self.clone());
+        }
+        let parse = |message: String| ScenarioError::Parse {
+            origin: origin.to_string(),
+            message,
+        };
+        let mut t = toml::Table::try_from(self).map_err(|e| parse(e.to_string()))?;
+        merge_toml(&mut t, overrides);
+        let text = toml::to_string(&t).map_err(|e| parse(e.to_string()))?;
+        Self::from_toml(&text, origin)
+    }
+
     /// Checks every value range; the error names the first bad field.
     pub fn validate(&self, origin: &str) -> Result<(), ScenarioError> {
         let bad = |field: &str, problem: String| ScenarioError::Invalid {
@@ -531,6 +553,19 @@ impl Scenario {
             self.world.size_m * core::f32::consts::SQRT_2
         } else {
             self.uav.obs_radius_m
+        }
+    }
+}
+
+/// Merges `over` into `base`: tables key by key, other values replaced
+/// (the overrides of [`Scenario::with_overrides`], and of study arms' configs).
+pub fn merge_toml(base: &mut toml::Table, over: &toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_toml(b, o),
+            _ => {
+                base.insert(k.clone(), v.clone());
+            }
         }
     }
 }

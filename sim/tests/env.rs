@@ -360,3 +360,56 @@ fn redundancy_counts_pairs_closing_on_one_fault() {
     let together = v.redundancy(&[0, 0, 1]);
     assert_eq!((together.group_pairs, together.group_redundant), (1, 1));
 }
+
+/// Observations of env 0 over two episodes under a fixed action: started by
+/// auto-reset, or frozen at the end and restarted by `reset_env`.
+#[test]
+fn reset_env_starts_the_episode_auto_reset_would() {
+    let mut sc = Scenario::load("3x8").unwrap();
+    sc.world.episode_steps = 5;
+    let act = vec![0.25f32, 1.0].repeat(sc.n_uavs * 2);
+    let mut auto = VecEnv::new(&sc, 2, 1).unwrap();
+    let mut frozen = VecEnv::new(&sc, 2, 1).unwrap();
+    frozen.set_autoreset(false);
+    auto.reset(9);
+    frozen.reset(9);
+    for _ in 0..5 {
+        auto.step(&act).unwrap();
+        frozen.step(&act).unwrap();
+    }
+    assert!(!frozen.is_running(0) && !frozen.is_running(1));
+    frozen.reset_env(0).unwrap();
+    let row = sc.n_uavs * swarmpilot_runtime::OBS_DIM;
+    assert!(frozen.is_running(0) && !frozen.is_running(1));
+    assert_eq!(auto.observations()[..row], frozen.observations()[..row]);
+    // Mid-episode: abandoned, and the next layout drawn.
+    let before = frozen.observations()[..row].to_vec();
+    frozen.reset_env(0).unwrap();
+    assert_ne!(before, frozen.observations()[..row]);
+    assert!(matches!(
+        frozen.reset_env(2),
+        Err(swarmpilot_sim::env::EnvError::EnvIndex {
+            index: 2,
+            n_envs: 2
+        })
+    ));
+}
+
+#[test]
+fn overrides_merge_into_the_scenario_and_are_checked() {
+    let base = Scenario::load("3x8").unwrap();
+    let over: toml::Table =
+        toml::from_str("[reward]\nw_delay = 1.5\n[world]\nepisode_steps = 12").unwrap();
+    let s = base.with_overrides(&over, "3x8 with overrides").unwrap();
+    assert_eq!((s.reward.w_delay, s.world.episode_steps), (1.5, 12));
+    assert_eq!(s.reward.w_coverage, base.reward.w_coverage);
+    let bad: toml::Table = toml::from_str("[uav]\nv_max_mps = -1.0").unwrap();
+    let e = base.with_overrides(&bad, "3x8 with overrides").unwrap_err();
+    assert!(e.to_string().contains("uav.v_max_mps"), "{e}");
+    let unknown: toml::Table = toml::from_str("nope = 1").unwrap();
+    assert!(base
+        .with_overrides(&unknown, "x")
+        .unwrap_err()
+        .to_string()
+        .contains("nope"));
+}
