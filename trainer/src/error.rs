@@ -1,4 +1,7 @@
-//! What can stop a training run, for every algorithm.
+//! What can stop a training run (of every algorithm), an evaluation, an
+//! experiment or a study.
+
+use std::path::Path;
 
 /// What can stop a run.
 #[derive(Debug, thiserror::Error)]
@@ -28,4 +31,19 @@ pub enum TrainError {
     /// An I/O error.
     #[error("{0}")]
     Io(String),
+    /// Anything else failed: a figure could not be drawn, a planned run's
+    /// process failed, the binary could not be located.
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl From<swarmpilot_sim::ScenarioError> for TrainError {
+    fn from(e: swarmpilot_sim::ScenarioError) -> Self {
+        TrainError::Config(e.to_string())
+    }
+}
+
+/// Maps an I/O error on `path` to [`TrainError::Io`], naming the file.
+pub fn io_at(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::Io(format!("{}: {e}", path.display()))
 }

@@ -7,15 +7,20 @@
 //! group-aware critic), the contrastive loss ([`contrastive`]), rollouts
 //! ([`rollout`]), checkpoints with bit-for-bit resume ([`checkpoint`]),
 //! run directories and the training loop that writes them ([`run_dir`]),
-//! export to policy blobs ([`export`]), evaluation, plots ([`plot`]), the paper's
-//! experiment and controlled studies ([`cli`]). See `docs/training.md`.
+//! export to policy blobs ([`export`]), evaluation ([`evaluation`]), plots
+//! ([`plot`]), the paper's experiment ([`experiment`]) and controlled
+//! studies ([`study`]); [`cli`] parses the command line and prints. See
+//! `docs/training.md`.
 #![warn(missing_docs)]
 
 pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod contrastive;
+pub mod demo;
 pub mod error;
+pub mod evaluation;
+pub mod experiment;
 pub mod export;
 pub mod fsutil;
 pub mod init;
@@ -31,8 +36,11 @@ pub mod optim;
 pub mod plot;
 pub mod ppo;
 pub mod qmix;
-pub mod render;
+/// Pictures of flights (the `swarmpilot-render` crate, shared with the
+/// Python package).
+pub use swarmpilot_render as render;
 pub mod replay;
 pub mod rollout;
 pub mod run_dir;
 pub mod stats;
+pub mod study;

@@ -1,23 +1,13 @@
 //! Learning curves as PNG (plotters, bitmap backend). Text is drawn with
-//! DejaVu Sans, bundled (`assets/`, its licence beside it), so a machine
+//! DejaVu Sans, bundled (`render/assets/`, its licence beside it), so a machine
 //! without fonts can plot.
 
 use crate::metrics::IterationMetrics;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
-use std::sync::Once;
 
-static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
-static REGISTER: Once = Once::new();
-
-pub(crate) fn register_font() {
-    REGISTER.call_once(|| {
-        // The bundled file is a valid TrueType font; failure would be a
-        // build defect, and plotting would then fail with a clear error.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
-    });
-}
+use swarmpilot_render::register_font;
 
 /// A metric that can be plotted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

@@ -120,7 +120,7 @@ fn bench_render(a: RenderBenchArgs) -> Result<(), CliError> {
     use swarmpilot_sim::baselines::{evaluate, RandomPolicy, TraceEvent};
     let sc = Scenario::load(&a.scenario)?;
     let dir = tempfile::tempdir().map_err(|e| CliError::Runtime(e.to_string()))?;
-    let flight = super::render::fly("random", &sc, 0, 0)?;
+    let flight = crate::evaluation::fly("random", &sc, 0, 0)?;
     let t0 = Instant::now();
     let png = dir.path().join("episode.png");
     crate::render::render(std::slice::from_ref(&flight), &png, 100)
@@ -135,7 +135,7 @@ fn bench_render(a: RenderBenchArgs) -> Result<(), CliError> {
     // last one (the reader keeps only that episode).
     let n = a.episodes as usize;
     let mut policy = RandomPolicy::new(0);
-    let mut tr = super::eval::Trace::new(n, "random");
+    let mut tr = crate::evaluation::Trace::new(n, "random");
     let mut hook = |ev: TraceEvent<'_>| tr.record(ev);
     let ev = evaluate(&sc, &mut policy, n, 0, Some(&mut hook))
         .map_err(|e| CliError::Input(e.to_string()))?;

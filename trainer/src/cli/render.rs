@@ -1,12 +1,11 @@
 //! `swarmpilot render`: a picture of one episode, from a trace or flown
 //! here by any policy `eval` takes.
 
-use super::eval::load_policy_grouped;
 use super::CliError;
-use crate::render::{render, Flight, FlightRecorder, RenderError};
+use crate::evaluation::fly;
+use crate::render::{render, Flight, RenderError};
 use clap::Args;
 use std::path::PathBuf;
-use swarmpilot_sim::baselines::{evaluate, TraceEvent};
 use swarmpilot_sim::Scenario;
 
 /// Arguments of `swarmpilot render`.
@@ -71,29 +70,6 @@ fn report_scenario(path: &std::path::Path) -> Result<String, CliError> {
         .as_str()
         .map(str::to_string)
         .ok_or_else(|| CliError::Input(format!("report {}: no \"scenario\"", path.display())))
-}
-
-/// Flies `spec` on episode `episode` of `seed` and records it.
-pub fn fly(spec: &str, sc: &Scenario, seed: u64, episode: usize) -> Result<Flight, CliError> {
-    let mut policy = load_policy_grouped(spec, sc, seed, None)?;
-    let name = policy.name().to_string();
-    let mut rec = FlightRecorder {
-        episode,
-        flight: None,
-    };
-    let mut hook = |ev: TraceEvent<'_>| rec.record(ev, &name);
-    let ev = evaluate(sc, policy.as_mut(), episode + 1, seed, Some(&mut hook))
-        .map_err(|e| CliError::Input(e.to_string()))?;
-    let mut f = rec
-        .flight
-        .ok_or_else(|| CliError::Runtime("render: the episode was not recorded".into()))?;
-    let m = &ev.episodes[episode];
-    f.metrics = Some(crate::render::FlightMetrics {
-        coverage: m.coverage_rate,
-        delay_s: m.mean_inspection_delay_s,
-        energy_j: m.energy_j,
-    });
-    Ok(f)
 }
 
 /// Runs `swarmpilot render`.

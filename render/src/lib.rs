@@ -10,13 +10,31 @@
 //! (square) and final position (triangle), collisions (red crosses) and
 //! zone entries (orange rings), a legend and a caption with the scenario,
 //! the policy and the episode's metrics. Several flights are drawn side by
-//! side on one image (`render --compare`).
+//! side on one image (`render --compare`), into a file ([`render`]) or into
+//! memory as RGB pixels ([`render_rgb`], what the Python env's
+//! `render()` returns).
+#![warn(missing_docs)]
 
 use plotters::coord::types::RangedCoordf32;
 use plotters::prelude::*;
 use serde::Deserialize;
 use std::io::BufRead;
 use std::path::Path;
+use std::sync::Once;
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+/// Makes the bundled DejaVu Sans (`assets/`, its licence beside it) the
+/// `sans-serif` of every plotters drawing, so a machine without system
+/// fonts draws text too. Idempotent.
+pub fn register_font() {
+    REGISTER.call_once(|| {
+        // The bundled file is a valid TrueType font; failure would be a
+        // build defect, and drawing would then fail with a clear error.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
 
 /// One fault of a flight.
 #[derive(Clone, Debug, PartialEq)]
@@ -513,7 +531,7 @@ fn draw_flight<DB: DrawingBackend>(
     fade: usize,
 ) -> Result<(), String> {
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
-    crate::plot::register_font();
+    register_font();
     // Colour by group; a policy without groups (one label) by UAV.
     let by_uav = f.groups.iter().all(|&g| g == f.groups[0]);
     let colour = |j: usize| group_colour(if by_uav { j } else { f.groups[j] });
@@ -713,6 +731,39 @@ pub fn render_png(flights: &[Flight], path: &Path) -> Result<(), RenderError> {
         .map_err(|e| RenderError::Draw(format!("{}: {e}", path.display())))
 }
 
+/// An RGB picture in memory: `height` rows of `width` pixels, 3 bytes each.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RgbImage {
+    /// Pixels per row.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// `height·width·3` bytes, row-major, red-green-blue.
+    pub pixels: Vec<u8>,
+}
+
+/// Draws each flight as far as it has flown (as [`render_png`] does), side
+/// by side, into memory.
+pub fn render_rgb(flights: &[Flight]) -> Result<RgbImage, RenderError> {
+    let w = PANEL_PX * flights.len().max(1) as u32;
+    let mut pixels = vec![0u8; (w * PANEL_HEIGHT_PX * 3) as usize];
+    {
+        let root =
+            BitMapBackend::with_buffer(&mut pixels, (w, PANEL_HEIGHT_PX)).into_drawing_area();
+        let panels = root.split_evenly((1, flights.len().max(1)));
+        for (area, f) in panels.iter().zip(flights) {
+            draw_flight(area, f, &Marks::of(f), f.steps(), 0).map_err(RenderError::Draw)?;
+        }
+        root.present()
+            .map_err(|e| RenderError::Draw(format!("in memory: {e}")))?;
+    }
+    Ok(RgbImage {
+        width: w,
+        height: PANEL_HEIGHT_PX,
+        pixels,
+    })
+}
+
 /// Steps of trail drawn at full colour in an animation.
 pub const TRAIL_STEPS: usize = 10;
 
@@ -844,6 +895,19 @@ mod tests {
             (w as u32, h as u32, frames),
             (PANEL_PX, PANEL_HEIGHT_PX, f.steps() + 1)
         );
+    }
+
+    #[test]
+    fn the_frame_in_memory_is_the_png() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = flight();
+        let png = dir.path().join("a.png");
+        render_png(std::slice::from_ref(&f), &png).unwrap();
+        let (w, h, px) = decode_png(&png);
+        let img = render_rgb(std::slice::from_ref(&f)).unwrap();
+        assert_eq!((img.width, img.height), (w, h));
+        assert_eq!(img.pixels.len(), (w * h * 3) as usize);
+        assert_eq!(img.pixels, px);
     }
 
     #[test]

@@ -1,0 +1,581 @@
+//! Collecting an experiment: `report.md` and the figures from whatever
+//! runs have finished, with the planners on the same episodes.
+
+use super::plan::{read_experiment, sanitize};
+use super::{ablation_effect, Experiment, PlannedRun, ABLATIONS};
+use crate::error::{io_at as io, TrainError};
+use crate::evaluation::{eval_json, fly};
+use crate::fsutil::write_atomic;
+use crate::metrics::IterationMetrics;
+use crate::plot::{self, Band, Bar, Comparison, Metric, Reference, RunSet, XAxis};
+use crate::run_dir::read_metrics;
+use crate::stats::MeanCi;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::Path;
+use swarmpilot_sim::baselines::{GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, RandomPolicy};
+use swarmpilot_sim::Scenario;
+
+/// A finished run, read back.
+struct Finished {
+    run: PlannedRun,
+    result: Value,
+    metrics: Vec<IterationMetrics>,
+}
+
+fn load_finished(dir: &Path, exp: &Experiment) -> Result<Vec<Finished>, TrainError> {
+    let mut out = Vec::new();
+    for r in &exp.runs {
+        let rd = dir.join(&r.dir);
+        let rp = rd.join("result.json");
+        if !rp.exists() {
+            continue;
+        }
+        let text = std::fs::read_to_string(&rp).map_err(io(&rp))?;
+        let result: Value = serde_json::from_str(&text)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", rp.display())))?;
+        out.push(Finished {
+            run: r.clone(),
+            result,
+            metrics: read_metrics(&rd)?,
+        });
+    }
+    Ok(out)
+}
+
+/// A metric's mean in an evaluation object (`eval.<scenario>.<key>.mean`).
+fn eval_mean(v: &Value, key: &str) -> Option<f64> {
+    v.get(key)?.get("mean")?.as_f64()
+}
+
+/// The scripted references of a scenario: greedy, local-greedy (the
+/// decentralised planner on the runtime's observation), random and
+/// (≤ 3 × 8) the optimum, each evaluated on the runs' evaluation episodes.
+fn references(sc_name: &str, exp: &Experiment) -> Result<Vec<(String, Value)>, TrainError> {
+    let sc = Scenario::load(sc_name)?;
+    let mut out = Vec::new();
+    let mut g = GreedyPolicy::new();
+    out.push((
+        "greedy".to_string(),
+        eval_json(&sc, &mut g, exp.eval_episodes, exp.eval_seed)?,
+    ));
+    let mut lg = LocalGreedyPolicy::new();
+    out.push((
+        "local-greedy".to_string(),
+        eval_json(&sc, &mut lg, exp.eval_episodes, exp.eval_seed)?,
+    ));
+    let mut r = RandomPolicy::new(exp.eval_seed);
+    out.push((
+        "random".to_string(),
+        eval_json(&sc, &mut r, exp.eval_episodes, exp.eval_seed)?,
+    ));
+    if let Ok(mut o) = OptimalPolicy::new(&sc) {
+        out.push((
+            "optimal".to_string(),
+            eval_json(&sc, &mut o, exp.eval_episodes, exp.eval_seed)?,
+        ));
+    }
+    Ok(out)
+}
+
+/// `mean ± ci` over `n` values (the mean alone for one value).
+pub fn fmt_ci(m: &MeanCi, n: usize, prec: usize) -> String {
+    if !m.mean.is_finite() || n == 0 {
+        return "–".into();
+    }
+    if n > 1 && m.ci95.is_finite() {
+        format!("{:.*} ± {:.*}", prec, m.mean, prec, m.ci95)
+    } else {
+        format!("{:.*}", prec, m.mean)
+    }
+}
+
+/// [`fmt_ci`] of an [`over_seeds`] result.
+fn fmt_seeds(x: (MeanCi, usize), prec: usize) -> String {
+    fmt_ci(&x.0, x.1, prec)
+}
+
+/// Mean ± 95 % CI over seeds of one evaluation metric.
+fn over_seeds(runs: &[&Finished], scenario: &str, key: &str, int8: bool) -> (MeanCi, usize) {
+    let xs: Vec<f64> = runs
+        .iter()
+        .filter_map(|f| {
+            let v = if int8 {
+                f.result.get("int8")
+            } else {
+                f.result.get("eval")?.get(scenario)
+            };
+            eval_mean(v?, key)
+        })
+        .collect();
+    (MeanCi::of(&xs), xs.len())
+}
+
+/// The moving mean (window 5 iterations) of the return, and the env steps
+/// at the first iteration where it reaches `level`.
+pub fn samples_to_reach(metrics: &[IterationMetrics], level: f64) -> Option<u64> {
+    const W: usize = 5;
+    let pts: Vec<(u64, f64)> = metrics
+        .iter()
+        .filter(|m| m.reward.is_finite())
+        .map(|m| (m.env_steps, m.reward))
+        .collect();
+    for i in 0..pts.len() {
+        let lo = i.saturating_sub(W - 1);
+        let w = &pts[lo..=i];
+        let mean = w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64;
+        if mean >= level {
+            return Some(pts[i].0);
+        }
+    }
+    None
+}
+
+const METRICS: [(&str, &str, usize); 4] = [
+    ("coverage_rate", "coverage", 3),
+    ("mean_inspection_delay_s", "delay (s)", 2),
+    ("energy_j", "energy (J)", 0),
+    ("episode_return", "return", 1),
+];
+
+/// `swarmpilot experiment --collect`: report.md and the figures from the finished runs.
+pub fn collect(dir: &Path) -> Result<(), TrainError> {
+    let exp = read_experiment(dir)?;
+    let fin = load_finished(dir, &exp)?;
+    let fig = dir.join("figures");
+    std::fs::create_dir_all(&fig).map_err(io(&fig))?;
+    let mut md = String::new();
+    md.push_str("# swarmpilot experiment report\n\n");
+    md.push_str(&format!(
+        "Written by `swarmpilot experiment --collect {}` from the runs finished so far: **{} of {}**. \
+         Budget `{:?}`, {} seed(s) per configuration, {} evaluation episodes per policy \
+         (evaluation seed {}, the same episodes for every policy). Means are over seeds \
+         (each seed's mean over its evaluation episodes), ± the 95 % confidence interval \
+         (Student's t) over seeds; a value without ± comes from one seed.\n\n",
+        dir.display(),
+        fin.len(),
+        exp.runs.len(),
+        exp.budget,
+        exp.seeds,
+        exp.eval_episodes,
+        exp.eval_seed,
+    ));
+    let of = |sc: &str, label: &str| -> Vec<&Finished> {
+        fin.iter()
+            .filter(|f| f.run.job.scenario == sc && f.run.job.label == label)
+            .collect()
+    };
+    // Reference policies per scenario.
+    let mut refs: BTreeMap<String, Vec<(String, Value)>> = BTreeMap::new();
+    let mut all_sc: Vec<String> = exp.scenarios.clone();
+    for s in exp.transfer_to.iter().chain([&exp.ablations_on]) {
+        if !s.is_empty() && !all_sc.contains(s) {
+            all_sc.push(s.clone());
+        }
+    }
+    for s in &all_sc {
+        refs.insert(s.clone(), references(s, &exp)?);
+    }
+    let ref_mean = |sc: &str, name: &str, key: &str| -> Option<f64> {
+        refs.get(sc)?
+            .iter()
+            .find(|(n, _)| n == name)
+            .and_then(|(_, v)| eval_mean(v, key))
+    };
+    // Figures: curves per scenario, energy bars.
+    let mut energy_groups = Vec::new();
+    for sc in &exp.scenarios {
+        let sets: Vec<RunSet> = exp
+            .algos
+            .iter()
+            .map(|label| RunSet {
+                label: label.clone(),
+                runs: of(sc, label).iter().map(|f| f.metrics.clone()).collect(),
+            })
+            .filter(|s| !s.runs.is_empty())
+            .collect();
+        for (metric, key, name) in [
+            (Metric::Reward, "episode_return", "reward"),
+            (Metric::Delay, "mean_inspection_delay_s", "delay"),
+            (Metric::Coverage, "coverage_rate", "coverage"),
+        ] {
+            let mut references = Vec::new();
+            for r in ["greedy", "local-greedy", "optimal"] {
+                if let Some(v) = ref_mean(sc, r, key) {
+                    references.push(Reference {
+                        label: format!("{r} planner"),
+                        value: v,
+                    });
+                }
+            }
+            let style = Comparison {
+                title: format!(
+                    "{sc}: {} (training episodes; mean, 95 % band over seeds)",
+                    metric.caption()
+                ),
+                x_axis: XAxis::EnvSteps,
+                band: Band::Ci95,
+                references,
+            };
+            plot::compare_with(
+                &sets,
+                metric,
+                &style,
+                &fig.join(format!("{name}_{}.png", sanitize(sc))),
+            )
+            .map_err(TrainError::Failed)?;
+        }
+        let mut bars: Vec<Bar> = exp
+            .algos
+            .iter()
+            .map(|label| {
+                let (m, _) = over_seeds(&of(sc, label), sc, "energy_j", false);
+                Bar {
+                    label: label.clone(),
+                    mean: m.mean,
+                    ci95: if m.ci95.is_finite() { m.ci95 } else { 0.0 },
+                }
+            })
+            .collect();
+        if let Some(v) = ref_mean(sc, "greedy", "energy_j") {
+            bars.push(Bar {
+                label: "greedy planner".into(),
+                mean: v,
+                ci95: 0.0,
+            });
+        }
+        energy_groups.push((sc.clone(), bars));
+    }
+    plot::grouped_bars(
+        &energy_groups,
+        "energy per episode (J)",
+        "Energy of the final policies (evaluation; mean, 95 % CI over seeds)",
+        &fig.join("energy.png"),
+    )
+    .map_err(TrainError::Failed)?;
+    // One evaluation episode per scenario: the best finished run (lowest
+    // mean delay on its own scenario) beside local-greedy.
+    let mut episodes_md = String::new();
+    for sc in &exp.scenarios {
+        let best = fin
+            .iter()
+            .filter(|f| f.run.job.scenario == *sc && f.run.job.label != "qmix")
+            .filter_map(|f| {
+                let d = eval_mean(f.result.get("eval")?.get(sc)?, "mean_inspection_delay_s")?;
+                Some((d, f))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let Some((delay, f)) = best else { continue };
+        let scenario = Scenario::load(sc)?;
+        let run_dir = dir.join(&f.run.dir);
+        let flights = vec![
+            fly(&run_dir.display().to_string(), &scenario, exp.eval_seed, 0)?,
+            fly("local-greedy", &scenario, exp.eval_seed, 0)?,
+        ];
+        let name = format!("episode_{}.png", sanitize(sc));
+        crate::render::render(&flights, &fig.join(&name), 120)
+            .map_err(|e| TrainError::Failed(format!("render: {e}")))?;
+        episodes_md.push_str(&format!(
+            "- {sc}: [{}]({}) (best run, mean delay {delay:.2} s) beside local-greedy, \
+             evaluation episode 0: ![{sc}](figures/{name})\n",
+            f.run.dir, f.run.dir
+        ));
+    }
+    md.push_str("## Figures\n\n");
+    if !episodes_md.is_empty() {
+        md.push_str("One episode per scenario:\n\n");
+        md.push_str(&episodes_md);
+        md.push('\n');
+    }
+    for sc in &exp.scenarios {
+        let s = sanitize(sc);
+        md.push_str(&format!(
+            "- {sc}: [reward](figures/reward_{s}.png), [inspection delay](figures/delay_{s}.png), \
+             [coverage](figures/coverage_{s}.png)\n"
+        ));
+    }
+    md.push_str("- [energy per scenario](figures/energy.png)\n\n");
+    md.push_str("Curves are the training episodes' values against env steps (samples); the dashed \
+                 lines are the greedy planner and, on 3×8, the optimal planner on the evaluation episodes.\n\n");
+    // Table II.
+    md.push_str("## Samples to reach a reward level (Table II)\n\n");
+    md.push_str("Levels between the random policy's return R_rand and the greedy planner's R_greedy on \
+                 the evaluation episodes: L(p) = R_rand + p·(R_greedy − R_rand). A run reaches a level \
+                 when the moving mean of its training return over 5 iterations does; the entry is the \
+                 env steps (samples) by then, mean ± 95 % CI over the seeds that reached it, and how \
+                 many did.\n\n");
+    let ps = [0.5, 0.75, 0.9, 1.0];
+    for sc in &exp.scenarios {
+        let (Some(rr), Some(rg)) = (
+            ref_mean(sc, "random", "episode_return"),
+            ref_mean(sc, "greedy", "episode_return"),
+        ) else {
+            continue;
+        };
+        md.push_str(&format!(
+            "### {sc} (R_rand = {rr:.1}, R_greedy = {rg:.1})\n\n| algorithm |"
+        ));
+        for p in ps {
+            md.push_str(&format!(" L({p}) = {:.1} |", rr + p * (rg - rr)));
+        }
+        md.push_str("\n|---|");
+        for _ in ps {
+            md.push_str("---|");
+        }
+        md.push('\n');
+        for label in &exp.algos {
+            let runs = of(sc, label);
+            if runs.is_empty() {
+                continue;
+            }
+            md.push_str(&format!("| {label} |"));
+            for p in ps {
+                let level = rr + p * (rg - rr);
+                let xs: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|f| samples_to_reach(&f.metrics, level))
+                    .map(|s| s as f64)
+                    .collect();
+                if xs.is_empty() {
+                    md.push_str(&format!(" not reached (0/{}) |", runs.len()));
+                } else {
+                    md.push_str(&format!(
+                        " {} ({}/{}) |",
+                        fmt_ci(&MeanCi::of(&xs), xs.len(), 0),
+                        xs.len(),
+                        runs.len()
+                    ));
+                }
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
+    // Final metrics.
+    md.push_str("## Final policies (evaluation)\n\n");
+    let table = |md: &mut String, sc: &str, rows: &[(String, Vec<&Finished>)]| {
+        md.push_str("| policy | runs |");
+        for (_, name, _) in METRICS {
+            md.push_str(&format!(" {name} |"));
+        }
+        md.push_str("\n|---|---|");
+        for _ in METRICS {
+            md.push_str("---|");
+        }
+        md.push('\n');
+        for (label, runs) in rows {
+            if runs.is_empty() {
+                continue;
+            }
+            md.push_str(&format!("| {label} | {} |", runs.len()));
+            for (key, _, prec) in METRICS {
+                md.push_str(&format!(
+                    " {} |",
+                    fmt_seeds(over_seeds(runs, sc, key, false), prec)
+                ));
+            }
+            md.push('\n');
+        }
+        for r in ["greedy", "local-greedy", "optimal", "random"] {
+            if ref_mean(sc, r, "coverage_rate").is_none() {
+                continue;
+            }
+            let name = if r == "random" {
+                "random policy".to_string()
+            } else {
+                format!("{r} planner")
+            };
+            md.push_str(&format!("| {name} | – |"));
+            for (key, _, prec) in METRICS {
+                let v = ref_mean(sc, r, key).unwrap_or(f64::NAN);
+                md.push_str(&format!(" {v:.prec$} |"));
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    };
+    for sc in &exp.scenarios {
+        md.push_str(&format!("### {sc}\n\n"));
+        let rows: Vec<(String, Vec<&Finished>)> =
+            exp.algos.iter().map(|l| (l.clone(), of(sc, l))).collect();
+        table(&mut md, sc, &rows);
+    }
+    // Ablations.
+    if !exp.ablations_on.is_empty() {
+        let sc = exp.ablations_on.clone();
+        md.push_str(&format!("## Ablations of MAPPO-LLM on {sc}\n\n"));
+        let mut rows = vec![(
+            "mappo-llm (all components)".to_string(),
+            of(&sc, "mappo-llm"),
+        )];
+        for x in ABLATIONS {
+            rows.push((
+                format!("mappo-llm --{x} ({})", ablation_effect(x)),
+                of(&sc, &format!("mappo-llm--{x}")),
+            ));
+        }
+        rows.push((
+            "mappo (groups, embedding, contrastive loss, group critic and message all off)"
+                .to_string(),
+            of(&sc, "mappo"),
+        ));
+        table(&mut md, &sc, &rows);
+        let sets: Vec<RunSet> = rows
+            .iter()
+            .map(|(l, r)| RunSet {
+                label: l.clone(),
+                runs: r.iter().map(|f| f.metrics.clone()).collect(),
+            })
+            .filter(|s| !s.runs.is_empty())
+            .collect();
+        let style = Comparison {
+            title: format!("{sc}: ablations, coverage (mean, 95 % band over seeds)"),
+            x_axis: XAxis::EnvSteps,
+            band: Band::Ci95,
+            references: Vec::new(),
+        };
+        let p = fig.join(format!("ablations_{}.png", sanitize(&sc)));
+        plot::compare_with(&sets, Metric::Coverage, &style, &p).map_err(TrainError::Failed)?;
+        md.push_str(&format!(
+            "Curves: [ablations](figures/ablations_{}.png)\n\n",
+            sanitize(&sc)
+        ));
+    }
+    // int8 vs float.
+    md.push_str("## int8 blob vs float policy\n\n");
+    md.push_str("The float checkpoint and its exported int8 blob (through the runtime) on the same \
+                 evaluation episodes; the gap is (int8 − float) / float of the seed means.\n\n\
+                 | scenario | policy | runs | coverage float | coverage int8 | delay float (s) | delay int8 (s) | delay gap |\n\
+                 |---|---|---|---|---|---|---|---|\n");
+    for sc in &exp.scenarios {
+        for label in &exp.algos {
+            let runs: Vec<&Finished> = of(sc, label)
+                .into_iter()
+                .filter(|f| f.result.get("int8").is_some_and(|v| !v.is_null()))
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let cf = over_seeds(&runs, sc, "coverage_rate", false);
+            let ci = over_seeds(&runs, sc, "coverage_rate", true);
+            let df = over_seeds(&runs, sc, "mean_inspection_delay_s", false);
+            let di = over_seeds(&runs, sc, "mean_inspection_delay_s", true);
+            md.push_str(&format!(
+                "| {sc} | {label} | {} | {} | {} | {} | {} | {:+.2} % |\n",
+                runs.len(),
+                fmt_seeds(cf, 3),
+                fmt_seeds(ci, 3),
+                fmt_seeds(df, 2),
+                fmt_seeds(di, 2),
+                100.0 * (di.0.mean - df.0.mean) / df.0.mean
+            ));
+        }
+    }
+    md.push_str(
+        "\nQMIX has no blob: its greedy policy is an argmax over discrete Q-values, and the \
+                 runtime's actor head is continuous.\n\n",
+    );
+    // Transfer.
+    if !exp.transfer_from.is_empty() && !exp.transfer_to.is_empty() {
+        let src = &exp.transfer_from;
+        md.push_str(&format!("## Swarm-size transfer (trained on {src})\n\n"));
+        md.push_str("The observation has fixed capacities, so a policy trained on one swarm size runs \
+                     on any other unchanged. Policies trained on the source scenario, evaluated on \
+                     larger ones, beside policies trained there (where the experiment has them) and \
+                     the greedy planner.\n\n| target | policy | runs | coverage | delay (s) | energy (J) |\n|---|---|---|---|---|---|\n");
+        for tgt in &exp.transfer_to {
+            for label in &exp.algos {
+                let runs = of(src, label);
+                if !runs.is_empty() {
+                    md.push_str(&format!(
+                        "| {tgt} | {label} trained on {src} | {} | {} | {} | {} |\n",
+                        runs.len(),
+                        fmt_seeds(over_seeds(&runs, tgt, "coverage_rate", false), 3),
+                        fmt_seeds(over_seeds(&runs, tgt, "mean_inspection_delay_s", false), 2),
+                        fmt_seeds(over_seeds(&runs, tgt, "energy_j", false), 0),
+                    ));
+                }
+                let native = of(tgt, label);
+                if !native.is_empty() {
+                    md.push_str(&format!(
+                        "| {tgt} | {label} trained on {tgt} | {} | {} | {} | {} |\n",
+                        native.len(),
+                        fmt_seeds(over_seeds(&native, tgt, "coverage_rate", false), 3),
+                        fmt_seeds(
+                            over_seeds(&native, tgt, "mean_inspection_delay_s", false),
+                            2
+                        ),
+                        fmt_seeds(over_seeds(&native, tgt, "energy_j", false), 0),
+                    ));
+                }
+            }
+            md.push_str(&format!(
+                "| {tgt} | greedy planner | – | {:.3} | {:.2} | {:.0} |\n",
+                ref_mean(tgt, "greedy", "coverage_rate").unwrap_or(f64::NAN),
+                ref_mean(tgt, "greedy", "mean_inspection_delay_s").unwrap_or(f64::NAN),
+                ref_mean(tgt, "greedy", "energy_j").unwrap_or(f64::NAN),
+            ));
+        }
+        md.push('\n');
+    }
+    // Traceability.
+    md.push_str("## Runs\n\nEvery number above comes from these directories (each holds its \
+                 `config.toml` with every hyperparameter and the seed, `metrics.jsonl`, \
+                 `result.json`, `curves.png`, the checkpoint and, where exported, `policy.blob`).\n\n\
+                 | run | study | seed | episodes | env steps | training wall (s) |\n|---|---|---|---|---|---|\n");
+    for f in &fin {
+        let t = &f.result["train"];
+        md.push_str(&format!(
+            "| [{d}]({d}) | {} | {} | {} | {} | {:.0} |\n",
+            f.run.study,
+            f.run.job.seed,
+            t["episodes"],
+            t["env_steps"],
+            t["wall_s_this_process"].as_f64().unwrap_or(f64::NAN),
+            d = f.run.dir,
+        ));
+    }
+    let missing: Vec<&PlannedRun> = exp
+        .runs
+        .iter()
+        .filter(|r| !fin.iter().any(|f| f.run.dir == r.dir))
+        .collect();
+    if !missing.is_empty() {
+        md.push_str(&format!("\nNot finished yet ({}): ", missing.len()));
+        let names: Vec<String> = missing.iter().map(|r| format!("`{}`", r.dir)).collect();
+        md.push_str(&names.join(", "));
+        md.push_str(".\n");
+    }
+    let rp = dir.join("report.md");
+    write_atomic(&rp, md.as_bytes()).map_err(io(&rp))?;
+    eprintln!(
+        "swarmpilot: wrote {} and {} ({} of {} runs finished)",
+        rp.display(),
+        fig.display(),
+        fin.len(),
+        exp.runs.len()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(env_steps: u64, reward: f64) -> IterationMetrics {
+        IterationMetrics {
+            env_steps,
+            reward,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn samples_to_reach_uses_the_moving_mean() {
+        let m: Vec<IterationMetrics> = (1..=10).map(|i| rec(i * 100, i as f64)).collect();
+        // Moving mean over 5 at i: (i-4..=i) → i − 2 from i = 5 on.
+        assert_eq!(samples_to_reach(&m, 1.0), Some(100));
+        assert_eq!(samples_to_reach(&m, 6.0), Some(800));
+        assert_eq!(samples_to_reach(&m, 9.0), None);
+    }
+}

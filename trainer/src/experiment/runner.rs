@@ -1,0 +1,178 @@
+//! Running planned runs: one (train or resume, evaluate, export, write
+//! `result.json`), or every unfinished one of a directory, here, as child
+//! processes side by side.
+
+use super::Job;
+use crate::config::{Algo, TrainConfig};
+use crate::error::{io_at as io, TrainError};
+use crate::evaluation::{cpu_model, eval_json, load_policy};
+use crate::export::{export, ExportOptions};
+use crate::fsutil::write_atomic;
+use crate::plot;
+use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
+use serde_json::{json, Value};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use swarmpilot_sim::Scenario;
+
+/// `swarmpilot experiment --run-one`: trains (or resumes) the run in `dir`, evaluates it and
+/// writes `result.json`.
+pub fn run_one(dir: &Path) -> Result<(), TrainError> {
+    let result_path = dir.join("result.json");
+    if result_path.exists() {
+        eprintln!(
+            "swarmpilot: {} is finished (result.json); skipped",
+            dir.display()
+        );
+        return Ok(());
+    }
+    let jpath = dir.join("job.toml");
+    let jtext = std::fs::read_to_string(&jpath)
+        .map_err(|e| TrainError::Config(format!("cannot read {}: {e}", jpath.display())))?;
+    let job: Job = toml::from_str(&jtext)
+        .map_err(|e| TrainError::Config(format!("{}: {e}", jpath.display())))?;
+    let t0 = Instant::now();
+    let mut t = if checkpoint_path(dir).exists() {
+        resume_run(dir, None)?
+    } else {
+        let cfg = TrainConfig::load(&dir.join("config.toml")).map_err(TrainError::Config)?;
+        restart_run(dir, cfg)?
+    };
+    let cfg = t.config().clone();
+    run_training(t.as_mut(), dir, |_, _| {})?;
+    let train_s = t0.elapsed().as_secs_f64();
+    let metrics = read_metrics(dir)?;
+    plot::training_curves(
+        &metrics,
+        &format!("{} {} seed {}", job.label, job.scenario, job.seed),
+        &dir.join("curves.png"),
+    )
+    .map_err(TrainError::Failed)?;
+    let spec = dir.display().to_string();
+    let mut evals = serde_json::Map::new();
+    for s in &job.eval_scenarios {
+        let sc = Scenario::load(s)?;
+        let mut p = load_policy(&spec, &sc, job.eval_seed)?;
+        evals.insert(
+            s.clone(),
+            eval_json(&sc, p.as_mut(), job.eval_episodes, job.eval_seed)?,
+        );
+    }
+    let (mut int8, mut exported) = (Value::Null, Value::Null);
+    if job.export && cfg.algo != Algo::Qmix {
+        let blob = dir.join("policy.blob");
+        let report = export(&ExportOptions {
+            dir: dir.to_path_buf(),
+            out: Some(blob.clone()),
+            calibration_episodes: job.export_episodes[0],
+            test_episodes: job.export_episodes[1],
+            seed: 1_000_003,
+            scenario: None,
+        })?;
+        exported = serde_json::to_value(report).expect("the report serialises");
+        let sc = Scenario::load(&job.scenario)?;
+        let mut p = load_policy(&blob.display().to_string(), &sc, job.eval_seed)?;
+        int8 = eval_json(&sc, p.as_mut(), job.eval_episodes, job.eval_seed)?;
+    }
+    let last = metrics.last().cloned().unwrap_or_default();
+    let result = json!({
+        "label": job.label,
+        "algo": cfg.algo.name(),
+        "scenario": job.scenario,
+        "seed": job.seed,
+        "config": "config.toml",
+        "train": {
+            "iterations": last.iteration,
+            "episodes": last.episodes,
+            "env_steps": last.env_steps,
+            "agent_steps": last.agent_steps,
+            "wall_s_this_process": train_s,
+        },
+        "eval_seed": job.eval_seed,
+        "eval_episodes": job.eval_episodes,
+        "eval": Value::Object(evals),
+        "int8": int8,
+        "export": exported,
+        "host": cpu_model(),
+    });
+    let text = serde_json::to_string_pretty(&result).expect("result serialises");
+    write_atomic(&result_path, text.as_bytes()).map_err(io(&result_path))?;
+    eprintln!("swarmpilot: {} done", dir.display());
+    Ok(())
+}
+
+/// Runs every run directory here (`dir/RUN` for each of `run_dirs`) that
+/// has no `result.json` yet, `jobs` processes at a time; returns the
+/// failures.
+pub fn run_all(dir: &Path, run_dirs: &[String], jobs: usize) -> Result<Vec<String>, TrainError> {
+    let exe = std::env::current_exe()
+        .map_err(|e| TrainError::Failed(format!("cannot locate the swarmpilot binary: {e}")))?;
+    let todo: Vec<PathBuf> = run_dirs
+        .iter()
+        .map(|r| dir.join(r))
+        .filter(|d| !d.join("result.json").exists())
+        .collect();
+    let total = run_dirs.len();
+    eprintln!(
+        "swarmpilot: {} runs, {} finished, {} to go, {jobs} at a time",
+        total,
+        total - todo.len(),
+        todo.len()
+    );
+    let queue = std::sync::Mutex::new(todo.into_iter());
+    let failed = std::sync::Mutex::new(Vec::new());
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let t0 = Instant::now();
+    std::thread::scope(|s| {
+        for _ in 0..jobs {
+            s.spawn(|| loop {
+                let next = queue.lock().expect("queue lock").next();
+                let Some(rd) = next else { break };
+                let log = std::fs::File::create(rd.join("log.txt"));
+                let status = log.and_then(|f| {
+                    let f2 = f.try_clone()?;
+                    std::process::Command::new(&exe)
+                        .arg("experiment")
+                        .arg("--run-one")
+                        .arg(&rd)
+                        .stdout(f)
+                        .stderr(f2)
+                        .status()
+                });
+                let k = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+                match status {
+                    Ok(st) if st.success() => eprintln!(
+                        "[{:>6.0} s] {k} done: {}",
+                        t0.elapsed().as_secs_f64(),
+                        rd.display()
+                    ),
+                    other => {
+                        let why = match other {
+                            Ok(st) => format!("exit {st} (see {})", rd.join("log.txt").display()),
+                            Err(e) => e.to_string(),
+                        };
+                        eprintln!("swarmpilot experiment: {} failed: {why}", rd.display());
+                        failed
+                            .lock()
+                            .expect("failed lock")
+                            .push(format!("{}: {why}", rd.display()));
+                    }
+                }
+            });
+        }
+    });
+    Ok(failed.into_inner().expect("failed lock"))
+}
+
+/// `Ok` when no run failed, else one error listing the failures.
+pub fn failures(failed: Vec<String>) -> Result<(), TrainError> {
+    if failed.is_empty() {
+        Ok(())
+    } else {
+        Err(TrainError::Failed(format!(
+            "{} run(s) failed: {}",
+            failed.len(),
+            failed.join("; ")
+        )))
+    }
+}
