@@ -1,0 +1,197 @@
+"""The Python package: PettingZoo's own tests on every built-in scenario, the
+seeding shared with the trainer's VecEnv, the batched env, rendering and bad input.
+
+Run: ``pip install sim/python pytest && pytest sim/python/tests`` (scripts/test.sh
+does, in its own venv).
+"""
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import swarmpilot
+
+SCENARIOS = swarmpilot.scenarios()
+
+
+def test_the_builtin_scenarios_are_listed():
+    assert SCENARIOS == ["3x8", "5x12", "8x20", "16x40"]
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_pettingzoo_parallel_api(scenario):
+    parallel_api_test(swarmpilot.parallel_env(scenario=scenario), num_cycles=200)
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_pettingzoo_seed(scenario):
+    parallel_seed_test(lambda: swarmpilot.parallel_env(scenario=scenario))
+
+
+def test_spaces_and_state():
+    env = swarmpilot.parallel_env("5x12", seed=1)
+    obs, infos = env.reset()
+    assert env.agents == [f"uav_{j}" for j in range(5)]
+    for a in env.agents:
+        assert env.observation_space(a).shape == (swarmpilot.OBS_DIM,) == (46,)
+        assert env.observation_space(a).contains(obs[a])
+        sp = env.action_space(a)
+        assert list(sp.low) == [-1.0, 0.0] and list(sp.high) == [1.0, 1.0]
+    s = env.state()
+    assert s.shape == env.state_space.shape == (6 * 5 + 3 * 12 + 1,)
+    assert env.state_space.contains(s)
+
+
+def rollout(env, seed, steps_per_episode_cap=10_000, episodes=2):
+    """Observations of `episodes` episodes under a fixed action sequence."""
+    rng = np.random.default_rng(7)
+    out = []
+    obs, _ = env.reset(seed=seed)
+    for ep in range(episodes):
+        if ep > 0:
+            obs, _ = env.reset()
+        seq = [np.stack([obs[a] for a in env.possible_agents])]
+        for _ in range(steps_per_episode_cap):
+            act = {a: rng.uniform([-1, 0], [1, 1]).astype(np.float32) for a in env.agents}
+            obs, rew, term, trunc, infos = env.step(act)
+            seq.append(np.stack([obs[a] for a in env.possible_agents]))
+            if not env.agents:
+                break
+        out.append((np.stack(seq), infos))
+    return out
+
+
+def test_episodes_follow_the_vecenv_streams():
+    """reset(seed) then reset() goes through the episodes that env 0 of a batch
+    goes through with auto-reset: the trainer's VecEnv seeding."""
+    par = rollout(swarmpilot.parallel_env("3x8"), seed=42)
+    rng = np.random.default_rng(7)
+    b = swarmpilot.BatchedEnv("3x8", num_envs=1, seed=42)
+    obs = b.reset(42)
+    for seq, infos in par:
+        assert np.array_equal(obs[0], seq[0])
+        for k in range(1, len(seq)):
+            act = rng.uniform([-1, 0], [1, 1], size=(3, 2)).astype(np.float32)
+            act = act[np.newaxis]
+            obs, rew, term, trunc, fin = b.step(act)
+            if k < len(seq) - 1:
+                assert np.array_equal(obs[0], seq[k])
+        # The episode ended in the batch too, with the same metrics.
+        assert list(fin["env"]) == [0]
+        ep = infos["uav_0"]["episode"]
+        for m in swarmpilot.METRICS:
+            assert fin[m][0] == pytest.approx(ep[m])
+
+
+def test_infos_carry_the_metrics_and_every_agent_ends_together():
+    env = swarmpilot.parallel_env("3x8", seed=0, world={"episode_steps": 12})
+    env.reset()
+    steps = 0
+    while env.agents:
+        obs, rew, term, trunc, infos = env.step({a: [0.3, 1.0] for a in env.agents})
+        steps += 1
+        assert len(set(rew.values())) == 1, "the team reward, the same for every UAV"
+    assert steps <= 12
+    ep = infos["uav_0"]["episode"]
+    assert set(ep) == set(swarmpilot.METRICS)
+    assert 0.0 <= ep["coverage_rate"] <= 1.0
+    assert ep["steps"] == steps
+    assert all(trunc.values()) or all(term.values())
+    with pytest.raises(RuntimeError):
+        env.step({})
+
+
+def test_batched_env_auto_resets_and_reports_finished_episodes():
+    b = swarmpilot.BatchedEnv("5x12", num_envs=8, seed=3, threads=2)
+    assert (b.num_envs, b.num_agents, b.obs_dim, b.action_dim) == (8, 5, 46, 2)
+    rng = np.random.default_rng(0)
+    finished = 0
+    for _ in range(b.max_steps):
+        act = rng.uniform([-1, 0], [1, 1], size=(8, 5, 2)).astype(np.float32)
+        obs, rew, term, trunc, fin = b.step(act)
+        assert obs.shape == (8, 5, 46) and obs.dtype == np.float32
+        assert rew.shape == (8,) and term.dtype == np.bool_
+        assert np.all(np.abs(obs) <= 1.0)
+        ended = np.flatnonzero(term | trunc)
+        assert list(fin["env"]) == list(ended)
+        assert len(fin["coverage_rate"]) == len(ended)
+        finished += len(ended)
+    # Every env hits the time limit within max_steps, at the latest.
+    assert finished >= 8
+    assert all(b.is_running(e) for e in range(8))
+    assert b.state().shape == (8, b.state_dim)
+
+
+def test_float64_and_flat_actions_are_taken():
+    b = swarmpilot.BatchedEnv("3x8", num_envs=2, seed=1)
+    b.step(np.zeros((2, 3, 2), dtype=np.float64))
+    b.step(np.zeros(12, dtype=np.float32))
+    b.step([[0.0, 0.5]] * 6)
+
+
+def test_frozen_envs_wait_for_reset_env():
+    b = swarmpilot.BatchedEnv("3x8", num_envs=2, seed=1, autoreset=False, overrides={"world": {"episode_steps": 3}})
+    for _ in range(3):
+        b.step(np.zeros((2, 3, 2), dtype=np.float32))
+    assert not b.is_running(0) and not b.is_running(1)
+    b.reset_env(1)
+    assert b.is_running(1) and not b.is_running(0)
+    with pytest.raises(IndexError):
+        b.reset_env(2)
+
+
+def test_render_rgb_array_draws_the_flight():
+    env = swarmpilot.parallel_env("3x8", seed=5, render_mode="rgb_array")
+    env.reset()
+    first = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    for _ in range(10):
+        env.step({a: [-0.5, 1.0] for a in env.agents})
+    later = env.render()
+    assert later.shape == first.shape
+    assert not np.array_equal(first, later), "the paths are drawn"
+    assert swarmpilot.parallel_env("3x8").render() is None
+    with pytest.raises(ValueError, match="render_mode"):
+        swarmpilot.parallel_env("3x8", render_mode="human")
+
+
+def test_bad_input_gets_a_clear_error():
+    with pytest.raises(ValueError, match="unknown scenario `nope`"):
+        swarmpilot.parallel_env("nope")
+    with pytest.raises(ValueError, match="v_max_mps"):
+        swarmpilot.parallel_env("3x8", uav={"v_max_mps": -1.0})
+    with pytest.raises(ValueError, match="unknown field|unknown"):
+        swarmpilot.parallel_env("3x8", no_such_field=1)
+    with pytest.raises(TypeError, match="not a TOML value"):
+        swarmpilot.parallel_env("3x8", uav={"v_max_mps": object()})
+    b = swarmpilot.BatchedEnv("3x8", num_envs=2)
+    with pytest.raises(ValueError, match="expected 12 action values"):
+        b.step(np.zeros((2, 2, 2), dtype=np.float32))
+    with pytest.raises(TypeError):
+        b.step("left")
+    with pytest.raises(TypeError, match="numeric array"):
+        b.step([["a", "b"]] * 6)
+    with pytest.raises(ValueError, match="at least one env"):
+        swarmpilot.BatchedEnv("3x8", num_envs=0)
+    env = swarmpilot.parallel_env("3x8", seed=0)
+    env.reset()
+    with pytest.raises(KeyError, match="unknown agent"):
+        env.step({"uav_9": [0.0, 0.0]})
+
+
+def test_overrides_reach_the_scenario():
+    text = swarmpilot.scenario_toml("3x8", {"reward": {"w_delay": 1.5}})
+    assert "w_delay = 1.5" in text
+    env = swarmpilot.parallel_env("3x8", reward={"w_delay": 1.5})
+    assert env.max_steps == 80
+
+
+def test_velocity_action_is_the_runtimes_head():
+    u = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -2.0], [0.0, 0.0]], dtype=np.float32)
+    a = swarmpilot.velocity_action(u)
+    # Heading θ = (σ¹ + 1)·π: east σ¹ = −1, north −0.5, west 0, south 0.5.
+    assert a[:, 0] == pytest.approx([-1.0, -0.5, 0.0, 0.5, -1.0])
+    assert a[:, 1] == pytest.approx(np.tanh([1.0, 1.0, 1.0, 2.0, 0.0]))
+    assert swarmpilot.velocity_action(np.zeros((4, 3, 2), dtype=np.float32)).shape == (4, 3, 2)
+    with pytest.raises(ValueError, match="last axis"):
+        swarmpilot.velocity_action(np.zeros((4, 3), dtype=np.float32))
