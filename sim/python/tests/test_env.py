@@ -195,3 +195,19 @@ def test_velocity_action_is_the_runtimes_head():
     assert swarmpilot.velocity_action(np.zeros((4, 3, 2), dtype=np.float32)).shape == (4, 3, 2)
     with pytest.raises(ValueError, match="last axis"):
         swarmpilot.velocity_action(np.zeros((4, 3), dtype=np.float32))
+
+
+def test_the_readmes_python_examples_run():
+    import pathlib
+    import re
+
+    readme = pathlib.Path(__file__).resolve().parents[3] / "README.md"
+    if not readme.exists():
+        pytest.skip("not in a swarmpilot checkout")
+    text = readme.read_text()
+    section = text[text.index("## Python") :]
+    section = section[: section.index("\n## ", 4)]
+    blocks = re.findall(r"```python\n(.*?)```", section, re.S)
+    assert len(blocks) == 2
+    for b in blocks:
+        exec(compile(b, "README.md", "exec"), {})

@@ -1,0 +1,247 @@
+"""The peer cross-check's report: results/peer/README.md's tables and figures from
+the runs scripts/peer.sh made.
+
+Usage: python scripts/peer_report.py RUNS_DIR OUT_DIR   (needs matplotlib)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+METRICS = [
+    ("coverage_rate", "coverage", 3),
+    ("mean_inspection_delay_s", "delay (s)", 2),
+    ("energy_j", "energy (J)", 0),
+    ("episode_return", "return", 1),
+]
+LEVELS = [0.5, 0.75, 0.9, 1.0]
+
+
+def betainc(a, b, x):
+    """Regularised incomplete beta I_x(a, b) (Lentz's continued fraction)."""
+    if x <= 0:
+        return 0.0
+    if x >= 1:
+        return 1.0
+    if x > (a + 1) / (a + b + 2):
+        return 1.0 - betainc(b, a, 1 - x)
+    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log(1 - x)) / a
+    f, c, d = 1.0, 1.0, 0.0
+    for i in range(400):
+        m = i // 2
+        if i == 0:
+            num = 1.0
+        elif i % 2 == 0:
+            num = m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m))
+        else:
+            num = -((a + m) * (a + b + m) * x) / ((a + 2 * m) * (a + 2 * m + 1))
+        d = 1.0 + num * d
+        d = 1.0 / (d if abs(d) > 1e-30 else 1e-30)
+        c = 1.0 + num / c
+        c = c if abs(c) > 1e-30 else 1e-30
+        f *= c * d
+        if abs(1.0 - c * d) < 1e-12:
+            break
+    return front * (f - 1.0)
+
+
+def t_sf2(t, df):
+    """Two-sided p of Student's t."""
+    return betainc(df / 2, 0.5, df / (df + t * t))
+
+
+def t_quantile(df, q=0.975):
+    lo, hi = 0.0, 100.0
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        if 1 - t_sf2(mid, df) / 2 < q:
+            lo = mid
+        else:
+            hi = mid
+    return (lo + hi) / 2
+
+
+def mean_ci(xs):
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    n = len(xs)
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    m = float(np.mean(xs))
+    if n == 1:
+        return m, float("nan"), 1
+    return m, t_quantile(n - 1) * float(np.std(xs, ddof=1)) / math.sqrt(n), n
+
+
+def welch_p(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    if va + vb == 0:
+        return 1.0 if a.mean() == b.mean() else 0.0
+    t = (a.mean() - b.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    return t_sf2(abs(t), df)
+
+
+def fmt(m, ci, n, prec):
+    if not math.isfinite(m):
+        return "–"
+    return f"{m:.{prec}f} ± {ci:.{prec}f}" if n > 1 and math.isfinite(ci) else f"{m:.{prec}f}"
+
+
+def read_jsonl(path):
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def samples_to_reach(metrics, level, window=5):
+    """Env steps at the first iteration where the moving mean (5 iterations) of the
+    training return reaches `level` (the rule of swarmpilot experiment's Table II)."""
+    pts = [(m["env_steps"], m["reward"]) for m in metrics if m.get("reward") is not None]
+    for i in range(len(pts)):
+        w = pts[max(0, i - window + 1) : i + 1]
+        if np.mean([p[1] for p in w]) >= level:
+            return pts[i][0]
+    return None
+
+
+def load(runs, sc):
+    out = {}
+    for who in ("ours", "peer"):
+        d = os.path.join(runs, who, sc)
+        seeds = sorted(x for x in os.listdir(d) if x.startswith("seed") and os.path.isdir(os.path.join(d, x))) if os.path.isdir(d) else []
+        rs = []
+        for s in seeds:
+            rd = os.path.join(d, s)
+            if who == "ours":
+                ev_path = os.path.join(rd, "eval.json")
+                if not os.path.exists(ev_path):
+                    continue
+                ev = json.load(open(ev_path))
+                ev = {k: ev[k]["mean"] for k, _, _ in METRICS}
+                metrics = read_jsonl(os.path.join(rd, "metrics.jsonl"))
+            else:
+                rp = os.path.join(rd, "result.json")
+                if not os.path.exists(rp):
+                    continue
+                r = json.load(open(rp))
+                ev = {k: r["eval"][k]["mean"] for k, _, _ in METRICS}
+                metrics = read_jsonl(os.path.join(rd, "metrics.jsonl"))
+            rs.append({"seed": s, "eval": ev, "metrics": metrics})
+        out[who] = rs
+    refs = {}
+    for p in ("random", "greedy", "local-greedy"):
+        f = os.path.join(runs, "ref", f"{sc}-{p}.json")
+        if os.path.exists(f):
+            v = json.load(open(f))
+            refs[p] = {k: v[k]["mean"] for k, _, _ in METRICS}
+    return out, refs
+
+
+def curve(ax, runs, key, label, colour):
+    if not runs:
+        return
+    grid = np.array([m["env_steps"] for m in runs[0]["metrics"]])
+    ys = []
+    for r in runs:
+        xs = np.array([m["env_steps"] for m in r["metrics"]])
+        y = np.array([np.nan if m.get(key) is None else m[key] for m in r["metrics"]], float)
+        ys.append(np.interp(grid, xs, y))
+    ys = np.array(ys)
+    m = np.nanmean(ys, axis=0)
+    ax.plot(grid, m, color=colour, label=f"{label} ({len(runs)} seeds)")
+    if len(runs) > 1:
+        ci = t_quantile(len(runs) - 1) * np.nanstd(ys, axis=0, ddof=1) / math.sqrt(len(runs))
+        ax.fill_between(grid, m - ci, m + ci, color=colour, alpha=0.2)
+
+
+def main(runs, out_dir):
+    os.makedirs(out_dir, exist_ok=True)
+    md = []
+    summary = {}
+    for sc in ("3x8", "5x12"):
+        data, refs = load(runs, sc)
+        if not data["ours"] and not data["peer"]:
+            continue
+        md.append(f"### {sc}\n")
+        md.append("| trainer | seeds | env steps | train (s) | " + " | ".join(h for _, h, _ in METRICS) + " |")
+        md.append("|---|---|---|---|" + "---|" * len(METRICS))
+        rows = {}
+        for who, name in (("ours", "swarmpilot MAPPO (ours)"), ("peer", "peer MAPPO (PyTorch)")):
+            rs = data[who]
+            if not rs:
+                continue
+            steps = [r["metrics"][-1]["env_steps"] for r in rs]
+            wall = [r["metrics"][-1]["wall_s"] for r in rs]
+            cells = []
+            for k, _, prec in METRICS:
+                m, ci, n = mean_ci([r["eval"][k] for r in rs])
+                cells.append(fmt(m, ci, n, prec))
+            rows[who] = {k: [r["eval"][k] for r in rs] for k, _, _ in METRICS}
+            md.append(f"| {name} | {len(rs)} | {np.mean(steps):,.0f} | {np.mean(wall):.0f} | " + " | ".join(cells) + " |")
+        for p in ("local-greedy", "greedy", "random"):
+            if p in refs:
+                md.append(f"| *{p}* (planner) | – | – | – | " + " | ".join(f"{refs[p][k]:.{prec}f}" for k, _, prec in METRICS) + " |")
+        md.append("")
+        if "ours" in rows and "peer" in rows:
+            p_d = welch_p(rows["ours"]["mean_inspection_delay_s"], rows["peer"]["mean_inspection_delay_s"])
+            p_r = welch_p(rows["ours"]["episode_return"], rows["peer"]["episode_return"])
+            md.append(f"Welch's p, ours against the peer: delay {p_d:.3f}, return {p_r:.3f}.\n")
+            summary[sc] = {"ours": rows["ours"], "peer": rows["peer"], "p_delay": p_d, "p_return": p_r, "references": refs}
+        if "random" in refs and "greedy" in refs:
+            rr, rg = refs["random"]["episode_return"], refs["greedy"]["episode_return"]
+            md.append(f"Env steps until the training return (moving mean over 5 iterations) reaches L(p) = R_rand + p·(R_greedy − R_rand), R_rand = {rr:.1f}, R_greedy = {rg:.1f} (Table II's levels; mean ± 95 % CI over the seeds that reached it):\n")
+            md.append("| trainer | " + " | ".join(f"L({p}) = {rr + p * (rg - rr):.1f}" for p in LEVELS) + " |")
+            md.append("|---|" + "---|" * len(LEVELS))
+            for who, name in (("ours", "ours"), ("peer", "peer")):
+                rs = data[who]
+                if not rs:
+                    continue
+                cells = []
+                for p in LEVELS:
+                    xs = [samples_to_reach(r["metrics"], rr + p * (rg - rr)) for r in rs]
+                    got = [x for x in xs if x is not None]
+                    if not got:
+                        cells.append(f"not reached (0/{len(rs)})")
+                    else:
+                        m, ci, n = mean_ci(got)
+                        cells.append(f"{fmt(m, ci, n, 0)} ({n}/{len(rs)})")
+                md.append(f"| {name} | " + " | ".join(cells) + " |")
+            md.append("")
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for ax, (key, title) in zip(axes, (("delay", "inspection delay (s)"), ("reward", "return"))):
+            curve(ax, data["ours"], key, "swarmpilot MAPPO", "tab:blue")
+            curve(ax, data["peer"], key, "peer MAPPO (PyTorch)", "tab:orange")
+            rkey = "mean_inspection_delay_s" if key == "delay" else "episode_return"
+            for p, ls in (("local-greedy", "--"), ("greedy", ":")):
+                if p in refs:
+                    ax.axhline(refs[p][rkey], color="grey", ls=ls, label=p)
+            ax.set_xlabel("env steps")
+            ax.set_title(f"{sc}: training episodes' {title}")
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        png = f"curves-{sc}.png"
+        fig.savefig(os.path.join(out_dir, png), dpi=90)
+        plt.close(fig)
+        md.append(f"![{sc} learning curves]({png})\n")
+    with open(os.path.join(out_dir, "tables.md.tmp"), "w") as f:
+        f.write("\n".join(md) + "\n")
+    os.replace(os.path.join(out_dir, "tables.md.tmp"), os.path.join(out_dir, "tables.md"))
+    with open(os.path.join(out_dir, "summary.json"), "w") as f:
+        json.dump({"host": platform.processor() or platform.machine(), **summary}, f, indent=1)
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2])
