@@ -1,13 +1,13 @@
 //! One interface over the training algorithms, so the CLI, the demo and
 //! the experiment runner drive MAPPO-LLM, MAPPO, QMIX and MADDPG the same
-//! way: build or resume from a checkpoint, step iterations, checkpoint.
+//! way: step iterations, checkpoint; and the run seeds. Each algorithm
+//! implements it in its own module (QMIX and MADDPG through
+//! [`crate::replay::OffPolicyTrainer`]); [`crate::run_dir::new_learner`]
+//! and [`crate::run_dir::resume_learner`] pick one by the config.
 
-use crate::config::{Algo, TrainConfig};
+use crate::config::TrainConfig;
 use crate::error::TrainError;
-use crate::maddpg::MaddpgTrainer;
-use crate::mappo::MappoTrainer;
 use crate::metrics::IterationMetrics;
-use crate::qmix::QmixTrainer;
 use std::path::Path;
 use swarmpilot_sim::grouping::Grouper;
 
@@ -29,47 +29,6 @@ pub trait Learner {
     }
     /// Replaces the grouper (only MAPPO-LLM uses one; others ignore it).
     fn set_grouper(&mut self, _g: Box<dyn Grouper>) {}
-}
-
-impl Learner for MappoTrainer {
-    fn config(&self) -> &TrainConfig {
-        &self.cfg
-    }
-    fn step(&mut self) -> Result<IterationMetrics, TrainError> {
-        MappoTrainer::step(self)
-    }
-    fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
-        MappoTrainer::save_checkpoint(self, path)
-    }
-    fn episodes(&self) -> u64 {
-        MappoTrainer::episodes(self)
-    }
-    fn iteration(&self) -> u64 {
-        MappoTrainer::iteration(self)
-    }
-    fn set_grouper(&mut self, g: Box<dyn Grouper>) {
-        MappoTrainer::set_grouper(self, g)
-    }
-}
-
-/// A fresh run of the config's algorithm.
-pub fn new_learner(cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
-    Ok(match cfg.algo {
-        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::new(cfg)?),
-        Algo::Qmix => Box::new(QmixTrainer::new(cfg)?),
-        Algo::Maddpg => Box::new(MaddpgTrainer::new(cfg)?),
-    })
-}
-
-/// Resumes the run of a checkpoint (its algorithm is in its config);
-/// `episodes` may extend the budget.
-pub fn resume_learner(path: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, TrainError> {
-    let cfg = crate::checkpoint::read_config(path)?;
-    Ok(match cfg.algo {
-        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::resume(path, episodes)?),
-        Algo::Qmix => Box::new(QmixTrainer::resume(path, episodes)?),
-        Algo::Maddpg => Box::new(MaddpgTrainer::resume(path, episodes)?),
-    })
 }
 
 /// A SplitMix64 finaliser: the env seed of iteration `i` of run `seed`.

@@ -19,30 +19,26 @@
 //!   episodes, then `squash(μ(o)) + 𝒩(0, σ²)` per component (σ scaled to
 //!   each component's half range), clamped into the action ranges.
 
-use crate::checkpoint::{ckpt_err, load_vars, read_for_resume, sorted_vars, var_tensors};
+use crate::checkpoint::{ckpt_err, load_vars, sorted_vars, var_tensors};
 use crate::config::{Algo, TrainConfig};
 use crate::error::TrainError;
 use crate::init::orthogonal_init;
-use crate::learner::iteration_seed;
 use crate::mappo::actor_flags;
 use crate::metrics::IterationMetrics;
 use crate::model::actor::{CandleActor, GraphBatch};
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
-use crate::replay::{
-    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, OffPolicyTrainer,
-    UpdateMeans,
-};
+use crate::replay::{Behaviour, OffPolicyCore, OffPolicyTrainer, UpdateMeans};
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use std::collections::HashMap;
 use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::actor::{squash, ActorF32, ACTION_DIM};
 use swarmpilot_runtime::OBS_DIM;
-use swarmpilot_sim::{Scenario, VecEnv};
 
 /// The centralised critic `Q(s, a)`.
 #[derive(Debug)]
@@ -143,18 +139,20 @@ struct Noisy<'a> {
     std: [f32; 2],
     /// Uniform random actions instead (the warm-up episodes).
     uniform: bool,
-    rng: &'a mut ChaCha8Rng,
 }
 
 impl Behaviour for Noisy<'_> {
-    fn act(&mut self, obs: &[f32], env_actions: &mut [f32], stored: &mut [f32]) -> Result<()> {
+    fn act(
+        &mut self,
+        obs: &[f32],
+        env_actions: &mut [f32],
+        stored: &mut [f32],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<()> {
         let rows = obs.len() / OBS_DIM;
         if self.uniform {
             for j in 0..rows {
-                let a = [
-                    self.rng.gen_range(-1.0f32..=1.0),
-                    self.rng.gen_range(0.0f32..=1.0),
-                ];
+                let a = [rng.gen_range(-1.0f32..=1.0), rng.gen_range(0.0f32..=1.0)];
                 env_actions[2 * j..2 * j + 2].copy_from_slice(&a);
                 stored[2 * j..2 * j + 2].copy_from_slice(&a);
             }
@@ -164,8 +162,8 @@ impl Behaviour for Noisy<'_> {
         let u: Vec<f32> = self.nets.act_raw(&o, Some(obs))?.flatten_all()?.to_vec1()?;
         for (j, pair) in u.chunks_exact(ACTION_DIM).enumerate() {
             let a = squash(&[pair[0], pair[1]]);
-            let n0: f32 = self.rng.sample(StandardNormal);
-            let n1: f32 = self.rng.sample(StandardNormal);
+            let n0: f32 = rng.sample(StandardNormal);
+            let n1: f32 = rng.sample(StandardNormal);
             let a0 = (a[0] + self.std[0] * n0).clamp(-1.0, 1.0);
             let a1 = (a[1] + self.std[1] * n1).clamp(0.0, 1.0);
             env_actions[2 * j..2 * j + 2].copy_from_slice(&[a0, a1]);
@@ -177,25 +175,20 @@ impl Behaviour for Noisy<'_> {
 
 /// A MADDPG training run.
 pub struct MaddpgTrainer {
-    /// The configuration.
-    pub cfg: TrainConfig,
-    env: VecEnv,
+    /// The config, env, buffer, generator, counters and clock.
+    core: OffPolicyCore,
     online: Nets,
     target: Nets,
     opt_actor: Adam,
     opt_critic: Adam,
-    buf: EpisodeReplay,
-    rng: ChaCha8Rng,
-    state: OffPolicyState,
     /// `[1, N_u, N_u, 1]`: 1 where the row's agent is the slot's agent.
     eye: Tensor,
-    started: Instant,
 }
 
 impl std::fmt::Debug for MaddpgTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("MaddpgTrainer")
-            .field("iteration", &self.state.iteration)
+            .field("iteration", &self.core.state.iteration)
             .finish_non_exhaustive()
     }
 }
@@ -213,83 +206,28 @@ fn adam(vars: Vec<(String, candle_core::Var)>, lr: f64, eps: f64) -> Result<Adam
 }
 
 impl MaddpgTrainer {
-    /// A fresh run.
-    pub fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
-        cfg.validate().map_err(TrainError::Config)?;
-        if cfg.algo != Algo::Maddpg {
-            return Err(TrainError::Config(
-                "MaddpgTrainer needs algo = \"maddpg\"".into(),
-            ));
-        }
-        let sc = Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
-        let env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
-            .map_err(|e| TrainError::Config(e.to_string()))?;
-        let (nu, sd) = (env.n_agents(), env.state_dim());
-        let online = Nets::new(&cfg, nu, sd)?;
-        let target = Nets::new(&cfg, nu, sd)?;
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        orthogonal_init(&online.actor_vars, &mut rng)?;
-        orthogonal_init(&online.critic_vars, &mut rng)?;
-        target.soft_update(&online, 1.0)?;
-        let opt_actor = adam(
-            sorted_vars(&online.actor_vars),
-            cfg.maddpg.actor_lr,
-            cfg.adam_eps,
-        )?;
-        let opt_critic = adam(
-            sorted_vars(&online.critic_vars),
-            cfg.maddpg.critic_lr,
-            cfg.adam_eps,
-        )?;
-        let buf = EpisodeReplay::new(
-            cfg.off_policy.buffer_episodes,
-            sc.world.episode_steps as usize,
-            nu,
-            sd,
-            ACTION_DIM,
-        );
-        let mut eye = vec![0.0f32; nu * nu];
-        for i in 0..nu {
-            eye[i * nu + i] = 1.0;
-        }
-        let eye = Tensor::from_vec(eye, (1, nu, nu, 1), &Device::Cpu)?;
-        Ok(MaddpgTrainer {
-            env,
-            online,
-            target,
-            opt_actor,
-            opt_critic,
-            buf,
-            rng,
-            state: OffPolicyState::default(),
-            eye,
-            started: Instant::now(),
-            cfg,
-        })
-    }
-
     /// The actor as the runtime's reference actor.
     pub fn runtime_actor(&self) -> std::result::Result<ActorF32, TrainError> {
         let mut a = self.online.actor.to_runtime()?;
         // No groups: one trained label, whatever the swarm.
-        crate::mappo::stamp_groups(&mut a, &self.cfg, 1);
+        crate::mappo::stamp_groups(&mut a, &self.core.cfg, 1);
         Ok(a)
     }
 
     fn noise_std(&self) -> [f32; 2] {
-        let s = self.cfg.maddpg.noise_std;
+        let s = self.core.cfg.maddpg.noise_std;
         [s, 0.5 * s]
     }
 
     /// One critic and one actor step on a minibatch.
     fn update(&mut self) -> std::result::Result<UpdateMeans, TrainError> {
-        let cfg = self.cfg.clone();
+        let cfg = self.core.cfg.clone();
         let m = &cfg.maddpg;
         let b = cfg.off_policy.batch_size;
-        let nu = self.env.n_agents();
-        let sd = self.env.state_dim();
+        let nu = self.core.env.n_agents();
+        let sd = self.core.env.state_dim();
         let dev = Device::Cpu;
-        let mb = self.buf.sample(b, &mut self.rng)?;
+        let mb = self.core.buf.sample(b, &mut self.core.rng)?;
         let a_buf = Tensor::from_slice(&mb.actions, (b, nu * ACTION_DIM), &dev)?;
         // Critic: (Q − y)².
         let a_next = squash_tensor(&self.target.act_raw(&mb.next_obs, None)?)?
@@ -333,7 +271,7 @@ impl MaddpgTrainer {
         let grads = aloss.backward()?;
         let gn = self.opt_actor.step(&grads, m.max_grad_norm)?;
         self.target.soft_update(&self.online, m.tau)?;
-        self.state.updates += 1;
+        self.core.state.updates += 1;
         let qv: Vec<f32> = q.to_vec1()?;
         let yv: Vec<f32> = y.to_vec1()?;
         Ok(UpdateMeans {
@@ -344,69 +282,61 @@ impl MaddpgTrainer {
             grad_norm: gn,
         })
     }
-
-    /// Runs one iteration: an episode per env under the noisy policy, then
-    /// the updates.
-    pub fn step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
-        let t0 = Instant::now();
-        let seed = iteration_seed(self.cfg.seed, self.state.iteration);
-        let std = self.noise_std();
-        let mut beh = Noisy {
-            nets: &self.online,
-            std,
-            uniform: self.state.episodes < self.cfg.maddpg.random_episodes,
-            rng: &mut self.rng,
-        };
-        let c = collect_episodes(&mut self.env, seed, &mut self.buf, &mut beh)?;
-        self.state.count(&c);
-        let n = if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
-            self.cfg.maddpg.updates_per_iteration
-        } else {
-            0
-        };
-        let u = UpdateMeans::of_updates(n, || self.update())?;
-        Ok(iteration_record(
-            &self.state,
-            self.env.n_agents(),
-            &c,
-            u,
-            self.cfg.maddpg.noise_std as f64,
-            t0.elapsed().as_secs_f64(),
-            self.started.elapsed().as_secs_f64(),
-        ))
-    }
-
-    /// Restores a run from its checkpoint (`episodes` may extend it).
-    pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
-        let (cfg, s, tensors) = read_for_resume::<OffPolicyState>(path, episodes)?;
-        let mut t = MaddpgTrainer::new(cfg)?;
-        load_vars(path, &t.online.actor_vars, &tensors, "")?;
-        load_vars(path, &t.online.critic_vars, &tensors, "")?;
-        load_vars(path, &t.target.actor_vars, &tensors, "target.")?;
-        load_vars(path, &t.target.critic_vars, &tensors, "target.")?;
-        t.opt_actor
-            .load_state("opt_actor", &tensors, s.updates)
-            .map_err(|r| ckpt_err(path, r))?;
-        t.opt_critic
-            .load_state("opt_critic", &tensors, s.updates)
-            .map_err(|r| ckpt_err(path, r))?;
-        t.restore_parts(path, &tensors, s)?;
-        Ok(t)
-    }
 }
 
 impl OffPolicyTrainer for MaddpgTrainer {
-    fn cfg(&self) -> &TrainConfig {
-        &self.cfg
+    fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
+        let mut core = OffPolicyCore::new(cfg, Algo::Maddpg, ACTION_DIM)?;
+        let (nu, sd) = (core.env.n_agents(), core.env.state_dim());
+        let online = Nets::new(&core.cfg, nu, sd)?;
+        let target = Nets::new(&core.cfg, nu, sd)?;
+        orthogonal_init(&online.actor_vars, &mut core.rng)?;
+        orthogonal_init(&online.critic_vars, &mut core.rng)?;
+        target.soft_update(&online, 1.0)?;
+        let opt_actor = adam(
+            sorted_vars(&online.actor_vars),
+            core.cfg.maddpg.actor_lr,
+            core.cfg.adam_eps,
+        )?;
+        let opt_critic = adam(
+            sorted_vars(&online.critic_vars),
+            core.cfg.maddpg.critic_lr,
+            core.cfg.adam_eps,
+        )?;
+        let mut eye = vec![0.0f32; nu * nu];
+        for i in 0..nu {
+            eye[i * nu + i] = 1.0;
+        }
+        let eye = Tensor::from_vec(eye, (1, nu, nu, 1), &Device::Cpu)?;
+        Ok(MaddpgTrainer {
+            core,
+            online,
+            target,
+            opt_actor,
+            opt_critic,
+            eye,
+        })
     }
-    fn parts(&self) -> (&EpisodeReplay, &ChaCha8Rng, &OffPolicyState) {
-        (&self.buf, &self.rng, &self.state)
+    fn core(&self) -> &OffPolicyCore {
+        &self.core
     }
-    fn parts_mut(&mut self) -> (&mut EpisodeReplay, &mut ChaCha8Rng, &mut OffPolicyState) {
-        (&mut self.buf, &mut self.rng, &mut self.state)
+    fn core_mut(&mut self) -> &mut OffPolicyCore {
+        &mut self.core
     }
     fn train_step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
-        MaddpgTrainer::step(self)
+        let t0 = Instant::now();
+        let std = self.noise_std();
+        let m = &self.core.cfg.maddpg;
+        let (updates, random_episodes, noise) =
+            (m.updates_per_iteration, m.random_episodes, m.noise_std);
+        let mut behaviour = Noisy {
+            nets: &self.online,
+            std,
+            uniform: self.core.state.episodes < random_episodes,
+        };
+        let (c, n) = self.core.collect(updates, &mut behaviour)?;
+        let u = UpdateMeans::of_updates(n, || self.update())?;
+        Ok(self.core.record(&c, u, noise as f64, t0))
     }
     /// Online (`actor.*`, `critic.*`, the names the exporter reads) and
     /// target (`target.*`) networks, Adam moments.
@@ -418,6 +348,23 @@ impl OffPolicyTrainer for MaddpgTrainer {
         t.extend(self.opt_actor.state("opt_actor"));
         t.extend(self.opt_critic.state("opt_critic"));
         t
+    }
+    fn load_networks(
+        &mut self,
+        path: &Path,
+        tensors: &HashMap<String, Tensor>,
+        updates: u64,
+    ) -> std::result::Result<(), TrainError> {
+        load_vars(path, &self.online.actor_vars, tensors, "")?;
+        load_vars(path, &self.online.critic_vars, tensors, "")?;
+        load_vars(path, &self.target.actor_vars, tensors, "target.")?;
+        load_vars(path, &self.target.critic_vars, tensors, "target.")?;
+        self.opt_actor
+            .load_state("opt_actor", tensors, updates)
+            .map_err(|r| ckpt_err(path, r))?;
+        self.opt_critic
+            .load_state("opt_critic", tensors, updates)
+            .map_err(|r| ckpt_err(path, r))
     }
 }
 
@@ -464,7 +411,7 @@ mod tests {
         assert_ne!(a.runtime_actor().unwrap(), before, "the actor moved");
         a.save_checkpoint(&p).unwrap();
         let m2 = a.step().unwrap();
-        let mut b = MaddpgTrainer::resume(&p, None).unwrap();
+        let mut b = MaddpgTrainer::resume_from(&p, None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
         let strip = crate::metrics::without_timing;

@@ -717,6 +717,27 @@ pub fn stamp_groups(a: &mut ActorF32, cfg: &TrainConfig, n_uavs: usize) {
     a.numbering = cfg.group_numbering.code();
 }
 
+impl crate::learner::Learner for MappoTrainer {
+    fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+    fn step(&mut self) -> Result<IterationMetrics, TrainError> {
+        MappoTrainer::step(self)
+    }
+    fn save_checkpoint(&self, path: &Path) -> Result<(), TrainError> {
+        MappoTrainer::save_checkpoint(self, path)
+    }
+    fn episodes(&self) -> u64 {
+        MappoTrainer::episodes(self)
+    }
+    fn iteration(&self) -> u64 {
+        MappoTrainer::iteration(self)
+    }
+    fn set_grouper(&mut self, g: Box<dyn swarmpilot_sim::grouping::Grouper>) {
+        MappoTrainer::set_grouper(self, g)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

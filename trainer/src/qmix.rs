@@ -20,29 +20,24 @@
 //! the host ([`QmixPolicy`]) and not exported to a blob (that would need a
 //! discrete head in the blob format: `|A|` outputs and an argmax).
 
-use crate::checkpoint::{
-    ckpt_err, load_vars, read_checkpoint, read_for_resume, sorted_vars, var_tensors, Loaded,
-};
+use crate::checkpoint::{ckpt_err, load_vars, read_checkpoint, sorted_vars, var_tensors, Loaded};
 use crate::config::{Algo, QmixConfig, TrainConfig};
 use crate::error::TrainError;
 use crate::init::orthogonal_init;
-use crate::learner::iteration_seed;
 use crate::metrics::IterationMetrics;
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
-use crate::replay::{
-    collect_episodes, iteration_record, Behaviour, EpisodeReplay, OffPolicyState, OffPolicyTrainer,
-    UpdateMeans,
-};
+use crate::replay::{Behaviour, OffPolicyCore, OffPolicyTrainer, UpdateMeans};
 use candle_core::{DType, Device, Module, Result, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use std::collections::HashMap;
 use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::baselines::Policy;
-use swarmpilot_sim::{EnvView, Scenario, VecEnv};
+use swarmpilot_sim::EnvView;
 
 /// The shared agent Q-network.
 #[derive(Debug)]
@@ -175,23 +170,18 @@ pub fn epsilon_at(cfg: &QmixConfig, env_steps: u64) -> f64 {
 
 /// A QMIX training run.
 pub struct QmixTrainer {
-    /// The configuration.
-    pub cfg: TrainConfig,
-    env: VecEnv,
+    /// The config, env, buffer, generator, counters and clock.
+    core: OffPolicyCore,
     table: Vec<[f32; 2]>,
     online: Nets,
     target: Nets,
     opt: Adam,
-    buf: EpisodeReplay,
-    rng: ChaCha8Rng,
-    state: OffPolicyState,
-    started: Instant,
 }
 
 impl std::fmt::Debug for QmixTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("QmixTrainer")
-            .field("iteration", &self.state.iteration)
+            .field("iteration", &self.core.state.iteration)
             .finish_non_exhaustive()
     }
 }
@@ -200,17 +190,22 @@ struct EpsGreedy<'a> {
     agent: &'a AgentQ,
     table: &'a [[f32; 2]],
     epsilon: f64,
-    rng: &'a mut ChaCha8Rng,
 }
 
 impl Behaviour for EpsGreedy<'_> {
-    fn act(&mut self, obs: &[f32], env_actions: &mut [f32], stored: &mut [f32]) -> Result<()> {
+    fn act(
+        &mut self,
+        obs: &[f32],
+        env_actions: &mut [f32],
+        stored: &mut [f32],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<()> {
         let rows = obs.len() / OBS_DIM;
         let o = Tensor::from_slice(obs, (rows, OBS_DIM), &Device::Cpu)?;
         let greedy = self.agent.greedy(&o)?;
         for (j, &g) in greedy.iter().enumerate() {
-            let a = if self.rng.gen::<f64>() < self.epsilon {
-                self.rng.gen_range(0..self.table.len())
+            let a = if rng.gen::<f64>() < self.epsilon {
+                rng.gen_range(0..self.table.len())
             } else {
                 g as usize
             };
@@ -222,71 +217,13 @@ impl Behaviour for EpsGreedy<'_> {
 }
 
 impl QmixTrainer {
-    /// A fresh run.
-    pub fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
-        cfg.validate().map_err(TrainError::Config)?;
-        if cfg.algo != Algo::Qmix {
-            return Err(TrainError::Config(
-                "QmixTrainer needs algo = \"qmix\"".into(),
-            ));
-        }
-        let sc = Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
-        let env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
-            .map_err(|e| TrainError::Config(e.to_string()))?;
-        let (nu, sd) = (env.n_agents(), env.state_dim());
-        let table = cfg.qmix.action_table();
-        let online = Nets::new(&cfg.qmix, table.len(), nu, sd)?;
-        let target = Nets::new(&cfg.qmix, table.len(), nu, sd)?;
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-        orthogonal_init(&online.vars, &mut rng)?;
-        target.copy_from(&online)?;
-        let opt = Adam::new(
-            sorted_vars(&online.vars),
-            AdamParams {
-                lr: cfg.qmix.lr,
-                beta1: 0.9,
-                beta2: 0.999,
-                eps: cfg.adam_eps,
-            },
-        )?;
-        let buf = EpisodeReplay::new(
-            cfg.off_policy.buffer_episodes,
-            sc.world.episode_steps as usize,
-            nu,
-            sd,
-            1,
-        );
-        Ok(QmixTrainer {
-            env,
-            table,
-            online,
-            target,
-            opt,
-            buf,
-            rng,
-            state: OffPolicyState::default(),
-            started: Instant::now(),
-            cfg,
-        })
-    }
-
-    /// Episodes finished so far.
-    pub fn episodes(&self) -> u64 {
-        self.state.episodes
-    }
-
-    /// Iterations done.
-    pub fn iteration(&self) -> u64 {
-        self.state.iteration
-    }
-
     /// One TD step on a minibatch; returns (loss, mean Q_tot, EV, grad norm).
     fn update(&mut self) -> std::result::Result<UpdateMeans, TrainError> {
-        let cfg = &self.cfg;
+        let cfg = &self.core.cfg;
         let b = cfg.off_policy.batch_size;
-        let nu = self.env.n_agents();
+        let nu = self.core.env.n_agents();
         let n_a = self.table.len();
-        let mb = self.buf.sample(b, &mut self.rng)?;
+        let mb = self.core.buf.sample(b, &mut self.core.rng)?;
         let taken: Vec<u32> = mb.actions.iter().map(|&a| a as u32).collect();
         let q = self
             .online
@@ -320,8 +257,8 @@ impl QmixTrainer {
         let loss = q_tot.sub(&y)?.sqr()?.mean_all()?;
         let grads = loss.backward()?;
         let gn = self.opt.step(&grads, cfg.max_grad_norm)?;
-        self.state.updates += 1;
-        if self.state.updates % cfg.qmix.target_update_interval == 0 {
+        self.core.state.updates += 1;
+        if self.core.state.updates % cfg.qmix.target_update_interval == 0 {
             self.target.copy_from(&self.online)?;
         }
         let qv: Vec<f32> = q_tot.to_vec1()?;
@@ -336,64 +273,52 @@ impl QmixTrainer {
             grad_norm: gn,
         })
     }
-
-    /// Runs one iteration: an episode per env under ε-greedy, then the
-    /// updates.
-    pub fn step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
-        let t0 = Instant::now();
-        let eps = epsilon_at(&self.cfg.qmix, self.state.env_steps);
-        let seed = iteration_seed(self.cfg.seed, self.state.iteration);
-        let mut beh = EpsGreedy {
-            agent: &self.online.agent,
-            table: &self.table,
-            epsilon: eps,
-            rng: &mut self.rng,
-        };
-        let c = collect_episodes(&mut self.env, seed, &mut self.buf, &mut beh)?;
-        self.state.count(&c);
-        let n = if self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts {
-            self.cfg.qmix.updates_per_iteration
-        } else {
-            0
-        };
-        let u = UpdateMeans::of_updates(n, || self.update())?;
-        Ok(iteration_record(
-            &self.state,
-            self.env.n_agents(),
-            &c,
-            u,
-            eps,
-            t0.elapsed().as_secs_f64(),
-            self.started.elapsed().as_secs_f64(),
-        ))
-    }
-
-    /// Restores a run from its checkpoint (`episodes` may extend it).
-    pub fn resume(path: &Path, episodes: Option<u64>) -> std::result::Result<Self, TrainError> {
-        let (cfg, s, tensors) = read_for_resume::<OffPolicyState>(path, episodes)?;
-        let mut t = QmixTrainer::new(cfg)?;
-        load_vars(path, &t.online.vars, &tensors, "")?;
-        load_vars(path, &t.target.vars, &tensors, "target.")?;
-        t.opt
-            .load_state("opt", &tensors, s.updates)
-            .map_err(|r| ckpt_err(path, r))?;
-        t.restore_parts(path, &tensors, s)?;
-        Ok(t)
-    }
 }
 
 impl OffPolicyTrainer for QmixTrainer {
-    fn cfg(&self) -> &TrainConfig {
-        &self.cfg
+    fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
+        let mut core = OffPolicyCore::new(cfg, Algo::Qmix, 1)?;
+        let (nu, sd) = (core.env.n_agents(), core.env.state_dim());
+        let table = core.cfg.qmix.action_table();
+        let online = Nets::new(&core.cfg.qmix, table.len(), nu, sd)?;
+        let target = Nets::new(&core.cfg.qmix, table.len(), nu, sd)?;
+        orthogonal_init(&online.vars, &mut core.rng)?;
+        target.copy_from(&online)?;
+        let opt = Adam::new(
+            sorted_vars(&online.vars),
+            AdamParams {
+                lr: core.cfg.qmix.lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: core.cfg.adam_eps,
+            },
+        )?;
+        Ok(QmixTrainer {
+            core,
+            table,
+            online,
+            target,
+            opt,
+        })
     }
-    fn parts(&self) -> (&EpisodeReplay, &ChaCha8Rng, &OffPolicyState) {
-        (&self.buf, &self.rng, &self.state)
+    fn core(&self) -> &OffPolicyCore {
+        &self.core
     }
-    fn parts_mut(&mut self) -> (&mut EpisodeReplay, &mut ChaCha8Rng, &mut OffPolicyState) {
-        (&mut self.buf, &mut self.rng, &mut self.state)
+    fn core_mut(&mut self) -> &mut OffPolicyCore {
+        &mut self.core
     }
     fn train_step(&mut self) -> std::result::Result<IterationMetrics, TrainError> {
-        QmixTrainer::step(self)
+        let t0 = Instant::now();
+        let eps = epsilon_at(&self.core.cfg.qmix, self.core.state.env_steps);
+        let updates = self.core.cfg.qmix.updates_per_iteration;
+        let mut behaviour = EpsGreedy {
+            agent: &self.online.agent,
+            table: &self.table,
+            epsilon: eps,
+        };
+        let (c, n) = self.core.collect(updates, &mut behaviour)?;
+        let u = UpdateMeans::of_updates(n, || self.update())?;
+        Ok(self.core.record(&c, u, eps, t0))
     }
     /// Online and target networks, Adam moments.
     fn network_tensors(&self) -> Vec<(String, Tensor)> {
@@ -401,6 +326,18 @@ impl OffPolicyTrainer for QmixTrainer {
         t.extend(var_tensors(&self.target.vars, "target."));
         t.extend(self.opt.state("opt"));
         t
+    }
+    fn load_networks(
+        &mut self,
+        path: &Path,
+        tensors: &HashMap<String, Tensor>,
+        updates: u64,
+    ) -> std::result::Result<(), TrainError> {
+        load_vars(path, &self.online.vars, tensors, "")?;
+        load_vars(path, &self.target.vars, tensors, "target.")?;
+        self.opt
+            .load_state("opt", tensors, updates)
+            .map_err(|r| ckpt_err(path, r))
     }
 }
 
@@ -466,6 +403,8 @@ impl Policy for QmixPolicy {
 mod tests {
     use super::*;
     use crate::learner::Learner;
+    use rand::SeedableRng;
+    use swarmpilot_sim::Scenario;
 
     fn tiny() -> TrainConfig {
         let mut c = TrainConfig {
@@ -532,13 +471,13 @@ mod tests {
         let mut a = QmixTrainer::new(tiny()).unwrap();
         let m1 = a.step().unwrap();
         assert_eq!((m1.iteration, m1.episodes), (1, 4));
-        assert_eq!(m1.env_steps as usize, a.buf.transitions());
+        assert_eq!(m1.env_steps as usize, a.core.buf.transitions());
         assert_eq!(m1.exploration, 1.0);
         assert!(m1.value_loss > 0.0 && m1.value_loss.is_finite());
-        assert_eq!(a.state.updates, 3);
+        assert_eq!(a.core.state.updates, 3);
         a.save_checkpoint(&p).unwrap();
         let m2 = a.step().unwrap();
-        let mut b = QmixTrainer::resume(&p, None).unwrap();
+        let mut b = QmixTrainer::resume_from(&p, None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
         let strip = crate::metrics::without_timing;

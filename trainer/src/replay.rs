@@ -237,7 +237,8 @@ pub struct Collected {
 
 /// The behaviour policy of a collection: given the observations
 /// `[A·OBS_DIM]` of all agents of all envs, fill the env actions `[A·2]`
-/// and the values to store `[A·width]`.
+/// and the values to store `[A·width]`, drawing exploration from `rng`
+/// (the run's generator).
 pub trait Behaviour {
     /// Acts for every agent.
     fn act(
@@ -245,6 +246,7 @@ pub trait Behaviour {
         obs: &[f32],
         env_actions: &mut [f32],
         stored: &mut [f32],
+        rng: &mut rand_chacha::ChaCha8Rng,
     ) -> candle_core::Result<()>;
 }
 
@@ -256,6 +258,7 @@ pub fn collect_episodes(
     seed: u64,
     buf: &mut EpisodeReplay,
     behaviour: &mut dyn Behaviour,
+    rng: &mut rand_chacha::ChaCha8Rng,
 ) -> candle_core::Result<Collected> {
     let (e_n, nu) = (env.n_envs(), env.n_agents());
     let (sd, aw, t_max) = (buf.sd, buf.aw, buf.t_max);
@@ -284,7 +287,7 @@ pub fn collect_episodes(
         if !running.iter().any(|&r| r) {
             break;
         }
-        behaviour.act(env.observations(), &mut env_actions, &mut stored)?;
+        behaviour.act(env.observations(), &mut env_actions, &mut stored, rng)?;
         let step = env
             .step(&env_actions)
             .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
@@ -325,7 +328,13 @@ mod tests {
 
     struct Hover;
     impl Behaviour for Hover {
-        fn act(&mut self, _o: &[f32], a: &mut [f32], s: &mut [f32]) -> candle_core::Result<()> {
+        fn act(
+            &mut self,
+            _o: &[f32],
+            a: &mut [f32],
+            s: &mut [f32],
+            _rng: &mut rand_chacha::ChaCha8Rng,
+        ) -> candle_core::Result<()> {
             a.fill(0.0);
             for (k, v) in s.iter_mut().enumerate() {
                 *v = k as f32;
@@ -340,7 +349,14 @@ mod tests {
         let mut env = VecEnv::new(&sc, 2, 1).unwrap();
         let t = sc.world.episode_steps as usize;
         let mut buf = EpisodeReplay::new(3, t, 3, env.state_dim(), 1);
-        let c = collect_episodes(&mut env, 5, &mut buf, &mut Hover).unwrap();
+        let c = collect_episodes(
+            &mut env,
+            5,
+            &mut buf,
+            &mut Hover,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        )
+        .unwrap();
         // Hovering spends E_max (10 kJ at ≈ 168 W) in 60 s, before the
         // 80-step limit: every UAV is out, the episode is terminal there.
         assert_eq!(c.env_steps, 2 * 60);
@@ -358,7 +374,14 @@ mod tests {
         assert_eq!(b.actions.len(), 64 * 3);
         assert_eq!(&b.actions[..3], &[0.0, 1.0, 2.0]);
         // The ring overwrites the oldest episode.
-        collect_episodes(&mut env, 6, &mut buf, &mut Hover).unwrap();
+        collect_episodes(
+            &mut env,
+            6,
+            &mut buf,
+            &mut Hover,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        )
+        .unwrap();
         assert_eq!(buf.episodes(), 3);
         assert_eq!(buf.position().next, 1);
         // Saved and restored, it samples the same batch.
@@ -400,61 +423,157 @@ pub struct OffPolicyState {
     pub replay: ReplayPos,
 }
 
-/// What an off-policy trainer (QMIX, MADDPG) keeps besides its networks:
-/// the replay buffer, the run's generator and its counters. From these,
-/// [`OffPolicyTrainer`] gives the checkpoint's state, the restore and the
-/// whole [`crate::learner::Learner`] interface.
-pub(crate) trait OffPolicyTrainer {
-    /// The run's configuration.
-    fn cfg(&self) -> &crate::config::TrainConfig;
-    /// The buffer, the generator and the counters.
-    fn parts(&self) -> (&EpisodeReplay, &rand_chacha::ChaCha8Rng, &OffPolicyState);
-    /// The same, to restore into.
-    fn parts_mut(
+/// What every off-policy run holds besides its networks: the config, the
+/// env, the replay buffer, the generator, the counters and the clock.
+pub(crate) struct OffPolicyCore {
+    /// The configuration.
+    pub cfg: crate::config::TrainConfig,
+    /// The envs episodes are collected in.
+    pub env: VecEnv,
+    /// The replay buffer.
+    pub buf: EpisodeReplay,
+    /// Exploration and minibatch sampling.
+    pub rng: rand_chacha::ChaCha8Rng,
+    /// The counters (checkpointed).
+    pub state: OffPolicyState,
+    /// When this process started the run.
+    pub started: std::time::Instant,
+}
+
+impl OffPolicyCore {
+    /// Checks `cfg` (its algorithm must be `algo`), builds its envs and an
+    /// empty buffer of `action_width` stored values per agent, and seeds
+    /// the generator with the run's seed.
+    pub fn new(
+        cfg: crate::config::TrainConfig,
+        algo: crate::config::Algo,
+        action_width: usize,
+    ) -> Result<Self, TrainError> {
+        use rand::SeedableRng;
+        cfg.validate().map_err(TrainError::Config)?;
+        if cfg.algo != algo {
+            return Err(TrainError::Config(format!(
+                "this trainer needs algo = \"{}\", the config says \"{}\"",
+                algo.name(),
+                cfg.algo.name()
+            )));
+        }
+        let sc = swarmpilot_sim::Scenario::load(&cfg.scenario)
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let buf = EpisodeReplay::new(
+            cfg.off_policy.buffer_episodes,
+            sc.world.episode_steps as usize,
+            env.n_agents(),
+            env.state_dim(),
+            action_width,
+        );
+        let rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
+        Ok(OffPolicyCore {
+            cfg,
+            env,
+            buf,
+            rng,
+            state: OffPolicyState::default(),
+            started: std::time::Instant::now(),
+        })
+    }
+
+    /// Collects one iteration's episodes (the env seed of this iteration)
+    /// under `behaviour`, exploring with the run's generator, and counts
+    /// them. Returns them with the number of updates
+    /// due: `updates_per_iteration`, none before `learning_starts` episodes
+    /// are stored.
+    pub fn collect(
         &mut self,
-    ) -> (
-        &mut EpisodeReplay,
-        &mut rand_chacha::ChaCha8Rng,
-        &mut OffPolicyState,
-    );
+        updates_per_iteration: usize,
+        behaviour: &mut dyn Behaviour,
+    ) -> Result<(Collected, usize), TrainError> {
+        let seed = crate::learner::iteration_seed(self.cfg.seed, self.state.iteration);
+        let c = collect_episodes(&mut self.env, seed, &mut self.buf, behaviour, &mut self.rng)?;
+        self.state.count(&c);
+        let due = self.buf.episodes() as u64 >= self.cfg.off_policy.learning_starts;
+        Ok((c, if due { updates_per_iteration } else { 0 }))
+    }
+
+    /// The iteration's record: `c` collected, `u` the updates' means,
+    /// `exploration` the behaviour's ε or noise, begun at `t0`.
+    pub fn record(
+        &self,
+        c: &Collected,
+        u: UpdateMeans,
+        exploration: f64,
+        t0: std::time::Instant,
+    ) -> crate::metrics::IterationMetrics {
+        iteration_record(
+            &self.state,
+            self.env.n_agents(),
+            c,
+            u,
+            exploration,
+            t0.elapsed().as_secs_f64(),
+            self.started.elapsed().as_secs_f64(),
+        )
+    }
+}
+
+/// An off-policy algorithm (QMIX, MADDPG): its networks on an
+/// [`OffPolicyCore`]. Checkpoints, resume and the whole
+/// [`crate::learner::Learner`] interface follow from these methods.
+pub(crate) trait OffPolicyTrainer: Sized {
+    /// A fresh run.
+    fn new(cfg: crate::config::TrainConfig) -> Result<Self, TrainError>;
+    /// The config, env, buffer, generator and counters.
+    fn core(&self) -> &OffPolicyCore;
+    /// The same, to restore into.
+    fn core_mut(&mut self) -> &mut OffPolicyCore;
     /// One iteration (collection + updates).
     fn train_step(&mut self) -> Result<crate::metrics::IterationMetrics, TrainError>;
     /// The checkpoint's tensors: networks and optimiser moments (the
     /// buffer's are added by [`OffPolicyTrainer::write_to`]).
     fn network_tensors(&self) -> Vec<(String, Tensor)>;
+    /// Loads what [`OffPolicyTrainer::network_tensors`] wrote (`updates`:
+    /// the optimiser steps taken).
+    fn load_networks(
+        &mut self,
+        path: &Path,
+        tensors: &HashMap<String, Tensor>,
+        updates: u64,
+    ) -> Result<(), TrainError>;
 
     /// Writes the checkpoint: [`OffPolicyTrainer::network_tensors`], the
     /// replay buffer, the counters and the generator's position.
     fn write_to(&self, path: &Path) -> Result<(), TrainError> {
-        let (buf, rng, state) = self.parts();
+        let core = self.core();
         let mut t = self.network_tensors();
-        t.extend(buf.tensors()?);
-        let mut s = state.clone();
-        s.rng = crate::checkpoint::RngState::of(rng);
-        s.replay = buf.position();
+        t.extend(core.buf.tensors()?);
+        let mut s = core.state.clone();
+        s.rng = crate::checkpoint::RngState::of(&core.rng);
+        s.replay = core.buf.position();
         let json = serde_json::to_string(&s).expect("state serialises");
-        crate::checkpoint::write_checkpoint(path, &t, json, self.cfg())
+        crate::checkpoint::write_checkpoint(path, &t, json, &core.cfg)
     }
 
-    /// Restores the buffer, the generator and the counters `s` read from
-    /// the checkpoint at `path` (the networks are the trainer's to load).
-    fn restore_parts(
-        &mut self,
-        path: &Path,
-        tensors: &HashMap<String, Tensor>,
-        s: OffPolicyState,
-    ) -> Result<(), TrainError> {
-        let (buf, rng, state) = self.parts_mut();
-        buf.load(path, tensors, s.replay)?;
-        *rng = s.rng.restore(path)?;
-        *state = s;
-        Ok(())
+    /// Restores a run from its checkpoint (`episodes` may extend it): the
+    /// networks, the buffer, the generator and the counters, so it goes on
+    /// bit for bit.
+    fn resume_from(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
+        let (cfg, s, tensors) =
+            crate::checkpoint::read_for_resume::<OffPolicyState>(path, episodes)?;
+        let mut t = Self::new(cfg)?;
+        t.load_networks(path, &tensors, s.updates)?;
+        let core = t.core_mut();
+        core.buf.load(path, &tensors, s.replay)?;
+        core.rng = s.rng.restore(path)?;
+        core.state = s;
+        Ok(t)
     }
 }
 
 impl<T: OffPolicyTrainer> crate::learner::Learner for T {
     fn config(&self) -> &crate::config::TrainConfig {
-        self.cfg()
+        &self.core().cfg
     }
     fn step(&mut self) -> Result<crate::metrics::IterationMetrics, TrainError> {
         self.train_step()
@@ -463,10 +582,10 @@ impl<T: OffPolicyTrainer> crate::learner::Learner for T {
         self.write_to(path)
     }
     fn episodes(&self) -> u64 {
-        self.parts().2.episodes
+        self.core().state.episodes
     }
     fn iteration(&self) -> u64 {
-        self.parts().2.iteration
+        self.core().state.iteration
     }
 }
 

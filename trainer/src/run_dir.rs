@@ -11,13 +11,38 @@
 //! `swarmpilot train`, `demo`, `experiment` and `study` all go through
 //! [`create_run`] or [`resume_run`], then [`run_training`].
 
+use crate::config::Algo;
 use crate::config::TrainConfig;
 use crate::error::TrainError;
 use crate::fsutil::write_atomic;
-use crate::learner::{new_learner, resume_learner, Learner};
+use crate::learner::Learner;
+use crate::maddpg::MaddpgTrainer;
+use crate::mappo::MappoTrainer;
 use crate::metrics::IterationMetrics;
+use crate::qmix::QmixTrainer;
+use crate::replay::OffPolicyTrainer;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+
+/// A fresh run of the config's algorithm.
+pub fn new_learner(cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
+    Ok(match cfg.algo {
+        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::new(cfg)?),
+        Algo::Qmix => Box::new(QmixTrainer::new(cfg)?),
+        Algo::Maddpg => Box::new(MaddpgTrainer::new(cfg)?),
+    })
+}
+
+/// Resumes the run of a checkpoint (its algorithm is in its config);
+/// `episodes` may extend the budget.
+pub fn resume_learner(path: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, TrainError> {
+    let cfg = crate::checkpoint::read_config(path)?;
+    Ok(match cfg.algo {
+        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::resume(path, episodes)?),
+        Algo::Qmix => Box::new(QmixTrainer::resume_from(path, episodes)?),
+        Algo::Maddpg => Box::new(MaddpgTrainer::resume_from(path, episodes)?),
+    })
+}
 
 /// The checkpoint of a run directory.
 pub fn checkpoint_path(dir: &Path) -> PathBuf {

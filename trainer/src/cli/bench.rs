@@ -169,7 +169,7 @@ fn bench_train(a: TrainBenchArgs) -> Result<(), CliError> {
     cfg.seed = a.seed;
     cfg.validate().map_err(CliError::Input)?;
     let t0 = Instant::now();
-    let mut t = crate::learner::new_learner(cfg)?;
+    let mut t = crate::run_dir::new_learner(cfg)?;
     let setup_s = t0.elapsed().as_secs_f64();
     let (mut rollout_s, mut update_s, mut last) = (0.0, 0.0, None);
     while !t.done() {
