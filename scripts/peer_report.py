@@ -2,6 +2,9 @@
 the runs scripts/peer.sh made.
 
 Usage: python scripts/peer_report.py RUNS_DIR OUT_DIR   (needs matplotlib)
+       python scripts/peer_report.py --levels STUDY_DIR SCENARIO
+         (a `swarmpilot study` directory: each arm's env steps to the same levels,
+         from its runs' metrics.jsonl and the study's random and greedy references)
 """
 
 from __future__ import annotations
@@ -243,5 +246,38 @@ def main(runs, out_dir):
     print("\n".join(md))
 
 
+def levels(study, sc):
+    """Each arm of a study: env steps until its training return reaches L(p)."""
+    import glob
+
+    summary = json.load(open(os.path.join(study, "summary.json")))
+    rr = summary[f"{sc}/random"]["episode_return"]["mean"]
+    rg = summary[f"{sc}/greedy"]["episode_return"]["mean"]
+    print(f"{study}: R_rand = {rr:.1f}, R_greedy = {rg:.1f}\n")
+    print("| arm | delay (s) | " + " | ".join(f"L({p}) = {rr + p * (rg - rr):.1f}" for p in LEVELS) + " |")
+    print("|---|---|" + "---|" * len(LEVELS))
+    import tomllib
+
+    spec = tomllib.load(open(os.path.join(study, "study.toml"), "rb"))
+    for arm in [a["name"] for a in spec["arm"] if a["scenario"] == sc and "policy" not in a]:
+        runs = sorted(glob.glob(os.path.join(study, "runs", arm, "*", "metrics.jsonl")))
+        if not runs or arm not in summary:
+            continue
+        ms = [read_jsonl(r) for r in runs]
+        d = summary[arm]["mean_inspection_delay_s"]
+        cells = []
+        for p in LEVELS:
+            got = [x for x in (samples_to_reach(m, rr + p * (rg - rr)) for m in ms) if x is not None]
+            if got:
+                m, ci, n = mean_ci(got)
+                cells.append(f"{fmt(m, ci, n, 0)} ({n}/{len(ms)})")
+            else:
+                cells.append(f"not reached (0/{len(ms)})")
+        print(f"| {arm} | {fmt(d['mean'], d['ci95'], len(ms), 2)} | " + " | ".join(cells) + " |")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    if sys.argv[1] == "--levels":
+        levels(sys.argv[2], sys.argv[3])
+    else:
+        main(sys.argv[1], sys.argv[2])

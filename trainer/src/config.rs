@@ -362,7 +362,9 @@ pub struct TrainConfig {
     /// agree to float rounding. QMIX's and MADDPG's networks always use the
     /// fused dense layer.
     pub kernels: crate::model::ops::Kernels,
-    /// Actor learning rate η (Table I).
+    /// Actor learning rate η (Table I: 3e-4). 7e-4 reaches the return
+    /// levels 31–44 % sooner, with mixed final policies
+    /// (results/peer/README.md).
     pub actor_lr: f64,
     /// Critic learning rate.
     pub critic_lr: f64,
