@@ -367,7 +367,7 @@ fn redundancy_counts_pairs_closing_on_one_fault() {
 fn reset_env_starts_the_episode_auto_reset_would() {
     let mut sc = Scenario::load("3x8").unwrap();
     sc.world.episode_steps = 5;
-    let act = vec![0.25f32, 1.0].repeat(sc.n_uavs * 2);
+    let act = [0.25f32, 1.0].repeat(sc.n_uavs * 2);
     let mut auto = VecEnv::new(&sc, 2, 1).unwrap();
     let mut frozen = VecEnv::new(&sc, 2, 1).unwrap();
     frozen.set_autoreset(false);
