@@ -362,11 +362,12 @@ pub struct TrainConfig {
     /// agree to float rounding. QMIX's and MADDPG's networks always use the
     /// fused dense layer.
     pub kernels: crate::model::ops::Kernels,
-    /// Actor learning rate η (Table I: 3e-4). 7e-4 reaches the return
-    /// levels 31–44 % sooner, with mixed final policies
-    /// (results/peer/README.md).
+    /// Actor learning rate η: 7e-4 (default since results/peer: the peer
+    /// MAPPO's step size reaches the return levels 29–44 % sooner for MAPPO
+    /// and MAPPO-LLM on every scenario, final policies as good) or Table
+    /// I's 3e-4.
     pub actor_lr: f64,
-    /// Critic learning rate.
+    /// Critic learning rate (7e-4, as the actor's).
     pub critic_lr: f64,
     /// Adam's ε (on-policy: 1e-5).
     pub adam_eps: f64,
@@ -453,8 +454,8 @@ impl Default for TrainConfig {
             rollout_steps: 0,
             env_threads: 1,
             kernels: crate::model::ops::Kernels::Fused,
-            actor_lr: 3e-4,
-            critic_lr: 3e-4,
+            actor_lr: 7e-4,
+            critic_lr: 7e-4,
             adam_eps: 1e-5,
             gamma: 0.97,
             gae_lambda: 0.95,
