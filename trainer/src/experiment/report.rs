@@ -2,6 +2,7 @@
 //! runs have finished, with the planners on the same episodes.
 
 use super::plan::{read_experiment, sanitize};
+use super::runner::read_result;
 use super::{ablation_effect, Experiment, PlannedRun, ABLATIONS};
 use crate::error::{io_at as io, TrainError};
 use crate::evaluation::{eval_json, fly};
@@ -27,13 +28,9 @@ fn load_finished(dir: &Path, exp: &Experiment) -> Result<Vec<Finished>, TrainErr
     let mut out = Vec::new();
     for r in &exp.runs {
         let rd = dir.join(&r.dir);
-        let rp = rd.join("result.json");
-        if !rp.exists() {
+        let Some(result) = read_result(&rd)? else {
             continue;
-        }
-        let text = std::fs::read_to_string(&rp).map_err(io(&rp))?;
-        let result: Value = serde_json::from_str(&text)
-            .map_err(|e| TrainError::Config(format!("{}: {e}", rp.display())))?;
+        };
         out.push(Finished {
             run: r.clone(),
             result,

@@ -15,6 +15,19 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use swarmpilot_sim::Scenario;
 
+/// A run's `result.json` (what [`run_one`] writes last), or `None` while
+/// the run is unfinished.
+pub fn read_result(run_dir: &Path) -> Result<Option<Value>, TrainError> {
+    let rp = run_dir.join("result.json");
+    if !rp.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&rp).map_err(io(&rp))?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| TrainError::Config(format!("{}: {e}", rp.display())))
+}
+
 /// `swarmpilot experiment --run-one`: trains (or resumes) the run in `dir`, evaluates it and
 /// writes `result.json`.
 pub fn run_one(dir: &Path) -> Result<(), TrainError> {

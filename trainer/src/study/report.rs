@@ -7,6 +7,7 @@ use crate::error::{io_at as io, TrainError};
 use crate::evaluation::{eval_json, load_policy};
 use crate::experiment::plan::sanitize;
 use crate::experiment::report::fmt_ci;
+use crate::experiment::runner::read_result;
 use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
 use crate::plot::{self, Band, Comparison, Metric, Reference, RunSet, XAxis};
@@ -100,13 +101,9 @@ fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, TrainEr
     }
     for seed in 0..arm.seeds(spec) {
         let rd = dir.join(format!("runs/{}/seed{seed}", arm.name));
-        let rp = rd.join("result.json");
-        if !rp.exists() {
+        let Some(v) = read_result(&rd)? else {
             continue;
-        }
-        let text = std::fs::read_to_string(&rp).map_err(io(&rp))?;
-        let v: Value = serde_json::from_str(&text)
-            .map_err(|e| TrainError::Config(format!("{}: {e}", rp.display())))?;
+        };
         let ev = v
             .get("eval")
             .and_then(Value::as_object)
