@@ -5,8 +5,16 @@
 //!     [--base-port 14540] [--rate 1] [--report bridge.json]
 //! ```
 //! Vehicle `i` (system `i + 1`) is heard on `127.0.0.1:base-port + i`.
-//! Exit status 0 when every vehicle landed or was lost, 1 when stopped
-//! (signal, `--max-time`) before that, 2 on bad input.
+//!
+//! Exit status (the report's `outcome` and `exit_code` say the same, with
+//! a reason per vehicle):
+//! - 0: the mission ran and every vehicle landed or was lost;
+//! - 1: stopped by a signal first;
+//! - 2: bad input (arguments, blob, scenario, state file);
+//! - 3: nothing flew: no vehicle ever took off (every vehicle refused,
+//!   lost or silent before the mission);
+//! - 4: `--max-time` ran out with the mission unfinished;
+//! - 5: no vehicle was heard within `--connect-timeout`.
 
 use clap::Parser;
 use std::path::PathBuf;
@@ -60,6 +68,11 @@ struct Args {
     /// Write the bridge's view of the mission here (JSON).
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Mission journal: a bridge restarted with the same file (same
+    /// scenario, seed and blob) goes on with the unfinished mission, taking
+    /// over the vehicles where they are; written atomically as it goes.
+    #[arg(long)]
+    state: Option<PathBuf>,
     /// A vehicle silent this long is lost (s).
     #[arg(long, default_value_t = 3.0)]
     lost_after: f64,
@@ -88,11 +101,7 @@ struct Args {
 
 fn main() -> ExitCode {
     match run(Args::parse()) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => {
-            eprintln!("swarmpilot-bridge: stopped before every vehicle had landed or was lost");
-            ExitCode::from(1)
-        }
+        Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("swarmpilot-bridge: {e}");
             ExitCode::from(2)
@@ -130,8 +139,8 @@ fn seconds(name: &str, v: f64) -> Result<Duration, String> {
     }
 }
 
-/// Flies the mission; `Ok(false)` if it stopped before the end.
-fn run(a: Args) -> Result<bool, String> {
+/// Flies the mission; `Ok(exit status)` of how it ended.
+fn run(a: Args) -> Result<u8, String> {
     let sc = Scenario::load(&a.scenario).map_err(|e| e.to_string())?;
     let bytes =
         std::fs::read(&a.blob).map_err(|e| format!("cannot read {}: {e}", a.blob.display()))?;
@@ -171,6 +180,7 @@ fn run(a: Args) -> Result<bool, String> {
         max_wall: seconds("--max-time", a.max_time)?,
         signing_key,
         report: a.report.clone(),
+        state: a.state.clone(),
         verbose: a.verbose,
         ..BridgeConfig::default()
     };
@@ -200,8 +210,8 @@ fn run(a: Args) -> Result<bool, String> {
         .map(|v| v.system_id)
         .collect();
     eprintln!(
-        "swarmpilot-bridge: {} groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step{}",
-        if r.complete { "done:" } else { "stopped:" },
+        "swarmpilot-bridge: {:?}: groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step{}",
+        r.outcome,
         r.grouping_source.unwrap_or("-"),
         r.coverage_rate,
         r.inspected,
@@ -216,5 +226,21 @@ fn run(a: Args) -> Result<bool, String> {
             format!(", lost vehicles {lost:?}")
         }
     );
-    Ok(r.complete)
+    for v in &r.vehicles {
+        if let Some(why) = &v.reason {
+            eprintln!("swarmpilot-bridge: vehicle {}: {why}", v.system_id);
+        }
+    }
+    if r.exit_code != 0 {
+        eprintln!(
+            "swarmpilot-bridge: exit {} ({:?}){}",
+            r.exit_code,
+            r.outcome,
+            a.report
+                .as_ref()
+                .map(|p| format!(", see {}", p.display()))
+                .unwrap_or_default()
+        );
+    }
+    Ok(r.exit_code)
 }

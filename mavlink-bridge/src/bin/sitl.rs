@@ -2,6 +2,7 @@
 //!
 //! ```text
 //! swarmpilot-sitl --scenario 3x8 --seed 0 [--speedup 10] [--base-port 14540] \
+//!     [--autopilot px4[,ardupilot…]] [--uptime 60] [--reboot 2@15] \
 //!     [--report truth.json] [--exit-when-done]
 //! ```
 //! Vehicle `i` is system `i + 1`, component 1, and sends to
@@ -44,9 +45,16 @@ struct Args {
     /// Exit once every vehicle that flew has landed or disarmed.
     #[arg(long)]
     exit_when_done: bool,
-    /// Autopilot to impersonate (mode numbers and autopilot id).
-    #[arg(long, value_enum, default_value_t = Autopilot::Ardupilot)]
-    autopilot: Autopilot,
+    /// Autopilot to impersonate (mode numbers and autopilot id). A list
+    /// (`px4,ardupilot`) makes a mixed fleet: vehicle i gets entry i mod
+    /// its length.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "ardupilot")]
+    autopilot: Vec<Autopilot>,
+    /// The vehicles have been up this long when the SITL starts (s): with at
+    /// least --boot-time their pre-arm checks pass and their streams flow
+    /// at the defaults, as when the bridge starts long after the autopilots.
+    #[arg(long, default_value_t = 0.0)]
+    uptime: f32,
     /// Where the area's south-west corner is: LAT,LON,ALT or LAT,LON,ALT,ROTATION
     /// (degrees, metres AMSL, bearing of the area's y axis in degrees).
     #[arg(long, alias = "home", value_parser = Anchor::parse)]
@@ -77,6 +85,11 @@ struct Args {
     /// setpoint): it crashes and falls silent.
     #[arg(long, value_parser = parse_kill)]
     kill: Vec<Injection>,
+    /// Reboot vehicle SYS at mission time T (SYS@T): it is put down where it
+    /// is, disarmed, silent for 2 s, then boots again (new boot time, EKF
+    /// origin and home where it stands, default streams).
+    #[arg(long, value_parser = parse_reboot)]
+    reboot: Vec<Injection>,
     /// Cut vehicle SYS's link from mission time T0 to T1 (SYS@T0-T1); it keeps flying.
     #[arg(long, value_parser = parse_outage)]
     outage: Vec<Injection>,
@@ -103,6 +116,14 @@ fn parse_time(s: &str) -> Result<f32, String> {
 fn parse_kill(s: &str) -> Result<Injection, String> {
     let (sys, t) = parse_sys_at(s)?;
     Ok(Injection::Kill {
+        sys,
+        at_s: parse_time(t)?,
+    })
+}
+
+fn parse_reboot(s: &str) -> Result<Injection, String> {
+    let (sys, t) = parse_sys_at(s)?;
+    Ok(Injection::Reboot {
         sys,
         at_s: parse_time(t)?,
     })
@@ -150,10 +171,14 @@ fn run(a: Args) -> Result<(), String> {
             a.base_port, sc.n_uavs
         ));
     }
-    let injections: Vec<Injection> = a.kill.iter().chain(&a.outage).copied().collect();
+    let injections: Vec<Injection> = (a.kill.iter().chain(&a.reboot).chain(&a.outage))
+        .copied()
+        .collect();
     for inj in &injections {
         let sys = match *inj {
-            Injection::Kill { sys, .. } | Injection::Outage { sys, .. } => sys,
+            Injection::Kill { sys, .. }
+            | Injection::Reboot { sys, .. }
+            | Injection::Outage { sys, .. } => sys,
         };
         if sys == 0 || usize::from(sys) > sc.n_uavs {
             return Err(format!(
@@ -169,16 +194,29 @@ fn run(a: Args) -> Result<(), String> {
     if !(a.boot_time.is_finite() && a.boot_time >= 0.0) {
         return Err(format!("--boot-time {}: expected seconds ≥ 0", a.boot_time));
     }
+    if !(a.uptime.is_finite() && (0.0..=1e6).contains(&a.uptime)) {
+        return Err(format!(
+            "--uptime {}: expected seconds in [0, 1e6]",
+            a.uptime
+        ));
+    }
+    let first = a.autopilot.first().copied().unwrap_or(Autopilot::Ardupilot);
     let base = if a.lenient {
-        SitlConfig::lenient(a.autopilot)
+        SitlConfig::lenient(first)
     } else {
         SitlConfig {
-            autopilot: a.autopilot,
+            autopilot: first,
             boot_s: a.boot_time,
             ..SitlConfig::default()
         }
     };
     let cfg = SitlConfig {
+        fleet: if a.autopilot.len() > 1 {
+            a.autopilot.clone()
+        } else {
+            Vec::new()
+        },
+        uptime_s: a.uptime,
         setpoint_timeout_s: a.setpoint_timeout,
         gcs_timeout_s: a.gcs_timeout,
         sysid_mygcs: a.sysid_mygcs,

@@ -40,7 +40,10 @@
 //! through the mission's [`Anchor`]. Velocity setpoints are rotated back
 //! into each vehicle's NED frame.
 
-use super::{mission_grouping, BridgeConfig, BridgeReport, BridgeVehicle, Phase};
+mod journal;
+pub use journal::{JournalError, JOURNAL_VERSION};
+
+use super::{mission_grouping, BridgeConfig, BridgeReport, BridgeVehicle, Outcome, Phase};
 use crate::geo::Anchor;
 use crate::link::LinkStats;
 use crate::mission::{Mission, VehicleState};
@@ -85,6 +88,20 @@ pub const HOME_RADIUS_M: f32 = 1.0;
 pub const AUTOPILOT_COMPONENT: u8 = 1;
 /// Longest back-off after a refusal, in multiples of the retry interval.
 pub const MAX_BACKOFF_RETRIES: u32 = 16;
+/// A vehicle whose clock (`time_boot_ms`) runs back by more than this has
+/// rebooted (ms of its clock); smaller steps back are reordered packets,
+/// which are dropped.
+pub const REBOOT_CLOCK_JUMP_MS: u32 = 2_000;
+/// A vehicle on the ground (rebooted, or landed by its own failsafe while
+/// the mission runs) is launched again only with at least this fraction
+/// of its energy left.
+pub const RELAUNCH_MIN_ENERGY: f32 = 0.25;
+/// Climb rate the bridge asks of a vehicle it takes over below the
+/// mission altitude, per metre of altitude error (1/s), and its bound
+/// (m/s).
+pub const TAKEOVER_CLIMB_GAIN: f32 = 1.0;
+/// See [`TAKEOVER_CLIMB_GAIN`].
+pub const TAKEOVER_CLIMB_MAX_MPS: f32 = 1.5;
 
 /// What [`Bridge::handle`] made of a message (for the link's counters).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -106,6 +123,9 @@ pub enum Status {
     Complete,
     /// No vehicle was heard within the connect timeout.
     NoVehicles,
+    /// Before the mission, every vehicle heard fell silent for the connect
+    /// timeout, none having taken off.
+    NothingFlew,
     /// `max_wall` has passed.
     TimedOut,
 }
@@ -122,14 +142,18 @@ enum Want {
     Battery,
     /// EXTENDED_SYS_STATE (the landed state; optional).
     LandedState,
+    /// HOME_POSITION (where it returns to; optional: without it, where the
+    /// bridge first saw it).
+    Home,
 }
 
 impl Want {
-    const ALL: [Want; 4] = [
+    const ALL: [Want; 5] = [
         Want::Position,
         Want::Origin,
         Want::Battery,
         Want::LandedState,
+        Want::Home,
     ];
 
     fn required(self) -> bool {
@@ -151,6 +175,10 @@ impl Want {
             ),
             Want::Battery => interval(147.0, STATUS_INTERVAL_US),
             Want::LandedState => interval(245.0, STATUS_INTERVAL_US),
+            Want::Home => (
+                MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                [242.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
         }
     }
 }
@@ -185,8 +213,27 @@ pub struct Vehicle {
     pub rejoins: u32,
     /// Its phase.
     pub phase: Phase,
-    /// Its autopilot, from its heartbeat.
-    pub autopilot: Autopilot,
+    /// Its autopilot, from its autopilot's own heartbeat (`None` until
+    /// then: no mode or arming command goes out before it is known).
+    pub autopilot: Option<Autopilot>,
+    /// Times it rebooted (its clock ran back).
+    pub reboots: u32,
+    /// Times the bridge took it over in the air (a bridge restarted, or a
+    /// vehicle found flying).
+    pub takeovers: u32,
+    /// It has been in the air under this bridge (or a bridge whose state it
+    /// resumed).
+    pub took_off: bool,
+    /// The last command it refused, and how.
+    pub last_refusal: Option<String>,
+    /// The last STATUSTEXT it sent.
+    pub last_statustext: Option<String>,
+    /// Energy it spent before its last reboot (J): BATTERY_STATUS counts
+    /// from boot.
+    pub energy_base_j: f32,
+    /// Its clock plus this is mission time (ms); set at the mission start,
+    /// or when it joins the mission later (late, rebooted).
+    pub clock_offset_ms: Option<i64>,
     /// Motors armed, from its heartbeat.
     pub armed: bool,
     /// Its custom mode, from its heartbeat.
@@ -214,8 +261,12 @@ pub struct Vehicle {
     pub prearm_ok: Option<bool>,
     /// Its landed state, from EXTENDED_SYS_STATE.
     pub landed_state: Option<MavLandedState>,
-    /// Its first position: where it returns to.
+    /// Where it returns to: its autopilot's HOME_POSITION (the first one
+    /// heard; a reboot's new home does not replace it), else its first
+    /// position.
     pub home: Option<Vec2>,
+    /// `home` came from HOME_POSITION or a resumed state file.
+    pub home_fixed: bool,
     /// Why it was sent home.
     pub return_reason: Option<&'static str>,
     /// Commands retransmitted for want of an ACK.
@@ -246,7 +297,14 @@ impl Vehicle {
             lost_events: 0,
             rejoins: 0,
             phase: Phase::Waiting,
-            autopilot: Autopilot::Ardupilot,
+            autopilot: None,
+            reboots: 0,
+            takeovers: 0,
+            took_off: false,
+            last_refusal: None,
+            last_statustext: None,
+            energy_base_j: 0.0,
+            clock_offset_ms: None,
             armed: false,
             custom_mode: 0,
             origin: None,
@@ -262,6 +320,7 @@ impl Vehicle {
             prearm_ok: None,
             landed_state: None,
             home: None,
+            home_fixed: false,
             return_reason: None,
             retransmissions: 0,
             refusals: 0,
@@ -279,13 +338,25 @@ impl Vehicle {
 
     /// Its flight mode, as its heartbeat states it.
     pub fn mode(&self) -> Option<FlightMode> {
-        self.autopilot.mode_of(self.custom_mode)
+        self.autopilot?.mode_of(self.custom_mode)
     }
 
-    /// Remaining energy as a fraction of `e_max`: BATTERY_STATUS's energy,
-    /// else its percentage, else full.
+    /// A PX4 vehicle (by its heartbeat).
+    pub fn px4(&self) -> bool {
+        self.autopilot == Some(Autopilot::Px4)
+    }
+
+    /// Energy spent since the mission's first boot (J), where
+    /// BATTERY_STATUS reports it.
+    pub fn energy_spent_j(&self) -> Option<f32> {
+        self.energy_used_j.map(|u| u + self.energy_base_j)
+    }
+
+    /// Remaining energy as a fraction of `e_max`: BATTERY_STATUS's energy
+    /// (plus what it spent before a reboot), else its percentage, else
+    /// full.
     pub fn energy_frac(&self, e_max: f32) -> f32 {
-        match (self.energy_used_j, self.battery_pct) {
+        match (self.energy_spent_j(), self.battery_pct) {
             (Some(u), _) => (1.0 - u / e_max).clamp(0.0, 1.0),
             (None, Some(p)) => (f32::from(p) / 100.0).clamp(0.0, 1.0),
             _ => 1.0,
@@ -307,6 +378,42 @@ impl Vehicle {
     /// air by its landed state.
     fn down(&self) -> bool {
         !self.armed && self.landed_state != Some(MavLandedState::MAV_LANDED_STATE_IN_AIR)
+    }
+
+    /// In the air by its telemetry: armed and above [`AIRBORNE_M`], or its
+    /// landed state says so.
+    fn in_air(&self) -> bool {
+        use MavLandedState::*;
+        self.armed
+            && (self.alt > AIRBORNE_M
+                || matches!(
+                    self.landed_state,
+                    Some(MAV_LANDED_STATE_IN_AIR | MAV_LANDED_STATE_TAKEOFF)
+                ))
+    }
+
+    /// Its clock ran back: it rebooted. Everything it knew of the link is
+    /// gone (streams, origin, home as the autopilot set it anew); the
+    /// bridge keeps its mission home, the energy it spent, and re-aligns
+    /// its mission clock when it reports again.
+    fn rebooted(&mut self, now: Duration) {
+        self.reboots += 1;
+        self.energy_base_j += self.energy_used_j.take().unwrap_or(0.0);
+        self.origin = None;
+        self.origin_amsl_m = None;
+        self.have_pos = false;
+        self.local = None;
+        self.wants = [false; Want::ALL.len()];
+        self.prearm_ok = None;
+        self.landed_state = None;
+        self.armed = false;
+        self.streaming_since_ms = None;
+        self.clock_offset_ms = None;
+        self.setpoint = [0.0; 2];
+        self.last_statustext = Some("rebooted (its clock ran back)".into());
+        if self.phase != Phase::Waiting {
+            self.enter(Phase::Preparing, now);
+        }
     }
 
     fn due(&self, now: Duration) -> bool {
@@ -335,6 +442,7 @@ impl Vehicle {
         self.time_ms = p.time_boot_ms;
         self.have_pos = true;
         self.track.record(p.time_boot_ms as f32 / 1000.0, self.pos);
+        // Where it was first seen, until its HOME_POSITION arrives.
         self.home.get_or_insert(self.pos);
     }
 }
@@ -357,8 +465,10 @@ pub struct Bridge<'p> {
     groups: Option<Grouping>,
     grouping_source: Option<&'static str>,
     grouping_error: Option<String>,
-    t0_ms: Option<u32>,
+    mission_started: bool,
     mission_time_s: f32,
+    journal_due: bool,
+    next_journal: Duration,
     send_home: Option<&'static str>,
     new_pos: bool,
     next_tick: Duration,
@@ -397,8 +507,10 @@ impl<'p> Bridge<'p> {
             groups: None,
             grouping_source: None,
             grouping_error: None,
-            t0_ms: None,
+            mission_started: false,
             mission_time_s: 0.0,
+            journal_due: false,
+            next_journal: Duration::ZERO,
             send_home: None,
             new_pos: false,
             next_tick: Duration::ZERO,
@@ -477,17 +589,38 @@ impl<'p> Bridge<'p> {
                         .base_mode
                         .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                     tr.custom_mode = hb.custom_mode;
-                    tr.autopilot = match hb.autopilot {
+                    tr.autopilot = Some(match hb.autopilot {
                         MavAutopilot::MAV_AUTOPILOT_PX4 => Autopilot::Px4,
                         _ => Autopilot::Ardupilot,
-                    };
+                    });
                 }
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
+                let last = tr.time_ms;
+                if p.time_boot_ms.saturating_add(REBOOT_CLOCK_JUMP_MS) < last {
+                    tr.rebooted(now);
+                    self.journal_due = true;
+                    let (sys, ms) = (tr.sys, p.time_boot_ms);
+                    self.log.push(format!(
+                        "vehicle {sys} rebooted: clock {last} ms -> {ms} ms"
+                    ));
+                } else if p.time_boot_ms < last {
+                    return Handled::Used; // reordered: older than what we have
+                }
+                tr.time_ms = p.time_boot_ms;
                 tr.local = Some(p.clone());
                 tr.wants[0] = true;
                 tr.locate(&anchor);
                 self.new_pos = true;
+            }
+            MavMessage::HOME_POSITION(h) => {
+                if !tr.home_fixed {
+                    let lat = f64::from(h.latitude) * 1e-7;
+                    let lon = f64::from(h.longitude) * 1e-7;
+                    tr.home = Some(anchor.mission_of_geodetic(lat, lon));
+                    tr.home_fixed = true;
+                }
+                tr.wants[Want::Home as usize] = true;
             }
             MavMessage::GPS_GLOBAL_ORIGIN(o) => {
                 let lat = f64::from(o.latitude) * 1e-7;
@@ -520,6 +653,7 @@ impl<'p> Bridge<'p> {
             MavMessage::STATUSTEXT(t) => {
                 let text = t.text.to_str().unwrap_or("?").trim_end_matches('\0');
                 let line = format!("vehicle {}: {text}", tr.sys);
+                tr.last_statustext = Some(text.to_string());
                 self.log.push(line);
             }
             MavMessage::COMMAND_ACK(a) => {
@@ -539,7 +673,9 @@ impl<'p> Bridge<'p> {
                         tr.refusals += 1;
                         tr.backoff_retries = (tr.backoff_retries * 2).clamp(1, MAX_BACKOFF_RETRIES);
                         tr.next_send = now + retry * tr.backoff_retries;
-                        let line = format!("vehicle {}: {:?} answered {r:?}", tr.sys, a.command);
+                        let what = format!("{:?} answered {r:?}", a.command);
+                        let line = format!("vehicle {}: {what}", tr.sys);
+                        tr.last_refusal = Some(what);
                         // An optional stream the vehicle does not give is
                         // not asked for again.
                         if matches!(r, MAV_RESULT_UNSUPPORTED | MAV_RESULT_DENIED) {
@@ -553,9 +689,7 @@ impl<'p> Bridge<'p> {
                     }
                 }
             }
-            MavMessage::GLOBAL_POSITION_INT(_)
-            | MavMessage::ATTITUDE(_)
-            | MavMessage::HOME_POSITION(_) => {}
+            MavMessage::GLOBAL_POSITION_INT(_) | MavMessage::ATTITUDE(_) => {}
             _ => return Handled::Unhandled,
         }
         Handled::Used
@@ -587,6 +721,7 @@ impl<'p> Bridge<'p> {
             } else if self.mission_time_s >= self.sc.episode_s() {
                 self.send_home = Some("horizon");
             }
+            self.journal_due |= self.send_home.is_some();
         }
         if now >= self.next_tick {
             let tick = Duration::from_secs_f64(1.0 / self.cfg.rate_hz.max(1e-3));
@@ -612,6 +747,19 @@ impl<'p> Bridge<'p> {
         if !heard_any && now > self.cfg.connect_timeout {
             return Status::NoVehicles;
         }
+        // Before the mission, every vehicle heard fell silent and stayed so
+        // for the connect timeout: nothing will fly.
+        let gone = |t: &Vehicle| {
+            t.heard
+                .is_none_or(|h| t.lost && now.saturating_sub(h) > self.cfg.connect_timeout)
+        };
+        if heard_any
+            && self.groups.is_none()
+            && !self.vehicles.iter().any(|t| t.took_off)
+            && self.vehicles.iter().all(gone)
+        {
+            return Status::NothingFlew;
+        }
         let settled = self
             .vehicles
             .iter()
@@ -625,8 +773,62 @@ impl<'p> Bridge<'p> {
         }
     }
 
-    /// The bridge's report; `links[i]` is what vehicle `i`'s link saw.
-    pub fn report(&self, complete: bool, links: &[LinkStats]) -> BridgeReport {
+    /// How the run ended, from its last `status` (`stopped`: by a signal
+    /// while running): a run in which no vehicle took off is
+    /// [`Outcome::NothingFlew`] however it ended, unless no vehicle was
+    /// heard at all.
+    pub fn outcome(&self, status: Status, stopped: bool) -> Outcome {
+        let flew = self.vehicles.iter().any(|t| t.took_off);
+        match status {
+            Status::NoVehicles => Outcome::NoVehicles,
+            _ if !flew && !stopped => Outcome::NothingFlew,
+            Status::Complete => Outcome::Completed,
+            Status::NothingFlew => Outcome::NothingFlew,
+            Status::Running => Outcome::Stopped,
+            Status::TimedOut => Outcome::TimedOut,
+        }
+    }
+
+    /// Why vehicle `i` did not end the mission landed, in one line (`None`
+    /// when it did).
+    fn reason(&self, i: usize) -> Option<String> {
+        let t = &self.vehicles[i];
+        let tail = || {
+            let mut s = String::new();
+            if let Some(r) = &t.last_refusal {
+                s += &format!("; last refusal: {r}");
+            }
+            if let Some(x) = &t.last_statustext {
+                s += &format!("; last STATUSTEXT: {x:?}");
+            }
+            s
+        };
+        if t.heard.is_none() {
+            let port = u32::from(self.cfg.base_port) + i as u32;
+            return Some(format!("never heard on 127.0.0.1:{port}"));
+        }
+        if t.autopilot.is_none() {
+            return Some(format!(
+                "no heartbeat from its autopilot (component {AUTOPILOT_COMPONENT}): its kind, and so its modes, unknown{}",
+                tail()
+            ));
+        }
+        if t.lost {
+            return Some(format!("lost in phase {:?}{}", t.phase, tail()));
+        }
+        if !t.took_off {
+            return Some(format!("never took off (phase {:?}){}", t.phase, tail()));
+        }
+        if t.phase != Phase::Landed {
+            return Some(format!("still {:?} when the run ended{}", t.phase, tail()));
+        }
+        None
+    }
+
+    /// The bridge's report of a run that ended as `outcome`; `links[i]` is
+    /// what vehicle `i`'s link saw.
+    pub fn report(&self, outcome: Outcome, links: &[LinkStats]) -> BridgeReport {
+        let complete = outcome == Outcome::Completed;
         let o = fault_outcome(
             &self.faults,
             &self.done_t,
@@ -637,6 +839,8 @@ impl<'p> Bridge<'p> {
             scenario: self.sc.name.clone(),
             seed: self.seed,
             blob_crc32: self.policy.info().crc32,
+            outcome,
+            exit_code: outcome.exit_code(),
             complete,
             mission_time_s: self.mission_time_s,
             n_faults: self.faults.len(),
@@ -644,7 +848,11 @@ impl<'p> Bridge<'p> {
             coverage_rate: o.coverage_rate,
             mean_inspection_delay_s: o.mean_inspection_delay_s,
             horizon_s: o.horizon_s,
-            energy_j: self.vehicles.iter().filter_map(|t| t.energy_used_j).sum(),
+            energy_j: self
+                .vehicles
+                .iter()
+                .filter_map(Vehicle::energy_spent_j)
+                .sum(),
             grouping_source: self.grouping_source,
             grouping_error: self.grouping_error.clone(),
             control_ticks: self.control_ticks,
@@ -665,7 +873,13 @@ impl<'p> Bridge<'p> {
                     lost: t.lost || t.heard.is_none(),
                     lost_events: t.lost_events,
                     rejoins: t.rejoins,
-                    energy_j: t.energy_used_j,
+                    reboots: t.reboots,
+                    takeovers: t.takeovers,
+                    took_off: t.took_off,
+                    reason: self.reason(i),
+                    last_refusal: t.last_refusal.clone(),
+                    last_statustext: t.last_statustext.clone(),
+                    energy_j: t.energy_spent_j(),
                     battery_pct: t.battery_pct,
                     return_reason: t.return_reason,
                     group: self.groups.as_ref().map_or(0, |g| g.label(i)),
@@ -704,16 +918,8 @@ impl<'p> Bridge<'p> {
     fn count_inspections(&mut self) {
         let h = self.sc.world.altitude_m;
         let emax = self.sc.uav.e_max_j;
-        let t_now_ms = self
-            .vehicles
-            .iter()
-            .filter(|t| t.have_pos)
-            .map(|t| t.time_ms)
-            .max();
-        let t_end = match (self.t0_ms, t_now_ms) {
-            (Some(t0), Some(t)) => t.saturating_sub(t0) as f32 / 1000.0,
-            _ => 0.0,
-        };
+        self.advance_clock();
+        let t_end = self.mission_time_s;
         let ux: Vec<f32> = self.vehicles.iter().map(|t| t.pos[0]).collect();
         let uy: Vec<f32> = self.vehicles.iter().map(|t| t.pos[1]).collect();
         let active: Vec<bool> = self
@@ -748,10 +954,32 @@ impl<'p> Bridge<'p> {
             self.done_by[f] = Some(sys);
             self.log
                 .push(format!("fault {f} inspected by vehicle {sys}"));
+            self.journal_due = true;
         }
-        if let (Some(t0), Some(t)) = (self.t0_ms, t_now_ms) {
-            self.mission_time_s = t.saturating_sub(t0) as f32 / 1000.0;
+    }
+
+    /// Mission time from the vehicles' clocks: each vehicle's clock plus its
+    /// offset, the newest of the vehicles heard, never running back. A
+    /// vehicle without an offset once the mission runs (joined late,
+    /// rebooted) is aligned to the mission time it joins at. Each vehicle
+    /// has its own clock (a real fleet boots at different times): no clock
+    /// is compared with another's.
+    fn advance_clock(&mut self) {
+        if !self.mission_started {
+            return;
         }
+        let now_ms = (f64::from(self.mission_time_s) * 1000.0).round() as i64;
+        let mut newest = now_ms;
+        for tr in &mut self.vehicles {
+            if !tr.have_pos || tr.lost {
+                continue;
+            }
+            let off = *tr
+                .clock_offset_ms
+                .get_or_insert(now_ms - i64::from(tr.time_ms));
+            newest = newest.max(i64::from(tr.time_ms) + off);
+        }
+        self.mission_time_s = newest as f32 / 1000.0;
     }
 
     /// Sends `cmd` to vehicle `i` (a retransmission, with `confirmation`
@@ -806,7 +1034,12 @@ impl<'p> Bridge<'p> {
         m: FlightMode,
         out: &mut Vec<(usize, MavMessage)>,
     ) {
-        let [p1, p2, p3] = self.vehicles[i].autopilot.set_mode_params(m);
+        // `advance` moves a vehicle past Waiting only once its autopilot is
+        // known.
+        let Some(ap) = self.vehicles[i].autopilot else {
+            return;
+        };
+        let [p1, p2, p3] = ap.set_mode_params(m);
         self.command(
             i,
             now,
@@ -818,21 +1051,60 @@ impl<'p> Bridge<'p> {
 
     /// One vehicle's phase transition, and the command it needs.
     fn advance(&mut self, i: usize, now: Duration, out: &mut Vec<(usize, MavMessage)>) {
-        let tr = &self.vehicles[i];
+        let tr = &mut self.vehicles[i];
         if tr.lost || tr.heard.is_none() {
             return;
         }
+        if tr.in_air() && !matches!(tr.phase, Phase::Waiting | Phase::Preparing) {
+            tr.took_off = true;
+        }
+        let tr = &self.vehicles[i];
         let before = tr.phase;
         let due = tr.due(now);
-        let px4 = tr.autopilot == Autopilot::Px4;
+        let px4 = tr.px4();
         let h = self.sc.world.altitude_m;
         let (vmax, emax) = (self.sc.uav.v_max_mps, self.sc.uav.e_max_j);
         match before {
-            Phase::Waiting => self.vehicles[i].enter(Phase::Preparing, now),
+            // No command before its autopilot's heartbeat says which
+            // autopilot it is (and so its mode numbering).
+            Phase::Waiting if tr.autopilot.is_some() => {
+                self.vehicles[i].enter(Phase::Preparing, now)
+            }
+            Phase::Waiting => {}
             Phase::Preparing => {
-                if tr.ready_to_arm() {
-                    let next = if px4 { Phase::Arm } else { Phase::SetGuided };
-                    self.vehicles[i].enter(next, now);
+                let streams = Want::ALL
+                    .iter()
+                    .zip(&tr.wants)
+                    .all(|(w, &got)| got || !w.required());
+                if tr.have_pos && streams && tr.in_air() {
+                    // Found flying (a restarted bridge, or a vehicle that
+                    // came up in the air): taken over where it is.
+                    let tr = &mut self.vehicles[i];
+                    tr.takeovers += 1;
+                    tr.took_off = true;
+                    if let Some(reason) = self.send_home {
+                        tr.return_reason.get_or_insert(reason);
+                        tr.enter(Phase::Returning, now);
+                    } else {
+                        tr.enter(Phase::Takeover, now);
+                    }
+                } else if tr.ready_to_arm() {
+                    // On the ground: launched, unless the mission is over
+                    // or (after a flight) too little energy is left.
+                    let low = tr.took_off && tr.energy_frac(emax) < RELAUNCH_MIN_ENERGY;
+                    let stay = match self.send_home {
+                        Some(reason) => Some(reason),
+                        None if low => Some("low_energy"),
+                        None => None,
+                    };
+                    let tr = &mut self.vehicles[i];
+                    if let Some(reason) = stay {
+                        tr.return_reason.get_or_insert(reason);
+                        tr.enter(Phase::Landed, now);
+                    } else {
+                        let next = if px4 { Phase::Arm } else { Phase::SetGuided };
+                        tr.enter(next, now);
+                    }
                 } else if due {
                     // The first stream or message not yet arrived; the
                     // optional ones once the required ones have.
@@ -909,10 +1181,39 @@ impl<'p> Bridge<'p> {
                     self.vehicles[i].enter(Phase::Flying, now);
                 }
             }
+            Phase::Takeover => {
+                let climbing_s = tr.time_ms.saturating_sub(tr.phase_since_ms) as f32 / 1000.0;
+                let off = (tr.alt - h).abs();
+                let at_alt = off <= AT_ALTITUDE_M
+                    || (climbing_s >= CLIMB_TIMEOUT_S && off <= CLIMB_TIMEOUT_TOLERANCE * h);
+                let streamed = tr
+                    .streaming_since_ms
+                    .is_some_and(|t| tr.time_ms.saturating_sub(t) >= 1000);
+                if !tr.in_air() {
+                    // It came down meanwhile: a vehicle on the ground.
+                    self.vehicles[i].enter(Phase::Preparing, now);
+                } else if tr.mode() == Some(FlightMode::Guided) {
+                    if at_alt {
+                        let next = if self.groups.is_some() {
+                            Phase::Flying
+                        } else {
+                            Phase::Ready
+                        };
+                        self.vehicles[i].enter(next, now);
+                    }
+                } else if due && (streamed || !px4) {
+                    self.set_mode(i, now, FlightMode::Guided, out);
+                }
+            }
             Phase::Landed => {}
             Phase::Flying => {
                 if tr.down() {
-                    self.vehicles[i].enter(Phase::Landed, now); // its own failsafe landed it
+                    // Its own failsafe landed it: on the ground again, and
+                    // launched again by the rule of Preparing.
+                    let tr = &mut self.vehicles[i];
+                    tr.last_statustext
+                        .get_or_insert_with(|| "landed during the mission".into());
+                    tr.enter(Phase::Preparing, now);
                 } else if let Some(reason) = self.send_home {
                     let tr = &mut self.vehicles[i];
                     tr.return_reason = Some(reason);
@@ -1047,16 +1348,17 @@ impl<'p> Bridge<'p> {
             })
             .collect();
         let inspected: Vec<bool> = self.done_t.iter().map(|t| t.is_finite()).collect();
-        // The vehicle clock this tick acts on; mission time 0 is the first
-        // tick's.
-        let tick_ms = self
-            .vehicles
-            .iter()
-            .filter(|t| t.have_pos)
-            .map(|t| t.time_ms)
-            .max()
-            .unwrap_or(0);
-        self.t0_ms.get_or_insert(tick_ms);
+        // Mission time 0 is the first tick's: each vehicle's clock as it
+        // last reported.
+        if !self.mission_started {
+            self.mission_started = true;
+            for tr in &mut self.vehicles {
+                if tr.have_pos {
+                    tr.clock_offset_ms = Some(-i64::from(tr.time_ms));
+                }
+            }
+            self.journal_due = true;
+        }
         for (i, tr) in self.vehicles.iter_mut().enumerate() {
             if tr.lost || tr.phase != Phase::Flying {
                 continue;
@@ -1085,9 +1387,10 @@ impl<'p> Bridge<'p> {
     /// nothing while an ArduCopter takes off or once landing.
     fn stream(&mut self, out: &mut Vec<(usize, MavMessage)>) {
         let vmax = self.sc.uav.v_max_mps;
+        let h = self.sc.world.altitude_m;
         let anchor = self.cfg.anchor;
         for (i, tr) in self.vehicles.iter_mut().enumerate() {
-            let px4 = tr.autopilot == Autopilot::Px4;
+            let px4 = tr.px4();
             let paused = tr.lost
                 || tr.heard.is_none()
                 || matches!(tr.phase, Phase::Waiting | Phase::Landing | Phase::Landed)
@@ -1097,6 +1400,14 @@ impl<'p> Bridge<'p> {
                 continue;
             }
             tr.streaming_since_ms.get_or_insert(tr.time_ms);
+            // Taken over in the air: hold where it is, climbing or
+            // descending to the mission altitude (NED: down positive).
+            let vz = if tr.phase == Phase::Takeover {
+                -((h - tr.alt) * TAKEOVER_CLIMB_GAIN)
+                    .clamp(-TAKEOVER_CLIMB_MAX_MPS, TAKEOVER_CLIMB_MAX_MPS)
+            } else {
+                0.0
+            };
             let v: Vec2 = match tr.phase {
                 Phase::Flying if tr.mode() == Some(FlightMode::Guided) => tr.setpoint,
                 Phase::Returning => {
@@ -1122,7 +1433,7 @@ impl<'p> Bridge<'p> {
                     time_boot_ms: tr.time_ms,
                     vx: en[1] as f32,
                     vy: en[0] as f32,
-                    vz: 0.0,
+                    vz,
                     type_mask: PositionTargetTypemask::from_bits_truncate(VELOCITY_TYPE_MASK),
                     target_system: tr.sys,
                     target_component: AUTOPILOT_COMPONENT,
@@ -1136,639 +1447,4 @@ impl<'p> Bridge<'p> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use swarmpilot_runtime::quant::{quantize_to_blob, random_actor};
-    use swarmpilot_sim::grouping::HeuristicGrouper;
-    use swarmpilot_sim::VecEnv;
-
-    fn blob(sc: &Scenario) -> Vec<u8> {
-        let mut env = VecEnv::new(sc, 2, 1).unwrap();
-        let obs = env.reset(1).to_vec();
-        let calib: Vec<([f32; OBS_DIM], usize)> = obs
-            .chunks_exact(OBS_DIM)
-            .map(|o| (o.try_into().unwrap(), 0))
-            .collect();
-        quantize_to_blob(&random_actor(3), &calib).unwrap()
-    }
-
-    fn from(sys: u8, comp: u8) -> MavHeader {
-        MavHeader {
-            system_id: u32::from(sys),
-            component_id: comp,
-            sequence: 0,
-        }
-    }
-
-    fn heartbeat_of(ap: Autopilot, custom_mode: u32, armed: bool) -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode,
-            mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: ap.mav_autopilot(),
-            base_mode: if armed {
-                MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
-            } else {
-                MavModeFlag::empty()
-            },
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
-    }
-
-    fn heartbeat(custom_mode: u32, armed: bool) -> MavMessage {
-        heartbeat_of(Autopilot::Ardupilot, custom_mode, armed)
-    }
-
-    fn local(ne: [f32; 2], alt: f32, ms: u32) -> MavMessage {
-        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-            time_boot_ms: ms,
-            x: ne[0],
-            y: ne[1],
-            z: -alt,
-            ..Default::default()
-        })
-    }
-
-    fn origin_at(anchor: &Anchor, p: Vec2) -> MavMessage {
-        let (lat, lon) = anchor.geodetic_of_mission(p);
-        MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
-            latitude: (lat * 1e7).round() as i32,
-            longitude: (lon * 1e7).round() as i32,
-            altitude: (anchor.alt_m * 1000.0) as i32,
-        })
-    }
-
-    fn ack(cmd: MavCmd, result: MavResult) -> MavMessage {
-        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-            command: cmd,
-            result,
-        })
-    }
-
-    fn commands(out: &[(usize, MavMessage)], i: usize) -> Vec<COMMAND_LONG_DATA> {
-        out.iter()
-            .filter(|(j, _)| *j == i)
-            .filter_map(|(_, m)| match m {
-                MavMessage::COMMAND_LONG(c) => Some(c.clone()),
-                _ => None,
-            })
-            .collect()
-    }
-
-    fn setpoints(out: &[(usize, MavMessage)], i: usize) -> Vec<SET_POSITION_TARGET_LOCAL_NED_DATA> {
-        out.iter()
-            .filter(|(j, _)| *j == i)
-            .filter_map(|(_, m)| match m {
-                MavMessage::SET_POSITION_TARGET_LOCAL_NED(s) => Some(s.clone()),
-                _ => None,
-            })
-            .collect()
-    }
-
-    /// A scripted swarm of one autopilot kind: each vehicle booted at its
-    /// launch point (its own origin) and answers every command ACCEPTED,
-    /// doing at once what it asks.
-    struct Script {
-        ap: Autopilot,
-        anchor: Anchor,
-        boot: Vec<Vec2>,
-        mode: Vec<u32>,
-        armed: Vec<bool>,
-        alt: Vec<f32>,
-        ne: Vec<[f32; 2]>,
-        acks: Vec<(usize, MavCmd)>,
-    }
-
-    impl Script {
-        fn new(sc: &Scenario, ap: Autopilot) -> Self {
-            let n = sc.n_uavs;
-            Script {
-                ap,
-                anchor: Anchor::default(),
-                boot: Layout::of_seed(sc, 0).uavs,
-                mode: vec![0; n],
-                armed: vec![false; n],
-                alt: vec![0.0; n],
-                ne: vec![[0.0; 2]; n],
-                acks: Vec::new(),
-            }
-        }
-
-        fn obey(&mut self, out: &[(usize, MavMessage)], h: f32, ground_amsl: f32) {
-            for (i, m) in out {
-                let MavMessage::COMMAND_LONG(c) = m else {
-                    continue;
-                };
-                match c.command {
-                    MavCmd::MAV_CMD_DO_SET_MODE => {
-                        self.mode[*i] = match self.ap {
-                            Autopilot::Ardupilot => c.param2 as u32,
-                            Autopilot::Px4 => ((c.param2 as u32) << 16) | ((c.param3 as u32) << 24),
-                        }
-                    }
-                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => self.armed[*i] = c.param1 == 1.0,
-                    MavCmd::MAV_CMD_NAV_TAKEOFF => {
-                        self.alt[*i] = match self.ap {
-                            Autopilot::Ardupilot => c.param7,
-                            Autopilot::Px4 => c.param7 - ground_amsl,
-                        };
-                        if self.ap == Autopilot::Px4 {
-                            self.mode[*i] = self.ap.custom_mode(FlightMode::Hold, false);
-                        }
-                    }
-                    MavCmd::MAV_CMD_NAV_LAND => {
-                        self.alt[*i] = 0.0;
-                        self.armed[*i] = false;
-                    }
-                    _ => {}
-                }
-                let _ = h;
-                self.acks.push((*i, c.command));
-            }
-        }
-
-        fn report(&mut self, b: &mut Bridge<'_>, now: Duration) {
-            let ms = now.as_millis() as u32;
-            for i in 0..self.mode.len() {
-                let sys = (i + 1) as u8;
-                let a = from(sys, 1);
-                b.handle(
-                    i,
-                    &a,
-                    &heartbeat_of(self.ap, self.mode[i], self.armed[i]),
-                    now,
-                );
-                b.handle(i, &a, &origin_at(&self.anchor, self.boot[i]), now);
-                b.handle(i, &a, &local(self.ne[i], self.alt[i], ms), now);
-            }
-            for (i, cmd) in self.acks.drain(..) {
-                let sys = (i + 1) as u8;
-                b.handle(
-                    i,
-                    &from(sys, 1),
-                    &ack(cmd, MavResult::MAV_RESULT_ACCEPTED),
-                    now,
-                );
-            }
-        }
-    }
-
-    /// Runs the scripted swarm against the bridge every 50 ms until `until`
-    /// holds or `limit` passes; returns the bridge time reached.
-    fn drive(
-        b: &mut Bridge<'_>,
-        s: &mut Script,
-        from_t: Duration,
-        limit: Duration,
-        until: impl Fn(&Bridge<'_>) -> bool,
-    ) -> Duration {
-        let h = b.sc.world.altitude_m;
-        let ground = s.anchor.alt_m as f32;
-        let mut now = from_t;
-        let mut out = Vec::new();
-        while now < limit && !until(b) {
-            s.report(b, now);
-            out.clear();
-            b.tick(now, &mut HeuristicGrouper, &mut out);
-            s.obey(&out, h, ground);
-            now += Duration::from_millis(50);
-        }
-        now
-    }
-
-    fn flies_the_swarm_up(ap: Autopilot) {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let cfg = BridgeConfig::default();
-        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
-        assert_eq!(b.faults(), Layout::of_seed(&sc, 0).faults.as_slice());
-        let mut s = Script::new(&sc, ap);
-        let now = drive(
-            &mut b,
-            &mut s,
-            Duration::ZERO,
-            Duration::from_secs(30),
-            |b| b.groups().is_some(),
-        );
-        let g = b
-            .groups()
-            .expect("the mission starts once all are at altitude");
-        // Each vehicle reports (0, 0) from its own origin: the bridge places
-        // it at its launch point in the mission frame.
-        for (v, p) in b.vehicles().iter().zip(&s.boot) {
-            assert!(
-                (v.pos[0] - p[0]).abs() < 0.05 && (v.pos[1] - p[1]).abs() < 0.05,
-                "{v:?}"
-            );
-            assert_eq!(v.autopilot, ap);
-        }
-        assert_eq!(
-            g,
-            &HeuristicGrouper::group_points_into(&s.boot, b.faults(), policy.groups())
-        );
-        assert!(b
-            .vehicles()
-            .iter()
-            .all(|v| v.phase == Phase::Flying && v.armed));
-        assert_eq!(s.alt, vec![sc.world.altitude_m; 3]);
-        assert!(s
-            .mode
-            .iter()
-            .all(|&m| ap.mode_of(m) == Some(FlightMode::Guided)));
-        // The next control tick decides, and the stream sends each vehicle
-        // its velocity at once.
-        let mut out = Vec::new();
-        b.tick(b.next_wake().max(now), &mut HeuristicGrouper, &mut out);
-        for i in 0..3 {
-            assert_eq!(setpoints(&out, i).len(), 1, "vehicle {i}: {out:?}");
-        }
-        let log = b.take_log();
-        assert!(
-            log.iter().any(|l| l.starts_with("mission start")),
-            "{log:?}"
-        );
-        assert!(b.take_log().is_empty());
-    }
-
-    #[test]
-    fn takes_ardupilot_vehicles_from_the_ground_to_the_mission() {
-        flies_the_swarm_up(Autopilot::Ardupilot);
-    }
-
-    #[test]
-    fn takes_px4_vehicles_from_the_ground_to_the_mission() {
-        flies_the_swarm_up(Autopilot::Px4);
-    }
-
-    #[test]
-    fn px4_gets_its_modes_as_main_and_sub_and_a_stream_before_offboard() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let cfg = BridgeConfig::default();
-        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
-        let mut s = Script::new(&sc, Autopilot::Px4);
-        let mut sent = Vec::new();
-        let h = sc.world.altitude_m;
-        let mut now = Duration::ZERO;
-        while now < Duration::from_secs(20) && b.groups().is_none() {
-            s.report(&mut b, now);
-            let mut out = Vec::new();
-            b.tick(now, &mut HeuristicGrouper, &mut out);
-            s.obey(&out, h, s.anchor.alt_m as f32);
-            sent.extend(out.into_iter().map(|(i, m)| (now, i, m)));
-            now += Duration::from_millis(50);
-        }
-        let of0: Vec<&(Duration, usize, MavMessage)> =
-            sent.iter().filter(|(_, i, _)| *i == 0).collect();
-        let takeoff = of0
-            .iter()
-            .find_map(|(_, _, m)| match m {
-                MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_NAV_TAKEOFF => {
-                    Some(c.clone())
-                }
-                _ => None,
-            })
-            .unwrap();
-        assert_eq!(takeoff.param7, s.anchor.alt_m as f32 + h, "AMSL");
-        assert!(takeoff.param5.is_nan() && takeoff.param6.is_nan());
-        let (t_mode, mode) = of0
-            .iter()
-            .find_map(|(t, _, m)| match m {
-                MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE => {
-                    Some((*t, c.clone()))
-                }
-                _ => None,
-            })
-            .unwrap();
-        assert_eq!(
-            (mode.param1, mode.param2, mode.param3),
-            (1.0, 6.0, 0.0),
-            "OFFBOARD"
-        );
-        // Before asking for OFFBOARD, setpoints streamed at `stream_hz`.
-        let before: Vec<Duration> = of0
-            .iter()
-            .filter(|(t, _, m)| {
-                *t < t_mode && matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))
-            })
-            .map(|(t, _, _)| *t)
-            .collect();
-        let last_second = before
-            .iter()
-            .filter(|&&t| t + Duration::from_secs(1) >= t_mode)
-            .count();
-        assert!(
-            last_second >= 9,
-            "{last_second} setpoints in the second before OFFBOARD"
-        );
-    }
-
-    #[test]
-    fn refusals_back_off_and_unanswered_commands_are_retransmitted() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let cfg = BridgeConfig::default();
-        let r = cfg.retry;
-        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
-        let a = Anchor::default();
-        let v1 = from(1, 1);
-        let mut t = Duration::from_millis(10);
-        let mut out = Vec::new();
-        let step = |b: &mut Bridge<'_>, t: Duration, out: &mut Vec<(usize, MavMessage)>| {
-            out.clear();
-            b.handle(0, &v1, &heartbeat(0, false), t);
-            b.tick(t, &mut HeuristicGrouper, out);
-            commands(out, 0)
-        };
-        step(&mut b, t, &mut out); // Waiting -> Preparing
-        let first = step(&mut b, t, &mut out);
-        assert_eq!(first.len(), 1);
-        assert_eq!(first[0].command, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
-        assert_eq!((first[0].param1, first[0].confirmation), (32.0, 0));
-        // No ACK: the same command again after `retry`, confirmation 1.
-        assert!(step(&mut b, t + r / 2, &mut out).is_empty());
-        t += r;
-        let again = step(&mut b, t, &mut out);
-        assert_eq!((again[0].param1, again[0].confirmation), (32.0, 1));
-        assert_eq!(b.vehicles()[0].retransmissions, 1);
-        // The stream and the origin arrive: the bridge moves on to GUIDED.
-        b.handle(0, &v1, &local([0.0; 2], 0.0, 1), t);
-        b.handle(0, &v1, &origin_at(&a, [10.0, 20.0]), t);
-        b.handle(
-            0,
-            &v1,
-            &ack(
-                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                MavResult::MAV_RESULT_UNSUPPORTED,
-            ),
-            t,
-        );
-        for _ in 0..4 {
-            t += r * 32;
-            step(&mut b, t, &mut out);
-        }
-        assert_eq!(
-            b.vehicles()[0].phase,
-            Phase::SetGuided,
-            "{:?}",
-            b.vehicles()[0]
-        );
-        // GUIDED refused as not ready yet (TEMPORARILY_REJECTED): no resend
-        // within the back-off, which doubles with each refusal.
-        t += r * 32;
-        let asked = step(&mut b, t, &mut out);
-        assert_eq!(asked[0].command, MavCmd::MAV_CMD_DO_SET_MODE);
-        let mut waits = Vec::new();
-        let refused_before = b.vehicles()[0].refusals;
-        for _ in 0..3 {
-            b.handle(
-                0,
-                &v1,
-                &ack(
-                    MavCmd::MAV_CMD_DO_SET_MODE,
-                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                ),
-                t,
-            );
-            let refused_at = t;
-            loop {
-                t += r / 4;
-                let c = step(&mut b, t, &mut out);
-                if !c.is_empty() {
-                    assert_eq!(c[0].confirmation, 0, "a new attempt, not a retransmission");
-                    break;
-                }
-            }
-            waits.push(t - refused_at);
-        }
-        assert!(
-            waits[0] >= r && waits[1] >= 2 * r && waits[2] >= 4 * r,
-            "{waits:?}"
-        );
-        assert_eq!(b.vehicles()[0].refusals, refused_before + 3);
-        assert!(b
-            .take_log()
-            .iter()
-            .any(|l| l.contains("TEMPORARILY_REJECTED")));
-        // IN_PROGRESS: no resend for ten retry intervals, then asked again.
-        b.handle(
-            0,
-            &v1,
-            &ack(
-                MavCmd::MAV_CMD_DO_SET_MODE,
-                MavResult::MAV_RESULT_IN_PROGRESS,
-            ),
-            t,
-        );
-        let answered = t;
-        loop {
-            t += r / 4;
-            if !step(&mut b, t, &mut out).is_empty() {
-                break;
-            }
-        }
-        assert!(t - answered >= 10 * r, "{:?}", t - answered);
-        assert_eq!(
-            b.vehicles()[0].refusals,
-            refused_before + 3,
-            "not a refusal"
-        );
-    }
-
-    #[test]
-    fn vehicles_booted_apart_share_the_mission_frame() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        // An area rotated by 90°: its y axis points east.
-        let anchor = Anchor {
-            rotation_deg: 90.0,
-            ..Anchor::default()
-        };
-        let cfg = BridgeConfig {
-            anchor,
-            ..BridgeConfig::default()
-        };
-        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
-        let t = Duration::from_millis(5);
-        // Vehicle 1 booted at (10, 20), vehicle 2 at (80, 60); both report
-        // 3 m north and 4 m east of their origins.
-        for (i, p) in [(0usize, [10.0f32, 20.0]), (1, [80.0, 60.0])] {
-            let h = from((i + 1) as u8, 1);
-            b.handle(i, &h, &local([0.0; 2], 0.0, 1), t);
-            assert!(!b.vehicles()[i].have_pos, "no origin, no position");
-            b.handle(i, &h, &origin_at(&anchor, p), t);
-            b.handle(i, &h, &local([3.0, 4.0], 0.0, 2), t);
-            let v = &b.vehicles()[i];
-            // North is the area's −x, east its +y.
-            let want = [p[0] - 3.0, p[1] + 4.0];
-            assert!(
-                (v.pos[0] - want[0]).abs() < 0.01 && (v.pos[1] - want[1]).abs() < 0.01,
-                "{:?} vs {want:?}",
-                v.pos
-            );
-        }
-        // A mission-frame velocity along +y goes out as east.
-        let en = anchor.mission_to_enu([0.0, 2.0]);
-        assert!((en[0] - 2.0).abs() < 1e-9 && en[1].abs() < 1e-9);
-    }
-
-    #[test]
-    fn only_the_autopilots_heartbeat_states_mode_and_arming() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
-        let t = Duration::from_millis(10);
-        assert_eq!(
-            b.handle(0, &from(1, 1), &heartbeat(4, true), t),
-            Handled::Used
-        );
-        assert!(b.vehicles()[0].armed);
-        // A camera (component 100) of the same system, disarmed, mode 0.
-        b.handle(0, &from(1, 100), &heartbeat(0, false), t);
-        let mut gimbal = heartbeat(0, false);
-        if let MavMessage::HEARTBEAT(h) = &mut gimbal {
-            h.autopilot = MavAutopilot::MAV_AUTOPILOT_INVALID;
-        }
-        b.handle(0, &from(1, 1), &gimbal, t);
-        let v = &b.vehicles()[0];
-        assert!(v.armed && v.mode() == Some(FlightMode::Guided), "{v:?}");
-        // Another system on the link is foreign; a message the bridge does
-        // not read is unhandled; both still say nothing of the state.
-        assert_eq!(
-            b.handle(0, &from(7, 1), &heartbeat(0, false), t),
-            Handled::Foreign
-        );
-        let other = MavMessage::VFR_HUD(Default::default());
-        assert_eq!(b.handle(0, &from(1, 1), &other, t), Handled::Unhandled);
-        assert!(b.vehicles()[0].armed);
-    }
-
-    #[test]
-    fn lost_vehicles_rejoin_and_silence_ends_the_wait() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let cfg = BridgeConfig::default();
-        let mut b = Bridge::new(&policy, &sc, 0, &cfg);
-        let mut out = Vec::new();
-        assert_eq!(
-            b.status(cfg.connect_timeout + Duration::from_millis(1)),
-            Status::NoVehicles
-        );
-        let t0 = Duration::from_secs(1);
-        b.handle(1, &from(2, 1), &heartbeat(0, false), t0);
-        b.tick(t0, &mut HeuristicGrouper, &mut out);
-        assert!(!b.vehicles()[1].lost);
-        let silent = t0 + cfg.lost_after + Duration::from_millis(1);
-        b.tick(silent, &mut HeuristicGrouper, &mut out);
-        assert!(b.vehicles()[1].lost);
-        assert_eq!(b.vehicles()[1].lost_events, 1);
-        b.handle(1, &from(2, 1), &heartbeat(0, false), silent);
-        b.tick(silent, &mut HeuristicGrouper, &mut out);
-        let v = &b.vehicles()[1];
-        assert!(!v.lost && v.rejoins == 1);
-        assert!(b.take_log().iter().any(|l| l == "vehicle 2 rejoined"));
-        assert_eq!(b.status(silent), Status::Running);
-        assert_eq!(
-            b.status(cfg.max_wall + Duration::from_secs(1)),
-            Status::TimedOut
-        );
-    }
-
-    #[test]
-    fn low_energy_flies_a_vehicle_home_and_lands_it() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
-        let mut s = Script::new(&sc, Autopilot::Ardupilot);
-        let mut now = drive(
-            &mut b,
-            &mut s,
-            Duration::ZERO,
-            Duration::from_secs(30),
-            |b| b.groups().is_some(),
-        );
-        // Vehicle 3 is 12 m north-east of home and reports its battery all
-        // but spent (hectojoules).
-        s.ne[2] = [12.0, 12.0];
-        s.report(&mut b, now);
-        let spent = MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-            energy_consumed: (sc.uav.e_max_j / 100.0) as i32,
-            battery_remaining: 1,
-            ..Default::default()
-        });
-        b.handle(2, &from(3, 1), &spent, now);
-        let mut out = Vec::new();
-        b.tick(now, &mut HeuristicGrouper, &mut out);
-        let v = &b.vehicles()[2];
-        assert_eq!(
-            (v.phase, v.return_reason),
-            (Phase::Returning, Some("low_energy"))
-        );
-        // Its setpoints point home (south-west), at most v_max.
-        now += Duration::from_millis(200);
-        out.clear();
-        b.tick(now, &mut HeuristicGrouper, &mut out);
-        let sp = setpoints(&out, 2);
-        let last = sp.last().expect("streams the way home");
-        assert!(last.vx < 0.0 && last.vy < 0.0, "{last:?}");
-        assert!(last.vx.hypot(last.vy) <= sc.uav.v_max_mps + 1e-4);
-        assert_eq!(b.vehicles()[0].phase, Phase::Flying, "the others fly on");
-        // Home: it lands, then has landed once disarmed.
-        s.ne[2] = [0.2, 0.1];
-        s.report(&mut b, now);
-        out.clear();
-        b.tick(now, &mut HeuristicGrouper, &mut out);
-        assert_eq!(b.vehicles()[2].phase, Phase::Landing);
-        out.clear();
-        b.tick(now, &mut HeuristicGrouper, &mut out);
-        assert_eq!(commands(&out, 2)[0].command, MavCmd::MAV_CMD_NAV_LAND);
-        s.obey(&out, 0.0, 0.0);
-        s.report(&mut b, now);
-        b.tick(now, &mut HeuristicGrouper, &mut out);
-        assert_eq!(b.vehicles()[2].phase, Phase::Landed);
-        assert_eq!(
-            b.report(false, &[]).vehicles[2].return_reason,
-            Some("low_energy")
-        );
-    }
-
-    #[test]
-    fn a_climb_that_settles_off_target_ends_after_its_timeout() {
-        let sc = Scenario::load("3x8").unwrap();
-        let bytes = blob(&sc);
-        let policy = Policy::from_bytes(&bytes).unwrap();
-        let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
-        let mut s = Script::new(&sc, Autopilot::Ardupilot);
-        let h = sc.world.altitude_m;
-        // Vehicle 1's estimate settles 0.6 m low: beyond AT_ALTITUDE_M.
-        let mut now = Duration::ZERO;
-        let mut out = Vec::new();
-        let climbing = |b: &Bridge<'_>| b.vehicles()[0].phase == Phase::Climbing;
-        while now < Duration::from_secs(10) && !climbing(&b) {
-            s.report(&mut b, now);
-            out.clear();
-            b.tick(now, &mut HeuristicGrouper, &mut out);
-            s.obey(&out, h, 0.0);
-            s.alt[0] = s.alt[0].min(h - 0.6);
-            now += Duration::from_millis(50);
-        }
-        assert!(climbing(&b));
-        let entered = now;
-        while now < entered + Duration::from_secs(40) && climbing(&b) {
-            s.report(&mut b, now);
-            out.clear();
-            b.tick(now, &mut HeuristicGrouper, &mut out);
-            now += Duration::from_millis(50);
-        }
-        let waited = (now - entered).as_secs_f32();
-        assert!(!climbing(&b), "still climbing after {waited} s");
-        assert!(waited >= CLIMB_TIMEOUT_S - 0.1, "{waited}");
-    }
-}
+mod tests;

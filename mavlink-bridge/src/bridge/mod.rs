@@ -23,9 +23,10 @@
 pub mod machine;
 
 pub use machine::{
-    Bridge, Handled, Status, Vehicle, AIRBORNE_M, AT_ALTITUDE_M, AUTOPILOT_COMPONENT,
-    CLIMB_TIMEOUT_S, CLIMB_TIMEOUT_TOLERANCE, HOME_RADIUS_M, MAX_BACKOFF_RETRIES,
-    POSITION_INTERVAL_US, RESERVE_DESCENT_MPS, STATUS_INTERVAL_US, VELOCITY_TYPE_MASK,
+    Bridge, Handled, JournalError, Status, Vehicle, AIRBORNE_M, AT_ALTITUDE_M, AUTOPILOT_COMPONENT,
+    CLIMB_TIMEOUT_S, CLIMB_TIMEOUT_TOLERANCE, HOME_RADIUS_M, JOURNAL_VERSION, MAX_BACKOFF_RETRIES,
+    POSITION_INTERVAL_US, REBOOT_CLOCK_JUMP_MS, RELAUNCH_MIN_ENERGY, RESERVE_DESCENT_MPS,
+    STATUS_INTERVAL_US, TAKEOVER_CLIMB_GAIN, TAKEOVER_CLIMB_MAX_MPS, VELOCITY_TYPE_MASK,
 };
 
 use crate::geo::Anchor;
@@ -81,8 +82,12 @@ pub struct BridgeConfig {
     pub reserve_factor: f32,
     /// MAVLink 2 signing key.
     pub signing_key: Option<[u8; 32]>,
-    /// Ground truth report path.
+    /// Where the bridge writes its report.
     pub report: Option<PathBuf>,
+    /// The mission journal: read at start to go on with an unfinished
+    /// mission of the same scenario, seed and blob (a restarted bridge),
+    /// written as the mission goes (see `machine::journal`).
+    pub state: Option<PathBuf>,
     /// Print phase changes and vehicle STATUSTEXTs.
     pub verbose: bool,
 }
@@ -102,6 +107,7 @@ impl Default for BridgeConfig {
             reserve_factor: 1.25,
             signing_key: None,
             report: None,
+            state: None,
             verbose: false,
         }
     }
@@ -124,6 +130,10 @@ pub enum Phase {
     Takeoff,
     /// Climbing to mission altitude.
     Climbing,
+    /// Found in the air (a restarted bridge, a vehicle up before it): taken
+    /// into guided mode (PX4: OFFBOARD, once setpoints stream) and brought
+    /// to the mission altitude where it is.
+    Takeover,
     /// At altitude, waiting for the others.
     Ready,
     /// Flown by the actor.
@@ -134,6 +144,38 @@ pub enum Phase {
     Landing,
     /// Landed and disarmed.
     Landed,
+}
+
+/// How a bridge run ended. The exit status of `swarmpilot-bridge` is
+/// [`Outcome::exit_code`]; 2 is bad input (arguments, blob, scenario,
+/// state file).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// The mission ran and every vehicle landed or was lost: exit 0.
+    Completed,
+    /// Stopped by a signal (SIGINT, SIGTERM) first: exit 1.
+    Stopped,
+    /// No vehicle ever took off: every vehicle was refused, lost or silent
+    /// before the mission (the report says why, per vehicle): exit 3.
+    NothingFlew,
+    /// `--max-time` ran out with the mission unfinished: exit 4.
+    TimedOut,
+    /// No vehicle was heard within the connect timeout: exit 5.
+    NoVehicles,
+}
+
+impl Outcome {
+    /// The process exit status of a run that ended so.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Outcome::Completed => 0,
+            Outcome::Stopped => 1,
+            Outcome::NothingFlew => 3,
+            Outcome::TimedOut => 4,
+            Outcome::NoVehicles => 5,
+        }
+    }
 }
 
 /// One vehicle in the bridge's report.
@@ -149,7 +191,21 @@ pub struct BridgeVehicle {
     pub lost_events: u32,
     /// Times it came back.
     pub rejoins: u32,
-    /// Energy spent as BATTERY_STATUS reported it (J).
+    /// Times it rebooted (its clock ran back).
+    pub reboots: u32,
+    /// Times it was taken over in the air.
+    pub takeovers: u32,
+    /// It was in the air during the mission.
+    pub took_off: bool,
+    /// Why it did not end the run landed, in one line (never heard, no
+    /// autopilot heartbeat, lost, never took off, still flying), with its
+    /// last refusal and STATUSTEXT; `None` when it landed.
+    pub reason: Option<String>,
+    /// The last command it refused, and its answer.
+    pub last_refusal: Option<String>,
+    /// The last STATUSTEXT it sent.
+    pub last_statustext: Option<String>,
+    /// Energy spent as BATTERY_STATUS reported it, across reboots (J).
     pub energy_j: Option<f32>,
     /// Battery left as last reported (%).
     pub battery_pct: Option<i8>,
@@ -157,8 +213,8 @@ pub struct BridgeVehicle {
     pub return_reason: Option<&'static str>,
     /// Group label the actor used.
     pub group: usize,
-    /// Its autopilot, from its heartbeat.
-    pub autopilot: Autopilot,
+    /// Its autopilot, from its autopilot's heartbeat (`None`: never heard).
+    pub autopilot: Option<Autopilot>,
     /// Its local origin in the mission frame (from GPS_GLOBAL_ORIGIN).
     pub origin: Option<Vec2>,
     /// Commands retransmitted for want of an ACK.
@@ -182,7 +238,12 @@ pub struct BridgeReport {
     pub seed: u64,
     /// The blob's CRC-32.
     pub blob_crc32: u32,
-    /// Every vehicle landed or was lost.
+    /// How the run ended.
+    pub outcome: Outcome,
+    /// The exit status it gives (`outcome`'s).
+    pub exit_code: u8,
+    /// The mission ran and every vehicle landed or was lost
+    /// (`outcome` is `completed`).
     pub complete: bool,
     /// Mission time flown (s, vehicle clock).
     pub mission_time_s: f32,
@@ -227,9 +288,12 @@ pub enum BridgeError {
         /// Why.
         err: std::io::Error,
     },
-    /// No vehicle sent a heartbeat in time.
-    #[error("no vehicle sent a heartbeat on 127.0.0.1:{0}..{1} within the connect timeout")]
-    NoVehicles(u16, u32),
+    /// The state file cannot be used.
+    #[error(transparent)]
+    State(#[from] JournalError),
+    /// The state file could not be written.
+    #[error("cannot write the state file: {0}")]
+    StateWrite(std::io::Error),
     /// The report could not be written.
     #[error("cannot write the report: {0}")]
     Report(std::io::Error),
@@ -285,10 +349,13 @@ pub fn run(
         links.push(link);
     }
     let mut bridge = Bridge::new(policy, sc, seed, cfg);
+    if let Some(p) = &cfg.state {
+        bridge.resume_state(p)?;
+    }
     let started = Instant::now();
     let mut rx: Vec<Received> = Vec::new();
     let mut out: Vec<(usize, MavMessage)> = Vec::new();
-    let complete = loop {
+    let outcome = loop {
         let now = started.elapsed();
         for (i, link) in links.iter_mut().enumerate() {
             rx.clear();
@@ -317,19 +384,19 @@ pub fn run(
         } else {
             bridge.take_log();
         }
-        match bridge.status(now) {
-            Status::Complete => break true,
-            Status::NoVehicles => {
-                return Err(BridgeError::NoVehicles(
-                    cfg.base_port,
-                    u32::from(cfg.base_port) + sc.n_uavs as u32 - 1,
-                ))
+        let status = bridge.status(now);
+        if let Some(p) = &cfg.state {
+            if bridge.state_due(now) {
+                bridge
+                    .save_state(p, status == Status::Complete)
+                    .map_err(BridgeError::StateWrite)?;
             }
-            Status::TimedOut => break false,
-            Status::Running => {}
+        }
+        if status != Status::Running {
+            break bridge.outcome(status, false);
         }
         if stop.load(Ordering::SeqCst) {
-            break false;
+            break bridge.outcome(status, true);
         }
         let wait = bridge
             .next_wake()
@@ -337,8 +404,13 @@ pub fn run(
             .min(Duration::from_millis(1));
         std::thread::sleep(wait);
     };
+    if let Some(p) = &cfg.state {
+        bridge
+            .save_state(p, outcome == Outcome::Completed)
+            .map_err(BridgeError::StateWrite)?;
+    }
     let stats: Vec<LinkStats> = links.iter().map(Link::stats).collect();
-    let report = bridge.report(complete, &stats);
+    let report = bridge.report(outcome, &stats);
     if let Some(p) = &cfg.report {
         write_json_atomic(p, &report).map_err(BridgeError::Report)?;
     }

@@ -79,6 +79,16 @@
 //!   physics tick ([`TICK_S`]) is refused (DENIED), never acknowledged and
 //!   then not delivered.
 //! - **Landed state**: EXTENDED_SYS_STATE streams it.
+//! - **Boot and reboot.** Each vehicle has its own clock (`time_boot_ms`
+//!   from its own boot). With [`SitlConfig::uptime_s`] the vehicles have
+//!   been up that long when the SITL starts (boot timers elapsed, default
+//!   streams flowing), as when a companion computer starts after the
+//!   autopilots. An [`Injection::Reboot`] puts a vehicle down where it is,
+//!   disarmed and silent for [`REBOOT_S`]; it then boots again: clock from
+//!   zero, boot timer running, EKF origin and home where it stands,
+//!   streams at their defaults, BATTERY_STATUS's consumption counted anew.
+//! - **Mixed fleets.** [`SitlConfig::fleet`] gives each vehicle its own
+//!   autopilot (its heartbeat, mode numbers, parameters and semantics).
 //!
 //! Not imitated: RC, geofences, missions, the climb of RTL, wind, the
 //! attitude loop, EKF resets, PX4's arming in OFFBOARD from a stick input.
@@ -124,6 +134,8 @@ pub const PACK_V: (f32, f32) = (12.6, 10.5);
 /// With `--exit-when-done`, the vehicles keep talking this long after the
 /// mission is done, so that ground stations see the final state (s).
 pub const EXIT_GRACE_S: f32 = 3.0;
+/// How long a rebooting vehicle is silent before it boots again (s).
+pub const REBOOT_S: f32 = 2.0;
 /// Our component id (MAV_COMP_ID_AUTOPILOT1).
 pub const COMPONENT_ID: u8 = 1;
 /// `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
@@ -148,6 +160,8 @@ pub struct Sitl {
     mission_start_t: Option<f32>,
     contact: Vec<bool>,
     collisions: u32,
+    /// Which of `cfg.injections` have fired (the reboots: once each).
+    fired: Vec<bool>,
     /// Scratch of the inspection rule, per vehicle.
     scratch: (Vec<f32>, Vec<f32>, Vec<bool>, Vec<f32>),
 }
@@ -163,6 +177,7 @@ impl Sitl {
             .collect();
         let faults = layout.faults;
         let n = sc.n_uavs;
+        let n_injections = cfg.injections.len();
         Sitl {
             sc: sc.clone(),
             seed,
@@ -179,6 +194,7 @@ impl Sitl {
             mission_start_t: None,
             contact: vec![false; n * n],
             collisions: 0,
+            fired: vec![false; n_injections],
             scratch: (vec![0.0; n], vec![0.0; n], vec![false; n], vec![0.0; n]),
         }
     }
@@ -202,20 +218,23 @@ impl Sitl {
             .collect()
     }
 
-    fn time_boot_ms(&self) -> u32 {
-        (self.t as f64 * 1000.0).round() as u32
+    /// Vehicle `i`'s clock (`time_boot_ms`).
+    fn time_boot_ms(&self, i: usize) -> u32 {
+        self.vehicles[i].time_boot_ms(self.t)
     }
 
-    /// Whether vehicle `i` is on the air (not killed, not in a link outage).
+    /// Whether vehicle `i` is on the air (not killed, not rebooting, not in
+    /// a link outage).
     pub fn link_up(&self, i: usize) -> bool {
         let v = &self.vehicles[i];
         !v.killed
+            && !v.rebooting(self.t)
             && !self.cfg.injections.iter().any(|inj| match *inj {
                 Injection::Outage { sys, from_s, to_s } => {
                     let m = self.mission_time_s();
                     sys == v.sys && m.is_some_and(|m| m >= from_s && m < to_s)
                 }
-                Injection::Kill { .. } => false,
+                Injection::Kill { .. } | Injection::Reboot { .. } => false,
             })
     }
 
@@ -237,29 +256,16 @@ impl Sitl {
         self.t = t0 + dt;
         let t = self.t;
         // Injections, on mission time.
-        let mission = self.mission_time_s();
-        for inj in &self.cfg.injections {
-            if let Injection::Kill { sys, at_s } = *inj {
-                if let Some(v) = self.vehicles.iter_mut().find(|v| v.sys == sys) {
-                    if !v.killed && mission.is_some_and(|m| m >= at_s) {
-                        v.killed = true;
-                        v.armed = false;
-                        v.alt = 0.0;
-                        v.vel = [0.0; 2];
-                        v.event(t, EventKind::Killed);
-                    }
-                }
-            }
-        }
+        self.inject(t);
         let vmax = self.sc.uav.v_max_mps;
         let emax = self.sc.uav.e_max_j;
         let size = self.sc.world.size_m;
         let strict = self.cfg.strict;
-        let strict_px4 = strict && self.cfg.autopilot == Autopilot::Px4;
         for v in &mut self.vehicles {
-            if v.killed {
+            if v.killed || v.rebooting(t) {
                 continue;
             }
+            let strict_px4 = strict && v.autopilot == Autopilot::Px4;
             if !v.airborne() {
                 v.vel = [0.0; 2];
                 v.climb = 0.0;
@@ -455,6 +461,39 @@ impl Sitl {
         self.inspect();
         self.count_collision_events();
         self.queue_streams();
+    }
+
+    /// The kills and reboots due at time `t` (on mission time).
+    fn inject(&mut self, t: f32) {
+        let Some(mission) = self.mission_time_s() else {
+            return;
+        };
+        let strict = self.cfg.strict;
+        for (k, inj) in self.cfg.injections.iter().enumerate() {
+            let (sys, at_s) = match *inj {
+                Injection::Kill { sys, at_s } | Injection::Reboot { sys, at_s } => (sys, at_s),
+                Injection::Outage { .. } => continue,
+            };
+            if self.fired[k] || mission < at_s {
+                continue;
+            }
+            let Some(v) = self.vehicles.iter_mut().find(|v| v.sys == sys) else {
+                continue;
+            };
+            self.fired[k] = true;
+            if v.killed {
+                continue;
+            }
+            if let Injection::Kill { .. } = inj {
+                v.killed = true;
+                v.armed = false;
+                v.alt = 0.0;
+                v.vel = [0.0; 2];
+                v.event(t, EventKind::Killed);
+            } else {
+                v.reboot(t, strict);
+            }
+        }
     }
 
     fn inspect(&mut self) {

@@ -58,8 +58,8 @@ impl Sitl {
         let for_us = |ts: u8, tc: u8| (ts == 0 || ts == sys) && (tc == 0 || tc == COMPONENT_ID);
         match &rx.msg {
             MavMessage::HEARTBEAT(_) => {
-                let strict_ap = self.cfg.strict && self.cfg.autopilot == Autopilot::Ardupilot;
                 let v = &mut self.vehicles[i];
+                let strict_ap = self.cfg.strict && v.autopilot == Autopilot::Ardupilot;
                 if strict_ap && rx.header.system_id != u32::from(v.sysid_mygcs) {
                     // ArduCopter: only SYSID_MYGCS is its ground station.
                     return Handled::Acted;
@@ -108,7 +108,7 @@ impl Sitl {
                 if !for_us(r.target_system, r.target_component) {
                     return Handled::Foreign;
                 }
-                for k in 0..params_of(self.cfg.autopilot).len() {
+                for k in 0..params_of(self.vehicles[i].autopilot).len() {
                     let m = self.param_value(i, k);
                     self.vehicles[i].outbox.push(Out::Msg(m));
                 }
@@ -120,9 +120,9 @@ impl Sitl {
                 }
                 let k = if r.param_index >= 0 {
                     Some(r.param_index as usize)
-                        .filter(|&k| k < params_of(self.cfg.autopilot).len())
+                        .filter(|&k| k < params_of(self.vehicles[i].autopilot).len())
                 } else {
-                    param_index(params_of(self.cfg.autopilot), &r.param_id[..])
+                    param_index(params_of(self.vehicles[i].autopilot), &r.param_id[..])
                 };
                 match k {
                     Some(k) => {
@@ -137,7 +137,7 @@ impl Sitl {
                 if !for_us(p.target_system, p.target_component) {
                     return Handled::Foreign;
                 }
-                let table = params_of(self.cfg.autopilot);
+                let table = params_of(self.vehicles[i].autopilot);
                 let Some(k) = param_index(table, &p.param_id[..]) else {
                     return Handled::Unhandled;
                 };
@@ -192,18 +192,19 @@ impl Sitl {
         Handled::Acted
     }
 
-    /// Strict and still booting: GPS, EKF origin and home not ready.
-    pub(super) fn booting(&self) -> bool {
-        self.cfg.strict && self.t < self.cfg.boot_s
+    /// Strict and vehicle `i` still booting: GPS, EKF origin and home not
+    /// ready.
+    pub(super) fn booting(&self, i: usize) -> bool {
+        self.cfg.strict && self.t - self.vehicles[i].boot_t < self.cfg.boot_s
     }
 
     pub(super) fn command(&mut self, i: usize, cmd: MavCmd, p: [f32; 7]) -> MavResult {
         use MavResult::*;
         let t = self.t;
         let h = self.sc.world.altitude_m;
-        let px4 = self.cfg.autopilot == Autopilot::Px4;
+        let px4 = self.vehicles[i].autopilot == Autopilot::Px4;
         let strict = self.cfg.strict;
-        let booting = self.booting();
+        let booting = self.booting(i);
         match cmd {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 let v = &mut self.vehicles[i];
@@ -303,7 +304,7 @@ impl Sitl {
                             [0.0, 0.0, 0.0, nan, nan, nan, nan],
                         );
                     }
-                    let Some(m) = self.cfg.autopilot.mode_of(custom) else {
+                    let Some(m) = Autopilot::Px4.mode_of(custom) else {
                         let text = format!("unknown mode: main {main}, sub {sub}");
                         self.vehicles[i].text(MavSeverity::MAV_SEVERITY_WARNING, &text);
                         return MAV_RESULT_DENIED;
@@ -378,7 +379,7 @@ impl Sitl {
     /// PARAM_VALUE of parameter `k` of vehicle `i`.
     pub(super) fn param_value(&self, i: usize, k: usize) -> MavMessage {
         let v = &self.vehicles[i];
-        let table = params_of(self.cfg.autopilot);
+        let table = params_of(self.vehicles[i].autopilot);
         let (name, ty) = table[k];
         let value = match name {
             "MIS_TAKEOFF_ALT" => v.takeoff_alt_m,
@@ -398,7 +399,7 @@ impl Sitl {
     }
 
     pub(super) fn set_mode_custom(&mut self, i: usize, custom: u32) -> MavResult {
-        match self.cfg.autopilot.mode_of(custom) {
+        match self.vehicles[i].autopilot.mode_of(custom) {
             Some(m) => self.set_mode(i, m),
             None => MavResult::MAV_RESULT_DENIED,
         }
@@ -465,7 +466,7 @@ impl Sitl {
                 Target::Velocity { v, climb } => v != [0.0; 2] || climb.is_some_and(|c| c != 0.0),
                 Target::Position { .. } => true,
             };
-            let stamp = s.time_boot_ms as f32 / 1000.0;
+            let stamp = v.boot_t + s.time_boot_ms as f32 / 1000.0;
             let start = if s.time_boot_ms > 0 && stamp <= t {
                 stamp
             } else {

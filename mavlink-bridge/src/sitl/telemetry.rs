@@ -18,7 +18,7 @@ impl Sitl {
     pub(super) fn queue_streams(&mut self) {
         let t = self.t;
         for i in 0..self.vehicles.len() {
-            if self.vehicles[i].killed {
+            if self.vehicles[i].killed || self.vehicles[i].rebooting(t) {
                 continue;
             }
             for (k, &(id, _)) in STREAMS.iter().enumerate() {
@@ -55,7 +55,7 @@ impl Sitl {
     /// The current value of stream message `id` for vehicle `i`.
     pub(super) fn stream_message(&self, i: usize, id: u32) -> Option<MavMessage> {
         let v = &self.vehicles[i];
-        let ms = self.time_boot_ms();
+        let ms = self.time_boot_ms(i);
         let pct = (self.energy_frac(v) * 100.0).round() as i8;
         Some(match id {
             0 => self.heartbeat(v),
@@ -63,7 +63,7 @@ impl Sitl {
                 let (volts, amps) = self.pack(v);
                 let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS
                     | MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
-                let health = if self.booting() {
+                let health = if self.booting(i) {
                     MavSysStatusSensor::empty()
                 } else {
                     sensors
@@ -82,9 +82,11 @@ impl Sitl {
                 let (volts, amps) = self.pack(v);
                 let mut voltages = [u16::MAX; 10];
                 voltages[0] = (volts * 1000.0) as u16;
+                // Consumption counts since boot, as autopilots count it.
+                let since_boot_j = v.energy_used_j - v.energy_at_boot_j;
                 MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                    current_consumed: (v.energy_used_j / PACK_V.0 / 3.6) as i32,
-                    energy_consumed: (v.energy_used_j / 100.0).round() as i32,
+                    current_consumed: (since_boot_j / PACK_V.0 / 3.6) as i32,
+                    energy_consumed: (since_boot_j / 100.0).round() as i32,
                     temperature: i16::MAX,
                     voltages,
                     current_battery: (amps * 100.0) as i16,
@@ -192,12 +194,9 @@ impl Sitl {
             MavState::MAV_STATE_STANDBY
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: self
-                .cfg
-                .autopilot
-                .custom_mode(v.mode, v.takeoff_to.is_some()),
+            custom_mode: v.autopilot.custom_mode(v.mode, v.takeoff_to.is_some()),
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: self.cfg.autopilot.mav_autopilot(),
+            autopilot: v.autopilot.mav_autopilot(),
             base_mode: base,
             system_status,
             mavlink_version: 3,

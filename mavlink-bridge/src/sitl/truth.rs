@@ -32,6 +32,12 @@ impl Sitl {
                 .iter()
                 .map(|v| VehicleReport {
                     system_id: v.sys,
+                    autopilot: v.autopilot,
+                    reboots: v
+                        .events
+                        .iter()
+                        .filter(|e| e.kind == EventKind::Rebooted)
+                        .count() as u32,
                     state: if v.killed {
                         "killed"
                     } else if v.airborne() {
@@ -65,6 +71,10 @@ impl Sitl {
 pub struct VehicleReport {
     /// System id.
     pub system_id: u8,
+    /// The autopilot it impersonates.
+    pub autopilot: Autopilot,
+    /// Times it rebooted.
+    pub reboots: u32,
     /// `on_ground` (never flew), `flying`, `landed` or `killed`.
     pub state: &'static str,
     /// Motors armed.

@@ -25,6 +25,16 @@ pub enum Injection {
         /// Simulated time (s).
         at_s: f32,
     },
+    /// Vehicle `sys` reboots at time `at_s`: it is put down where it is,
+    /// disarmed, silent for [`REBOOT_S`], then boots again with a new boot
+    /// time, a new EKF origin and home where it stands, its streams at
+    /// their defaults and its pre-arm checks failing for `boot_s`.
+    Reboot {
+        /// System id.
+        sys: u8,
+        /// Mission time (s).
+        at_s: f32,
+    },
     /// Vehicle `sys` loses its link from `from_s` to `to_s` but keeps
     /// flying (its failsafes act).
     Outage {
@@ -42,6 +52,14 @@ pub enum Injection {
 pub struct SitlConfig {
     /// Which autopilot to impersonate (mode numbers, autopilot id).
     pub autopilot: Autopilot,
+    /// A mixed fleet: vehicle `j` (system `j + 1`) impersonates
+    /// `fleet[j % fleet.len()]`; empty, every vehicle is `autopilot`.
+    pub fleet: Vec<Autopilot>,
+    /// The vehicles have been up this long when the SITL starts (s): with
+    /// `uptime_s >= boot_s` their boot timers have elapsed and their
+    /// streams flow at the defaults, as when a companion computer's bridge
+    /// starts long after the autopilots.
+    pub uptime_s: f32,
     /// Behave as that autopilot does (see the module documentation);
     /// `false`: the permissive vehicle of `--lenient`.
     pub strict: bool,
@@ -74,6 +92,8 @@ impl Default for SitlConfig {
     fn default() -> Self {
         SitlConfig {
             autopilot: Autopilot::Ardupilot,
+            fleet: Vec::new(),
+            uptime_s: 0.0,
             strict: true,
             boot_s: 3.0,
             alt_bias_m: 0.1,
@@ -89,6 +109,15 @@ impl Default for SitlConfig {
 }
 
 impl SitlConfig {
+    /// The autopilot vehicle `j` (system `j + 1`) impersonates.
+    pub fn autopilot_of(&self, j: usize) -> Autopilot {
+        if self.fleet.is_empty() {
+            self.autopilot
+        } else {
+            self.fleet[j % self.fleet.len()]
+        }
+    }
+
     /// The permissive vehicles of `--lenient`: ready at boot, one shared
     /// origin, exact altitude, packed PX4 modes, any stream rate (clamped),
     /// RTL around the zones.
@@ -129,6 +158,8 @@ pub enum EventKind {
     OffboardLost,
     /// Disarmed on the ground after [`AUTO_DISARM_S`] without a takeoff.
     AutoDisarm,
+    /// Rebooted by an injection (back on the ground, disarmed).
+    Rebooted,
 }
 
 /// What a velocity or position target asks for.
@@ -145,6 +176,14 @@ pub(super) enum Target {
 pub struct Vehicle {
     /// MAVLink system id (UAV index + 1).
     pub sys: u8,
+    /// The autopilot it impersonates.
+    pub autopilot: Autopilot,
+    /// Simulated time of its (last) boot (s; negative: booted before the
+    /// SITL started). Its `time_boot_ms` counts from here.
+    pub boot_t: f32,
+    /// Propulsion energy spent before its last boot (J): BATTERY_STATUS
+    /// counts consumption since boot, as autopilots do.
+    pub energy_at_boot_j: f32,
     /// `[east, north]` position (m from the area's origin).
     pub pos: Vec2,
     /// Altitude above the ground (m).
@@ -221,6 +260,7 @@ pub enum Out {
 
 impl Vehicle {
     pub(super) fn new(sys: u8, pos: Vec2, seed: u64, cfg: &SitlConfig) -> Self {
+        let autopilot = cfg.autopilot_of(usize::from(sys) - 1);
         // A deterministic bias per vehicle and seed, in [-1, 1]·alt_bias_m.
         let mut noise = seed ^ (u64::from(sys) << 32) ^ 0x9e37_79b9_7f4a_7c15;
         let alt_bias = uniform(&mut noise) * cfg.alt_bias_m;
@@ -235,6 +275,9 @@ impl Vehicle {
             noise,
             last_setpoint_t: f32::NEG_INFINITY,
             sys,
+            autopilot,
+            boot_t: -cfg.uptime_s,
+            energy_at_boot_j: 0.0,
             pos,
             alt: 0.0,
             vel: [0.0; 2],
@@ -269,6 +312,48 @@ impl Vehicle {
     /// In the air (not on the ground, not dead).
     pub fn airborne(&self) -> bool {
         self.alt > 0.0 && !self.killed
+    }
+
+    /// Rebooting at time `t`: silent and inert until its new boot time.
+    pub fn rebooting(&self, t: f32) -> bool {
+        t < self.boot_t
+    }
+
+    /// Its clock at simulated time `t` (ms since its boot).
+    pub fn time_boot_ms(&self, t: f32) -> u32 {
+        (f64::from(t - self.boot_t).max(0.0) * 1000.0).round() as u32
+    }
+
+    /// The reboot of an injection at time `t`: down where it is (a forced
+    /// landing), disarmed, in its boot mode, silent for [`REBOOT_S`]; then
+    /// a new boot: its clock from zero, EKF origin and home where it
+    /// stands, streams at their defaults, no ground station heard yet.
+    /// Parameters (failsafe timeouts, SYSID_MYGCS) persist, as they do in
+    /// an autopilot's storage.
+    pub(super) fn reboot(&mut self, t: f32, strict: bool) {
+        self.alt = 0.0;
+        self.vel = [0.0; 2];
+        self.climb = 0.0;
+        self.armed = false;
+        self.mode = FlightMode::Manual;
+        self.takeoff_to = None;
+        self.hold_alt = 0.0;
+        self.target = None;
+        self.target_timed_out = false;
+        self.gcs_heard_t = None;
+        self.gcs_lost = false;
+        self.last_setpoint_t = f32::NEG_INFINITY;
+        self.ground_since_t = t + REBOOT_S;
+        self.boot_t = t + REBOOT_S;
+        self.energy_at_boot_j = self.energy_used_j;
+        if strict {
+            self.origin = self.pos;
+        }
+        self.home = self.pos;
+        self.intervals_us = STREAMS.map(|(_, us)| us);
+        self.next_due_t = [self.boot_t; STREAMS.len()];
+        self.outbox.clear();
+        self.event(t, EventKind::Rebooted);
     }
 
     /// Whether setpoints stream as PX4's OFFBOARD needs at time `t`.
