@@ -1,6 +1,8 @@
 //! End-to-end tests across the swarmpilot crates live in `tests/tests/`;
 //! this library holds their shared helpers.
 
+pub mod relay;
+
 use std::path::PathBuf;
 use std::process::Command;
 

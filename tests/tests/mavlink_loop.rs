@@ -344,7 +344,12 @@ fn signing_keys_must_match() {
         &["--max-time", "1.5"],
     );
     assert_eq!(f.bridge["complete"], false);
-    assert!(!f.bridge_ok, "an unfinished mission is exit status 1");
+    assert!(
+        !f.bridge_ok,
+        "a mission where nothing flew is not a success"
+    );
+    assert_eq!(f.bridge["outcome"], "nothing_flew");
+    assert_eq!(f.bridge["exit_code"], 3);
     for v in f.truth["vehicles"].as_array().unwrap() {
         assert_eq!(v["state"], "on_ground", "{v}");
         assert!(v["link"]["unsigned_refused"].as_u64().unwrap() > 0, "{v}");

@@ -42,7 +42,8 @@ struct Args {
     /// Write the ground truth here (JSON) when the mission is done and on exit.
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Exit once every vehicle that flew has landed or disarmed.
+    /// Exit once the mission has started (a first setpoint that moves a
+    /// vehicle) and every vehicle that flew has landed or disarmed.
     #[arg(long)]
     exit_when_done: bool,
     /// Autopilot to impersonate (mode numbers and autopilot id). A list

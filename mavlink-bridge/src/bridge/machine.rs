@@ -92,6 +92,18 @@ pub const MAX_BACKOFF_RETRIES: u32 = 16;
 /// rebooted (ms of its clock); smaller steps back are reordered packets,
 /// which are dropped.
 pub const REBOOT_CLOCK_JUMP_MS: u32 = 2_000;
+/// The bridge applies the inspection rule at each report time once every
+/// vehicle has reported past it, at most this long behind the newest
+/// report (ms of vehicle time): a lost or late datagram then leaves no
+/// vehicle behind the others. Between two of its reports a vehicle is
+/// placed by linear interpolation; past its last one by its velocity, for
+/// at most [`REPORT_HOLD_MS`].
+pub const INSPECTION_LAG_MS: i64 = 500;
+/// See [`INSPECTION_LAG_MS`]: how far past its last report a vehicle is
+/// still placed (ms).
+pub const REPORT_HOLD_MS: i64 = 500;
+/// Reports kept per vehicle for [`INSPECTION_LAG_MS`].
+pub const REPORT_HISTORY: usize = 32;
 /// A vehicle on the ground (rebooted, or landed by its own failsafe while
 /// the mission runs) is launched again only with at least this fraction
 /// of its energy left.
@@ -156,6 +168,17 @@ impl Want {
         Want::Home,
     ];
 
+    /// What it is, for a report's reason.
+    fn name(self) -> &'static str {
+        match self {
+            Want::Position => "its position (LOCAL_POSITION_NED)",
+            Want::Origin => "its EKF origin (GPS_GLOBAL_ORIGIN)",
+            Want::Battery => "its battery (BATTERY_STATUS)",
+            Want::LandedState => "its landed state (EXTENDED_SYS_STATE)",
+            Want::Home => "its home (HOME_POSITION)",
+        }
+    }
+
     fn required(self) -> bool {
         matches!(self, Want::Position | Want::Origin)
     }
@@ -181,6 +204,19 @@ impl Want {
             ),
         }
     }
+}
+
+/// One position report of a vehicle, in the mission frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Report {
+    /// Its clock (`time_boot_ms`).
+    pub ms: u32,
+    /// Position (m).
+    pub pos: Vec2,
+    /// Velocity (m/s).
+    pub vel: Vec2,
+    /// Altitude as it reports it (m).
+    pub alt: f32,
 }
 
 /// The command a vehicle was last sent, awaiting or answered.
@@ -234,6 +270,9 @@ pub struct Vehicle {
     /// Its clock plus this is mission time (ms); set at the mission start,
     /// or when it joins the mission later (late, rebooted).
     pub clock_offset_ms: Option<i64>,
+    /// Its last position reports, oldest first (at most
+    /// [`REPORT_HISTORY`]).
+    pub hist: std::collections::VecDeque<Report>,
     /// Motors armed, from its heartbeat.
     pub armed: bool,
     /// Its custom mode, from its heartbeat.
@@ -305,6 +344,7 @@ impl Vehicle {
             last_statustext: None,
             energy_base_j: 0.0,
             clock_offset_ms: None,
+            hist: std::collections::VecDeque::new(),
             armed: false,
             custom_mode: 0,
             origin: None,
@@ -392,6 +432,42 @@ impl Vehicle {
                 ))
     }
 
+    /// Where it was at mission time `m` (ms) by its reports: interpolated
+    /// between the two around `m`, moved on by its velocity for at most
+    /// [`REPORT_HOLD_MS`] past its last; `None` before its first, or
+    /// without a mission clock.
+    fn report_at(&self, m: i64) -> Option<Report> {
+        let off = self.clock_offset_ms?;
+        let at = |r: &Report| i64::from(r.ms) + off;
+        let k = self.hist.iter().position(|r| at(r) >= m);
+        match k {
+            Some(0) => (at(&self.hist[0]) == m).then(|| self.hist[0]),
+            Some(k) => {
+                let (a, b) = (self.hist[k - 1], self.hist[k]);
+                let w = (m - at(&a)) as f32 / (at(&b) - at(&a)).max(1) as f32;
+                let lerp = |x: f32, y: f32| x + (y - x) * w;
+                Some(Report {
+                    ms: (m - off).max(0) as u32,
+                    pos: [lerp(a.pos[0], b.pos[0]), lerp(a.pos[1], b.pos[1])],
+                    vel: b.vel,
+                    alt: lerp(a.alt, b.alt),
+                })
+            }
+            None => {
+                let a = *self.hist.back()?;
+                let dt_ms = m - at(&a);
+                (dt_ms <= REPORT_HOLD_MS).then(|| {
+                    let dt = dt_ms as f32 / 1000.0;
+                    Report {
+                        ms: (m - off).max(0) as u32,
+                        pos: [a.pos[0] + a.vel[0] * dt, a.pos[1] + a.vel[1] * dt],
+                        ..a
+                    }
+                })
+            }
+        }
+    }
+
     /// Its clock ran back: it rebooted. Everything it knew of the link is
     /// gone (streams, origin, home as the autopilot set it anew); the
     /// bridge keeps its mission home, the energy it spent, and re-aligns
@@ -409,6 +485,7 @@ impl Vehicle {
         self.armed = false;
         self.streaming_since_ms = None;
         self.clock_offset_ms = None;
+        self.hist.clear();
         self.setpoint = [0.0; 2];
         self.last_statustext = Some("rebooted (its clock ran back)".into());
         if self.phase != Phase::Waiting {
@@ -442,6 +519,17 @@ impl Vehicle {
         self.time_ms = p.time_boot_ms;
         self.have_pos = true;
         self.track.record(p.time_boot_ms as f32 / 1000.0, self.pos);
+        if self.hist.back().is_none_or(|r| r.ms < p.time_boot_ms) {
+            if self.hist.len() == REPORT_HISTORY {
+                self.hist.pop_front();
+            }
+            self.hist.push_back(Report {
+                ms: p.time_boot_ms,
+                pos: self.pos,
+                vel: self.vel,
+                alt: self.alt,
+            });
+        }
         // Where it was first seen, until its HOME_POSITION arrives.
         self.home.get_or_insert(self.pos);
     }
@@ -467,6 +555,8 @@ pub struct Bridge<'p> {
     grouping_error: Option<String>,
     mission_started: bool,
     mission_time_s: f32,
+    /// The last mission time the inspection rule was applied at (ms).
+    eval_ms: i64,
     journal_due: bool,
     next_journal: Duration,
     send_home: Option<&'static str>,
@@ -509,6 +599,7 @@ impl<'p> Bridge<'p> {
             grouping_error: None,
             mission_started: false,
             mission_time_s: 0.0,
+            eval_ms: i64::MIN,
             journal_due: false,
             next_journal: Duration::ZERO,
             send_home: None,
@@ -817,7 +908,25 @@ impl<'p> Bridge<'p> {
             return Some(format!("lost in phase {:?}{}", t.phase, tail()));
         }
         if !t.took_off {
-            return Some(format!("never took off (phase {:?}){}", t.phase, tail()));
+            let mut waiting: Vec<&str> = Want::ALL
+                .iter()
+                .zip(&t.wants)
+                .filter(|(w, &got)| w.required() && !got)
+                .map(|(w, _)| w.name())
+                .collect();
+            if t.prearm_ok == Some(false) {
+                waiting.push("its pre-arm checks (SYS_STATUS)");
+            }
+            let waiting = if t.phase == Phase::Preparing && !waiting.is_empty() {
+                format!(", waiting for {}", waiting.join(" and "))
+            } else {
+                String::new()
+            };
+            return Some(format!(
+                "never took off (phase {:?}{waiting}){}",
+                t.phase,
+                tail()
+            ));
         }
         if t.phase != Phase::Landed {
             return Some(format!("still {:?} when the run ended{}", t.phase, tail()));
@@ -916,19 +1025,51 @@ impl<'p> Bridge<'p> {
     /// by the simulator's rule (9b)–(9c); mission time from the vehicles'
     /// clocks.
     fn count_inspections(&mut self) {
+        self.advance_clock();
+        if !self.mission_started {
+            // Before the mission: where they are, at mission time 0.
+            let now: Vec<Option<Report>> = self
+                .vehicles
+                .iter()
+                .map(|t| t.hist.back().copied())
+                .collect();
+            self.inspect_at(&now, 0.0);
+            return;
+        }
+        // The times every vehicle has reported past (or fallen silent at):
+        // each report time once, in order, up to the lag behind the
+        // newest.
+        let horizon = (f64::from(self.mission_time_s) * 1000.0).round() as i64 - INSPECTION_LAG_MS;
+        let mut times: Vec<i64> = self
+            .vehicles
+            .iter()
+            .filter_map(|t| t.clock_offset_ms.map(|off| (t, off)))
+            .flat_map(|(t, off)| t.hist.iter().map(move |r| i64::from(r.ms) + off))
+            .filter(|&m| m > self.eval_ms && m <= horizon)
+            .collect();
+        times.sort_unstable();
+        times.dedup();
+        for m in times {
+            let at: Vec<Option<Report>> = self.vehicles.iter().map(|t| t.report_at(m)).collect();
+            self.inspect_at(&at, m as f32 / 1000.0);
+            self.eval_ms = m;
+        }
+    }
+
+    /// The inspection rule (9b)–(9c) at mission time `t_s`, with vehicle
+    /// `j` at `at[j]` (`None`: not placed then).
+    fn inspect_at(&mut self, at: &[Option<Report>], t_s: f32) {
         let h = self.sc.world.altitude_m;
         let emax = self.sc.uav.e_max_j;
-        self.advance_clock();
-        let t_end = self.mission_time_s;
-        let ux: Vec<f32> = self.vehicles.iter().map(|t| t.pos[0]).collect();
-        let uy: Vec<f32> = self.vehicles.iter().map(|t| t.pos[1]).collect();
+        let ux: Vec<f32> = at.iter().map(|r| r.map_or(0.0, |r| r.pos[0])).collect();
+        let uy: Vec<f32> = at.iter().map(|r| r.map_or(0.0, |r| r.pos[1])).collect();
         let active: Vec<bool> = self
             .vehicles
             .iter()
-            .map(|t| {
-                t.have_pos
+            .zip(at)
+            .map(|(t, r)| {
+                r.is_some_and(|r| (r.alt - h).abs() <= ALTITUDE_TOLERANCE_M)
                     && !t.lost
-                    && (t.alt - h).abs() <= ALTITUDE_TOLERANCE_M
                     && t.energy_frac(emax) > 0.0
             })
             .collect();
@@ -943,7 +1084,7 @@ impl<'p> Bridge<'p> {
             &self.fx,
             &self.fy,
             &mut self.done_t,
-            t_end,
+            t_s,
             |f, j| newly.push((f, j)),
         );
         for (tr, w) in self.vehicles.iter_mut().zip(workload) {
@@ -1129,6 +1270,20 @@ impl<'p> Bridge<'p> {
                     self.set_mode(i, now, FlightMode::Guided, out);
                 }
             }
+            // Landing or returning by its own failsafe, or found in the air
+            // while the bridge meant to launch it: not the bridge's climb.
+            Phase::Arm | Phase::Takeoff | Phase::Climbing
+                if tr.in_air()
+                    && (before == Phase::Arm
+                        || matches!(
+                            tr.mode(),
+                            Some(FlightMode::Land | FlightMode::ReturnToLaunch)
+                        )) =>
+            {
+                let tr = &mut self.vehicles[i];
+                tr.takeovers += 1;
+                tr.enter(Phase::Takeover, now);
+            }
             Phase::Arm => {
                 if tr.armed {
                     self.vehicles[i].enter(Phase::Takeoff, now);
@@ -1257,6 +1412,7 @@ impl<'p> Bridge<'p> {
         if tr.phase != before {
             let line = format!("vehicle {}: {:?} -> {:?}", tr.sys, before, tr.phase);
             self.log.push(line);
+            self.journal_due = true;
         }
     }
 

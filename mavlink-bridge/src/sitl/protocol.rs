@@ -457,13 +457,14 @@ impl Sitl {
             v.last_target_t = t;
             v.target_timed_out = false;
             // Mission time 0: the vehicle time the commander stamped on its
-            // first setpoint that moves a vehicle (the bridge stamps the
-            // telemetry time it acted on), or the time it arrived if the
-            // stamp is 0 or in the future. Zero-velocity setpoints, which a
-            // companion streams to hold before its mission (PX4's OFFBOARD
-            // needs them), do not start it.
+            // first setpoint that moves a vehicle horizontally (the bridge
+            // stamps the telemetry time it acted on), or the time it
+            // arrived if the stamp is 0 or in the future. Zero-velocity
+            // setpoints, which a companion streams to hold before its
+            // mission (PX4's OFFBOARD needs them), and climbs to the mission
+            // altitude do not start it.
             let moves = match tg {
-                Target::Velocity { v, climb } => v != [0.0; 2] || climb.is_some_and(|c| c != 0.0),
+                Target::Velocity { v, .. } => v != [0.0; 2],
                 Target::Position { .. } => true,
             };
             let stamp = v.boot_t + s.time_boot_ms as f32 / 1000.0;

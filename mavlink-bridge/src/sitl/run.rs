@@ -115,6 +115,9 @@ pub fn run(mut sitl: Sitl, opts: &RunOptions, stop: &AtomicBool) -> std::io::Res
             if opts.exit_when_done {
                 exit_at.get_or_insert(sitl.time_s() + EXIT_GRACE_S);
             }
+        } else if !done {
+            // A vehicle armed again within the grace (a relaunch): not done.
+            exit_at = None;
         }
         was_done = done;
         if exit_at.is_some_and(|t| sitl.time_s() >= t) {

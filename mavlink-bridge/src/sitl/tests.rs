@@ -783,3 +783,148 @@ fn ardupilot_counts_only_sysid_mygcs_heartbeats() {
         .iter()
         .any(|e| e.kind == EventKind::GcsLost));
 }
+
+/// The time_boot_ms of vehicle `i`'s next LOCAL_POSITION_NED, and what
+/// BATTERY_STATUS says it consumed (hJ), from one tick's telemetry.
+fn clock_and_consumption(s: &mut Sitl, i: usize) -> (Option<u32>, Option<i32>) {
+    let (mut ms, mut hj) = (None, None);
+    for o in s.drain(i) {
+        match o {
+            Out::Msg(MavMessage::LOCAL_POSITION_NED(p)) => ms = Some(p.time_boot_ms),
+            Out::Msg(MavMessage::BATTERY_STATUS(b)) => hj = Some(b.energy_consumed),
+            _ => {}
+        }
+    }
+    (ms, hj)
+}
+
+#[test]
+fn a_reboot_puts_the_vehicle_down_silent_then_boots_it_anew() {
+    let sc = Scenario::load("3x8").unwrap();
+    let cfg = SitlConfig {
+        injections: vec![Injection::Reboot { sys: 1, at_s: 1.0 }],
+        ..Default::default()
+    };
+    let mut s = Sitl::new(&sc, 0, cfg);
+    airborne(&mut s, 0);
+    s.handle(0, &velocity(1, 0.0, 2.0));
+    for _ in 0..9 {
+        s.step();
+    }
+    s.drain(0);
+    let before = s.vehicles[0].time_boot_ms(s.time_s());
+    assert!(before > 5_000, "{before}");
+    for _ in 0..3 {
+        s.step();
+    }
+    let v = &s.vehicles[0];
+    assert!(!v.armed && !v.airborne() && v.mode == FlightMode::Manual);
+    assert_eq!(v.events.last().map(|e| e.kind), Some(EventKind::Rebooted));
+    let spot = v.pos;
+    assert_eq!(
+        (v.home, v.origin),
+        (spot, spot),
+        "new home and EKF origin where it is"
+    );
+    // Silent while rebooting: no telemetry, the link down.
+    assert!(!s.link_up(0));
+    assert_eq!(clock_and_consumption(&mut s, 0), (None, None));
+    while !s.link_up(0) {
+        s.step();
+    }
+    s.step();
+    let (ms, hj) = clock_and_consumption(&mut s, 0);
+    assert!(ms.is_some_and(|ms| ms < 500), "clock from zero: {ms:?}");
+    assert_eq!(hj, Some(0), "consumption counts since boot");
+    assert!(
+        s.vehicles[0].energy_used_j > 0.0,
+        "the truth keeps what it spent"
+    );
+    // Booting again: arming is refused until the boot timer has run.
+    s.handle(
+        0,
+        &long(
+            1,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.],
+        ),
+    );
+    assert_eq!(
+        acks(&mut s, 0),
+        [(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_FAILED
+        )]
+    );
+    assert_eq!(s.report().vehicles[0].reboots, 1);
+}
+
+#[test]
+fn a_mixed_fleet_and_vehicles_up_before_the_sitl_started() {
+    let sc = Scenario::load("3x8").unwrap();
+    let cfg = SitlConfig {
+        fleet: vec![Autopilot::Px4, Autopilot::Ardupilot],
+        uptime_s: 60.0,
+        ..Default::default()
+    };
+    let mut s = Sitl::new(&sc, 0, cfg);
+    s.step();
+    let kinds: Vec<Autopilot> = s.vehicles.iter().map(|v| v.autopilot).collect();
+    assert_eq!(
+        kinds,
+        [Autopilot::Px4, Autopilot::Ardupilot, Autopilot::Px4]
+    );
+    for i in 0..3 {
+        let (ms, _) = clock_and_consumption(&mut s, i);
+        assert!(ms.is_some_and(|ms| ms >= 60_000), "{ms:?}");
+    }
+    // Booted a minute ago: arming is accepted at once, each by its own
+    // rules (PX4 from any mode; ArduCopter too, its GUIDED not needed to arm).
+    for i in 0..3 {
+        let sys = (i + 1) as u8;
+        s.handle(
+            i,
+            &long(
+                sys,
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0., 0., 0., 0., 0., 0.],
+            ),
+        );
+        assert_eq!(
+            acks(&mut s, i),
+            [(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                MavResult::MAV_RESULT_ACCEPTED
+            )]
+        );
+    }
+    // Each answers its own mode numbering: PX4's OFFBOARD as main 6 is
+    // refused without a stream; ArduCopter's GUIDED (4) is taken.
+    s.handle(
+        0,
+        &long(
+            1,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 6.0, 0., 0., 0., 0., 0.],
+        ),
+    );
+    s.handle(
+        1,
+        &long(
+            2,
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            [1.0, 4.0, 0., 0., 0., 0., 0.],
+        ),
+    );
+    assert_eq!(
+        acks(&mut s, 0),
+        [(
+            MavCmd::MAV_CMD_DO_SET_MODE,
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+        )]
+    );
+    assert_eq!(
+        acks(&mut s, 1),
+        [(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_ACCEPTED)]
+    );
+}

@@ -3,10 +3,12 @@
 use super::*;
 
 impl Sitl {
-    /// Every vehicle that flew is back on the ground disarmed (or dead), and
-    /// at least one flew.
+    /// The mission has started, and every vehicle that flew is back on the
+    /// ground disarmed (or dead).
     pub fn done(&self) -> bool {
-        self.vehicles.iter().any(|v| v.flew) && self.vehicles.iter().all(|v| v.killed || !v.armed)
+        self.mission_start_t.is_some()
+            && self.vehicles.iter().any(|v| v.flew)
+            && self.vehicles.iter().all(|v| v.killed || !v.armed)
     }
 
     /// The ground truth so far.

@@ -82,6 +82,8 @@ struct Journal {
     complete: bool,
     mission_started: bool,
     mission_time_s: f32,
+    /// The last mission time the inspection rule was applied at (ms).
+    eval_ms: i64,
     groups: Option<Vec<Vec<usize>>>,
     grouping_source: Option<String>,
     grouping_error: Option<String>,
@@ -132,6 +134,7 @@ impl Bridge<'_> {
             complete,
             mission_started: self.mission_started,
             mission_time_s: self.mission_time_s,
+            eval_ms: self.eval_ms,
             groups: self.groups.as_ref().map(Grouping::groups),
             grouping_source: self.grouping_source.map(str::to_string),
             grouping_error: self.grouping_error.clone(),
@@ -221,6 +224,7 @@ impl Bridge<'_> {
         };
         self.mission_started = j.mission_started;
         self.mission_time_s = j.mission_time_s;
+        self.eval_ms = j.eval_ms;
         self.groups = groups;
         self.grouping_source = j.grouping_source.as_deref().map(known);
         self.grouping_error = j.grouping_error;

@@ -634,3 +634,166 @@ fn a_climb_that_settles_off_target_ends_after_its_timeout() {
     assert!(!climbing(&b), "still climbing after {waited} s");
     assert!(waited >= CLIMB_TIMEOUT_S - 0.1, "{waited}");
 }
+
+/// Positions and an origin that arrive before any heartbeat (streams
+/// already flowing when the bridge starts): no mode or arming command goes
+/// out until the autopilot's heartbeat says which autopilot it is, and then
+/// its own numbering is used.
+#[test]
+fn no_mode_or_arming_command_before_the_autopilots_heartbeat() {
+    let sc = Scenario::load("3x8").unwrap();
+    let bytes = blob(&sc);
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let s = Script::new(&sc, Autopilot::Px4);
+    let mut out = Vec::new();
+    let mut now = Duration::ZERO;
+    for k in 0..40u32 {
+        for i in 0..sc.n_uavs {
+            let a = from((i + 1) as u8, 1);
+            b.handle(i, &a, &origin_at(&s.anchor, s.boot[i]), now);
+            b.handle(i, &a, &local([0.0; 2], 0.0, 100 * k), now);
+            // A camera's heartbeat of the same system says nothing.
+            b.handle(i, &from((i + 1) as u8, 100), &heartbeat(0, false), now);
+        }
+        b.tick(now, &mut HeuristicGrouper, &mut out);
+        now += Duration::from_millis(100);
+    }
+    assert!(commands(&out, 0).is_empty(), "{:?}", commands(&out, 0));
+    assert!(b.vehicles().iter().all(|v| v.phase == Phase::Waiting));
+    // PX4's heartbeat: the vehicle prepares and then arms as a PX4 (no
+    // GUIDED first, as ArduCopter would get).
+    let mut s = Script::new(&sc, Autopilot::Px4);
+    drive(&mut b, &mut s, now, now + Duration::from_secs(5), |b| {
+        b.vehicles()[0].phase == Phase::Arm
+    });
+    assert_eq!(b.vehicles()[0].autopilot, Some(Autopilot::Px4));
+    assert_eq!(b.vehicles()[0].phase, Phase::Arm);
+}
+
+/// A vehicle found flying (a restarted bridge), PX4 in Hold after its
+/// offboard loss, below the mission altitude: taken over, streamed to (a
+/// climb toward the mission altitude, no horizontal motion), switched to
+/// OFFBOARD once the stream has run a second, and flown.
+#[test]
+fn a_vehicle_found_in_the_air_is_taken_over_where_it_is() {
+    let sc = Scenario::load("3x8").unwrap();
+    let bytes = blob(&sc);
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut s = Script::new(&sc, Autopilot::Px4);
+    let h = sc.world.altitude_m;
+    for i in 0..sc.n_uavs {
+        s.armed[i] = true;
+        s.alt[i] = h - 3.0;
+        s.ne[i] = [4.0, -2.0];
+        s.mode[i] = Autopilot::Px4.custom_mode(FlightMode::Hold, false);
+    }
+    let now = drive(
+        &mut b,
+        &mut s,
+        Duration::ZERO,
+        Duration::from_secs(5),
+        |b| b.vehicles()[0].phase == Phase::Takeover,
+    );
+    let v = &b.vehicles()[0];
+    assert_eq!(
+        (v.phase, v.takeovers, v.took_off),
+        (Phase::Takeover, 1, true)
+    );
+    let mut out = Vec::new();
+    b.tick(
+        now + Duration::from_millis(200),
+        &mut HeuristicGrouper,
+        &mut out,
+    );
+    let sp = setpoints(&out, 0);
+    assert!(!sp.is_empty());
+    let last = sp.last().unwrap();
+    assert_eq!((last.vx, last.vy), (0.0, 0.0));
+    assert!(last.vz < 0.0, "climbs (NED: up is negative): {}", last.vz);
+    // Nothing but the mode switch: no arming, no takeoff in the air.
+    let sent: Vec<MavCmd> = commands(&out, 0).iter().map(|c| c.command).collect();
+    assert!(
+        sent.iter().all(|c| *c == MavCmd::MAV_CMD_DO_SET_MODE),
+        "{sent:?}"
+    );
+    // The script climbs it to the altitude it was asked for and obeys the
+    // switch: the mission starts and it flies.
+    for i in 0..sc.n_uavs {
+        s.alt[i] = h;
+    }
+    drive(&mut b, &mut s, now, now + Duration::from_secs(10), |b| {
+        b.groups().is_some()
+    });
+    assert!(b.groups().is_some());
+    assert!(b.vehicles().iter().all(|v| v.phase == Phase::Flying));
+    assert!(b.vehicles().iter().all(|v| v.home == Some(v.pos)));
+}
+
+/// A vehicle whose clock runs back has rebooted: it prepares again (its
+/// streams and origin asked for anew), keeps the energy it spent, and is
+/// relaunched while the mission runs; with too little energy left it stays
+/// down.
+#[test]
+fn a_rebooted_vehicle_prepares_again_and_is_relaunched_by_the_rule() {
+    let sc = Scenario::load("3x8").unwrap();
+    let bytes = blob(&sc);
+    let policy = Policy::from_bytes(&bytes).unwrap();
+    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut s = Script::new(&sc, Autopilot::Ardupilot);
+    let now = drive(
+        &mut b,
+        &mut s,
+        Duration::ZERO,
+        Duration::from_secs(30),
+        |b| b.groups().is_some(),
+    );
+    let a = from(2, 1);
+    let battery = |used_hj: i32| {
+        MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+            energy_consumed: used_hj,
+            battery_remaining: 50,
+            ..Default::default()
+        })
+    };
+    // 3×8's battery holds 10 kJ: vehicle 2 has spent 2 kJ, vehicle 3 8 kJ.
+    b.handle(1, &a, &battery(20), now);
+    b.handle(2, &from(3, 1), &battery(80), now);
+    b.handle(1, &a, &local([0.0; 2], sc.world.altitude_m, 60_000), now);
+    // Back on the ground with a clock of 500 ms.
+    s.armed[1] = false;
+    s.alt[1] = 0.0;
+    b.handle(1, &a, &heartbeat(0, false), now);
+    b.handle(1, &a, &local([0.0; 2], 0.0, 500), now);
+    let v = &b.vehicles()[1];
+    assert_eq!(
+        (v.reboots, v.phase, v.have_pos),
+        (1, Phase::Preparing, false)
+    );
+    b.handle(1, &a, &battery(5), now);
+    assert_eq!(b.vehicles()[1].energy_spent_j(), Some(2_500.0));
+    // Vehicle 3 reboots too, with 20 % left: below RELAUNCH_MIN_ENERGY.
+    let a3 = from(3, 1);
+    s.armed[2] = false;
+    s.alt[2] = 0.0;
+    b.handle(2, &a3, &local([0.0; 2], sc.world.altitude_m, 60_000), now);
+    b.handle(2, &a3, &local([0.0; 2], 0.0, 500), now);
+    b.handle(2, &a3, &battery(0), now);
+    // A reordered, older position is dropped, not taken for a reboot.
+    b.handle(1, &a, &local([9.0; 2], 0.0, 400), now);
+    assert_eq!(b.vehicles()[1].reboots, 1);
+    // Relaunched: it arms and climbs again (the script's clock is the
+    // bridge's, so it runs on from here).
+    drive(&mut b, &mut s, now, now + Duration::from_secs(20), |b| {
+        b.vehicles()[1].phase == Phase::Flying
+    });
+    assert_eq!(b.vehicles()[1].phase, Phase::Flying);
+    assert!(b.vehicles()[1].clock_offset_ms.is_some());
+    let v3 = &b.vehicles()[2];
+    assert_eq!(
+        (v3.phase, v3.return_reason),
+        (Phase::Landed, Some("low_energy"))
+    );
+    assert_eq!(v3.energy_spent_j(), Some(8_000.0));
+}
