@@ -386,6 +386,16 @@ impl Scenario {
         Err(ScenarioError::Unknown(name_or_path.to_string()))
     }
 
+    /// The scenario as a scenario file: every key written out, so that it
+    /// loads back to an equal scenario whatever today's defaults are.
+    pub fn to_toml(&self) -> String {
+        format!(
+            "# swarmpilot scenario {:?}: every key, as resolved.\n\n{}",
+            self.name,
+            toml::to_string(self).expect("a scenario serialises")
+        )
+    }
+
     /// This scenario with some of its fields replaced: `overrides` is a
     /// TOML table shaped like a scenario file (tables merge key by key,
     /// other values replace), checked like a file; `origin` names the
@@ -572,6 +582,30 @@ pub fn merge_toml(base: &mut toml::Table, over: &toml::Table) {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn to_toml_writes_every_key_and_loads_back_equal() {
+        for (name, _) in super::BUILTIN {
+            let sc = super::Scenario::load(name).unwrap();
+            let text = sc.to_toml();
+            let back = super::Scenario::from_toml(&text, name).unwrap();
+            assert_eq!(back, sc, "{name}");
+            // Every key: the file parsed as a bare table holds every
+            // section a scenario has.
+            let t: toml::Table = toml::from_str(&text).unwrap();
+            for k in [
+                "name",
+                "world",
+                "uav",
+                "energy",
+                "radio",
+                "inspection",
+                "reward",
+            ] {
+                assert!(t.contains_key(k), "{name}: {k} missing");
+            }
+        }
+    }
+
     use super::*;
 
     #[test]

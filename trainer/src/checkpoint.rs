@@ -154,6 +154,45 @@ pub fn write_checkpoint(
     write_atomic(path, &bytes).map_err(|e| TrainError::Io(format!("{}: {e}", path.display())))
 }
 
+/// How two checkpoints differ: every tensor (name, dtype, shape, bytes),
+/// the training state and the config, the config's `scenario` aside (where
+/// the scenario was read from, not what it is); empty when they are the
+/// same bit for bit.
+pub fn differences(a: &Path, b: &Path) -> Result<Vec<String>, TrainError> {
+    let (ba, bb) = (read(a)?, read(b)?);
+    let (ma, mb) = (metadata(a, &ba)?, metadata(b, &bb)?);
+    let mut out = Vec::new();
+    if meta_get(a, &ma, "state")? != meta_get(b, &mb, "state")? {
+        out.push("the training state (counters, RNG position) differs".to_string());
+    }
+    let (mut ca, mut cb) = (parse_config(a, &ma)?, parse_config(b, &mb)?);
+    ca.scenario.clear();
+    cb.scenario.clear();
+    if ca != cb {
+        out.push("the config differs".to_string());
+    }
+    let ta = safetensors::SafeTensors::deserialize(&ba).map_err(|e| ckpt_err(a, e.to_string()))?;
+    let tb = safetensors::SafeTensors::deserialize(&bb).map_err(|e| ckpt_err(b, e.to_string()))?;
+    let (mut na, mut nb) = (ta.names(), tb.names());
+    na.sort();
+    nb.sort();
+    if na != nb {
+        out.push(format!("tensor names differ: {na:?} vs {nb:?}"));
+        return Ok(out);
+    }
+    for n in na {
+        let (x, y) = (ta.tensor(n), tb.tensor(n));
+        let (Ok(x), Ok(y)) = (x, y) else {
+            out.push(format!("tensor {n} unreadable"));
+            continue;
+        };
+        if x.dtype() != y.dtype() || x.shape() != y.shape() || x.data() != y.data() {
+            out.push(format!("tensor {n} differs"));
+        }
+    }
+    Ok(out)
+}
+
 /// Reads a checkpoint's config only.
 pub fn read_config(path: &Path) -> Result<TrainConfig, TrainError> {
     let bytes = read(path)?;

@@ -9,10 +9,11 @@
 
 use crate::config::TrainConfig;
 use crate::error::{io_at, TrainError};
-use crate::evaluation::{cpu_model, fly, load_policy, summarise};
+use crate::evaluation::{fly, load_policy, summarise};
 use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
+use crate::provenance::cpu_model;
 use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
 use crate::stats::MeanCi;
 use std::path::PathBuf;

@@ -303,16 +303,3 @@ pub fn fly(spec: &str, sc: &Scenario, seed: u64, episode: usize) -> Result<Fligh
     });
     Ok(f)
 }
-
-/// The host's CPU model (from `/proc/cpuinfo`), recorded beside results.
-pub fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into())
-}

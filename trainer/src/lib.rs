@@ -35,11 +35,13 @@ pub mod model;
 pub mod optim;
 pub mod plot;
 pub mod ppo;
+pub mod provenance;
 pub mod qmix;
 /// Pictures of flights (the `swarmpilot-render` crate, shared with the
 /// Python package).
 pub use swarmpilot_render as render;
 pub mod replay;
+pub mod reproduce;
 pub mod rollout;
 pub mod run_dir;
 pub mod stats;

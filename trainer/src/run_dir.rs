@@ -6,7 +6,10 @@
 //!   iteration once (a resumed run drops the lines past its checkpoint,
 //!   which it will replay bit for bit);
 //! - `checkpoint.safetensors`: written atomically every `checkpoint_every`
-//!   iterations and at the end.
+//!   iterations and at the end;
+//! - `scenario.toml`: the resolved scenario, every key;
+//! - `provenance.json`: the binary, command line, machine and times of
+//!   every session that trained it ([`crate::provenance`]).
 //!
 //! `swarmpilot train`, `demo`, `experiment` and `study` all go through
 //! [`create_run`] or [`resume_run`], then [`run_training`].
@@ -101,6 +104,7 @@ pub fn create_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, Trai
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let cpath = config_path(dir);
     write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
+    crate::provenance::begin(dir, t.config(), 0)?;
     Ok(t)
 }
 
@@ -136,6 +140,7 @@ pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>,
     write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
     let cpath = config_path(dir);
     write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
+    crate::provenance::begin(dir, t.config(), t.iteration())?;
     Ok(t)
 }
 
@@ -164,5 +169,6 @@ pub fn run_training(
         on_iter(&*t, &m);
         out.push(m);
     }
+    crate::provenance::end(dir, &config_path(dir), t.iteration())?;
     Ok(out)
 }

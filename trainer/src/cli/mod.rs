@@ -16,6 +16,7 @@ pub mod group;
 mod inspect;
 mod plot;
 pub mod render;
+pub mod reproduce;
 pub mod study;
 pub mod train;
 
@@ -90,6 +91,9 @@ enum Command {
     /// Print what a policy blob holds: header, layer sizes, parameters,
     /// MACs per inference, checksum.
     Inspect(inspect::InspectArgs),
+    /// Retrain a run from its own config.toml and scenario.toml and check
+    /// it bit for bit (checkpoint tensors, state, metrics).
+    Reproduce(reproduce::ReproduceArgs),
     /// Benchmarks that print figures as JSON.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -110,6 +114,7 @@ pub fn main() -> ExitCode {
         Command::Bench(b) => bench::run(b),
         Command::Inspect(a) => inspect::run(a),
         Command::Render(a) => render::run(a),
+        Command::Reproduce(a) => reproduce::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

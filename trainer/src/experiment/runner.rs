@@ -5,10 +5,11 @@
 use super::Job;
 use crate::config::{Algo, TrainConfig};
 use crate::error::{io_at as io, TrainError};
-use crate::evaluation::{cpu_model, eval_json, load_policy};
+use crate::evaluation::{eval_json, load_policy};
 use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
 use crate::plot;
+use crate::provenance::cpu_model;
 use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
@@ -107,6 +108,7 @@ pub fn run_one(dir: &Path) -> Result<(), TrainError> {
         "int8": int8,
         "export": exported,
         "host": cpu_model(),
+        "provenance": crate::provenance::read(dir)?,
     });
     let text = serde_json::to_string_pretty(&result).expect("result serialises");
     write_atomic(&result_path, text.as_bytes()).map_err(io(&result_path))?;
