@@ -4,11 +4,14 @@
 use std::path::{Path, PathBuf};
 use swarmpilot_e2e::workspace_root;
 
-/// The Markdown files whose links are checked (run directories' per-run
-/// files are not: they are generated and not linked from anywhere else).
+/// The Markdown files whose links are checked: `results/` at every depth
+/// (its run directories too); elsewhere run directories' per-run files are
+/// not (they are generated and not linked from anywhere else).
 fn documents(root: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
+    let results = root.join("results");
     let mut add_dir = |dir: &Path, depth: usize| {
+        let everywhere = dir.starts_with(&results);
         let mut stack = vec![(dir.to_path_buf(), 0usize)];
         while let Some((d, k)) = stack.pop() {
             let Ok(entries) = std::fs::read_dir(&d) else {
@@ -18,7 +21,8 @@ fn documents(root: &Path) -> Vec<PathBuf> {
                 let p = e.path();
                 let name = e.file_name().to_string_lossy().to_string();
                 if p.is_dir() {
-                    if k < depth && name != "runs" && name != "target" && !name.starts_with('.') {
+                    let skipped = !everywhere && name == "runs";
+                    if k < depth && !skipped && name != "target" && !name.starts_with('.') {
                         stack.push((p, k + 1));
                     }
                 } else if name.ends_with(".md") {
@@ -28,9 +32,9 @@ fn documents(root: &Path) -> Vec<PathBuf> {
         }
     };
     add_dir(root, 0);
+    add_dir(&results, usize::MAX);
     for d in [
         "docs",
-        "results",
         "runtime",
         "trainer/vendor",
         "tests/fixtures",
