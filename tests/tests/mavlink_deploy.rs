@@ -17,6 +17,11 @@
 //! truth, the bridge's outcome `completed` (exit 0), and the bridge's view
 //! agreeing with the truth fault by fault. Each prints one line (coverage
 //! of the truth, agreement) for the record.
+//!
+//! Ports (the tests run side by side, so no two share one): booted
+//! 25000–25062, late 25100–25162, mixed 25200–25222, reboot 25300–25362,
+//! restart 25400–25512, lossy 25600–26352 (relay front, bridge at +50),
+//! no-fly and state files 27100–27162.
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -415,7 +420,7 @@ fn missions_fly_through_a_lossy_radio() {
 fn a_mission_where_nothing_can_fly_exits_with_its_reason() {
     for (k, ap) in AUTOPILOTS.iter().enumerate() {
         // The GPS never gets its fix: arming is refused for good.
-        let mut c = Case::new("nofly", ap, 10, 25900 + 10 * k as u16);
+        let mut c = Case::new("nofly", ap, 10, 27100 + 10 * k as u16);
         c.sitl_extra = vec!["--boot-time".into(), "100000".into()];
         c.bridge_extra = vec!["--max-time".into(), "3".into()];
         let dir = c.dir();
@@ -442,7 +447,7 @@ fn a_mission_where_nothing_can_fly_exits_with_its_reason() {
         }
     }
     // No vehicle at all: exit 5, and still a report.
-    let mut c = Case::new("novehicle", "px4", 10, 25950);
+    let mut c = Case::new("novehicle", "px4", 10, 27150);
     c.bridge_extra = vec!["--connect-timeout".into(), "0.5".into()];
     let dir = c.dir();
     let out = c.bridge(&dir, c.port, "bridge.json").output().unwrap();
@@ -452,12 +457,12 @@ fn a_mission_where_nothing_can_fly_exits_with_its_reason() {
     assert!(b["vehicles"][0]["reason"]
         .as_str()
         .unwrap()
-        .starts_with("never heard on 127.0.0.1:25950"));
+        .starts_with("never heard on 127.0.0.1:27150"));
 }
 
 #[test]
 fn a_state_file_of_another_mission_is_refused() {
-    let c = Case::new("otherstate", "px4", 10, 25960);
+    let c = Case::new("otherstate", "px4", 10, 27160);
     let dir = c.dir();
     let state = dir.join("state.json");
     let other = serde_json::json!({
