@@ -163,6 +163,15 @@ impl Flight {
 
     /// [`Flight::check`] with the mean delays within `delay_s`.
     fn check_within(&self, tag: &str, delay_s: f64) {
+        self.check_excusing(tag, delay_s, None);
+    }
+
+    /// [`Flight::check_within`], except that a fault the truth has inspected
+    /// within `blind` (mission time, s: no bridge was listening) may be
+    /// another vehicle's in the bridge's view: a vehicle that passed it
+    /// and left while no bridge listened leaves no trace the bridge could
+    /// read.
+    fn check_excusing(&self, tag: &str, delay_s: f64, blind: Option<(f64, f64)>) {
         let (t, b) = (&self.truth, &self.bridge);
         let s = self.summary();
         assert_eq!(self.exit, Some(0), "{tag}: {s}");
@@ -180,11 +189,30 @@ impl Flight {
             .zip(fb)
             .filter(|(x, y)| x["inspected_by"] == y["inspected_by"])
             .count();
-        let dt = (t["mean_inspection_delay_s"].as_f64().unwrap()
-            - b["mean_inspection_delay_s"].as_f64().unwrap())
-        .abs();
+        let unseen = |f: &Value| {
+            blind.is_some_and(|(a, b)| f["done_s"].as_f64().is_some_and(|t| t >= a && t <= b))
+        };
+        let excused = ft
+            .iter()
+            .zip(fb)
+            .filter(|(x, y)| x["inspected_by"] != y["inspected_by"] && unseen(x))
+            .count();
+        let unheard = ft.iter().filter(|x| unseen(x)).count();
+        // Mean completion time over the faults a bridge could see taken
+        // (all but those the truth has inside `blind`); never inspected
+        // counts as the horizon, as in the reports.
+        let horizon = t["horizon_s"].as_f64().unwrap();
+        let done = |f: &Value| f["done_s"].as_f64().unwrap_or(horizon);
+        let seen: Vec<(f64, f64)> = ft
+            .iter()
+            .zip(fb)
+            .filter(|(x, _)| !unseen(x))
+            .map(|(x, y)| (done(x), done(y)))
+            .collect();
+        let n = seen.len().max(1) as f64;
+        let dt = (seen.iter().map(|p| p.0 - p.1).sum::<f64>() / n).abs();
         eprintln!(
-            "record {tag}: truth coverage {:.3} ({}/{}), bridge {}/{}, agreement {agree}/{} faults, delay truth {:.2} s bridge {:.2} s",
+            "record {tag}: truth coverage {:.3} ({}/{}), bridge {}/{}, agreement {agree}/{} faults ({unheard} taken while no bridge listened, {excused} of them another vehicle's in the bridge's view), delay truth {:.2} s bridge {:.2} s",
             t["coverage_rate"].as_f64().unwrap(),
             t["inspected"],
             ft.len(),
@@ -194,9 +222,13 @@ impl Flight {
             t["mean_inspection_delay_s"].as_f64().unwrap(),
             b["mean_inspection_delay_s"].as_f64().unwrap(),
         );
-        assert_eq!(agree, ft.len(), "{tag}: faults disagree: {s}");
+        assert_eq!(agree + excused, ft.len(), "{tag}: faults disagree: {s}");
         assert_eq!(t["inspected"], b["inspected"], "{tag}: {s}");
-        assert!(dt < delay_s, "{tag}: delays differ by {dt} s: {s}");
+        assert!(
+            dt < delay_s,
+            "{tag}: mean completion times differ by {dt} s over {} faults: {s}",
+            seen.len()
+        );
     }
 }
 
@@ -340,13 +372,13 @@ fn a_bridge_restarted_mid_mission_takes_the_vehicles_over() {
                 // Kill it (a companion computer rebooting) once its journal
                 // shows the phase.
                 let end = Instant::now() + Duration::from_secs(60);
-                loop {
-                    let reached = std::fs::read_to_string(&state)
+                let killed_at = loop {
+                    let journal = std::fs::read_to_string(&state)
                         .ok()
                         .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-                        .is_some_and(|j| at.reached(&j));
-                    if reached {
-                        break;
+                        .filter(|j| at.reached(j));
+                    if let Some(j) = journal {
+                        break j["mission_time_s"].as_f64().unwrap_or(0.0);
                     }
                     assert!(Instant::now() < end, "{}: never reached {at:?}", c.tag);
                     assert!(
@@ -355,7 +387,7 @@ fn a_bridge_restarted_mid_mission_takes_the_vehicles_over() {
                         c.tag
                     );
                     std::thread::sleep(Duration::from_millis(5));
-                }
+                };
                 first.kill().unwrap();
                 first.wait().unwrap();
                 // Down for 8 s of vehicle time: PX4 leaves OFFBOARD (1 s)
@@ -363,10 +395,13 @@ fn a_bridge_restarted_mid_mission_takes_the_vehicles_over() {
                 std::thread::sleep(Duration::from_secs_f64(8.0 / f64::from(x)));
                 let second = c.bridge(&dir, c.port, "bridge.json").spawn().unwrap();
                 let f = finish(&c, &dir, sitl, second, "bridge.json");
-                // A fault inspected while no bridge listened is dated when
-                // the bridge hears its vehicle again: at most the 8 s of
-                // downtime late, spread over the 8 faults.
-                f.check_within(&c.tag, 0.5 + 8.0 / 8.0);
+                // Faults taken while no bridge listened are dated when the
+                // bridge hears their vehicle again, and may be another
+                // vehicle's in its view: they are left out of the
+                // comparison. The journal is at most a second of mission
+                // time old when it is read.
+                let blind = (killed_at, killed_at + 1.0 + 8.0 + 1.0);
+                f.check_excusing(&c.tag, 0.5, Some(blind));
                 if !matches!(at, KillAt::Returning) {
                     let taken: u64 = f.bridge["vehicles"]
                         .as_array()

@@ -1,8 +1,8 @@
 //! The bridge's mission journal (`--state FILE`): what a restarted bridge
 //! needs to go on with the mission it took over instead of starting a new
 //! one. Written atomically whenever the mission changes (start, an
-//! inspection, the order home, a reboot) and once a second of bridge time
-//! otherwise; read back at start.
+//! inspection, the order home, a reboot, a phase) and once a second of
+//! mission or bridge time otherwise; read back at start.
 //!
 //! A companion computer that reboots mid-mission comes back with a bridge
 //! that knows which faults are done and when, the swarm's groups, each
@@ -270,12 +270,17 @@ impl Bridge<'_> {
     }
 
     /// Whether the journal is due (bridge time `now`): something of the
-    /// mission changed, or a second passed since the last write.
+    /// mission changed, or a second of mission time or of bridge time
+    /// passed since the last write (a SITL at a speedup runs mission time
+    /// faster than the bridge's clock).
     pub fn state_due(&mut self, now: std::time::Duration) -> bool {
-        let due = self.journal_due || now >= self.next_journal;
+        let due = self.journal_due
+            || now >= self.next_journal
+            || self.mission_time_s >= self.journal_mission_s + 1.0;
         if due {
             self.journal_due = false;
             self.next_journal = now + std::time::Duration::from_secs(1);
+            self.journal_mission_s = self.mission_time_s;
         }
         due
     }
