@@ -378,7 +378,9 @@ fn a_bridge_restarted_mid_mission_takes_the_vehicles_over() {
                         .and_then(|t| serde_json::from_str::<Value>(&t).ok())
                         .filter(|j| at.reached(j));
                     if let Some(j) = journal {
-                        break j["mission_time_s"].as_f64().unwrap_or(0.0);
+                        // Mission time at the kill, if the mission ran.
+                        break (j["mission_started"] == true)
+                            .then(|| j["mission_time_s"].as_f64().unwrap_or(0.0));
                     }
                     assert!(Instant::now() < end, "{}: never reached {at:?}", c.tag);
                     assert!(
@@ -400,8 +402,8 @@ fn a_bridge_restarted_mid_mission_takes_the_vehicles_over() {
                 // vehicle's in its view: they are left out of the
                 // comparison. The journal is at most a second of mission
                 // time old when it is read.
-                let blind = (killed_at, killed_at + 1.0 + 8.0 + 1.0);
-                f.check_excusing(&c.tag, 0.5, Some(blind));
+                let blind = killed_at.map(|t| (t, t + 1.0 + 8.0 + 1.0));
+                f.check_excusing(&c.tag, 0.5, blind);
                 if !matches!(at, KillAt::Returning) {
                     let taken: u64 = f.bridge["vehicles"]
                         .as_array()
