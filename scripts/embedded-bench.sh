@@ -12,6 +12,22 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# The tools first: without them the figures below would be divisions by
+# nothing.
+missing=()
+for tool in qemu-system-arm gcc readelf; do
+  command -v "$tool" >/dev/null 2>&1 || missing+=("$tool")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "scripts/embedded-bench.sh needs ${missing[*]}: install them (Debian: apt-get install qemu-system-arm gcc binutils; scripts/test.sh does)" >&2
+  exit 2
+fi
+qemu_plugins=$(qemu-system-arm -plugin help 2>&1 || true)
+if printf '%s' "$qemu_plugins" | grep -qi "plugins are not supported\|invalid option"; then
+  echo "scripts/embedded-bench.sh: this qemu-system-arm has no TCG plugin support (-plugin), which the instruction count needs" >&2
+  exit 2
+fi
+
 plugin_dir=scripts/qemu-insn-count
 plugin=$plugin_dir/insn_count.so
 gcc -shared -fPIC -O2 -Wall -Wextra -o "$plugin" "$plugin_dir/insn_count.c"
