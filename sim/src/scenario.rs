@@ -1,5 +1,6 @@
 //! Scenario files: every parameter of the world, with the paper's Table I
-//! (as read in DESIGN.md) as defaults.
+//! as defaults; where the table is garbled or silent, the field's doc says
+//! how it is read (docs/simulator.md gathers the readings).
 //!
 //! A scenario is a TOML file. Every table and field is optional except
 //! `n_uavs` and `n_faults`; unknown fields are errors (a typo must not
@@ -186,8 +187,10 @@ impl Default for Radio {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Inspection {
-    /// Data `M0` uploaded per inspected fault (bit). Table I "1 × 10⁴" read
-    /// as kbit; see DESIGN.md.
+    /// Data `M0` uploaded per inspected fault (bit). Table I's "1 × 10⁴" is
+    /// read as kbit (10 Mbit): as bits an upload would take well under a
+    /// millisecond and the inspection time (9c) would vanish; 10 Mbit takes
+    /// ≈ 0.3 s at the sensing range.
     pub data_bits: f64,
     /// Per-UAV cap `T_max` on accumulated inspection time, (9c) (s).
     pub t_max_s: f32,

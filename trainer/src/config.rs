@@ -97,8 +97,9 @@ impl ActionHeadKind {
     }
 }
 
-/// What the contrastive loss of eq. (21)–(25) acts on (DESIGN.md: an open
-/// reading of the paper's "latent representations z_j").
+/// What the contrastive loss of eq. (21)–(25) acts on: the paper's "latent
+/// representations z_j" do not say which layer; each reading is measured in
+/// `results/fidelity/` (docs/training.md lists them).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ContrastTarget {

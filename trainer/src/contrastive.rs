@@ -1,7 +1,8 @@
 //! The advantage-weighted contrastive loss of eq. (21)–(25) on the actor's
-//! latent `h_j` (DESIGN.md: the encoder output the action head reads; the
-//! raw embedding row would make two members of a group identical by
-//! construction).
+//! latent `h_j`, one reading of the paper's "latent representations z_j"
+//! (the readings are [`crate::config::ContrastTarget`], measured in
+//! `results/fidelity/`; the raw embedding row alone would make two members
+//! of a group identical by construction).
 //!
 //! For the agents of one env at one time step:
 //! - (23) `sim(h_j, h_k) = h_j·h_k / (‖h_j‖·‖h_k‖)`;
