@@ -53,13 +53,21 @@ pub struct Mission {
 }
 
 impl Mission {
-    /// A mission over `faults` and `zones`, observed with `scale`.
+    /// A mission over `faults` and `zones`, observed with `scale` in the
+    /// paper's layout.
     pub fn new(scale: ObsScale, faults: Vec<Vec2>, zones: Vec<Rect>) -> Self {
         Mission {
             encoder: ObsEncoder::new(scale),
             faults,
             zones,
         }
+    }
+
+    /// The same mission observed as a policy with `flags` reads it (fault
+    /// claims or not, [`ObsEncoder::for_flags`]).
+    pub fn for_flags(mut self, flags: swarmpilot_runtime::actor::ActorFlags) -> Self {
+        self.encoder = ObsEncoder::for_flags(self.encoder.scale(), flags);
+        self
     }
 
     /// The fault positions.

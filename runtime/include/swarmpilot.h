@@ -25,6 +25,14 @@
 // Values of one action: `σ¹ ∈ [−1, 1]` (heading), `σ² ∈ [0, 1]` (speed).
 #define SWP_ACTION_DIM 2
 
+// The mask of a fault slot whose fault an observed neighbour is closer to,
+// when the encoder writes claims ([`ObsEncoder::with_claims`]): such slots
+// come after the open ones and read `−1` instead of `1`. The rule is
+// local-greedy's target rule (a UAV leaves a fault to a neighbour that is
+// closer to it), computed from the same neighbour slots the observation
+// holds; a present slot is still any non-zero mask.
+#define CLAIMED -1.0
+
 // Status codes of every function (0: success).
 typedef enum SwpStatus {
   // Success.
@@ -117,10 +125,12 @@ extern "C" {
 // writable [`SwpPolicy`].
 enum SwpStatus swp_policy_load(const uint8_t *blob, size_t len, struct SwpPolicy *out);
 
-// Encodes one UAV's observation into `obs_out[0..SWP_OBS_DIM]`:
-// `ego`, the other UAVs `neighbours[0..n_neighbours]`, the uninspected
-// faults as `faults_xy[0..2·n_faults]` (x, y pairs) and the zones, at most
-// [`SWP_MAX_CANDIDATES`] of each.
+// Encodes one UAV's observation into `obs_out[0..SWP_OBS_DIM]` in the
+// paper's layout (no fault claims): `ego`, the other UAVs
+// `neighbours[0..n_neighbours]`, the uninspected faults as
+// `faults_xy[0..2·n_faults]` (x, y pairs) and the zones, at most
+// [`SWP_MAX_CANDIDATES`] of each. A policy trained with fault claims
+// reads the observation [`swp_policy_encode`] writes.
 //
 // # Safety
 // Every pointer must be valid for its length (null is allowed for a zero
@@ -134,6 +144,24 @@ enum SwpStatus swp_encode(const struct SwpObsScale *scale,
                           const struct SwpZone *zones,
                           size_t n_zones,
                           float *obs_out);
+
+// [`swp_encode`] as the loaded `policy` reads its observations (with
+// fault claims if it was trained with them, flag bit 4 of its blob): the
+// encoder to use with [`swp_act`]. `NotLoaded` if `policy` holds none.
+//
+// # Safety
+// `policy` must point to an [`SwpPolicy`] (loaded or not); the rest as
+// [`swp_encode`].
+enum SwpStatus swp_policy_encode(const struct SwpPolicy *policy,
+                                 const struct SwpObsScale *scale,
+                                 const struct SwpUav *ego,
+                                 const struct SwpUav *neighbours,
+                                 size_t n_neighbours,
+                                 const float *faults_xy,
+                                 size_t n_faults,
+                                 const struct SwpZone *zones,
+                                 size_t n_zones,
+                                 float *obs_out);
 
 // Runs the actor on `obs[0..SWP_OBS_DIM]` for group label `group` and
 // writes the action `(σ¹, σ²)` to `action_out[0..2]`.

@@ -90,6 +90,11 @@ pub struct ActorFlags {
     /// The attention's self term is removed after the softmax, as the
     /// paper writes (else before it: [`attention_message`]).
     pub self_after_softmax: bool,
+    /// The policy reads observations with fault claims
+    /// ([`crate::obs::ObsEncoder::with_claims`]): whoever encodes its
+    /// observations must encode them so
+    /// ([`crate::obs::ObsEncoder::for_flags`]).
+    pub fault_claims: bool,
 }
 
 impl ActorFlags {
@@ -99,20 +104,23 @@ impl ActorFlags {
         group_embedding: true,
         head: ActionHead::Squash,
         self_after_softmax: false,
+        fault_claims: false,
     };
 
     /// Bit 0 = message, bit 1 = embedding, bit 2 = velocity head, bit 3 =
-    /// self term removed after the softmax.
+    /// self term removed after the softmax, bit 4 = fault claims in the
+    /// observation.
     pub fn bits(self) -> u8 {
         u8::from(self.gcn_message)
             | (u8::from(self.group_embedding) << 1)
             | (u8::from(self.head == ActionHead::Velocity) << 2)
             | (u8::from(self.self_after_softmax) << 3)
+            | (u8::from(self.fault_claims) << 4)
     }
 
     /// The inverse of [`ActorFlags::bits`]; `None` when unknown bits are set.
     pub fn from_bits(b: u8) -> Option<Self> {
-        (b & !0b1111 == 0).then_some(ActorFlags {
+        (b & !0b1_1111 == 0).then_some(ActorFlags {
             gcn_message: b & 1 != 0,
             group_embedding: b & 2 != 0,
             head: if b & 4 != 0 {
@@ -121,6 +129,7 @@ impl ActorFlags {
                 ActionHead::Squash
             },
             self_after_softmax: b & 8 != 0,
+            fault_claims: b & 16 != 0,
         })
     }
 }
@@ -592,10 +601,11 @@ mod tests {
 
     #[test]
     fn flags_round_trip() {
-        for b in 0..16u8 {
+        for b in 0..32u8 {
             assert_eq!(ActorFlags::from_bits(b).unwrap().bits(), b);
         }
-        assert!(ActorFlags::from_bits(16).is_none());
+        assert!(ActorFlags::from_bits(32).is_none());
+        assert!(ActorFlags::from_bits(16).unwrap().fault_claims);
         assert_eq!(ActorFlags::from_bits(3), Some(ActorFlags::ALL));
     }
 

@@ -191,16 +191,99 @@ pub unsafe extern "C" fn swp_policy_load(
     }
 }
 
-/// Encodes one UAV's observation into `obs_out[0..SWP_OBS_DIM]`:
-/// `ego`, the other UAVs `neighbours[0..n_neighbours]`, the uninspected
-/// faults as `faults_xy[0..2·n_faults]` (x, y pairs) and the zones, at most
-/// [`SWP_MAX_CANDIDATES`] of each.
+/// Encodes one UAV's observation into `obs_out[0..SWP_OBS_DIM]` in the
+/// paper's layout (no fault claims): `ego`, the other UAVs
+/// `neighbours[0..n_neighbours]`, the uninspected faults as
+/// `faults_xy[0..2·n_faults]` (x, y pairs) and the zones, at most
+/// [`SWP_MAX_CANDIDATES`] of each. A policy trained with fault claims
+/// reads the observation [`swp_policy_encode`] writes.
 ///
 /// # Safety
 /// Every pointer must be valid for its length (null is allowed for a zero
 /// length); `obs_out` must hold `SWP_OBS_DIM` floats.
 #[no_mangle]
 pub unsafe extern "C" fn swp_encode(
+    scale: *const SwpObsScale,
+    ego: *const SwpUav,
+    neighbours: *const SwpUav,
+    n_neighbours: usize,
+    faults_xy: *const f32,
+    n_faults: usize,
+    zones: *const SwpZone,
+    n_zones: usize,
+    obs_out: *mut f32,
+) -> SwpStatus {
+    // SAFETY: the same contract.
+    unsafe {
+        encode(
+            false,
+            scale,
+            ego,
+            neighbours,
+            n_neighbours,
+            faults_xy,
+            n_faults,
+            zones,
+            n_zones,
+            obs_out,
+        )
+    }
+}
+
+/// [`swp_encode`] as the loaded `policy` reads its observations (with
+/// fault claims if it was trained with them, flag bit 4 of its blob): the
+/// encoder to use with [`swp_act`]. `NotLoaded` if `policy` holds none.
+///
+/// # Safety
+/// `policy` must point to an [`SwpPolicy`] (loaded or not); the rest as
+/// [`swp_encode`].
+#[no_mangle]
+pub unsafe extern "C" fn swp_policy_encode(
+    policy: *const SwpPolicy,
+    scale: *const SwpObsScale,
+    ego: *const SwpUav,
+    neighbours: *const SwpUav,
+    n_neighbours: usize,
+    faults_xy: *const f32,
+    n_faults: usize,
+    zones: *const SwpZone,
+    n_zones: usize,
+    obs_out: *mut f32,
+) -> SwpStatus {
+    if policy.is_null() {
+        return SwpStatus::InvalidArgument;
+    }
+    let slot = policy as *const Slot;
+    // SAFETY: `policy` points to 8·SWP_POLICY_WORDS readable, 8-aligned bytes.
+    if unsafe { core::ptr::addr_of!((*slot).tag).read() } != TAG {
+        return SwpStatus::NotLoaded;
+    }
+    // SAFETY: the tag is only set by a successful `swp_policy_load`.
+    let claims = unsafe { &(*slot).policy }.info().flags.fault_claims;
+    // SAFETY: the same contract as `swp_encode`.
+    unsafe {
+        encode(
+            claims,
+            scale,
+            ego,
+            neighbours,
+            n_neighbours,
+            faults_xy,
+            n_faults,
+            zones,
+            n_zones,
+            obs_out,
+        )
+    }
+}
+
+/// The body of [`swp_encode`] and [`swp_policy_encode`].
+///
+/// # Safety
+/// As [`swp_encode`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn encode(
+    claims: bool,
     scale: *const SwpObsScale,
     ego: *const SwpUav,
     neighbours: *const SwpUav,
@@ -250,7 +333,8 @@ pub unsafe extern "C" fn swp_encode(
         v_max_mps: sc.v_max_mps,
         obs_radius_m: sc.obs_radius_m,
         comm_range_m: sc.comm_range_m,
-    });
+    })
+    .with_claims(claims);
     let mut out = [0.0f32; OBS_DIM];
     enc.encode(
         &Ego {

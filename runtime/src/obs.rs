@@ -13,6 +13,12 @@
 //! | 25 | 5 × 3 | per uninspected fault, nearest first: mask, `Δx`, `Δy` (`/ obs_radius`) |
 //! | 40 | 2 × 3 | per restricted zone, nearest first: mask, offset to the zone's nearest point (`/ obs_radius`) |
 //!
+//! With fault claims ([`ObsEncoder::with_claims`], recorded in a policy's
+//! flags) the fault slots hold the same nearest faults, but those an
+//! observed neighbour is strictly closer to come after the others and carry
+//! the mask [`CLAIMED`] (−1): local-greedy's split rule, written into the
+//! observation. The paper's layout (no claims) is the encoder's default.
+//!
 //! Neighbours are the other UAVs within communication range (they are the
 //! nodes of the actor's ego graph); faults and zones are those within the
 //! observation radius. Absent slots are all zeros. Ties in distance are broken
@@ -38,6 +44,14 @@ pub const NEIGHBOUR_SLOT: usize = 5;
 pub const FAULT_SLOT: usize = 3;
 /// Values per zone slot: mask, Δx, Δy to the zone's nearest point.
 pub const ZONE_SLOT: usize = 3;
+
+/// The mask of a fault slot whose fault an observed neighbour is closer to,
+/// when the encoder writes claims ([`ObsEncoder::with_claims`]): such slots
+/// come after the open ones and read `−1` instead of `1`. The rule is
+/// local-greedy's target rule (a UAV leaves a fault to a neighbour that is
+/// closer to it), computed from the same neighbour slots the observation
+/// holds; a present slot is still any non-zero mask.
+pub const CLAIMED: f32 = -1.0;
 
 /// Offset of the first neighbour slot.
 pub const NEIGHBOURS_AT: usize = SELF_DIM;
@@ -400,6 +414,14 @@ mod sse41 {
     }
 }
 
+/// Squared distance between two points.
+#[inline(always)]
+fn d2(a: Vec2, b: Vec2) -> f32 {
+    let dx = a[0] - b[0];
+    let dy = a[1] - b[1];
+    dx * dx + dy * dy
+}
+
 /// Clamps a value known not to be NaN to `[−1, 1]` (two instructions).
 #[inline(always)]
 fn clamp1(v: f32) -> f32 {
@@ -425,6 +447,7 @@ fn unit(v: f32) -> f32 {
 #[derive(Clone, Copy, Debug)]
 pub struct ObsEncoder {
     scale: ObsScale,
+    claims: bool,
     inv_area: f32,
     inv_vmax: f32,
     inv_obs: f32,
@@ -438,11 +461,29 @@ impl ObsEncoder {
         let pos = |v: f32| if v > 0.0 && v.is_finite() { v } else { 1.0 };
         ObsEncoder {
             scale,
+            claims: false,
             inv_area: 1.0 / pos(scale.area_m),
             inv_vmax: 1.0 / pos(scale.v_max_mps),
             inv_obs: 1.0 / pos(scale.obs_radius_m),
             inv_comm: 1.0 / pos(scale.comm_range_m),
         }
+    }
+
+    /// The same encoder, with fault claims ([`CLAIMED`]) on or off.
+    pub fn with_claims(mut self, claims: bool) -> Self {
+        self.claims = claims;
+        self
+    }
+
+    /// The encoder a policy with these flags reads: claims as
+    /// [`ActorFlags::fault_claims`](crate::actor::ActorFlags) says.
+    pub fn for_flags(scale: ObsScale, flags: crate::actor::ActorFlags) -> Self {
+        Self::new(scale).with_claims(flags.fault_claims)
+    }
+
+    /// Whether the fault slots carry claims ([`ObsEncoder::with_claims`]).
+    pub fn claims(&self) -> bool {
+        self.claims
     }
 
     /// The scales this encoder normalises with.
@@ -673,11 +714,35 @@ impl ObsEncoder {
             slot[4] = unit((n.vel[1] - ego.vel[1]) * half_inv_vmax);
         }
         let slots = &mut out[FAULTS_AT..ZONES_AT];
-        for (slot, &i) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.indices()) {
-            let f = faults[i as usize];
-            slot[0] = 1.0;
-            slot[1] = clamp1((f[0] - p[0]) * self.inv_obs);
-            slot[2] = clamp1((f[1] - p[1]) * self.inv_obs);
+        if self.claims {
+            // Local-greedy's rule: a fault is claimed when an observed
+            // neighbour is strictly closer to it. Open ones first, each
+            // part nearest first.
+            let mut claimed = [false; K_FAULTS];
+            for (c, &i) in claimed.iter_mut().zip(fa.indices()) {
+                let f = faults[i as usize];
+                let mine = d2(f, p);
+                *c = nb.indices().iter().any(|&n| d2(f, neighbour(n).pos) < mine);
+            }
+            let order = fa
+                .indices()
+                .iter()
+                .zip(claimed)
+                .filter(|&(_, c)| !c)
+                .chain(fa.indices().iter().zip(claimed).filter(|&(_, c)| c));
+            for (slot, (&i, c)) in slots.chunks_exact_mut(FAULT_SLOT).zip(order) {
+                let f = faults[i as usize];
+                slot[0] = if c { CLAIMED } else { 1.0 };
+                slot[1] = clamp1((f[0] - p[0]) * self.inv_obs);
+                slot[2] = clamp1((f[1] - p[1]) * self.inv_obs);
+            }
+        } else {
+            for (slot, &i) in slots.chunks_exact_mut(FAULT_SLOT).zip(fa.indices()) {
+                let f = faults[i as usize];
+                slot[0] = 1.0;
+                slot[1] = clamp1((f[0] - p[0]) * self.inv_obs);
+                slot[2] = clamp1((f[1] - p[1]) * self.inv_obs);
+            }
         }
         let slots = &mut out[ZONES_AT..OBS_DIM];
         for (slot, &i) in slots.chunks_exact_mut(ZONE_SLOT).zip(zo.indices()) {
@@ -804,6 +869,61 @@ mod tests {
         assert_eq!(&o[ZONES_AT..], &[1.0, 10.0 / 30.0, 0.0, 0.0, 0.0, 0.0]);
     }
 
+    #[test]
+    fn claims_put_a_neighbours_faults_last() {
+        let ego = Ego {
+            pos: [50.0, 50.0],
+            vel: [0.0, 0.0],
+            energy_frac: 1.0,
+        };
+        // Fault a: 5 m east of me, 10 m from the neighbour: mine. Fault b:
+        // 8 m west of me, 2 m from the neighbour: claimed. Fault c: 20 m
+        // north of me, 22 m from the neighbour: mine.
+        let nb = [Neighbour {
+            pos: [40.0, 50.0],
+            vel: [0.0, 0.0],
+        }];
+        let faults = [[55.0, 50.0], [42.0, 50.0], [50.0, 70.0]];
+        let plain = encode(ego, &nb, &faults, &[]);
+        let mut o = [f32::NAN; OBS_DIM];
+        ObsEncoder::new(SCALE)
+            .with_claims(true)
+            .encode(&ego, &nb, &faults, &[], &mut o);
+        let slot = |o: &[f32; OBS_DIM], k: usize| {
+            let s = FAULTS_AT + k * FAULT_SLOT;
+            [o[s], o[s + 1] * 30.0, o[s + 2] * 30.0]
+        };
+        // Plain: nearest first, a, b, c, all masks 1.
+        assert_eq!(slot(&plain, 0), [1.0, 5.0, 0.0]);
+        assert_eq!(slot(&plain, 1), [1.0, -8.0, 0.0]);
+        // Claims: a, c (open, nearest first), then b with mask −1.
+        assert_eq!(slot(&o, 0), [1.0, 5.0, 0.0]);
+        assert_eq!(slot(&o, 1), [1.0, 0.0, 20.0]);
+        assert_eq!(slot(&o, 2), [CLAIMED, -8.0, 0.0]);
+        assert_eq!(slot(&o, 3), [0.0, 0.0, 0.0]);
+        // Everything else is the plain layout.
+        assert_eq!(o[..FAULTS_AT], plain[..FAULTS_AT]);
+        assert_eq!(o[ZONES_AT..], plain[ZONES_AT..]);
+        // Without a neighbour in range nothing is claimed.
+        let far = [Neighbour {
+            pos: [0.0, 0.0],
+            vel: [0.0, 0.0],
+        }];
+        let mut o = [f32::NAN; OBS_DIM];
+        ObsEncoder::new(SCALE)
+            .with_claims(true)
+            .encode(&ego, &far, &faults, &[], &mut o);
+        assert_eq!(o, encode(ego, &far, &faults, &[]));
+        assert!(ObsEncoder::for_flags(
+            SCALE,
+            crate::actor::ActorFlags {
+                fault_claims: true,
+                ..crate::actor::ActorFlags::ALL
+            }
+        )
+        .claims());
+    }
+
     /// `encode_swarm` equals `encode` for each UAV, bit for bit, with the
     /// other flying UAVs in index order as its neighbours.
     fn swarm_equals_one_by_one(
@@ -812,7 +932,20 @@ mod tests {
         faults: &[Vec2],
         zones: &[Rect],
     ) -> Result<(), TestCaseError> {
-        let enc = ObsEncoder::new(SCALE);
+        for claims in [false, true] {
+            swarm_equals_one_by_one_with(egos, flying, faults, zones, claims)?;
+        }
+        Ok(())
+    }
+
+    fn swarm_equals_one_by_one_with(
+        egos: &[Ego],
+        flying: &[bool],
+        faults: &[Vec2],
+        zones: &[Rect],
+        claims: bool,
+    ) -> Result<(), TestCaseError> {
+        let enc = ObsEncoder::new(SCALE).with_claims(claims);
         let mut all = std::vec![0.0f32; egos.len() * OBS_DIM];
         enc.encode_swarm(egos, flying, faults, zones, &mut all)
             .unwrap();
@@ -824,7 +957,8 @@ mod tests {
                     vel: egos[m].vel,
                 })
                 .collect();
-            let one = encode(egos[j], &nb, faults, zones);
+            let mut one = [f32::NAN; OBS_DIM];
+            enc.encode(&egos[j], &nb, faults, zones, &mut one);
             let a: std::vec::Vec<u32> = all[j * OBS_DIM..(j + 1) * OBS_DIM]
                 .iter()
                 .map(|v| v.to_bits())

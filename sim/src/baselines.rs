@@ -41,6 +41,14 @@ pub trait Policy {
     fn group_labels(&self, _e: usize) -> Vec<usize> {
         Vec::new()
     }
+    /// Whether this policy reads observations with fault claims
+    /// ([`VecEnv::set_fault_claims`]): a learned policy says what it was
+    /// trained on; [`evaluate`] encodes accordingly. Planners read the
+    /// paper's layout (local-greedy's target rule is the claim rule, so it
+    /// flies the same either way).
+    fn fault_claims(&self) -> bool {
+        false
+    }
 }
 
 /// Uniform random actions: `σ¹ ~ U[−1, 1]`, `σ² ~ U[0, 1]`.
@@ -111,6 +119,14 @@ impl<P: Policy> Policy for JitteredPolicy<P> {
         self.inner.grouping_sources()
     }
 
+    fn group_labels(&self, e: usize) -> Vec<usize> {
+        self.inner.group_labels(e)
+    }
+
+    fn fault_claims(&self) -> bool {
+        self.inner.fault_claims()
+    }
+
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
         self.inner.act(e, view, obs, out);
         if self.eps == 0.0 {
@@ -137,6 +153,12 @@ impl Policy for Box<dyn Policy> {
     }
     fn grouping_sources(&self) -> Vec<(String, u64)> {
         self.as_ref().grouping_sources()
+    }
+    fn group_labels(&self, e: usize) -> Vec<usize> {
+        self.as_ref().group_labels(e)
+    }
+    fn fault_claims(&self) -> bool {
+        self.as_ref().fault_claims()
     }
 }
 
@@ -230,16 +252,42 @@ impl Policy for GreedyPolicy {
 /// - **Zones:** if the step would end inside the nearest observed zone's
 ///   half-plane (closer than `v_max·Δt + 1 m` and heading into it), the
 ///   heading is turned along the zone's edge, to the side of the target.
-#[derive(Debug, Default)]
+///
+/// [`LocalGreedyPolicy::memoryless`] is the same planner without the
+/// visited cells (it forgets them each step, so with no target it flies to
+/// the nearest cell centre it is not at), so the value of memory is
+/// measured on the planner as on the learned actor.
+#[derive(Debug)]
 pub struct LocalGreedyPolicy {
     /// Per env, per UAV: which search cells it has visited.
     visited: Vec<Vec<Vec<bool>>>,
+    /// Whether the visited cells are kept from step to step.
+    memory: bool,
+}
+
+impl Default for LocalGreedyPolicy {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl LocalGreedyPolicy {
     /// A decentralised greedy planner.
     pub fn new() -> Self {
-        Self::default()
+        LocalGreedyPolicy {
+            visited: Vec::new(),
+            memory: true,
+        }
+    }
+
+    /// The planner without search memory: each step it forgets the cells it
+    /// visited, so with no target it flies to the nearest cell centre it is
+    /// not already at.
+    pub fn memoryless() -> Self {
+        LocalGreedyPolicy {
+            visited: Vec::new(),
+            memory: false,
+        }
     }
 
     /// The action of one UAV from its observation alone; `visited` is its
@@ -342,7 +390,11 @@ impl LocalGreedyPolicy {
 
 impl Policy for LocalGreedyPolicy {
     fn name(&self) -> &str {
-        "local-greedy"
+        if self.memory {
+            "local-greedy"
+        } else {
+            "local-greedy-memoryless"
+        }
     }
 
     fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, _obs: &[f32]) {
@@ -366,6 +418,9 @@ impl Policy for LocalGreedyPolicy {
             .take(sc.n_uavs)
         {
             let o: &[f32; swarmpilot_runtime::OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
+            if !self.memory {
+                mem[j].fill(false);
+            }
             let a = Self::act_one(&scale, sc.world.dt_s, o, &mut mem[j]);
             out[2 * j..2 * j + 2].copy_from_slice(&a);
         }
@@ -662,6 +717,7 @@ pub fn evaluate(
 ) -> Result<Evaluation, crate::env::EnvError> {
     let mut env = VecEnv::new(scenario, episodes, 1)?;
     env.set_autoreset(false);
+    env.set_fault_claims(policy.fault_claims());
     env.reset(seed);
     let nu = scenario.n_uavs;
     let row = nu * swarmpilot_runtime::OBS_DIM;

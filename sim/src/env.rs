@@ -223,6 +223,15 @@ impl VecEnv {
         self.autoreset = on;
     }
 
+    /// Whether observations carry fault claims
+    /// ([`ObsEncoder::with_claims`]; off by default, the paper's layout).
+    /// A policy is flown on the encoding it was trained with
+    /// ([`crate::baselines::Policy::fault_claims`]). Takes effect from the
+    /// next [`VecEnv::reset`]; call it before.
+    pub fn set_fault_claims(&mut self, on: bool) {
+        self.ctx.encoder = self.ctx.encoder.with_claims(on);
+    }
+
     /// Number of envs.
     pub fn n_envs(&self) -> usize {
         self.n_envs

@@ -347,7 +347,11 @@ pub struct TrainConfig {
     /// minibatch order.
     pub seed: u64,
     /// Training budget: iterations run until this many episodes have
-    /// finished (Algorithm 1's outer loop).
+    /// finished (Algorithm 1's outer loop). 20 000 (since
+    /// `results/quality/approach/`: with fault claims, MAPPO's delay kept
+    /// falling from 8 000 to 20 000 episodes on 5×12 and 8×20; a 3×8 or
+    /// 8×20 MAPPO run then takes about 20 s on one core, MAPPO-LLM on 8×20
+    /// about 2 min).
     pub episodes: u64,
     /// Parallel envs per rollout.
     pub envs: usize,
@@ -420,6 +424,24 @@ pub struct TrainConfig {
     /// 0.5 (default since results/quality: more exploration early finds
     /// faster flight; −1 was worse, −0.5 was the first default).
     pub log_std_init: f32,
+    /// Fault claims in the observation
+    /// ([`swarmpilot_runtime::ObsEncoder::with_claims`]): the fault slots a
+    /// neighbour in view is closer to come last, with mask −1. On by
+    /// default since `results/quality/approach/` (local-greedy's split rule,
+    /// which the actor did not learn from the neighbour offsets alone);
+    /// `false` is the paper's observation. Recorded in the policy's flags,
+    /// so every consumer encodes as the policy was trained.
+    pub fault_claims: bool,
+    /// Decay both learning rates linearly to 0 over the episode budget
+    /// (CleanRL's `anneal_lr`; the rate of an iteration is
+    /// `η·(1 − episodes done / episodes)`). Off by default (on-policy
+    /// MAPPO's `use_linear_lr_decay`); `results/quality/approach/` measures
+    /// it.
+    pub anneal_lr: bool,
+    /// Decay the entropy coefficient linearly to 0 over the episode budget,
+    /// so the last updates train the policy that is flown (its mean) rather
+    /// than a wide distribution. Off by default; measured with `anneal_lr`.
+    pub anneal_entropy: bool,
     /// How the actor's output maps to the action (MAPPO and MAPPO-LLM;
     /// MADDPG always uses the squash): `velocity` (the default, measured
     /// in `results/quality/`) or `squash` (the paper's).
@@ -450,7 +472,7 @@ impl Default for TrainConfig {
             scenario: "3x8".into(),
             algo: Algo::MappoLlm,
             seed: 0,
-            episodes: 2000,
+            episodes: 20_000,
             envs: 32,
             rollout_steps: 0,
             env_threads: 1,
@@ -473,6 +495,9 @@ impl Default for TrainConfig {
             groups: 0,
             max_grad_norm: 10.0,
             log_std_init: 0.5,
+            fault_claims: true,
+            anneal_lr: false,
+            anneal_entropy: false,
             action_head: ActionHeadKind::Velocity,
             value_norm: true,
             advantage_norm: true,
@@ -687,6 +712,9 @@ impl TrainConfig {
             t.entry(key)
                 .or_insert_with(|| toml::Value::String(legacy.to_string()));
         }
+        for (key, legacy) in Self::LEGACY_SWITCHES {
+            t.entry(key).or_insert(toml::Value::Boolean(legacy));
+        }
         let c: TrainConfig = t
             .try_into()
             .map_err(|e: toml::de::Error| format!("{origin}: {e}"))?;
@@ -702,6 +730,14 @@ impl TrainConfig {
         ("contrast_target", "last-hidden"),
         ("group_numbering", "first-appearance"),
         ("self_attention", "before"),
+    ];
+
+    /// The switches a stored config without the field was trained with
+    /// (as [`TrainConfig::LEGACY_READINGS`]).
+    pub const LEGACY_SWITCHES: [(&'static str, bool); 3] = [
+        ("fault_claims", false),
+        ("anneal_lr", false),
+        ("anneal_entropy", false),
     ];
 
     /// Reads and parses a config file.
@@ -731,8 +767,12 @@ mod tests {
         for (k, _) in TrainConfig::LEGACY_READINGS {
             t.remove(k);
         }
+        for (k, _) in TrainConfig::LEGACY_SWITCHES {
+            t.remove(k);
+        }
         let old = toml::to_string(&t).unwrap();
         let stored = TrainConfig::from_stored_toml(&old, "old").unwrap();
+        assert!(!stored.fault_claims && !stored.anneal_lr && !stored.anneal_entropy);
         assert_eq!(stored.action_head, ActionHeadKind::Squash);
         assert_eq!(stored.contrast_target, ContrastTarget::LastHidden);
         assert_eq!(stored.group_numbering, GroupNumbering::FirstAppearance);
@@ -743,6 +783,7 @@ mod tests {
         assert_eq!(fresh.contrast_target, ContrastTarget::Projection);
         assert_eq!(fresh.group_numbering, GroupNumbering::Spatial);
         assert_eq!(fresh.action_head, ActionHeadKind::Velocity);
+        assert!(fresh.fault_claims);
         let today = TrainConfig::default();
         assert_eq!(
             TrainConfig::from_stored_toml(&today.to_toml(), "now").unwrap(),

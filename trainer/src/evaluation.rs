@@ -27,16 +27,20 @@ pub enum PolicyName {
     /// Decentralised greedy on each UAV's own observation (what a learned
     /// policy sees): the fair reference for learned policies.
     LocalGreedy,
+    /// Local-greedy without its search memory (the visited cells): what
+    /// memory is worth to the planner.
+    LocalGreedyMemoryless,
     /// The plan that minimises the relaxed total delay (≤ 3 UAVs × 8 faults).
     Optimal,
 }
 
 impl PolicyName {
     /// Every planner, with its name.
-    pub const ALL: [(&'static str, PolicyName); 4] = [
+    pub const ALL: [(&'static str, PolicyName); 5] = [
         ("random", PolicyName::Random),
         ("greedy", PolicyName::Greedy),
         ("local-greedy", PolicyName::LocalGreedy),
+        ("local-greedy-memoryless", PolicyName::LocalGreedyMemoryless),
         ("optimal", PolicyName::Optimal),
     ];
 
@@ -68,6 +72,7 @@ pub fn load_policy_grouped(
             PolicyName::Random => Box::new(RandomPolicy::new(seed)),
             PolicyName::Greedy => Box::new(GreedyPolicy::new()),
             PolicyName::LocalGreedy => Box::new(LocalGreedyPolicy::new()),
+            PolicyName::LocalGreedyMemoryless => Box::new(LocalGreedyPolicy::memoryless()),
             PolicyName::Optimal => {
                 Box::new(OptimalPolicy::new(sc).map_err(|e| TrainError::Config(e.to_string()))?)
             }
@@ -98,7 +103,7 @@ pub fn load_policy_grouped(
         return Ok(Box::new(p));
     }
     Err(TrainError::Config(format!(
-        "--policy {spec}: neither random, greedy, local-greedy, optimal, a run directory nor a blob file"
+        "--policy {spec}: neither random, greedy, local-greedy, local-greedy-memoryless, optimal, a run directory nor a blob file"
     )))
 }
 

@@ -31,6 +31,9 @@ impl Policy for Recorder {
     fn name(&self) -> &str {
         "recorder"
     }
+    fn fault_claims(&self) -> bool {
+        self.inner.fault_claims()
+    }
     fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32]) {
         if self.groups.len() <= e {
             self.groups.resize(e + 1, Vec::new());

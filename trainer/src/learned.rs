@@ -40,6 +40,8 @@ pub struct LearnedPolicy {
     /// Episodes per grouping source.
     sources: std::collections::BTreeMap<String, u64>,
     scratch: Scratch,
+    /// The observation encoding the policy was trained on.
+    fault_claims: bool,
 }
 
 impl std::fmt::Debug for LearnedPolicy {
@@ -56,6 +58,7 @@ impl LearnedPolicy {
     pub fn float(name: String, actor: ActorF32, grouper: Box<dyn Grouper>) -> Self {
         let grouper = shaped(grouper, actor.groups, actor.numbering);
         LearnedPolicy {
+            fault_claims: actor.flags.fault_claims,
             name,
             weights: Weights::Float(Box::new(actor)),
             grouper,
@@ -79,6 +82,7 @@ impl LearnedPolicy {
             Box::new(OneGroup)
         };
         Ok(LearnedPolicy {
+            fault_claims: p.info().flags.fault_claims,
             name,
             weights: Weights::Blob(bytes),
             grouper,
@@ -114,6 +118,9 @@ impl LearnedPolicy {
 impl Policy for LearnedPolicy {
     fn group_labels(&self, e: usize) -> Vec<usize> {
         self.labels(e).iter().map(|&l| l as usize).collect()
+    }
+    fn fault_claims(&self) -> bool {
+        self.fault_claims
     }
     fn name(&self) -> &str {
         &self.name

@@ -154,6 +154,7 @@ pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
             cfg.action_head.head()
         },
         self_after_softmax: f.gcn_message && cfg.self_attention == SelfAttention::After,
+        fault_claims: cfg.fault_claims,
     }
 }
 
@@ -200,8 +201,9 @@ impl MappoTrainer {
         cfg.validate().map_err(TrainError::Config)?;
         let scenario =
             Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
-        let env = VecEnv::new(&scenario, cfg.envs, cfg.env_threads)
+        let mut env = VecEnv::new(&scenario, cfg.envs, cfg.env_threads)
             .map_err(|e| TrainError::Config(e.to_string()))?;
+        env.set_fault_claims(cfg.fault_claims);
         let t = scenario.world.episode_steps as usize;
         if cfg.rollout_steps != 0 && cfg.rollout_steps < t {
             // Rollouts start fresh episodes: a shorter one would never
@@ -478,7 +480,12 @@ impl MappoTrainer {
         let log_ratio = logp.sub(&mb.old_log_probs)?;
         let pg = clipped_surrogate_loss(&log_ratio, &mb.adv_agents, cfg.clip)?;
         let ent = gaussian_entropy(self.log_std.as_tensor())?;
-        let mut loss = pg.sub(&ent.affine(cfg.entropy_coef, 0.0)?)?;
+        let entropy_coef = if cfg.anneal_entropy {
+            cfg.entropy_coef * self.budget_left()
+        } else {
+            cfg.entropy_coef
+        };
+        let mut loss = pg.sub(&ent.affine(entropy_coef, 0.0)?)?;
         let mut contrastive = 0.0;
         let contrast_on = features.contrastive && cfg.contrast_coef > 0.0;
         let target = match cfg.contrast_target {
@@ -564,10 +571,22 @@ impl MappoTrainer {
         Ok(times)
     }
 
+    /// The share of the episode budget not yet spent, in `[0, 1]`: the
+    /// factor of the linear schedules (`anneal_lr`, `anneal_entropy`).
+    fn budget_left(&self) -> f64 {
+        let total = self.cfg.episodes.max(1) as f64;
+        (1.0 - self.counters.episodes as f64 / total).clamp(0.0, 1.0)
+    }
+
     /// Runs one iteration (rollout + update) and returns its record.
     pub fn step(&mut self) -> Result<IterationMetrics, TrainError> {
         let t0 = Instant::now();
         let cfg = self.cfg.clone();
+        if cfg.anneal_lr {
+            let f = self.budget_left();
+            self.opt_actor.params.lr = cfg.actor_lr * f;
+            self.opt_critic.params.lr = cfg.critic_lr * f;
+        }
         let nu = self.env.n_agents();
         let e_n = self.env.n_envs();
         let t_len = self.rollout_steps();
@@ -765,6 +784,43 @@ mod tests {
             minibatches: 2,
             ..TrainConfig::default()
         }
+    }
+
+    #[test]
+    fn fault_claims_reach_the_env_and_the_policy_flags() {
+        for claims in [false, true] {
+            let t = MappoTrainer::new(TrainConfig {
+                fault_claims: claims,
+                ..tiny()
+            })
+            .unwrap();
+            assert_eq!(t.env.encoder().claims(), claims);
+            assert_eq!(t.runtime_actor().unwrap().flags.fault_claims, claims);
+        }
+    }
+
+    #[test]
+    fn the_schedules_decay_to_zero_over_the_budget() {
+        let mut t = MappoTrainer::new(TrainConfig {
+            anneal_lr: true,
+            anneal_entropy: true,
+            ..tiny()
+        })
+        .unwrap();
+        assert_eq!(t.budget_left(), 1.0);
+        t.step().unwrap();
+        // The first iteration ran at the full rate…
+        assert_eq!(t.opt_actor.params.lr, t.cfg.actor_lr);
+        let left = t.budget_left();
+        assert!(left < 1.0 && left > 0.0, "{left}");
+        t.step().unwrap();
+        // …the second at the share of the budget left before it.
+        assert!((t.opt_actor.params.lr - t.cfg.actor_lr * left).abs() < 1e-12);
+        assert!((t.opt_critic.params.lr - t.cfg.critic_lr * left).abs() < 1e-12);
+        while !t.done() {
+            t.step().unwrap();
+        }
+        assert_eq!(t.budget_left(), 0.0);
     }
 
     #[test]

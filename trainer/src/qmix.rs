@@ -347,6 +347,7 @@ pub struct QmixPolicy {
     agent: AgentQ,
     table: Vec<[f32; 2]>,
     _vars: VarMap,
+    fault_claims: bool,
 }
 
 impl std::fmt::Debug for QmixPolicy {
@@ -377,6 +378,7 @@ impl QmixPolicy {
             agent,
             table,
             _vars: vars,
+            fault_claims: cfg.fault_claims,
         })
     }
 }
@@ -384,6 +386,10 @@ impl QmixPolicy {
 impl Policy for QmixPolicy {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    fn fault_claims(&self) -> bool {
+        self.fault_claims
     }
 
     fn act(&mut self, _e: usize, _view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {

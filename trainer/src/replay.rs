@@ -460,8 +460,9 @@ impl OffPolicyCore {
         }
         let sc = swarmpilot_sim::Scenario::load(&cfg.scenario)
             .map_err(|e| TrainError::Config(e.to_string()))?;
-        let env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
+        let mut env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
             .map_err(|e| TrainError::Config(e.to_string()))?;
+        env.set_fault_claims(cfg.fault_claims);
         let buf = EpisodeReplay::new(
             cfg.off_policy.buffer_episodes,
             sc.world.episode_steps as usize,

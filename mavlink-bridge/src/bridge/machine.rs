@@ -581,7 +581,8 @@ impl<'p> Bridge<'p> {
         let faults = Layout::of_seed(sc, seed).faults;
         Bridge {
             policy,
-            mission: Mission::new(sc.obs_scale(), faults.clone(), sc.zone_rects()),
+            mission: Mission::new(sc.obs_scale(), faults.clone(), sc.zone_rects())
+                .for_flags(policy.info().flags),
             fx: faults.iter().map(|f| f[0]).collect(),
             fy: faults.iter().map(|f| f[1]).collect(),
             done_t: vec![f32::INFINITY; faults.len()],

@@ -93,6 +93,14 @@ int main(int argc, char **argv)
     CHECK(obs[25] == 1.0f);                                 /* one fault in range */
     CHECK(obs[40] == 1.0f && fabsf(obs[41] + 20.0f / 30.0f) < 1e-6f); /* zone 20 m west */
     CHECK(swp_encode(&scale, &ego, NULL, 3, faults, 2, &zone, 1, obs) == SWP_STATUS_INVALID_ARGUMENT);
+    /* The policy's own encoder: the golden policy reads no fault claims. */
+    float obs_p[SWP_OBS_DIM];
+    CHECK(swp_policy_encode(&policy, &scale, &ego, others, 2, faults, 2, &zone, 1, obs_p) == SWP_STATUS_OK);
+    CHECK(memcmp(obs, obs_p, sizeof obs_p) == 0);
+    SwpPolicy none;
+    memset(&none, 0, sizeof none);
+    CHECK(swp_policy_encode(&none, &scale, &ego, others, 2, faults, 2, &zone, 1, obs_p) == SWP_STATUS_NOT_LOADED);
+    CHECK(swp_policy_encode(NULL, &scale, &ego, others, 2, faults, 2, &zone, 1, obs_p) == SWP_STATUS_INVALID_ARGUMENT);
     CHECK(swp_act(&policy, obs, 1, &scratch, action) == SWP_STATUS_OK);
     CHECK(action[0] >= -1.0f && action[0] <= 1.0f && action[1] >= 0.0f && action[1] <= 1.0f);
     CHECK(swp_act(&policy, NULL, 1, &scratch, action) == SWP_STATUS_INVALID_ARGUMENT);

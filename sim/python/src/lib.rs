@@ -123,7 +123,10 @@ fn load_scenario(name: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<
 /// `num_envs` factory-inspection episodes stepped in Rust, NumPy in and out.
 ///
 /// `BatchedEnv(scenario="3x8", num_envs=1, seed=0, threads=1,
-/// autoreset=True, overrides=None)`: `scenario` is a built-in name (`3x8`,
+/// autoreset=True, overrides=None, fault_claims=False)`: with
+/// `fault_claims`, the observations carry fault claims as the trainer's
+/// default policies read them (fault slots a neighbour in view is closer to
+/// come last, mask −1); `scenario` is a built-in name (`3x8`,
 /// `5x12`, `8x20`, `16x40`) or a scenario file; `overrides` a dict shaped
 /// like the scenario's TOML (`{"reward": {"w_delay": 1.0}}`). With
 /// `autoreset`, an env whose episode ends starts its next one in the same
@@ -197,7 +200,7 @@ impl BatchedEnv {
 #[pymethods]
 impl BatchedEnv {
     #[new]
-    #[pyo3(signature = (scenario = "3x8", num_envs = 1, seed = 0, threads = 1, autoreset = true, overrides = None))]
+    #[pyo3(signature = (scenario = "3x8", num_envs = 1, seed = 0, threads = 1, autoreset = true, overrides = None, fault_claims = false))]
     fn new(
         scenario: &str,
         num_envs: usize,
@@ -205,10 +208,12 @@ impl BatchedEnv {
         threads: usize,
         autoreset: bool,
         overrides: Option<&Bound<'_, PyDict>>,
+        fault_claims: bool,
     ) -> PyResult<Self> {
         let sc = load_scenario(scenario, overrides)?;
         let mut env = VecEnv::new(&sc, num_envs, threads.max(1)).map_err(value_error)?;
         env.set_autoreset(autoreset);
+        env.set_fault_claims(fault_claims);
         env.reset(seed);
         let state = vec![0.0; env.n_envs() * env.state_dim()];
         Ok(BatchedEnv {
