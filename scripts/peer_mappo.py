@@ -156,7 +156,8 @@ class Agent(nn.Module):
 def evaluate(agent, args):
     """The policy's mean action on episodes 0..eval_episodes−1 of eval_seed."""
     env = swarmpilot.BatchedEnv(
-        args.scenario, num_envs=args.eval_episodes, seed=args.eval_seed, autoreset=False
+        args.scenario, num_envs=args.eval_episodes, seed=args.eval_seed, autoreset=False,
+        action="paper",
     )
     obs = env.reset(args.eval_seed)
     metrics = {m: np.full(args.eval_episodes, np.nan) for m in swarmpilot.METRICS}
@@ -176,7 +177,11 @@ def main(args: Args):
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     np.random.seed(args.seed)
-    env = swarmpilot.BatchedEnv(args.scenario, num_envs=args.num_envs, seed=args.seed, threads=args.threads)
+    # The paper's actions: the policy's velocity head (swarmpilot.velocity_action)
+    # writes (σ¹, σ²), as the trainer's does.
+    env = swarmpilot.BatchedEnv(
+        args.scenario, num_envs=args.num_envs, seed=args.seed, threads=args.threads, action="paper"
+    )
     E, N, T = env.num_envs, env.num_agents, args.num_steps
     agent = Agent(env.obs_dim, env.state_dim, args.hidden)
     opt = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=args.adam_eps)

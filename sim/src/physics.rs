@@ -11,6 +11,18 @@ use swarmpilot_runtime::{Rect, Vec2};
 /// Speed of light (m/s), for the free-space loss.
 pub const SPEED_OF_LIGHT_MPS: f64 = 299_792_458.0;
 
+/// The paper's action `(σ¹, σ²)` that flies the velocity `u·v_max`, `u` a
+/// fraction of the top speed in each axis (east, north): heading
+/// `atan2(u₁, u₀)` (as the runtime's velocity head writes it) and speed
+/// fraction `σ² = min(|u|, 1)`. `u = 0` hovers. The Python env's
+/// `action="velocity"` interface, so that a policy over the box `[−1, 1]²`
+/// reaches full speed in every direction.
+pub fn velocity_fraction_action(u: [f32; 2]) -> [f32; 2] {
+    let s1 = swarmpilot_runtime::actor::velocity_action(&u)[0];
+    let speed = libm::sqrtf(u[0] * u[0] + u[1] * u[1]);
+    [s1, if speed < 1.0 { speed } else { 1.0 }]
+}
+
 /// Heading and speed of an action `a = (σ¹, σ²)`: `θ = (σ¹ + 1)·π` and
 /// `v = σ²·v_max` (§III-A, the mapping before eq. 1). Out-of-range values are
 /// clamped to `σ¹ ∈ [−1, 1]`, `σ² ∈ [0, 1]` and NaN reads as 0, so no action
@@ -403,6 +415,23 @@ pub fn coverage_rate(inspected: usize, n_faults: usize) -> f32 {
 mod tests {
     use super::*;
     use crate::scenario::{Radio, Reward};
+
+    #[test]
+    fn velocity_fraction_flies_the_velocity_it_names() {
+        for (u, heading, speed) in [
+            ([1.0f32, 0.0], 0.0f32, 10.0f32),
+            ([0.0, -0.5], 1.5 * core::f32::consts::PI, 5.0),
+            ([-0.6, 0.8], (0.8f32).atan2(-0.6), 10.0),
+            ([-1.0, 1.0], 0.75 * core::f32::consts::PI, 10.0),
+        ] {
+            let a = velocity_fraction_action(u);
+            let (th, v) = heading_and_speed(a[0], a[1], 10.0);
+            let d = (th - heading).rem_euclid(2.0 * core::f32::consts::PI);
+            assert!(d.min(2.0 * core::f32::consts::PI - d) < 1e-5, "{u:?}: {th}");
+            assert!((v - speed).abs() < 1e-5, "{u:?}: {v}");
+        }
+        assert_eq!(velocity_fraction_action([0.0, 0.0])[1], 0.0);
+    }
 
     #[test]
     fn hover_power_is_p0_plus_pi() {

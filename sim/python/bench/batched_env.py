@@ -20,7 +20,7 @@ n_steps = int(sys.argv[2])
 scenario = sys.argv[3] if len(sys.argv) > 3 else "5x12"
 threads = int(sys.argv[4]) if len(sys.argv) > 4 else 1
 
-env = swarmpilot.BatchedEnv(scenario, num_envs=num_envs, seed=0, threads=threads)
+env = swarmpilot.BatchedEnv(scenario, num_envs=num_envs, seed=0, threads=threads, action="paper")
 n_agents = env.num_agents
 rng = np.random.default_rng(0)
 low = np.asarray(swarmpilot.ACTION_LOW, dtype=np.float32)

@@ -123,10 +123,11 @@ fn load_scenario(name: &str, overrides: Option<&Bound<'_, PyDict>>) -> PyResult<
 /// `num_envs` factory-inspection episodes stepped in Rust, NumPy in and out.
 ///
 /// `BatchedEnv(scenario="3x8", num_envs=1, seed=0, threads=1,
-/// autoreset=True, overrides=None, fault_claims=False)`: with
-/// `fault_claims`, the observations carry fault claims as the trainer's
-/// default policies read them (fault slots a neighbour in view is closer to
-/// come last, mask −1); `scenario` is a built-in name (`3x8`,
+/// autoreset=True, overrides=None, action="velocity", fault_claims=False,
+/// nonfinite_actions="raise")`: `action` is how `step` reads actions (see
+/// there); with `fault_claims`, the observations carry fault claims as the
+/// trainer's default policies read them (fault slots a neighbour in view
+/// is closer to come last, mask −1); `scenario` is a built-in name (`3x8`,
 /// `5x12`, `8x20`, `16x40`) or a scenario file; `overrides` a dict shaped
 /// like the scenario's TOML (`{"reward": {"w_delay": 1.0}}`). With
 /// `autoreset`, an env whose episode ends starts its next one in the same
@@ -140,9 +141,166 @@ struct BatchedEnv {
     state: Vec<f32>,
     /// The env being recorded for `frame`, its recorder and its label.
     recording: Option<(usize, FlightRecorder, String)>,
+    action: ActionMode,
+    nonfinite: NonFinite,
+    threads: usize,
+    autoreset: bool,
+    fault_claims: bool,
+    /// The actions of one step, as the simulator reads them.
+    buf: Vec<f32>,
+}
+
+/// How `step` reads an agent's two action values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ActionMode {
+    /// `u ∈ [−1, 1]²`, the velocity `u·v_max` (east, north), its norm
+    /// clamped to 1 (`swarmpilot_sim::physics::velocity_fraction_action`).
+    Velocity,
+    /// The paper's `(σ¹ ∈ [−1, 1], σ² ∈ [0, 1])`: heading `(σ¹ + 1)·π`,
+    /// speed `σ²·v_max`, clamped.
+    Paper,
+}
+
+impl ActionMode {
+    fn parse(s: &str) -> PyResult<Self> {
+        match s {
+            "velocity" => Ok(ActionMode::Velocity),
+            "paper" => Ok(ActionMode::Paper),
+            _ => Err(PyValueError::new_err(format!(
+                "action={s:?}: the modes are \"velocity\" and \"paper\""
+            ))),
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            ActionMode::Velocity => "velocity",
+            ActionMode::Paper => "paper",
+        }
+    }
+
+    /// The bounds of one agent's action.
+    fn bounds(self) -> ([f32; 2], [f32; 2]) {
+        match self {
+            ActionMode::Velocity => ([-1.0, -1.0], [1.0, 1.0]),
+            ActionMode::Paper => ([-1.0, 0.0], [1.0, 1.0]),
+        }
+    }
+}
+
+/// What `step` does with a NaN or infinite action value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum NonFinite {
+    /// `ValueError` (the default: a diverged policy is noticed).
+    Raise,
+    /// The agent hovers this step, with a `RuntimeWarning`.
+    Hover,
+}
+
+impl NonFinite {
+    fn parse(s: &str) -> PyResult<Self> {
+        match s {
+            "raise" => Ok(NonFinite::Raise),
+            "hover" => Ok(NonFinite::Hover),
+            _ => Err(PyValueError::new_err(format!(
+                "nonfinite_actions={s:?}: the choices are \"raise\" and \"hover\""
+            ))),
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            NonFinite::Raise => "raise",
+            NonFinite::Hover => "hover",
+        }
+    }
 }
 
 impl BatchedEnv {
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        sc: &Scenario,
+        num_envs: usize,
+        seed: u64,
+        threads: usize,
+        autoreset: bool,
+        action: &str,
+        fault_claims: bool,
+        nonfinite_actions: &str,
+    ) -> PyResult<Self> {
+        let action = ActionMode::parse(action)?;
+        let nonfinite = NonFinite::parse(nonfinite_actions)?;
+        let threads = threads.max(1);
+        let mut env = VecEnv::new(sc, num_envs, threads).map_err(value_error)?;
+        env.set_autoreset(autoreset);
+        env.set_fault_claims(fault_claims);
+        env.reset(seed);
+        let state = vec![0.0; env.n_envs() * env.state_dim()];
+        Ok(BatchedEnv {
+            env,
+            seed,
+            state,
+            recording: None,
+            action,
+            nonfinite,
+            threads,
+            autoreset,
+            fault_claims,
+            buf: Vec::new(),
+        })
+    }
+
+    /// Checks the shape and the values of `step`'s actions and writes them
+    /// into `self.buf` as the simulator's `(σ¹, σ²)`.
+    fn take_actions(
+        &mut self,
+        py: Python<'_>,
+        a: numpy::ndarray::ArrayViewD<'_, f32>,
+    ) -> PyResult<()> {
+        let (n, na) = (self.env.n_envs(), self.env.n_agents());
+        let want = n * na * ACTION_DIM;
+        let shaped = a.shape() == [n, na, ACTION_DIM];
+        let flat = a.ndim() == 1 && a.len() == want;
+        if !shaped && !flat {
+            return Err(PyValueError::new_err(format!(
+                "actions must be [num_envs, num_agents, {ACTION_DIM}] = [{n}, {na}, {ACTION_DIM}], \
+                 or flat with {want} values; got shape {:?}",
+                a.shape()
+            )));
+        }
+        self.buf.clear();
+        self.buf.extend(a.iter().copied());
+        let mut hovered = 0usize;
+        for (k, pair) in self.buf.chunks_exact_mut(ACTION_DIM).enumerate() {
+            if pair.iter().all(|v| v.is_finite()) {
+                if self.action == ActionMode::Velocity {
+                    let a = swarmpilot_sim::physics::velocity_fraction_action([pair[0], pair[1]]);
+                    pair.copy_from_slice(&a);
+                }
+                continue;
+            }
+            if self.nonfinite == NonFinite::Raise {
+                return Err(PyValueError::new_err(format!(
+                    "the action of env {}, agent {} is not finite: {:?} \
+                     (nonfinite_actions=\"hover\" makes such an agent hover, with a warning)",
+                    k / na,
+                    k % na,
+                    pair
+                )));
+            }
+            pair.fill(0.0);
+            hovered += 1;
+        }
+        if hovered > 0 {
+            let msg = format!("{hovered} agents had a NaN or infinite action and hover this step");
+            py.import("warnings")?.call_method1(
+                "warn",
+                (msg, py.get_type::<pyo3::exceptions::PyRuntimeWarning>()),
+            )?;
+        }
+        Ok(())
+    }
+
     fn check_env(&self, e: usize) -> PyResult<()> {
         if e >= self.env.n_envs() {
             return Err(PyIndexError::new_err(format!(
@@ -200,7 +358,8 @@ impl BatchedEnv {
 #[pymethods]
 impl BatchedEnv {
     #[new]
-    #[pyo3(signature = (scenario = "3x8", num_envs = 1, seed = 0, threads = 1, autoreset = true, overrides = None, fault_claims = false))]
+    #[pyo3(signature = (scenario = "3x8", num_envs = 1, seed = 0, threads = 1, autoreset = true, overrides = None, action = "velocity", fault_claims = false, nonfinite_actions = "raise"))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         scenario: &str,
         num_envs: usize,
@@ -208,20 +367,74 @@ impl BatchedEnv {
         threads: usize,
         autoreset: bool,
         overrides: Option<&Bound<'_, PyDict>>,
+        action: &str,
         fault_claims: bool,
+        nonfinite_actions: &str,
     ) -> PyResult<Self> {
         let sc = load_scenario(scenario, overrides)?;
-        let mut env = VecEnv::new(&sc, num_envs, threads.max(1)).map_err(value_error)?;
-        env.set_autoreset(autoreset);
-        env.set_fault_claims(fault_claims);
-        env.reset(seed);
-        let state = vec![0.0; env.n_envs() * env.state_dim()];
-        Ok(BatchedEnv {
-            env,
+        Self::build(
+            &sc,
+            num_envs,
             seed,
-            state,
-            recording: None,
-        })
+            threads,
+            autoreset,
+            action,
+            fault_claims,
+            nonfinite_actions,
+        )
+    }
+
+    /// Pickling (cloudpickle, `copy.deepcopy`, spawned processes): the env
+    /// is rebuilt from its scenario (as TOML, so a scenario file need not
+    /// exist where it is unpickled) and its constructor arguments, and
+    /// reset with its last seed. The episodes in progress are not carried.
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
+        let f = py
+            .import("swarmpilot._core")?
+            .getattr("_batched_env_from_toml")?;
+        let args = (
+            self.env.scenario().to_toml(),
+            self.env.n_envs(),
+            self.seed,
+            self.threads,
+            self.autoreset,
+            self.action.name(),
+            self.fault_claims,
+            self.nonfinite.name(),
+        )
+            .into_pyobject(py)?;
+        PyTuple::new(py, [f.into_any(), args.into_any()])
+    }
+
+    /// How `step` reads actions: `"velocity"` or `"paper"`.
+    #[getter]
+    fn action_mode(&self) -> &'static str {
+        self.action.name()
+    }
+
+    /// Lower bounds of one agent's action in this mode.
+    #[getter]
+    fn action_low(&self) -> [f32; 2] {
+        self.action.bounds().0
+    }
+
+    /// Upper bounds of one agent's action in this mode.
+    #[getter]
+    fn action_high(&self) -> [f32; 2] {
+        self.action.bounds().1
+    }
+
+    /// Whether the observations carry fault claims.
+    #[getter]
+    fn fault_claims(&self) -> bool {
+        self.fault_claims
+    }
+
+    /// What `step` does with a NaN or infinite action: `"raise"` or
+    /// `"hover"`.
+    #[getter]
+    fn nonfinite_actions(&self) -> &'static str {
+        self.nonfinite.name()
     }
 
     /// Envs in the batch.
@@ -353,9 +566,13 @@ impl BatchedEnv {
         Ok(arr.into_pyarray(py))
     }
 
-    /// One step of every running env. `actions`: `[num_envs, num_agents,
-    /// 2]` (or any shape of that many values; float32, or converted),
-    /// `(σ¹ ∈ [−1, 1], σ² ∈ [0, 1])` per agent, clamped, NaN read as 0.
+    /// One step of every running env. `actions`: exactly `[num_envs,
+    /// num_agents, 2]`, or flat with that many values (float32, or
+    /// converted); per agent, in the `velocity` mode (default) `u ∈ [−1,
+    /// 1]²`, the velocity `u·v_max` (east, north; `|u|` clamped to 1), in
+    /// the `paper` mode `(σ¹ ∈ [−1, 1], σ² ∈ [0, 1])`, clamped. A NaN or
+    /// infinite value raises `ValueError` (`nonfinite_actions="hover"`:
+    /// that agent hovers, with a `RuntimeWarning`).
     ///
     /// Returns `(obs, rewards, terminated, truncated, finished)`: `obs`
     /// `float32[num_envs, num_agents, obs_dim]`; `rewards` the team reward
@@ -386,14 +603,8 @@ impl BatchedEnv {
             }
         };
         let recorded = self.recording.as_ref().map(|r| r.0);
-        let step = match arr.as_slice() {
-            Ok(s) => self.env.step(s),
-            Err(_) => {
-                let v: Vec<f32> = arr.as_array().iter().copied().collect();
-                self.env.step(&v)
-            }
-        }
-        .map_err(value_error)?;
+        self.take_actions(py, arr.as_array())?;
+        let step = self.env.step(&self.buf).map_err(value_error)?;
         let (n, a) = (
             step.rewards.len(),
             step.obs.len() / (step.rewards.len() * OBS_DIM),
@@ -553,6 +764,32 @@ fn velocity_action<'py>(
     Ok(arr.into_pyarray(py))
 }
 
+/// Rebuilds a pickled [`BatchedEnv`] (its `__reduce__`).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn _batched_env_from_toml(
+    scenario_toml: &str,
+    num_envs: usize,
+    seed: u64,
+    threads: usize,
+    autoreset: bool,
+    action: &str,
+    fault_claims: bool,
+    nonfinite_actions: &str,
+) -> PyResult<BatchedEnv> {
+    let sc = Scenario::from_toml(scenario_toml, "a pickled BatchedEnv").map_err(value_error)?;
+    BatchedEnv::build(
+        &sc,
+        num_envs,
+        seed,
+        threads,
+        autoreset,
+        action,
+        fault_claims,
+        nonfinite_actions,
+    )
+}
+
 /// The extension module `swarmpilot._core`.
 #[pymodule]
 #[pyo3(name = "_core")]
@@ -561,6 +798,7 @@ fn core_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scenarios, m)?)?;
     m.add_function(wrap_pyfunction!(scenario_toml, m)?)?;
     m.add_function(wrap_pyfunction!(velocity_action, m)?)?;
+    m.add_function(wrap_pyfunction!(_batched_env_from_toml, m)?)?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("ACTION_DIM", ACTION_DIM)?;
     m.add("ACTION_LOW", [-1.0f32, 0.0])?;
