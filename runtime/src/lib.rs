@@ -11,6 +11,8 @@
 //! - [`policy`]: the same actor in int8, loaded zero-copy from a validated
 //!   policy blob (format: `runtime/BLOB.md`);
 //! - [`kernel`]: the int8 dot product (SMLAD on Armv7E-M);
+//! - [`safety`]: the separation and keep-out filter between the policy and
+//!   the setpoint;
 //! - `quant` (feature `alloc`): post-training quantisation and the blob
 //!   writer;
 //! - `capi` (feature `capi`): a C ABI for PX4 modules and C/C++ code.
@@ -30,6 +32,7 @@ pub mod obs;
 pub mod policy;
 #[cfg(feature = "alloc")]
 pub mod quant;
+pub mod safety;
 
 pub use actor::{ActorF32, ActorFlags};
 pub use geom::{Rect, Vec2};

@@ -141,6 +141,112 @@ impl<P: Policy> Policy for JitteredPolicy<P> {
     }
 }
 
+/// Another policy behind the runtime's safety filter
+/// ([`swarmpilot_runtime::safety::safe_velocity`]), as the bridge flies it:
+/// each active UAV's wanted velocity is checked against the other active
+/// UAVs (those before it in index order with the velocity the filter gave
+/// them this step, the rest with their last velocity), the restricted zones
+/// and the area, and replaced by the nearest safe one. `swarmpilot eval
+/// --safety` measures its cost in delay and its effect on collisions and
+/// zone entries on the same episodes.
+pub struct SafePolicy<P> {
+    inner: P,
+    name: String,
+    /// Decisions taken (active UAV-steps).
+    pub decisions: u64,
+    /// Decisions where the filter changed the velocity.
+    pub changed: u64,
+    /// Decisions where no candidate was safe.
+    pub best_effort: u64,
+}
+
+impl<P: Policy> SafePolicy<P> {
+    /// `inner` behind the filter.
+    pub fn new(inner: P) -> Self {
+        let name = format!("{} (safety filter)", inner.name());
+        SafePolicy {
+            inner,
+            name,
+            decisions: 0,
+            changed: 0,
+            best_effort: 0,
+        }
+    }
+
+    /// The filter's settings for a scenario: twice the collision distance
+    /// apart, one control step ahead, 0.5 m off the zones.
+    pub fn config(sc: &Scenario) -> swarmpilot_runtime::safety::SafetyConfig {
+        swarmpilot_runtime::safety::SafetyConfig {
+            min_separation_m: 2.0 * sc.uav.collision_distance_m,
+            horizon_s: sc.world.dt_s,
+            area_m: sc.world.size_m,
+            zone_margin_m: 0.5,
+            v_max_mps: sc.uav.v_max_mps,
+        }
+    }
+}
+
+impl<P: Policy> Policy for SafePolicy<P> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32]) {
+        self.inner.begin_episode(e, view, obs);
+    }
+
+    fn grouping_sources(&self) -> Vec<(String, u64)> {
+        self.inner.grouping_sources()
+    }
+
+    fn group_labels(&self, e: usize) -> Vec<usize> {
+        self.inner.group_labels(e)
+    }
+
+    fn fault_claims(&self) -> bool {
+        self.inner.fault_claims()
+    }
+
+    fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
+        use swarmpilot_runtime::safety::{safe_velocity, Traffic, Verdict};
+        self.inner.act(e, view, obs, out);
+        let sc = view.scenario;
+        let cfg = Self::config(sc);
+        let v_max = sc.uav.v_max_mps;
+        let n = sc.n_uavs;
+        let mut planned = [[0.0f32; 2]; crate::scenario::MAX_UAVS];
+        for (j, p) in planned.iter_mut().enumerate().take(n) {
+            let (th, v) = crate::physics::heading_and_speed(out[2 * j], out[2 * j + 1], v_max);
+            *p = [v * th.cos(), v * th.sin()];
+        }
+        let mut others = [Traffic::default(); crate::scenario::MAX_UAVS];
+        for j in 0..n {
+            if !view.uav_active(j) {
+                continue;
+            }
+            let mut k = 0;
+            for m in (0..n).filter(|&m| m != j && view.uav_active(m)) {
+                others[k] = Traffic {
+                    pos: view.uav_pos(m),
+                    vel: if m < j { planned[m] } else { view.uav_vel(m) },
+                };
+                k += 1;
+            }
+            let (v, verdict) =
+                safe_velocity(&cfg, view.uav_pos(j), planned[j], &others[..k], view.zones);
+            self.decisions += 1;
+            if verdict == Verdict::Kept {
+                continue;
+            }
+            self.changed += 1;
+            self.best_effort += u64::from(verdict == Verdict::BestEffort);
+            planned[j] = v;
+            let a = crate::physics::velocity_fraction_action([v[0] / v_max, v[1] / v_max]);
+            out[2 * j..2 * j + 2].copy_from_slice(&a);
+        }
+    }
+}
+
 impl Policy for Box<dyn Policy> {
     fn name(&self) -> &str {
         self.as_ref().name()

@@ -3,8 +3,8 @@
 
 use proptest::prelude::*;
 use swarmpilot_sim::baselines::{
-    delay_lower_bound, evaluate, Evaluation, GreedyPolicy, JitteredPolicy, OptimalPolicy, Policy,
-    RandomPolicy,
+    delay_lower_bound, evaluate, Evaluation, GreedyPolicy, JitteredPolicy, LocalGreedyPolicy,
+    OptimalPolicy, Policy, RandomPolicy, SafePolicy,
 };
 use swarmpilot_sim::physics::propulsion_power;
 use swarmpilot_sim::{Scenario, VecEnv};
@@ -412,4 +412,52 @@ fn overrides_merge_into_the_scenario_and_are_checked() {
         .unwrap_err()
         .to_string()
         .contains("nope"));
+}
+
+#[test]
+fn the_safety_filter_keeps_random_flight_out_of_the_zones_and_apart() {
+    // Random actions enter zones and collide often; behind the filter they
+    // never enter a zone, and collide far less (a pair already closing
+    // faster than a step can undo is flown best-effort).
+    for name in ["5x12", "8x20"] {
+        let sc = Scenario::load(name).unwrap();
+        let n = 20;
+        let raw = evaluate(&sc, &mut RandomPolicy::new(3), n, 9, None).unwrap();
+        let mut safe = SafePolicy::new(RandomPolicy::new(3));
+        let filtered = evaluate(&sc, &mut safe, n, 9, None).unwrap();
+        let sum = |ev: &Evaluation, f: fn(&swarmpilot_sim::EpisodeMetrics) -> u32| {
+            ev.episodes.iter().map(f).sum::<u32>()
+        };
+        let (zr, zf) = (
+            sum(&raw, |m| m.zone_violations),
+            sum(&filtered, |m| m.zone_violations),
+        );
+        let (cr, cf) = (
+            sum(&raw, |m| m.collisions),
+            sum(&filtered, |m| m.collisions),
+        );
+        assert!(
+            zr > 0 && cr > 0,
+            "{name}: the unfiltered flight must test something"
+        );
+        assert_eq!(zf, 0, "{name}: zone entries behind the filter");
+        assert!(cf * 4 <= cr, "{name}: collisions {cr} → {cf}");
+        assert!(safe.decisions > 0 && safe.changed > 0 && safe.changed <= safe.decisions);
+    }
+    // A planner that already keeps apart loses nothing to it.
+    let sc = Scenario::load("8x20").unwrap();
+    let plain = evaluate(&sc, &mut LocalGreedyPolicy::new(), 20, 4, None).unwrap();
+    let filtered = evaluate(
+        &sc,
+        &mut SafePolicy::new(LocalGreedyPolicy::new()),
+        20,
+        4,
+        None,
+    )
+    .unwrap();
+    assert!(mean_delay(&filtered) <= mean_delay(&plain) * 1.05);
+    assert_eq!(
+        filtered.episodes.iter().map(|m| m.collisions).sum::<u32>(),
+        0
+    );
 }

@@ -21,8 +21,9 @@ use std::time::Instant;
 use swarmpilot_sim::baselines::evaluate;
 use swarmpilot_sim::Scenario;
 
-/// The demo's default budget (episodes of 3×8).
-pub const DEMO_EPISODES: u64 = 16_000;
+/// The demo's default budget (episodes of 3×8): the trainer's default
+/// budget, so the demo shows what `swarmpilot train` gives.
+pub const DEMO_EPISODES: u64 = 20_000;
 
 /// First record at which the coverage of the episodes finished in an
 /// iteration reached `level`: (episodes so far, wall seconds).
@@ -223,4 +224,15 @@ pub fn run_demo(
     let path = dir.join("report.md");
     write_atomic(&path, md.as_bytes()).map_err(io_at(&path))?;
     Ok(DemoReport { path, markdown: md })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_demo_trains_the_default_budget() {
+        assert_eq!(
+            super::DEMO_EPISODES,
+            crate::config::TrainConfig::default().episodes
+        );
+    }
 }

@@ -104,6 +104,11 @@ pub struct EnvBenchArgs {
     /// Seed of the envs and the actions.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Encode the observations with fault claims (the trainer's default
+    /// since results/quality/approach); `--fault-claims false` times the
+    /// paper's layout.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    fault_claims: bool,
 }
 
 /// Runs a `swarmpilot bench` subcommand.
@@ -237,6 +242,7 @@ fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {
     let sc = Scenario::load(&a.scenario)?;
     let (envs, steps, threads) = (a.envs as usize, a.steps as usize, a.threads as usize);
     let mut env = VecEnv::new(&sc, envs, threads).map_err(|e| CliError::Input(e.to_string()))?;
+    env.set_fault_claims(a.fault_claims);
     env.reset(a.seed);
     // A few frames of random actions, cycled, so that drawing them is not
     // part of the timing.
@@ -280,6 +286,7 @@ fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {
         "steps": steps,
         "repeats": a.repeats,
         "threads": threads,
+        "fault_claims": a.fault_claims,
         "seconds": total,
         "episodes_finished": episodes,
         "env_steps_per_s": env_steps / median,

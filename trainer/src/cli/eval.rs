@@ -9,7 +9,9 @@ use clap::Args;
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::PathBuf;
-use swarmpilot_sim::baselines::{delay_lower_bound, evaluate, JitteredPolicy, Policy, TraceEvent};
+use swarmpilot_sim::baselines::{
+    delay_lower_bound, evaluate, JitteredPolicy, Policy, SafePolicy, TraceEvent,
+};
 use swarmpilot_sim::diagnostics::Diagnostics;
 use swarmpilot_sim::Scenario;
 
@@ -46,6 +48,12 @@ pub struct EvalArgs {
     /// shaped as the policy was trained, and their sources counted.
     #[command(flatten)]
     grouper: super::group::GrouperArgs,
+    /// Fly the policy behind the runtime's safety filter (the bridge's):
+    /// each UAV's velocity is changed to the nearest one that keeps it 2×
+    /// the collision distance from the others over the next step, out of
+    /// the zones and in the area. The report says how often it acted.
+    #[arg(long)]
+    safety: bool,
 }
 
 fn parse_jitter(s: &str) -> Result<f32, String> {
@@ -94,6 +102,18 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     } else {
         None
     };
+    // The filter wraps the policy (after any jitter: it filters what would
+    // be flown).
+    let (mut plain, mut safe) = if a.safety {
+        (None, Some(SafePolicy::new(policy)))
+    } else {
+        (Some(policy), None)
+    };
+    let policy: &mut dyn Policy = match (&mut plain, &mut safe) {
+        (Some(p), _) => p.as_mut(),
+        (None, Some(s)) => s,
+        (None, None) => unreachable!("one of the two is set"),
+    };
     let mut trace = a
         .trace
         .as_ref()
@@ -105,7 +125,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             t.record(ev)
         }
     };
-    let ev = evaluate(&sc, policy.as_mut(), episodes, a.seed, Some(&mut record))
+    let ev = evaluate(&sc, policy, episodes, a.seed, Some(&mut record))
         .map_err(|e| CliError::Input(e.to_string()))?;
     let (per_episode, by_bearing) = diagnostics.finish();
     let diag = summarise_diagnostics(&per_episode);
@@ -118,6 +138,16 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let stats = summarise(&ev.episodes);
     let policy_name = policy.name().to_string();
     let sources = policy.grouping_sources();
+    let filter = safe.as_ref().map(|s| {
+        let share = |k: u64| k as f64 / s.decisions.max(1) as f64;
+        json!({
+            "decisions": s.decisions,
+            "changed": s.changed,
+            "changed_share": share(s.changed),
+            "best_effort": s.best_effort,
+            "best_effort_share": share(s.best_effort),
+        })
+    });
     let out = std::io::stdout();
     let mut out = out.lock();
     if a.json {
@@ -137,6 +167,9 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
                 "delay_lower_bound_s".into(),
                 json!({"mean": b.mean, "ci95": b.ci95}),
             );
+        }
+        if let Some(f) = &filter {
+            obj.insert("safety_filter".into(), f.clone());
         }
         if !sources.is_empty() {
             let m: serde_json::Map<String, Value> =
@@ -175,6 +208,15 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             "    heading error by the target's bearing (deg): {}\n",
             sectors.join(", ")
         ));
+        if let Some(f) = &filter {
+            text.push_str(&format!(
+                "  safety filter: changed {} of {} velocities ({:.1} %), no safe one for {}\n",
+                f["changed"],
+                f["decisions"],
+                100.0 * f["changed_share"].as_f64().unwrap_or(0.0),
+                f["best_effort"]
+            ));
+        }
         if !sources.is_empty() {
             let list: Vec<String> = sources.iter().map(|(k, v)| format!("{k} {v}")).collect();
             text.push_str(&format!("  groupings: {}\n", list.join(", ")));
