@@ -172,17 +172,18 @@ impl<P: Policy> SafePolicy<P> {
             best_effort: 0,
         }
     }
+}
 
-    /// The filter's settings for a scenario: twice the collision distance
-    /// apart, one control step ahead, 0.5 m off the zones.
-    pub fn config(sc: &Scenario) -> swarmpilot_runtime::safety::SafetyConfig {
-        swarmpilot_runtime::safety::SafetyConfig {
-            min_separation_m: 2.0 * sc.uav.collision_distance_m,
-            horizon_s: sc.world.dt_s,
-            area_m: sc.world.size_m,
-            zone_margin_m: 0.5,
-            v_max_mps: sc.uav.v_max_mps,
-        }
+/// The safety filter's settings for a scenario, the same in `swarmpilot
+/// eval --safety` and in the bridge: twice the collision distance apart,
+/// one control step ahead, 0.5 m off the zones.
+pub fn safety_config(sc: &Scenario) -> swarmpilot_runtime::safety::SafetyConfig {
+    swarmpilot_runtime::safety::SafetyConfig {
+        min_separation_m: 2.0 * sc.uav.collision_distance_m,
+        horizon_s: sc.world.dt_s,
+        area_m: sc.world.size_m,
+        zone_margin_m: 0.5,
+        v_max_mps: sc.uav.v_max_mps,
     }
 }
 
@@ -211,7 +212,7 @@ impl<P: Policy> Policy for SafePolicy<P> {
         use swarmpilot_runtime::safety::{safe_velocity, Traffic, Verdict};
         self.inner.act(e, view, obs, out);
         let sc = view.scenario;
-        let cfg = Self::config(sc);
+        let cfg = safety_config(sc);
         let v_max = sc.uav.v_max_mps;
         let n = sc.n_uavs;
         let mut planned = [[0.0f32; 2]; crate::scenario::MAX_UAVS];

@@ -97,6 +97,13 @@ struct Args {
     /// Print phase changes and the vehicles' STATUSTEXTs.
     #[arg(long, short)]
     verbose: bool,
+    /// Send the policy's setpoints unfiltered (experiments only): by
+    /// default each passes the runtime's safety filter, which keeps the
+    /// vehicles 2× the collision distance apart over the next control
+    /// interval, out of the zones and in the area (the report's `safety`
+    /// counts how often it acted).
+    #[arg(long)]
+    no_safety: bool,
 }
 
 fn main() -> ExitCode {
@@ -182,6 +189,7 @@ fn run(a: Args) -> Result<u8, String> {
         report: a.report.clone(),
         state: a.state.clone(),
         verbose: a.verbose,
+        safety: !a.no_safety,
         ..BridgeConfig::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -210,7 +218,7 @@ fn run(a: Args) -> Result<u8, String> {
         .map(|v| v.system_id)
         .collect();
     eprintln!(
-        "swarmpilot-bridge: {:?}: groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step{}",
+        "swarmpilot-bridge: {:?}: groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step, {}{}",
         r.outcome,
         r.grouping_source.unwrap_or("-"),
         r.coverage_rate,
@@ -220,6 +228,14 @@ fn run(a: Args) -> Result<u8, String> {
         r.energy_j,
         r.setpoints,
         r.actor_us,
+        if r.safety.enabled {
+            format!(
+                "safety filter changed {} of {} decisions",
+                r.safety.changed, r.safety.decisions
+            )
+        } else {
+            "no safety filter".to_string()
+        },
         if lost.is_empty() {
             String::new()
         } else {

@@ -565,6 +565,7 @@ pub struct Bridge<'p> {
     next_tick: Duration,
     next_stream: Duration,
     control_ticks: u64,
+    safety: super::SafetyReport,
     setpoints: u64,
     actor_steps: u64,
     actor_ns: u128,
@@ -610,6 +611,10 @@ impl<'p> Bridge<'p> {
             next_tick: Duration::ZERO,
             next_stream: Duration::ZERO,
             control_ticks: 0,
+            safety: super::SafetyReport {
+                enabled: cfg.safety,
+                ..Default::default()
+            },
             setpoints: 0,
             actor_steps: 0,
             actor_ns: 0,
@@ -968,6 +973,7 @@ impl<'p> Bridge<'p> {
             grouping_source: self.grouping_source,
             grouping_error: self.grouping_error.clone(),
             control_ticks: self.control_ticks,
+            safety: self.safety,
             setpoints: self.setpoints,
             actor_us: if self.actor_steps > 0 {
                 self.actor_ns as f64 / self.actor_steps as f64 / 1000.0
@@ -1507,6 +1513,7 @@ impl<'p> Bridge<'p> {
             })
             .collect();
         let inspected: Vec<bool> = self.done_t.iter().map(|t| t.is_finite()).collect();
+        let mut decided = vec![false; self.vehicles.len()];
         // Mission time 0 is the first tick's: each vehicle's clock as it
         // last reported.
         if !self.mission_started {
@@ -1535,9 +1542,50 @@ impl<'p> Bridge<'p> {
             self.actor_steps += 1;
             let (theta, v) = heading_and_speed(a[0], a[1], vmax);
             tr.setpoint = [v * theta.cos(), v * theta.sin()];
+            decided[i] = true;
+        }
+        if self.cfg.safety {
+            self.filter_setpoints(&decided);
         }
         // The decisions go out now, not at the next stream slot.
         self.next_stream = Duration::ZERO;
+    }
+
+    /// The safety filter on this tick's policy setpoints (`decided`), in
+    /// vehicle order: each against every other vehicle in the air (those
+    /// filtered before it with their new setpoint, the rest with their last
+    /// reported velocity), the zones and the area, as `swarmpilot eval
+    /// --safety` flies it.
+    fn filter_setpoints(&mut self, decided: &[bool]) {
+        use swarmpilot_runtime::safety::{safe_velocity, Traffic, Verdict};
+        let cfg = swarmpilot_sim::baselines::safety_config(&self.sc);
+        let zones = self.sc.zone_rects();
+        let mut others = Vec::with_capacity(self.vehicles.len());
+        for i in 0..self.vehicles.len() {
+            if !decided[i] {
+                continue;
+            }
+            others.clear();
+            for (k, o) in self.vehicles.iter().enumerate() {
+                if k == i || o.lost || !o.have_pos || !o.in_air() {
+                    continue;
+                }
+                let vel = if k < i && decided[k] {
+                    o.setpoint
+                } else {
+                    o.vel
+                };
+                others.push(Traffic { pos: o.pos, vel });
+            }
+            let tr = &self.vehicles[i];
+            let (v, verdict) = safe_velocity(&cfg, tr.pos, tr.setpoint, &others, &zones);
+            self.safety.decisions += 1;
+            if verdict != Verdict::Kept {
+                self.safety.changed += 1;
+                self.safety.best_effort += u64::from(verdict == Verdict::BestEffort);
+                self.vehicles[i].setpoint = v;
+            }
+        }
     }
 
     /// The setpoint stream: each vehicle's current velocity in its own NED

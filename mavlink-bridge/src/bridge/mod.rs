@@ -91,6 +91,10 @@ pub struct BridgeConfig {
     pub state: Option<PathBuf>,
     /// Print phase changes and vehicle STATUSTEXTs.
     pub verbose: bool,
+    /// Pass every policy setpoint through the runtime's safety filter
+    /// (`swarmpilot_runtime::safety`, the settings of `swarmpilot eval
+    /// --safety`): on by default, `--no-safety` for experiments.
+    pub safety: bool,
 }
 
 impl Default for BridgeConfig {
@@ -110,8 +114,22 @@ impl Default for BridgeConfig {
             report: None,
             state: None,
             verbose: false,
+            safety: true,
         }
     }
+}
+
+/// The safety filter's counts over a mission.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct SafetyReport {
+    /// Whether the filter was on.
+    pub enabled: bool,
+    /// Policy setpoints it checked.
+    pub decisions: u64,
+    /// Setpoints it changed to the nearest safe one.
+    pub changed: u64,
+    /// Setpoints with no safe candidate (flown best-effort).
+    pub best_effort: u64,
 }
 
 /// Where a vehicle is in the mission.
@@ -272,6 +290,8 @@ pub struct BridgeReport {
     pub setpoints: u64,
     /// Mean actor time per vehicle step (µs).
     pub actor_us: f64,
+    /// What the safety filter did.
+    pub safety: SafetyReport,
     /// Per fault.
     pub faults: Vec<FaultReport>,
     /// Per vehicle.
