@@ -56,6 +56,9 @@ pub struct Traffic {
 pub enum Verdict {
     /// The wanted velocity was safe and is flown.
     Kept,
+    /// The wanted velocity would leave the area (and was otherwise safe):
+    /// the nearest safe velocity that stays in is flown.
+    KeptIn,
     /// The wanted velocity was replaced by the nearest safe one.
     Changed,
     /// No candidate was safe; the one keeping the most distance is flown.
@@ -77,15 +80,15 @@ fn closest_approach(r: Vec2, w: Vec2, h: f32) -> f32 {
 }
 
 /// How safe velocity `v` is from `pos`: the smallest clearance to any
-/// constraint (m; negative or below the separation is unsafe), and whether
-/// it is safe.
+/// constraint (m; negative or below the separation is unsafe), whether it
+/// is safe, and whether the area is the only constraint it breaks.
 fn clearance(
     cfg: &SafetyConfig,
     pos: Vec2,
     v: Vec2,
     others: &[Traffic],
     zones: &[Rect],
-) -> (f32, bool) {
+) -> (f32, bool, bool) {
     let h = cfg.horizon_s;
     let to = [pos[0] + v[0] * h, pos[1] + v[1] * h];
     let mut worst = f32::INFINITY;
@@ -116,11 +119,12 @@ fn clearance(
     }
     let l = cfg.area_m;
     let inside = |p: Vec2| p[0] >= 0.0 && p[1] >= 0.0 && p[0] <= l && p[1] <= l;
-    if !inside(to) && inside(pos) {
+    let area_only = safe && !inside(to) && inside(pos);
+    if area_only {
         safe = false;
         worst = worst.min(-1.0);
     }
-    (worst, safe)
+    (worst, safe, area_only)
 }
 
 /// The velocity to fly instead of `want` (m/s) from `pos`, and what the
@@ -137,13 +141,14 @@ pub fn safe_velocity(
     } else {
         [0.0, 0.0]
     };
-    if clearance(cfg, pos, want, others, zones).1 {
+    let (_, safe, area_only) = clearance(cfg, pos, want, others, zones);
+    if safe {
         return (want, Verdict::Kept);
     }
     let mut best_safe: Option<(f32, Vec2)> = None;
     let mut best_effort = ([0.0f32, 0.0], f32::NEG_INFINITY);
     let mut consider = |v: Vec2| {
-        let (c, safe) = clearance(cfg, pos, v, others, zones);
+        let (c, safe, _) = clearance(cfg, pos, v, others, zones);
         if safe {
             let dx = v[0] - want[0];
             let dy = v[1] - want[1];
@@ -165,6 +170,7 @@ pub fn safe_velocity(
     }
     consider([0.0, 0.0]);
     match best_safe {
+        Some((_, v)) if area_only => (v, Verdict::KeptIn),
         Some((_, v)) => (v, Verdict::Changed),
         None => (best_effort.0, Verdict::BestEffort),
     }
@@ -213,7 +219,7 @@ mod tests {
             "{v:?}"
         );
         let (v, k) = safe_velocity(&CFG, [95.0, 50.0], [10.0, 0.0], &[], &[]);
-        assert_eq!(k, Verdict::Changed);
+        assert_eq!(k, Verdict::KeptIn);
         assert!(95.0 + v[0] <= 100.0, "{v:?}");
     }
 

@@ -154,7 +154,9 @@ pub struct SafePolicy<P> {
     name: String,
     /// Decisions taken (active UAV-steps).
     pub decisions: u64,
-    /// Decisions where the filter changed the velocity.
+    /// Decisions where the velocity was changed only to stay in the area.
+    pub kept_in: u64,
+    /// Decisions where the filter changed the velocity (separation, zones).
     pub changed: u64,
     /// Decisions where no candidate was safe.
     pub best_effort: u64,
@@ -168,6 +170,7 @@ impl<P: Policy> SafePolicy<P> {
             inner,
             name,
             decisions: 0,
+            kept_in: 0,
             changed: 0,
             best_effort: 0,
         }
@@ -236,10 +239,11 @@ impl<P: Policy> Policy for SafePolicy<P> {
             let (v, verdict) =
                 safe_velocity(&cfg, view.uav_pos(j), planned[j], &others[..k], view.zones);
             self.decisions += 1;
-            if verdict == Verdict::Kept {
-                continue;
+            match verdict {
+                Verdict::Kept => continue,
+                Verdict::KeptIn => self.kept_in += 1,
+                Verdict::Changed | Verdict::BestEffort => self.changed += 1,
             }
-            self.changed += 1;
             self.best_effort += u64::from(verdict == Verdict::BestEffort);
             planned[j] = v;
             let a = crate::physics::velocity_fraction_action([v[0] / v_max, v[1] / v_max]);

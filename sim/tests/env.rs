@@ -442,7 +442,9 @@ fn the_safety_filter_keeps_random_flight_out_of_the_zones_and_apart() {
         );
         assert_eq!(zf, 0, "{name}: zone entries behind the filter");
         assert!(cf * 4 <= cr, "{name}: collisions {cr} → {cf}");
-        assert!(safe.decisions > 0 && safe.changed > 0 && safe.changed <= safe.decisions);
+        assert!(
+            safe.decisions > 0 && safe.changed > 0 && safe.changed + safe.kept_in <= safe.decisions
+        );
     }
     // A planner that already keeps apart loses nothing to it.
     let sc = Scenario::load("8x20").unwrap();

@@ -1580,11 +1580,16 @@ impl<'p> Bridge<'p> {
             let tr = &self.vehicles[i];
             let (v, verdict) = safe_velocity(&cfg, tr.pos, tr.setpoint, &others, &zones);
             self.safety.decisions += 1;
-            if verdict != Verdict::Kept {
-                self.safety.changed += 1;
-                self.safety.best_effort += u64::from(verdict == Verdict::BestEffort);
-                self.vehicles[i].setpoint = v;
+            match verdict {
+                Verdict::Kept => continue,
+                Verdict::KeptIn => self.safety.kept_in += 1,
+                Verdict::Changed => self.safety.changed += 1,
+                Verdict::BestEffort => {
+                    self.safety.changed += 1;
+                    self.safety.best_effort += 1;
+                }
             }
+            self.vehicles[i].setpoint = v;
         }
     }
 

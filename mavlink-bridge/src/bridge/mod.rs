@@ -126,7 +126,9 @@ pub struct SafetyReport {
     pub enabled: bool,
     /// Policy setpoints it checked.
     pub decisions: u64,
-    /// Setpoints it changed to the nearest safe one.
+    /// Setpoints changed only to stay in the area.
+    pub kept_in: u64,
+    /// Setpoints it changed to the nearest safe one (separation, zones).
     pub changed: u64,
     /// Setpoints with no safe candidate (flown best-effort).
     pub best_effort: u64,

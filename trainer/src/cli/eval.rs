@@ -142,6 +142,8 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         let share = |k: u64| k as f64 / s.decisions.max(1) as f64;
         json!({
             "decisions": s.decisions,
+            "kept_in": s.kept_in,
+            "kept_in_share": share(s.kept_in),
             "changed": s.changed,
             "changed_share": share(s.changed),
             "best_effort": s.best_effort,
@@ -210,11 +212,13 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
         ));
         if let Some(f) = &filter {
             text.push_str(&format!(
-                "  safety filter: changed {} of {} velocities ({:.1} %), no safe one for {}\n",
+                "  safety filter: changed {} of {} velocities ({:.1} %), no safe one for {}; \
+                 {} only to stay in the area\n",
                 f["changed"],
                 f["decisions"],
                 100.0 * f["changed_share"].as_f64().unwrap_or(0.0),
-                f["best_effort"]
+                f["best_effort"],
+                f["kept_in"]
             ));
         }
         if !sources.is_empty() {
