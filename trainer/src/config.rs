@@ -349,9 +349,9 @@ pub struct TrainConfig {
     /// Training budget: iterations run until this many episodes have
     /// finished (Algorithm 1's outer loop). 20 000 (since
     /// `results/quality/approach/`: with fault claims, MAPPO's delay kept
-    /// falling from 8 000 to 20 000 episodes on 5×12 and 8×20; a 3×8 or
-    /// 8×20 MAPPO run then takes about 20 s on one core, MAPPO-LLM on 8×20
-    /// about 2 min).
+    /// falling from 8 000 to 20 000 episodes on 5×12 and 8×20; on this
+    /// project's 2-core machine a MAPPO run then trains in about 30 s,
+    /// MAPPO-LLM in 1.5–3 min).
     pub episodes: u64,
     /// Parallel envs per rollout.
     pub envs: usize,
