@@ -49,7 +49,8 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
             "file": name, "blob_bytes": info.blob_bytes, "format_version": info.version,
             "crc32": format!("{:08x}", info.crc32),
             "flags": {"gcn_message": info.flags.gcn_message, "group_embedding": info.flags.group_embedding,
-                      "action_head": head},
+                      "action_head": head, "self_after_softmax": info.flags.self_after_softmax,
+                      "fault_claims": info.flags.fault_claims},
             "trained_groups": info.groups,
             "capacities": {"obs_dim": pl.obs_dim, "k_neighbours": pl.k_neighbours, "k_faults": pl.k_faults,
                            "k_zones": pl.k_zones, "g_max": pl.g_max, "emb_dim": pl.emb_dim},
@@ -65,9 +66,16 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
     println!("  format version  {}", info.version);
     println!("  crc32           {:08x} (payload, verified)", info.crc32);
     println!(
-        "  flags           gcn_message {}, group_embedding {}, action head {head}",
+        "  flags           gcn_message {}, group_embedding {}, action head {head}, \
+         self term removed {} the softmax, fault claims {}",
         onoff(info.flags.gcn_message),
-        onoff(info.flags.group_embedding)
+        onoff(info.flags.group_embedding),
+        if info.flags.self_after_softmax {
+            "after"
+        } else {
+            "before"
+        },
+        onoff(info.flags.fault_claims)
     );
     println!("  trained groups  {}", info.groups);
     println!(
