@@ -47,3 +47,18 @@ fn shipped_scenarios_round_trip_through_toml() {
         assert_eq!(Scenario::from_toml(&text, name).unwrap(), s);
     }
 }
+
+#[test]
+fn the_code_defaults_are_the_shipped_3x8_file() {
+    // Each section's `Default` (what a scenario file may leave out) is
+    // written in code; the 3x8 file spells every field out. They must agree,
+    // or a file that omits a field would mean something else than 3x8 says.
+    use swarmpilot_sim::scenario::{Energy, Inspection, Radio, Reward, Uav, World};
+    let s = Scenario::load("3x8").unwrap();
+    assert_eq!(s.world, World::default(), "[world]");
+    assert_eq!(s.uav, Uav::default(), "[uav]");
+    assert_eq!(s.energy, Energy::default(), "[energy]");
+    assert_eq!(s.radio, Radio::default(), "[radio]");
+    assert_eq!(s.inspection, Inspection::default(), "[inspection]");
+    assert_eq!(s.reward, Reward::default(), "[reward]");
+}

@@ -45,7 +45,8 @@ pub struct EvalArgs {
     /// Where a learned policy's group labels come from at each episode
     /// start (default: the heuristic): `--grouper heuristic|oracle|anti|llm`
     /// and the LLM flags, as for `swarmpilot group`; the groupings are
-    /// shaped as the policy was trained, and their sources counted.
+    /// shaped as the policy was trained (its number of groups and
+    /// numbering), and their sources counted.
     #[command(flatten)]
     grouper: super::group::GrouperArgs,
     /// Fly the policy behind the runtime's safety filter (the bridge's):
@@ -68,13 +69,6 @@ fn parse_jitter(s: &str) -> Result<f32, String> {
 pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let sc = Scenario::load(&a.scenario)?;
     let episodes = a.episodes as usize;
-    if a.grouper.groups.is_some() || a.grouper.group_numbering.is_some() {
-        return Err(CliError::Input(
-            "eval: --groups and --group-numbering are the policy's own (from its training); \
-             they cannot be set here"
-                .into(),
-        ));
-    }
     let grouper = match a.grouper.grouper {
         None => None,
         Some(_) => {

@@ -42,6 +42,12 @@ pub struct GrouperArgs {
     /// Prompt template file [config: llm.prompt_template].
     #[arg(long, value_name = "FILE")]
     pub llm_prompt: Option<PathBuf>,
+}
+
+/// How many groups and how they are numbered: a training choice the policy
+/// records (`train` and `group` take it; `eval` flies the policy's own).
+#[derive(Debug, Args)]
+pub struct GroupShapeArgs {
     /// Groups per swarm, 1 to 4; 0 is the heuristic's rule min(4, ⌈N/2⌉)
     /// [config: groups].
     #[arg(long, value_parser = clap::value_parser!(u8).range(0..=4))]
@@ -88,6 +94,12 @@ impl GrouperArgs {
         if let Some(v) = &self.llm_prompt {
             c.llm.prompt_template = v.display().to_string();
         }
+    }
+}
+
+impl GroupShapeArgs {
+    /// Writes the flags given into the config.
+    pub fn apply(&self, c: &mut TrainConfig) {
         if let Some(v) = self.groups {
             c.groups = v as usize;
         }
@@ -111,6 +123,8 @@ pub struct GroupArgs {
     config: Option<PathBuf>,
     #[command(flatten)]
     grouper: GrouperArgs,
+    #[command(flatten)]
+    shape: GroupShapeArgs,
     /// Print the prompt and the request body exactly as they would be
     /// sent, and send nothing (no key needed).
     #[arg(long)]
@@ -129,6 +143,7 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
         None => TrainConfig::default(),
     };
     a.grouper.apply(&mut cfg);
+    a.shape.apply(&mut cfg);
     cfg.validate().map_err(CliError::Input)?;
     let sc = Scenario::load(&a.scenario)?;
     let mut env = VecEnv::new(&sc, 1, 1).map_err(|e| CliError::Input(e.to_string()))?;

@@ -59,6 +59,8 @@ pub struct TrainArgs {
     self_attention: Option<crate::config::SelfAttention>,
     #[command(flatten)]
     grouper: super::group::GrouperArgs,
+    #[command(flatten)]
+    shape: super::group::GroupShapeArgs,
     /// Run directory.
     #[arg(long)]
     out: PathBuf,
@@ -137,6 +139,7 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
         c.self_attention = v;
     }
     a.grouper.apply(&mut c);
+    a.shape.apply(&mut c);
     c.features.llm_groups &= !a.no_llm_groups;
     c.features.contrastive &= !a.no_contrastive;
     c.features.group_critic &= !a.no_group_critic;
