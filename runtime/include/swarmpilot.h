@@ -19,19 +19,17 @@
 // Values of one observation vector (the runtime's `OBS_DIM`).
 #define SWP_OBS_DIM 46
 
+// The mask of a fault slot an observed neighbour is closer to, in the
+// observation [`swp_policy_encode`] writes for a policy with fault claims
+// (`crate::obs::CLAIMED`; written as a literal for cbindgen, checked
+// equal below).
+#define SWP_CLAIMED -1.0
+
 // Most neighbours, faults and zones one [`swp_encode`] call accepts.
 #define SWP_MAX_CANDIDATES 64
 
 // Values of one action: `σ¹ ∈ [−1, 1]` (heading), `σ² ∈ [0, 1]` (speed).
 #define SWP_ACTION_DIM 2
-
-// The mask of a fault slot whose fault an observed neighbour is closer to,
-// when the encoder writes claims ([`ObsEncoder::with_claims`]): such slots
-// come after the open ones and read `−1` instead of `1`. The rule is
-// local-greedy's target rule (a UAV leaves a fault to a neighbour that is
-// closer to it), computed from the same neighbour slots the observation
-// holds; a present slot is still any non-zero mask.
-#define CLAIMED -1.0
 
 // Status codes of every function (0: success).
 typedef enum SwpStatus {

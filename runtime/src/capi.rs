@@ -22,6 +22,14 @@ pub const SWP_SCRATCH_WORDS: usize = 32;
 /// Values of one observation vector (the runtime's `OBS_DIM`).
 pub const SWP_OBS_DIM: usize = 46;
 const _: () = assert!(SWP_OBS_DIM == OBS_DIM);
+/// The mask of a fault slot an observed neighbour is closer to, in the
+/// observation [`swp_policy_encode`] writes for a policy with fault claims
+/// (`crate::obs::CLAIMED`; written as a literal for cbindgen, checked
+/// equal below).
+pub const SWP_CLAIMED: f32 = -1.0;
+
+const _: () = assert!(SWP_CLAIMED == crate::obs::CLAIMED);
+
 /// Most neighbours, faults and zones one [`swp_encode`] call accepts.
 pub const SWP_MAX_CANDIDATES: usize = 64;
 /// Values of one action: `σ¹ ∈ [−1, 1]` (heading), `σ² ∈ [0, 1]` (speed).
