@@ -583,7 +583,8 @@ fn eval_flies_a_blob_with_llm_groups_and_counts_their_sources() {
         4,
         "one request per episode start"
     );
-    // The policy's own shaping is not the command line's.
+    // The policy's own shaping is not the command line's: eval does not
+    // offer the flags.
     let bad = std::process::Command::new(env!("CARGO_BIN_EXE_swarmpilot"))
         .args([
             "eval",
@@ -597,5 +598,5 @@ fn eval_flies_a_blob_with_llm_groups_and_counts_their_sources() {
         .output()
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--groups and --group-numbering"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unexpected argument '--groups'"));
 }
