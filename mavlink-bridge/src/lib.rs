@@ -26,11 +26,15 @@
 pub use mavlink;
 
 pub mod bridge;
+pub mod fence;
 pub mod geo;
 pub mod link;
 pub mod mission;
 pub mod modes;
 pub mod report;
 pub mod sitl;
+
+#[cfg(test)]
+mod closed_loop_tests;
 
 pub use mission::{Mission, VehicleState};

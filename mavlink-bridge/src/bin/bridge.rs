@@ -23,6 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use swarmpilot_bridge::bridge::{self, BridgeConfig};
+use swarmpilot_bridge::fence::{FenceAction, FenceSettings};
 use swarmpilot_bridge::geo::Anchor;
 use swarmpilot_bridge::link::read_signing_key;
 use swarmpilot_runtime::policy::Policy;
@@ -104,6 +105,19 @@ struct Args {
     /// counts how often it acted).
     #[arg(long)]
     no_safety: bool,
+    /// Upload no geofence (and leave the autopilots' fence parameters as
+    /// they are): by default each vehicle gets the area as an inclusion
+    /// polygon and every restricted zone as an exclusion polygon through
+    /// the mission protocol, read back and enforced, before it arms.
+    #[arg(long)]
+    no_fence: bool,
+    /// What the autopilot does at a fence breach: hold (PX4 Hold,
+    /// ArduCopter Brake), rtl, or report only.
+    #[arg(long, value_enum, default_value_t = FenceAction::Hold)]
+    fence_action: FenceAction,
+    /// How far the fence lies outside the area and around each zone (m).
+    #[arg(long, default_value_t = swarmpilot_bridge::fence::DEFAULT_FENCE_MARGIN_M)]
+    fence_margin: f32,
 }
 
 fn main() -> ExitCode {
@@ -175,6 +189,12 @@ fn run(a: Args) -> Result<u8, String> {
     if a.system_id == 0 {
         return Err("--system-id 0 is the broadcast id".into());
     }
+    if !(a.fence_margin.is_finite() && (0.0..=10.0).contains(&a.fence_margin)) {
+        return Err(format!(
+            "--fence-margin must be in [0, 10] m, got {}",
+            a.fence_margin
+        ));
+    }
     let cfg = BridgeConfig {
         base_port: a.base_port,
         rate_hz: a.rate,
@@ -190,6 +210,10 @@ fn run(a: Args) -> Result<u8, String> {
         state: a.state.clone(),
         verbose: a.verbose,
         safety: !a.no_safety,
+        fence: (!a.no_fence).then_some(FenceSettings {
+            action: a.fence_action,
+            margin_m: a.fence_margin,
+        }),
         ..BridgeConfig::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -218,7 +242,7 @@ fn run(a: Args) -> Result<u8, String> {
         .map(|v| v.system_id)
         .collect();
     eprintln!(
-        "swarmpilot-bridge: {:?}: groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step, {}{}",
+        "swarmpilot-bridge: {:?}: groups from {}, coverage {:.3} ({}/{}), mean delay {:.2} s, energy {:.0} J, {} setpoints, actor {:.1} µs/step, {}{}{}",
         r.outcome,
         r.grouping_source.unwrap_or("-"),
         r.coverage_rate,
@@ -235,6 +259,10 @@ fn run(a: Args) -> Result<u8, String> {
             )
         } else {
             "no safety filter".to_string()
+        },
+        match r.fence {
+            Some(_) => format!(", fence breaches {}", r.fence_breaches),
+            None => ", no fence".to_string(),
         },
         if lost.is_empty() {
             String::new()

@@ -40,6 +40,7 @@
 //! through the mission's [`Anchor`]. Velocity setpoints are rotated back
 //! into each vehicle's NED frame.
 
+pub mod fence;
 mod journal;
 pub use journal::{JournalError, JOURNAL_VERSION};
 
@@ -325,11 +326,20 @@ pub struct Vehicle {
     /// Its clock when it entered its phase.
     phase_since_ms: u32,
     local: Option<LOCAL_POSITION_NED_DATA>,
+    /// Its geofence transaction and breaches.
+    pub fence: fence::FenceLink,
+    /// Fence breaches already acted on.
+    breaches_handled: u32,
+    /// Fence traffic to send at the next tick (items asked for).
+    fence_out: Vec<MavMessage>,
 }
 
 impl Vehicle {
-    fn new(sys: u8) -> Self {
+    fn new(sys: u8, fence: fence::FenceLink) -> Self {
         Vehicle {
+            fence,
+            breaches_handled: 0,
+            fence_out: Vec::new(),
             sys,
             heard: None,
             lost: false,
@@ -406,7 +416,8 @@ impl Vehicle {
     /// May it arm: origin and position known, every required stream
     /// arrived, and pre-arm checks passing where reported.
     pub fn ready_to_arm(&self) -> bool {
-        self.have_pos
+        self.fence.ready()
+            && self.have_pos
             && Want::ALL
                 .iter()
                 .zip(&self.wants)
@@ -487,6 +498,8 @@ impl Vehicle {
         self.clock_offset_ms = None;
         self.hist.clear();
         self.setpoint = [0.0; 2];
+        self.fence.rebooted(now);
+        self.breaches_handled = 0;
         self.last_statustext = Some("rebooted (its clock ran back)".into());
         if self.phase != Phase::Waiting {
             self.enter(Phase::Preparing, now);
@@ -580,6 +593,9 @@ impl<'p> Bridge<'p> {
     /// `i + 1`.
     pub fn new(policy: &'p Policy<'p>, sc: &Scenario, seed: u64, cfg: &BridgeConfig) -> Self {
         let faults = Layout::of_seed(sc, seed).faults;
+        let fence_items = cfg.fence.map_or_else(Vec::new, |f| {
+            crate::fence::to_items(&crate::fence::of_scenario(sc, f.margin_m), &cfg.anchor)
+        });
         Bridge {
             policy,
             mission: Mission::new(sc.obs_scale(), faults.clone(), sc.zone_rects())
@@ -592,7 +608,12 @@ impl<'p> Bridge<'p> {
             power: PowerModel::new(&sc.energy),
             nav: Navigator::new(&sc.zone_rects(), sc.world.size_m),
             vehicles: (0..sc.n_uavs)
-                .map(|i| Vehicle::new((i + 1) as u8))
+                .map(|i| {
+                    Vehicle::new(
+                        (i + 1) as u8,
+                        fence::FenceLink::new(fence_items.clone(), cfg.fence, cfg.retry),
+                    )
+                })
                 .collect(),
             sc: sc.clone(),
             seed,
@@ -675,6 +696,12 @@ impl<'p> Bridge<'p> {
             return Handled::Foreign;
         }
         tr.heard = Some(now);
+        if tr
+            .fence
+            .handle(msg, now, tr.sys, tr.autopilot, &mut tr.fence_out)
+        {
+            return Handled::Used;
+        }
         match msg {
             MavMessage::HEARTBEAT(hb) => {
                 // Only the autopilot's own heartbeat states the vehicle's
@@ -925,6 +952,15 @@ impl<'p> Bridge<'p> {
             if t.prearm_ok == Some(false) {
                 waiting.push("its pre-arm checks (SYS_STATUS)");
             }
+            let fence_why;
+            if !t.fence.ready() {
+                fence_why = match &t.fence.report().error {
+                    Some(e) if t.fence.failed() => format!("its geofence, which failed: {e}"),
+                    Some(e) => format!("its geofence (last: {e})"),
+                    None => "its geofence (upload, read-back, parameters)".to_string(),
+                };
+                waiting.push(&fence_why);
+            }
             let waiting = if t.phase == Phase::Preparing && !waiting.is_empty() {
                 format!(", waiting for {}", waiting.join(" and "))
             } else {
@@ -974,6 +1010,12 @@ impl<'p> Bridge<'p> {
             grouping_error: self.grouping_error.clone(),
             control_ticks: self.control_ticks,
             safety: self.safety,
+            fence: self.cfg.fence,
+            fence_breaches: self
+                .vehicles
+                .iter()
+                .map(|t| t.fence.report().breaches)
+                .sum(),
             setpoints: self.setpoints,
             actor_us: if self.actor_steps > 0 {
                 self.actor_ns as f64 / self.actor_steps as f64 / 1000.0
@@ -1006,6 +1048,7 @@ impl<'p> Bridge<'p> {
                     retransmissions: t.retransmissions,
                     refusals: t.refusals,
                     link: links.get(i).copied().unwrap_or_default(),
+                    fence: t.fence.report().clone(),
                     track: t.track.points.clone(),
                 })
                 .collect(),
@@ -1207,6 +1250,32 @@ impl<'p> Bridge<'p> {
         }
         if tr.in_air() && !matches!(tr.phase, Phase::Waiting | Phase::Preparing) {
             tr.took_off = true;
+        }
+        if let Some(ap) = tr.autopilot {
+            if !matches!(tr.phase, Phase::Waiting | Phase::Landed) {
+                tr.fence.poll(now, tr.sys, ap, &mut tr.fence_out);
+            }
+        }
+        out.extend(tr.fence_out.drain(..).map(|m| (i, m)));
+        let breaches = tr.fence.report().breaches;
+        if breaches > tr.breaches_handled {
+            // The autopilot stopped it (or sends it home) at the fence:
+            // the bridge does not fly the policy into it again. A breach
+            // on the way home lands it where it is.
+            tr.breaches_handled = breaches;
+            let sys = tr.sys;
+            self.log
+                .push(format!("vehicle {sys}: fence breach ({breaches} so far)"));
+            self.journal_due = true;
+            let tr = &mut self.vehicles[i];
+            match tr.phase {
+                Phase::Flying => {
+                    tr.return_reason = Some("fence_breach");
+                    tr.enter(Phase::Returning, now);
+                }
+                Phase::Returning => tr.enter(Phase::Landing, now),
+                _ => {}
+            }
         }
         let tr = &self.vehicles[i];
         let before = tr.phase;

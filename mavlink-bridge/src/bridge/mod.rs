@@ -22,6 +22,8 @@
 
 pub mod machine;
 
+pub use crate::fence::FenceSettings;
+pub use machine::fence::{FenceReport, FenceState, FENCE_MAX_TRIES};
 pub use machine::{
     Bridge, Handled, JournalError, Report, Status, Vehicle, AIRBORNE_M, AT_ALTITUDE_M,
     AUTOPILOT_COMPONENT, CLIMB_TIMEOUT_S, CLIMB_TIMEOUT_TOLERANCE, HOME_RADIUS_M, JOURNAL_VERSION,
@@ -95,6 +97,10 @@ pub struct BridgeConfig {
     /// (`swarmpilot_runtime::safety`, the settings of `swarmpilot eval
     /// --safety`): on by default, `--no-safety` for experiments.
     pub safety: bool,
+    /// The geofence each vehicle gets before it arms (the area and the
+    /// zones, see [`crate::fence`]); `None` (`--no-fence`): none is
+    /// uploaded and the autopilots' fence settings are left as they are.
+    pub fence: Option<FenceSettings>,
 }
 
 impl Default for BridgeConfig {
@@ -115,6 +121,7 @@ impl Default for BridgeConfig {
             state: None,
             verbose: false,
             safety: true,
+            fence: Some(FenceSettings::default()),
         }
     }
 }
@@ -244,6 +251,9 @@ pub struct BridgeVehicle {
     pub refusals: u32,
     /// What its link saw.
     pub link: LinkStats,
+    /// Its geofence: uploaded, read back and enforced, or why not; the
+    /// breaches it reported.
+    pub fence: FenceReport,
     /// Where it flew, as the bridge saw it in the mission frame: `[t,
     /// east, north]` (vehicle clock s, m), one point per second
     /// (downsampled past 2048 points).
@@ -294,6 +304,10 @@ pub struct BridgeReport {
     pub actor_us: f64,
     /// What the safety filter did.
     pub safety: SafetyReport,
+    /// The fence the vehicles were given (`None`: `--no-fence`).
+    pub fence: Option<FenceSettings>,
+    /// Fence breaches over all vehicles, as they reported them.
+    pub fence_breaches: u32,
     /// Per fault.
     pub faults: Vec<FaultReport>,
     /// Per vehicle.

@@ -93,6 +93,7 @@
 //! Not imitated: RC, geofences, missions, the climb of RTL, wind, the
 //! attitude loop, EKF resets, PX4's arming in OFFBOARD from a stick input.
 
+use crate::fence::{breaches, FenceAction, FenceItem, Polygon};
 pub use crate::geo::Anchor;
 use crate::link::{Link, RawFrame, Received};
 use crate::modes::{Autopilot, FlightMode};
@@ -388,6 +389,12 @@ impl Sitl {
             if v.exhausted {
                 hv = [0.0; 2];
                 climb = -DESCENT_MPS;
+            } else {
+                let s = (hv[0] * hv[0] + hv[1] * hv[1]).sqrt();
+                let k = if s > vmax { vmax / s } else { 1.0 };
+                if !geofence::fence_check(v, [hv[0] * k, hv[1] * k], dt, t) {
+                    hv = [0.0; 2];
+                }
             }
             // Horizontal motion and energy: the simulator's flight step.
             let speed = (hv[0] * hv[0] + hv[1] * hv[1]).sqrt().min(vmax);
@@ -458,6 +465,7 @@ impl Sitl {
                 v.ground_since_t = t;
             }
         }
+        self.upload_timeouts();
         self.inspect();
         self.count_collision_events();
         self.queue_streams();
@@ -551,12 +559,14 @@ impl Sitl {
     }
 }
 
+mod geofence;
 mod protocol;
 mod run;
 mod telemetry;
 mod truth;
 mod vehicle;
 
+pub use geofence::{FENCE_STATUS_PERIOD_S, UPLOAD_ASK_AGAIN_S, UPLOAD_MAX_ASKS};
 pub use protocol::{params_of, Handled, PARAMS, PX4_PARAMS};
 pub use run::{run, RunOptions};
 pub use telemetry::STREAMS;

@@ -4,21 +4,27 @@
 use super::*;
 
 /// The parameters an ArduCopter vehicle answers: its system id
-/// (read-only), the two failsafe timeouts (s) and its ground station's
-/// system id, which PARAM_SET changes per vehicle.
-pub const PARAMS: [(&str, MavParamType); 4] = [
+/// (read-only), the two failsafe timeouts (s), its ground station's
+/// system id, and the fence's enable, type and action (`AC_Fence`), which
+/// PARAM_SET changes per vehicle.
+pub const PARAMS: [(&str, MavParamType); 7] = [
     ("SYSID_THISMAV", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("GUID_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("FS_GCS_TIMEOUT", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("SYSID_MYGCS", MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("FENCE_ENABLE", MavParamType::MAV_PARAM_TYPE_INT8),
+    ("FENCE_TYPE", MavParamType::MAV_PARAM_TYPE_INT8),
+    ("FENCE_ACTION", MavParamType::MAV_PARAM_TYPE_INT8),
 ];
 
 /// The parameters a PX4 vehicle answers: MIS_TAKEOFF_ALT (the takeoff
 /// altitude when NAV_TAKEOFF's param7 is NaN; MAVSDK's
-/// `set_takeoff_altitude` sets it) and COM_OF_LOSS_T (s).
-pub const PX4_PARAMS: [(&str, MavParamType); 2] = [
+/// `set_takeoff_altitude` sets it), COM_OF_LOSS_T (s) and GF_ACTION (the
+/// geofence's action; an integer, carried bytewise as PX4 does).
+pub const PX4_PARAMS: [(&str, MavParamType); 3] = [
     ("MIS_TAKEOFF_ALT", MavParamType::MAV_PARAM_TYPE_REAL32),
     ("COM_OF_LOSS_T", MavParamType::MAV_PARAM_TYPE_REAL32),
+    ("GF_ACTION", MavParamType::MAV_PARAM_TYPE_INT32),
 ];
 
 /// The parameter table of `autopilot`.
@@ -142,17 +148,21 @@ impl Sitl {
                     return Handled::Unhandled;
                 };
                 let v = &mut self.vehicles[i];
-                let x = p.param_value;
+                let x = crate::fence::decode_param(v.autopilot, table[k].1, p.param_value);
+                let whole = x.is_finite() && x.fract() == 0.0;
+                let seconds = x.is_finite() && x > 0.0 && x <= 3600.0;
                 // Read-only or out of range: unchanged, and the reply says so.
-                if x.is_finite() && x > 0.0 && x <= 3600.0 {
-                    match table[k].0 {
-                        "MIS_TAKEOFF_ALT" => v.takeoff_alt_m = x,
-                        "COM_OF_LOSS_T" => v.offboard_loss_s = x,
-                        "GUID_TIMEOUT" => v.setpoint_timeout_s = x,
-                        "FS_GCS_TIMEOUT" => v.gcs_timeout_s = x,
-                        "SYSID_MYGCS" if x.fract() == 0.0 && x <= 255.0 => v.sysid_mygcs = x as u8,
-                        _ => {}
-                    }
+                match table[k].0 {
+                    "MIS_TAKEOFF_ALT" if seconds => v.takeoff_alt_m = x,
+                    "COM_OF_LOSS_T" if seconds => v.offboard_loss_s = x,
+                    "GUID_TIMEOUT" if seconds => v.setpoint_timeout_s = x,
+                    "FS_GCS_TIMEOUT" if seconds => v.gcs_timeout_s = x,
+                    "SYSID_MYGCS" if whole && (1.0..=255.0).contains(&x) => v.sysid_mygcs = x as u8,
+                    "FENCE_ENABLE" if x == 0.0 || x == 1.0 => v.fence_enable = x == 1.0,
+                    "FENCE_TYPE" if whole && (0.0..=15.0).contains(&x) => v.fence_type = x as u8,
+                    "FENCE_ACTION" if whole && (0.0..=7.0).contains(&x) => v.fence_action = x,
+                    "GF_ACTION" if whole && (0.0..=5.0).contains(&x) => v.gf_action = x as i32,
+                    _ => {}
                 }
                 let m = self.param_value(i, k);
                 self.vehicles[i].outbox.push(Out::Msg(m));
@@ -165,7 +175,7 @@ impl Sitl {
                 self.position_target(i, s);
                 Handled::Acted
             }
-            _ => Handled::Unhandled,
+            m => self.mission_message(i, m).unwrap_or(Handled::Unhandled),
         }
     }
 
@@ -226,6 +236,21 @@ impl Sitl {
                             MAV_RESULT_TEMPORARILY_REJECTED
                         } else {
                             v.text(MavSeverity::MAV_SEVERITY_CRITICAL, "PreArm: Need 3D Fix");
+                            MAV_RESULT_FAILED
+                        }
+                    } else if v.fence_enforced() && breaches(&v.fence, v.pos) {
+                        // Both refuse to arm outside their fence.
+                        if px4 {
+                            v.text(
+                                MavSeverity::MAV_SEVERITY_CRITICAL,
+                                "Arming denied: vehicle outside geofence",
+                            );
+                            MAV_RESULT_DENIED
+                        } else {
+                            v.text(
+                                MavSeverity::MAV_SEVERITY_CRITICAL,
+                                "PreArm: Fence: vehicle outside fence",
+                            );
                             MAV_RESULT_FAILED
                         }
                     } else {
@@ -387,10 +412,14 @@ impl Sitl {
             "SYSID_THISMAV" => f32::from(v.sys),
             "GUID_TIMEOUT" => v.setpoint_timeout_s,
             "SYSID_MYGCS" => f32::from(v.sysid_mygcs),
+            "FENCE_ENABLE" => f32::from(u8::from(v.fence_enable)),
+            "FENCE_TYPE" => f32::from(v.fence_type),
+            "FENCE_ACTION" => v.fence_action,
+            "GF_ACTION" => v.gf_action as f32,
             _ => v.gcs_timeout_s,
         };
         MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: value,
+            param_value: crate::fence::encode_param(v.autopilot, ty, value),
             param_count: table.len() as u16,
             param_index: k as u16,
             param_id: name.into(),
@@ -410,6 +439,7 @@ impl Sitl {
         if v.exhausted && v.airborne() && m != FlightMode::Land {
             return MavResult::MAV_RESULT_DENIED;
         }
+        v.braking = false;
         if v.mode != m {
             v.mode = m;
             v.target = None;

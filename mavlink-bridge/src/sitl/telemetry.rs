@@ -21,6 +21,16 @@ impl Sitl {
             if self.vehicles[i].killed || self.vehicles[i].rebooting(t) {
                 continue;
             }
+            let v = &self.vehicles[i];
+            if v.autopilot == Autopilot::Ardupilot
+                && v.fence_enforced()
+                && t + 1e-4 >= v.next_fence_status_t
+            {
+                let m = self.fence_status(i);
+                let v = &mut self.vehicles[i];
+                v.next_fence_status_t = t + FENCE_STATUS_PERIOD_S;
+                v.outbox.push(Out::Msg(m));
+            }
             for (k, &(id, _)) in STREAMS.iter().enumerate() {
                 let iv = self.vehicles[i].intervals_us[k];
                 if iv <= 0 || t + 1e-4 < self.vehicles[i].next_due_t[k] {
@@ -94,6 +104,7 @@ impl Sitl {
                     battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
                     mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
                     battery_remaining: pct,
+                    ..Default::default()
                 })
             }
             32 => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
@@ -136,6 +147,7 @@ impl Sitl {
                     latitude: (lat * 1e7).round() as i32,
                     longitude: (lon * 1e7).round() as i32,
                     altitude: (a.alt_m * 1000.0).round() as i32,
+                    ..Default::default()
                 })
             }
             242 => {
@@ -194,7 +206,12 @@ impl Sitl {
             MavState::MAV_STATE_STANDBY
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: v.autopilot.custom_mode(v.mode, v.takeoff_to.is_some()),
+            // ArduCopter holds a fence breach in Brake (mode 17).
+            custom_mode: if v.braking && v.mode == FlightMode::Hold {
+                17
+            } else {
+                v.autopilot.custom_mode(v.mode, v.takeoff_to.is_some())
+            },
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: v.autopilot.mav_autopilot(),
             base_mode: base,

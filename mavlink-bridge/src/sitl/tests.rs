@@ -470,7 +470,10 @@ fn parameters_list_read_and_set() {
             ("SYSID_THISMAV".to_string(), 2.0),
             ("GUID_TIMEOUT".to_string(), 3.0),
             ("FS_GCS_TIMEOUT".to_string(), 5.0),
-            ("SYSID_MYGCS".to_string(), 255.0)
+            ("SYSID_MYGCS".to_string(), 255.0),
+            ("FENCE_ENABLE".to_string(), 0.0),
+            ("FENCE_TYPE".to_string(), 7.0),
+            ("FENCE_ACTION".to_string(), 1.0),
         ]
     );
     s.handle(

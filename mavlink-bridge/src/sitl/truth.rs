@@ -28,6 +28,8 @@ impl Sitl {
             horizon_s: o.horizon_s,
             energy_j: self.vehicles.iter().map(|v| v.energy_used_j).sum(),
             collisions: self.collisions,
+            zone_blocks: self.vehicles.iter().map(|v| v.zone_blocks).sum(),
+            fence_breaches: self.vehicles.iter().map(|v| v.fence_breaches_total).sum(),
             faults: o.faults,
             vehicles: self
                 .vehicles
@@ -56,6 +58,9 @@ impl Sitl {
                     distance_m: v.distance_m,
                     workload_s: v.workload_s,
                     zone_blocks: v.zone_blocks,
+                    fence_items: v.fence_items.len(),
+                    fence_enforced: v.fence_enforced(),
+                    fence_breaches: v.fence_breaches_total,
                     home: v.home,
                     pos: v.pos,
                     track: v.track.points.clone(),
@@ -94,6 +99,12 @@ pub struct VehicleReport {
     pub workload_s: f32,
     /// Blocked zone entries.
     pub zone_blocks: u32,
+    /// Vertices of the fence it stores.
+    pub fence_items: usize,
+    /// Whether its autopilot enforces that fence at the end.
+    pub fence_enforced: bool,
+    /// Fence breaches over the run.
+    pub fence_breaches: u32,
     /// Launch point `[east, north]`.
     pub home: Vec2,
     /// Last position `[east, north]`.
@@ -139,6 +150,10 @@ pub struct SitlReport {
     pub energy_j: f32,
     /// Collision events (pairs coming closer than the collision distance).
     pub collisions: u32,
+    /// Blocked zone entries over all vehicles.
+    pub zone_blocks: u32,
+    /// Fence breaches over all vehicles.
+    pub fence_breaches: u32,
     /// Per fault.
     pub faults: Vec<FaultReport>,
     /// Per vehicle.

@@ -2,6 +2,16 @@
 
 use super::*;
 
+/// A fence upload in progress on a vehicle: the count announced, the items
+/// received, the one asked for and when.
+#[derive(Clone, Debug)]
+pub(super) struct Upload {
+    pub(super) items: Vec<FenceItem>,
+    pub(super) count: u16,
+    pub(super) asked_t: f32,
+    pub(super) asks: u32,
+}
+
 /// A uniform number in `[-1, 1]` from a splitmix64 state.
 pub(super) fn uniform(state: &mut u64) -> f32 {
     *state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
@@ -160,6 +170,8 @@ pub enum EventKind {
     AutoDisarm,
     /// Rebooted by an injection (back on the ground, disarmed).
     Rebooted,
+    /// The fence was breached (see the module documentation, "Geofence").
+    FenceBreach,
 }
 
 /// What a velocity or position target asks for.
@@ -241,6 +253,31 @@ pub struct Vehicle {
     pub(super) exhausted: bool,
     pub(super) ground_since_t: f32,
     pub(super) last_zone_text_t: f32,
+    /// The fence it stores (kept across reboots, as autopilots keep it in
+    /// their parameter storage).
+    pub fence_items: Vec<FenceItem>,
+    /// `fence_items` as polygons in the mission frame.
+    pub(super) fence: Vec<Polygon>,
+    /// A fence upload in progress.
+    pub(super) upload: Option<Upload>,
+    /// ArduCopter FENCE_ENABLE.
+    pub fence_enable: bool,
+    /// ArduCopter FENCE_TYPE (bit 4: polygons).
+    pub fence_type: u8,
+    /// ArduCopter FENCE_ACTION.
+    pub fence_action: f32,
+    /// PX4 GF_ACTION.
+    pub gf_action: i32,
+    /// Fence breaches since boot (FENCE_STATUS's count).
+    pub fence_breaches: u32,
+    /// Fence breaches over the whole run (the truth).
+    pub fence_breaches_total: u32,
+    /// The last step's move breached the fence.
+    pub(super) in_breach: bool,
+    /// Held by a fence breach: ArduCopter reports Brake (mode 17).
+    pub(super) braking: bool,
+    /// When FENCE_STATUS is next due (ArduCopter, fence enabled).
+    pub(super) next_fence_status_t: f32,
     pub(super) intervals_us: [i64; STREAMS.len()],
     pub(super) next_due_t: [f32; STREAMS.len()],
     pub(super) outbox: Vec<Out>,
@@ -303,6 +340,18 @@ impl Vehicle {
             exhausted: false,
             ground_since_t: 0.0,
             last_zone_text_t: f32::NEG_INFINITY,
+            fence_items: Vec::new(),
+            fence: Vec::new(),
+            upload: None,
+            fence_enable: false,
+            fence_type: 7,
+            fence_action: 1.0,
+            gf_action: 2,
+            fence_breaches: 0,
+            fence_breaches_total: 0,
+            in_breach: false,
+            braking: false,
+            next_fence_status_t: 0.0,
             intervals_us: STREAMS.map(|(_, us)| us),
             next_due_t: [0.0; STREAMS.len()],
             outbox: Vec::new(),
@@ -353,6 +402,12 @@ impl Vehicle {
         self.intervals_us = STREAMS.map(|(_, us)| us);
         self.next_due_t = [self.boot_t; STREAMS.len()];
         self.outbox.clear();
+        // The fence and its parameters stay (stored); an upload in flight
+        // and the breach count since boot do not.
+        self.upload = None;
+        self.fence_breaches = 0;
+        self.in_breach = false;
+        self.braking = false;
         self.event(t, EventKind::Rebooted);
     }
 
@@ -377,6 +432,7 @@ impl Vehicle {
             .push(Out::Msg(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
                 severity,
                 text: text.into(),
+                ..Default::default()
             })));
     }
 
@@ -389,6 +445,26 @@ impl Vehicle {
         self.text(severity, text);
     }
 
+    /// Whether its autopilot enforces its fence now: a fence stored and,
+    /// ArduCopter, FENCE_ENABLE with the polygon bit of FENCE_TYPE; PX4, a
+    /// GF_ACTION other than none.
+    pub fn fence_enforced(&self) -> bool {
+        !self.fence.is_empty()
+            && match self.autopilot {
+                Autopilot::Ardupilot => self.fence_enable && self.fence_type & 4 != 0,
+                Autopilot::Px4 => self.gf_action != 0,
+            }
+    }
+
+    /// The action its fence parameters ask for (`None`: one not imitated,
+    /// which is then flown as Hold).
+    pub fn fence_action(&self) -> Option<FenceAction> {
+        match self.autopilot {
+            Autopilot::Ardupilot => FenceAction::of_ardupilot(self.fence_action),
+            Autopilot::Px4 => FenceAction::of_px4(self.gf_action),
+        }
+    }
+
     pub(super) fn event(&mut self, t: f32, kind: EventKind) {
         self.events.push(Event { t_s: t, kind });
     }
@@ -398,6 +474,7 @@ impl Vehicle {
             .push(Out::Msg(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
                 command,
                 result,
+                ..Default::default()
             })));
     }
 }

@@ -15,6 +15,16 @@ fn blob(sc: &Scenario) -> Vec<u8> {
     quantize_to_blob(&random_actor(3), &calib).unwrap()
 }
 
+/// The bridge's settings for the scripted vehicles, which speak no mission
+/// protocol: no geofence (the fence is tested against the SITL's vehicles,
+/// `closed_loop_tests`).
+fn scripted_cfg() -> BridgeConfig {
+    BridgeConfig {
+        fence: None,
+        ..BridgeConfig::default()
+    }
+}
+
 fn from(sys: u8, comp: u8) -> MavHeader {
     MavHeader {
         system_id: u32::from(sys),
@@ -58,6 +68,7 @@ fn origin_at(anchor: &Anchor, p: Vec2) -> MavMessage {
         latitude: (lat * 1e7).round() as i32,
         longitude: (lon * 1e7).round() as i32,
         altitude: (anchor.alt_m * 1000.0) as i32,
+        ..Default::default()
     })
 }
 
@@ -65,6 +76,7 @@ fn ack(cmd: MavCmd, result: MavResult) -> MavMessage {
     MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
         command: cmd,
         result,
+        ..Default::default()
     })
 }
 
@@ -203,7 +215,7 @@ fn flies_the_swarm_up(ap: Autopilot) {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let cfg = BridgeConfig::default();
+    let cfg = scripted_cfg();
     let mut b = Bridge::new(&policy, &sc, 0, &cfg);
     assert_eq!(b.faults(), Layout::of_seed(&sc, 0).faults.as_slice());
     let mut s = Script::new(&sc, ap);
@@ -269,7 +281,7 @@ fn px4_gets_its_modes_as_main_and_sub_and_a_stream_before_offboard() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let cfg = BridgeConfig::default();
+    let cfg = scripted_cfg();
     let mut b = Bridge::new(&policy, &sc, 0, &cfg);
     let mut s = Script::new(&sc, Autopilot::Px4);
     let mut sent = Vec::new();
@@ -333,7 +345,7 @@ fn refusals_back_off_and_unanswered_commands_are_retransmitted() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let cfg = BridgeConfig::default();
+    let cfg = scripted_cfg();
     let r = cfg.retry;
     let mut b = Bridge::new(&policy, &sc, 0, &cfg);
     let a = Anchor::default();
@@ -453,7 +465,7 @@ fn vehicles_booted_apart_share_the_mission_frame() {
     };
     let cfg = BridgeConfig {
         anchor,
-        ..BridgeConfig::default()
+        ..scripted_cfg()
     };
     let mut b = Bridge::new(&policy, &sc, 0, &cfg);
     let t = Duration::from_millis(5);
@@ -484,7 +496,7 @@ fn only_the_autopilots_heartbeat_states_mode_and_arming() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut b = Bridge::new(&policy, &sc, 0, &scripted_cfg());
     let t = Duration::from_millis(10);
     assert_eq!(
         b.handle(0, &from(1, 1), &heartbeat(4, true), t),
@@ -516,7 +528,7 @@ fn lost_vehicles_rejoin_and_silence_ends_the_wait() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let cfg = BridgeConfig::default();
+    let cfg = scripted_cfg();
     let mut b = Bridge::new(&policy, &sc, 0, &cfg);
     let mut out = Vec::new();
     assert_eq!(
@@ -548,7 +560,7 @@ fn low_energy_flies_a_vehicle_home_and_lands_it() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut b = Bridge::new(&policy, &sc, 0, &scripted_cfg());
     let mut s = Script::new(&sc, Autopilot::Ardupilot);
     let mut now = drive(
         &mut b,
@@ -607,7 +619,7 @@ fn a_climb_that_settles_off_target_ends_after_its_timeout() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut b = Bridge::new(&policy, &sc, 0, &scripted_cfg());
     let mut s = Script::new(&sc, Autopilot::Ardupilot);
     let h = sc.world.altitude_m;
     // Vehicle 1's estimate settles 0.6 m low: beyond AT_ALTITUDE_M.
@@ -644,7 +656,7 @@ fn no_mode_or_arming_command_before_the_autopilots_heartbeat() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut b = Bridge::new(&policy, &sc, 0, &scripted_cfg());
     let s = Script::new(&sc, Autopilot::Px4);
     let mut out = Vec::new();
     let mut now = Duration::ZERO;
@@ -680,7 +692,7 @@ fn a_vehicle_found_in_the_air_is_taken_over_where_it_is() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut b = Bridge::new(&policy, &sc, 0, &scripted_cfg());
     let mut s = Script::new(&sc, Autopilot::Px4);
     let h = sc.world.altitude_m;
     for i in 0..sc.n_uavs {
@@ -740,7 +752,7 @@ fn a_rebooted_vehicle_prepares_again_and_is_relaunched_by_the_rule() {
     let sc = Scenario::load("3x8").unwrap();
     let bytes = blob(&sc);
     let policy = Policy::from_bytes(&bytes).unwrap();
-    let mut b = Bridge::new(&policy, &sc, 0, &BridgeConfig::default());
+    let mut b = Bridge::new(&policy, &sc, 0, &scripted_cfg());
     let mut s = Script::new(&sc, Autopilot::Ardupilot);
     let now = drive(
         &mut b,
