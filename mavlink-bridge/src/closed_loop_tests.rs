@@ -175,28 +175,32 @@ fn the_fence_stops_a_policy_flying_at_a_zone(ap: Autopilot, action: FenceAction)
     // stops each one at it: no zone is ever entered or pressed against.
     let (b, t) = fly(&sc, seed, &blob, &fence_cfg(action), sitl_cfg(), 0, 400.0);
     assert_eq!(b.outcome, Outcome::Completed, "{ap:?}: {b:?}");
-    for v in &t.vehicles {
+    let layout = Layout::of_seed(&sc, seed);
+    let mut at_zone = 0;
+    for (v, &p) in t.vehicles.iter().zip(&layout.uavs) {
         assert_eq!(v.fence_items, 4 * (1 + zones), "{ap:?}");
         assert!(v.fence_enforced, "{ap:?}");
-        assert!(
-            v.fence_breaches >= 1,
-            "{ap:?}: vehicle {} never met the fence",
-            v.system_id
-        );
+        if east_hits_a_zone(&sc, p) {
+            at_zone += 1;
+            let sys = v.system_id;
+            assert!(
+                v.fence_breaches >= 1,
+                "{ap:?}: vehicle {sys} never met the fence"
+            );
+        }
         assert_eq!(v.state, "landed", "{ap:?}: {v:?}");
     }
+    assert!(at_zone > 0);
     assert_eq!(t.zone_blocks, 0, "{ap:?}: a vehicle reached a zone: {t:?}");
-    for v in &b.vehicles {
+    for (v, tv) in b.vehicles.iter().zip(&t.vehicles) {
         assert_eq!(v.fence.state, FenceState::Verified, "{ap:?}: {:?}", v.fence);
         assert_eq!(v.fence.items, 4 * (1 + zones));
-        assert!(
-            v.fence.breaches >= 1,
-            "{ap:?}: breach not reported: {:?}",
-            v.fence
-        );
-        assert_eq!(v.return_reason, Some("fence_breach"), "{ap:?}");
+        assert_eq!(v.fence.breaches, tv.fence_breaches, "{ap:?}: as reported");
+        if tv.fence_breaches > 0 {
+            assert_eq!(v.return_reason, Some("fence_breach"), "{ap:?}");
+        }
     }
-    assert!(b.fence_breaches >= sc.n_uavs as u32);
+    assert!(b.fence_breaches >= at_zone);
     assert_eq!(
         b.fence_breaches, t.fence_breaches,
         "{ap:?}: the bridge's count is the truth's"

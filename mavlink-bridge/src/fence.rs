@@ -26,11 +26,18 @@ use serde::Serialize;
 use swarmpilot_runtime::Vec2;
 use swarmpilot_sim::Scenario;
 
-/// How far the uploaded polygons lie outside the area and around each
-/// zone by default (m): the fence fires this far before a zone, and less
-/// than the runtime's separation filter keeps a setpoint from the zones
-/// (`swarmpilot_runtime::safety`), so a filtered policy never meets it.
-pub const DEFAULT_FENCE_MARGIN_M: f32 = 0.25;
+/// How far the exclusion polygons lie outside each zone by default (m):
+/// none, the fence is the zone's own edge. An autopilot that checks its
+/// fence ahead of the vehicle (PX4's GF_PREDICT, and the SITL) then stops
+/// it at the edge; give a margin for one that notices a breach only once
+/// across. The runtime's separation filter keeps setpoints 0.5 m off the
+/// zones (`swarmpilot_runtime::safety`), so a filtered policy meets the
+/// fence only when its view of a vehicle is that far behind the vehicle.
+pub const DEFAULT_FENCE_MARGIN_M: f32 = 0.0;
+/// How far the inclusion polygon lies outside the area (m): a real
+/// vehicle has no wall at the area's edge, and one that drifts a little
+/// past it is no danger; the SITL's world ends at the edge.
+pub const AREA_FENCE_MARGIN_M: f32 = 2.0;
 /// Most vertices a fence may have (the SITL refuses a larger upload with
 /// MAV_MISSION_NO_SPACE, as an autopilot out of fence storage does;
 /// ArduCopter's default storage holds far more than a scenario needs).
@@ -148,17 +155,19 @@ pub fn breaches(fence: &[Polygon], p: Vec2) -> bool {
     fence.iter().any(|poly| poly.contains(p) != poly.inclusion)
 }
 
-/// The fence of scenario `sc`: the area grown by `margin_m` as the
-/// inclusion polygon, then each restricted zone grown by `margin_m` as an
-/// exclusion polygon (counter-clockwise from the south-west corner).
+/// The fence of scenario `sc`: the area grown by [`AREA_FENCE_MARGIN_M`]
+/// as the inclusion polygon, then each restricted zone grown by
+/// `margin_m` as an exclusion polygon (counter-clockwise from the
+/// south-west corner).
 pub fn of_scenario(sc: &Scenario, margin_m: f32) -> Vec<Polygon> {
     let s = sc.world.size_m;
     let rect = |x0: f32, y0: f32, x1: f32, y1: f32, inclusion| Polygon {
         inclusion,
         vertices: vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1]],
     };
+    let a = AREA_FENCE_MARGIN_M;
     let m = margin_m;
-    let mut out = vec![rect(-m, -m, s + m, s + m, true)];
+    let mut out = vec![rect(-a, -a, s + a, s + a, true)];
     for z in sc.zone_rects() {
         out.push(rect(z.x0 - m, z.y0 - m, z.x1 + m, z.y1 + m, false));
     }
@@ -413,7 +422,8 @@ mod tests {
             "within the margin"
         );
         assert!(!breaches(&back, [z.x0 - 0.5, centre[1]]));
-        assert!(breaches(&back, [-1.0, 1.0]));
+        assert!(!breaches(&back, [-1.0, 1.0]), "within the area's margin");
+        assert!(breaches(&back, [-3.0, 1.0]));
         assert!(!breaches(&back, [0.0, 0.0]), "the area's corner is inside");
     }
 

@@ -14,7 +14,8 @@
 //!   reason per vehicle.
 //!
 //! Every mission must end with every vehicle landed in the SITL's ground
-//! truth, the bridge's outcome `completed` (exit 0), and the bridge's view
+//! truth, no vehicle at a zone (the safety filter and the geofence), the
+//! bridge's outcome `completed` (exit 0), and the bridge's view
 //! agreeing with the truth fault by fault. Each prints one line (coverage
 //! of the truth, agreement) for the record.
 //!
@@ -179,7 +180,15 @@ impl Flight {
         assert_eq!(t["complete"], true, "{tag}: {s}");
         for v in t["vehicles"].as_array().unwrap() {
             assert_eq!(v["state"], "landed", "{tag}: {s}");
+            // The geofence, uploaded and verified before arming, holds.
+            assert!(
+                v["fence_enforced"] == true || v["fence_items"] == 0,
+                "{tag}: {s}"
+            );
         }
+        // The filter and, behind it, the autopilots' own fence keep every
+        // vehicle out of the zones, however late the bridge's view.
+        assert_eq!(t["zone_blocks"], 0, "{tag}: a vehicle met a zone: {s}");
         let (ft, fb) = (
             t["faults"].as_array().unwrap(),
             b["faults"].as_array().unwrap(),

@@ -116,6 +116,11 @@ pub const TAKEOVER_CLIMB_GAIN: f32 = 1.0;
 /// See [`TAKEOVER_CLIMB_GAIN`].
 pub const TAKEOVER_CLIMB_MAX_MPS: f32 = 1.5;
 
+/// The bridge's safety filter checks a setpoint over this many control
+/// intervals (the simulator's `eval --safety` over one): a decision flies
+/// until the next one arrives, which a lossy link delays.
+pub const SAFETY_HORIZON_INTERVALS: f32 = 2.0;
+
 /// What [`Bridge::handle`] made of a message (for the link's counters).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Handled {
@@ -1627,8 +1632,24 @@ impl<'p> Bridge<'p> {
     /// --safety` flies it.
     fn filter_setpoints(&mut self, decided: &[bool]) {
         use swarmpilot_runtime::safety::{safe_velocity, Traffic, Verdict};
-        let cfg = swarmpilot_sim::baselines::safety_config(&self.sc);
+        // The simulator's filter, looking one control interval further
+        // ahead: over a radio the next decision may arrive late (or be
+        // lost), and the vehicle flies this one until it does.
+        let base = swarmpilot_sim::baselines::safety_config(&self.sc);
+        let cfg = swarmpilot_runtime::safety::SafetyConfig {
+            horizon_s: SAFETY_HORIZON_INTERVALS * base.horizon_s,
+            ..base
+        };
         let zones = self.sc.zone_rects();
+        // Where each vehicle is now by its reports: a lost or late report
+        // leaves the last one behind the vehicle, which has flown on at
+        // its velocity (for at most REPORT_HOLD_MS).
+        let now_ms = (f64::from(self.mission_time_s) * 1000.0).round() as i64;
+        let at: Vec<Vec2> = self
+            .vehicles
+            .iter()
+            .map(|t| t.report_at(now_ms).map_or(t.pos, |r| r.pos))
+            .collect();
         let mut others = Vec::with_capacity(self.vehicles.len());
         for i in 0..self.vehicles.len() {
             if !decided[i] {
@@ -1644,10 +1665,10 @@ impl<'p> Bridge<'p> {
                 } else {
                     o.vel
                 };
-                others.push(Traffic { pos: o.pos, vel });
+                others.push(Traffic { pos: at[k], vel });
             }
             let tr = &self.vehicles[i];
-            let (v, verdict) = safe_velocity(&cfg, tr.pos, tr.setpoint, &others, &zones);
+            let (v, verdict) = safe_velocity(&cfg, at[i], tr.setpoint, &others, &zones);
             self.safety.decisions += 1;
             match verdict {
                 Verdict::Kept => continue,

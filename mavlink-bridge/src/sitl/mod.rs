@@ -90,8 +90,33 @@
 //! - **Mixed fleets.** [`SitlConfig::fleet`] gives each vehicle its own
 //!   autopilot (its heartbeat, mode numbers, parameters and semantics).
 //!
-//! Not imitated: RC, geofences, missions, the climb of RTL, wind, the
-//! attitude loop, EKF resets, PX4's arming in OFFBOARD from a stick input.
+//! - **Geofence** (`MAV_MISSION_TYPE_FENCE`, [`crate::fence`]). Both
+//!   take a fence through the mission protocol: MISSION_COUNT, then the
+//!   vehicle asks for each item with MISSION_REQUEST_INT (again after
+//!   [`UPLOAD_ASK_AGAIN_S`] without an answer; after [`UPLOAD_MAX_ASKS`]
+//!   it gives up with MISSION_ACK OPERATION_CANCELLED), validates the
+//!   polygon vertices (command, frame, `param1` vertex counts: INVALID_*
+//!   / UNSUPPORTED_FRAME otherwise; more than
+//!   [`crate::fence::MAX_FENCE_ITEMS`]: NO_SPACE) and ends with
+//!   MISSION_ACK ACCEPTED; MISSION_REQUEST_LIST / MISSION_REQUEST_INT read
+//!   it back, MISSION_CLEAR_ALL clears it. The fence is kept across a
+//!   reboot, as both keep it in storage. It is enforced, as each autopilot
+//!   enables it: ArduCopter with `FENCE_ENABLE` 1 and the polygon bit (4)
+//!   of `FENCE_TYPE` (defaults 0 and 7), PX4 whenever `GF_ACTION` is not 0
+//!   (default 2, Hold). In guided flight, a move that would cross the
+//!   fence is a breach (PX4's predictive check; ArduCopter notices it just
+//!   across, here one tick earlier, so the zone is never entered):
+//!   STATUSTEXT ("Fence Breached" / "Geofence violation: …"), ArduCopter's
+//!   FENCE_STATUS at once (and at 1 Hz while enabled), and the action:
+//!   hold (PX4 AUTO.LOITER; ArduCopter Brake, mode 17) or RTL, the move not
+//!   made; report only, the move made. Both refuse to arm outside it.
+//!   Not imitated: altitude and circle fences, inclusion groups, FENCE_MARGIN,
+//!   the breach's own re-arming rules after a mode change (a breach is
+//!   checked again in every guided step).
+//!
+//! Not imitated: RC, missions (MISSION_COUNT for a mission or rally list is
+//! answered UNSUPPORTED), the climb of RTL, wind, the attitude loop, EKF
+//! resets, PX4's arming in OFFBOARD from a stick input.
 
 use crate::fence::{breaches, FenceAction, FenceItem, Polygon};
 pub use crate::geo::Anchor;

@@ -14,14 +14,15 @@
 //!    moves on; any other result is a refusal, retried from the count
 //!    (MAV_MISSION_UNSUPPORTED: not retried, the vehicle has no fence).
 //! 2. **Read back**: MISSION_REQUEST_LIST; the count must match, then
-//!    every MISSION_ITEM_INT, asked for in turn, must be what was sent; a
-//!    MISSION_ACK closes the transaction. A mismatch uploads again.
+//!    every MISSION_ITEM_INT must be what was sent: all are asked for at
+//!    once, the missing ones again at each resend; a MISSION_ACK closes the
+//!    transaction. A mismatch uploads again.
 //! 3. **Parameters** ([`crate::fence::params`]): PARAM_SET each, until
 //!    its PARAM_VALUE echoes the value.
 //!
-//! Whatever stalls is sent again after the bridge's retry interval; after
-//! [`FENCE_MAX_TRIES`] sends without progress the fence has failed and
-//! the vehicle is not armed.
+//! Whatever stalls is sent again after a quarter of the bridge's retry
+//! interval ([`FENCE_RESENDS_PER_RETRY`]); after [`FENCE_MAX_TRIES`] sends
+//! without progress the fence has failed and the vehicle is not armed.
 
 use crate::fence::{decode_param, FenceItem, FenceParam, FenceSettings};
 use crate::modes::Autopilot;
@@ -33,8 +34,12 @@ use std::time::Duration;
 pub const FENCE_MAX_TRIES: u32 = 20;
 /// Once the vehicle has asked for an item, the upload is the vehicle's to
 /// drive (it asks again for what it lost): the count goes out again only
-/// after this many retry intervals without a request.
-pub const UPLOAD_STALL_RETRIES: u32 = 8;
+/// after this many resend intervals without a request.
+pub const UPLOAD_STALL_RETRIES: u32 = 32;
+/// The fence's requests go out again this many times per retry interval of
+/// the bridge's commands: a transfer is a few dozen small round trips,
+/// which a lossy radio should not stretch to minutes.
+pub const FENCE_RESENDS_PER_RETRY: u32 = 4;
 
 /// Where a vehicle's fence stands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -71,7 +76,7 @@ pub struct FenceReport {
 enum Stage {
     Upload,
     ReadCount,
-    ReadItem(u16),
+    ReadItems,
     Param(usize),
     Done,
     Failed,
@@ -87,11 +92,15 @@ pub struct FenceLink {
     stage: Stage,
     /// When the current step is sent (again).
     next_send: Duration,
-    /// Sends of the current step.
+    /// Sends of the current step since it last progressed.
     tries: u32,
+    /// Sends of the current step in all.
+    sends: u32,
     report: FenceReport,
     /// The resend interval.
     retry: Duration,
+    /// Read-back items received, by sequence number.
+    got: Vec<bool>,
     /// The vehicle sends FENCE_STATUS (ArduPilot): its breach count is the
     /// truth, STATUSTEXTs are not counted.
     status_seen: bool,
@@ -102,7 +111,8 @@ pub struct FenceLink {
 
 impl FenceLink {
     /// The fence of `items` enforced with `settings` (`None`: no fence),
-    /// anything unanswered sent again after `retry`.
+    /// anything unanswered sent again after `retry` /
+    /// [`FENCE_RESENDS_PER_RETRY`].
     pub fn new(items: Vec<FenceItem>, settings: Option<FenceSettings>, retry: Duration) -> Self {
         let on = settings.is_some();
         FenceLink {
@@ -120,11 +130,13 @@ impl FenceLink {
             },
             items,
             settings,
-            retry,
+            retry: retry / FENCE_RESENDS_PER_RETRY,
+            got: Vec::new(),
             params: Vec::new(),
             stage: if on { Stage::Upload } else { Stage::Off },
             next_send: Duration::ZERO,
             tries: 0,
+            sends: 0,
             status_seen: false,
             breach_base: 0,
         }
@@ -159,6 +171,7 @@ impl FenceLink {
     fn enter(&mut self, stage: Stage, now: Duration) {
         self.stage = stage;
         self.tries = 0;
+        self.sends = 0;
         self.next_send = now;
     }
 
@@ -189,15 +202,16 @@ impl FenceLink {
             let what = match self.stage {
                 Stage::Upload => "the upload (MISSION_COUNT)",
                 Stage::ReadCount => "the read-back (MISSION_REQUEST_LIST)",
-                Stage::ReadItem(_) => "a read-back item (MISSION_REQUEST_INT)",
+                Stage::ReadItems => "the read-back's items (MISSION_REQUEST_INT)",
                 _ => "a fence parameter (PARAM_SET)",
             };
             self.fail(format!("{what} unanswered after {FENCE_MAX_TRIES} sends"));
             return;
         }
-        if self.tries > 0 {
+        if self.sends > 0 {
             self.report.resends += 1;
         }
+        self.sends += 1;
         if self.stage == Stage::Upload && self.tries == 0 {
             self.report.uploads += 1;
         }
@@ -224,13 +238,17 @@ impl FenceLink {
                     },
                 ));
             }
-            Stage::ReadItem(seq) => {
-                out.push(MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-                    seq,
-                    target_system: sys,
-                    target_component,
-                    mission_type: fence,
-                }));
+            Stage::ReadItems => {
+                // Every item still missing at once: one round trip per
+                // resend, not one per item.
+                for (seq, _) in self.got.iter().enumerate().filter(|(_, &g)| !g) {
+                    out.push(MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                        seq: seq as u16,
+                        target_system: sys,
+                        target_component,
+                        mission_type: fence,
+                    }));
+                }
             }
             Stage::Param(k) => {
                 let p = self.params_for(autopilot)[k];
@@ -332,7 +350,8 @@ impl FenceLink {
                         if self.items.is_empty() {
                             self.close_read_back(now, sys, out);
                         } else {
-                            self.progressed(Stage::ReadItem(0), now);
+                            self.got = vec![false; self.items.len()];
+                            self.progressed(Stage::ReadItems, now);
                         }
                     } else {
                         self.report.error = Some(format!(
@@ -346,15 +365,16 @@ impl FenceLink {
                 true
             }
             MavMessage::MISSION_ITEM_INT(m) if m.mission_type == fence => {
-                if self.stage == Stage::ReadItem(m.seq) {
-                    let sent = self.items.get(usize::from(m.seq)).copied();
+                let k = usize::from(m.seq);
+                if self.stage == Stage::ReadItems && k < self.got.len() {
                     let got = FenceItem::of_mission_item(m).ok();
-                    if got.is_some() && got == sent {
-                        let next = m.seq + 1;
-                        if usize::from(next) == self.items.len() {
+                    if got.is_some() && got == self.items.get(k).copied() {
+                        if !self.got[k] {
+                            self.got[k] = true;
+                            self.tries = 0; // progress
+                        }
+                        if self.got.iter().all(|&g| g) {
                             self.close_read_back(now, sys, out);
-                        } else {
-                            self.progressed(Stage::ReadItem(next), now);
                         }
                     } else {
                         self.report.error = Some(format!(
