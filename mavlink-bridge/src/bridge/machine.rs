@@ -1691,7 +1691,9 @@ impl<'p> Bridge<'p> {
         let vmax = self.sc.uav.v_max_mps;
         let h = self.sc.world.altitude_m;
         let anchor = self.cfg.anchor;
-        for (i, tr) in self.vehicles.iter_mut().enumerate() {
+        // What each vehicle is sent (`None`: nothing, paused).
+        let mut sent: Vec<Option<(Vec2, f32)>> = Vec::with_capacity(self.vehicles.len());
+        for tr in &mut self.vehicles {
             let px4 = tr.px4();
             let paused = tr.lost
                 || tr.heard.is_none()
@@ -1699,6 +1701,7 @@ impl<'p> Bridge<'p> {
                 || (!px4 && matches!(tr.phase, Phase::Takeoff | Phase::Climbing));
             if paused {
                 tr.streaming_since_ms = None;
+                sent.push(None);
                 continue;
             }
             tr.streaming_since_ms.get_or_insert(tr.time_ms);
@@ -1728,6 +1731,13 @@ impl<'p> Bridge<'p> {
                 }
                 _ => [0.0; 2],
             };
+            sent.push(Some((v, vz)));
+        }
+        if self.cfg.safety {
+            self.filter_returns(&mut sent);
+        }
+        for (i, (tr, s)) in self.vehicles.iter().zip(&sent).enumerate() {
+            let Some((v, vz)) = *s else { continue };
             let en = anchor.mission_to_enu(v);
             out.push((
                 i,
@@ -1744,6 +1754,48 @@ impl<'p> Bridge<'p> {
                 }),
             ));
             self.setpoints += 1;
+        }
+    }
+
+    /// The way home passes the separation filter too: each returning
+    /// vehicle's route velocity, against every other vehicle in the air
+    /// with what it is being sent (or its reported velocity).
+    fn filter_returns(&mut self, sent: &mut [Option<(Vec2, f32)>]) {
+        use swarmpilot_runtime::safety::{safe_velocity, Traffic, Verdict};
+        if !self.vehicles.iter().any(|t| t.phase == Phase::Returning) {
+            return;
+        }
+        let base = swarmpilot_sim::baselines::safety_config(&self.sc);
+        let cfg = swarmpilot_runtime::safety::SafetyConfig {
+            horizon_s: SAFETY_HORIZON_INTERVALS * base.horizon_s,
+            ..base
+        };
+        let zones = self.sc.zone_rects();
+        let now_ms = (f64::from(self.mission_time_s) * 1000.0).round() as i64;
+        let at: Vec<Vec2> = self
+            .vehicles
+            .iter()
+            .map(|t| t.report_at(now_ms).map_or(t.pos, |r| r.pos))
+            .collect();
+        let mut others = Vec::with_capacity(self.vehicles.len());
+        for i in 0..self.vehicles.len() {
+            let Some((v, vz)) = sent[i] else { continue };
+            if self.vehicles[i].phase != Phase::Returning {
+                continue;
+            }
+            others.clear();
+            for (k, o) in self.vehicles.iter().enumerate() {
+                if k == i || o.lost || !o.have_pos || !o.in_air() {
+                    continue;
+                }
+                let vel = sent[k].map_or(o.vel, |(w, _)| w);
+                others.push(Traffic { pos: at[k], vel });
+            }
+            let (w, verdict) = safe_velocity(&cfg, at[i], v, &others, &zones);
+            if matches!(verdict, Verdict::Changed | Verdict::BestEffort) {
+                self.safety.returns_changed += 1;
+                sent[i] = Some((w, vz));
+            }
         }
     }
 }

@@ -139,6 +139,9 @@ pub struct SafetyReport {
     pub changed: u64,
     /// Setpoints with no safe candidate (flown best-effort).
     pub best_effort: u64,
+    /// Setpoints of the way home (the navigator's route, streamed) changed
+    /// to keep a returning vehicle apart from the others.
+    pub returns_changed: u64,
 }
 
 /// Where a vehicle is in the mission.

@@ -12,6 +12,8 @@ pub const UPLOAD_ASK_AGAIN_S: f32 = 0.5;
 /// ... and gives up (MISSION_ACK OPERATION_CANCELLED) after this many asks
 /// without an answer.
 pub const UPLOAD_MAX_ASKS: u32 = 8;
+/// Points along a step at which the fence is checked.
+pub const FENCE_CHECK_POINTS: usize = 8;
 /// FENCE_STATUS period while ArduCopter enforces a fence (s).
 pub const FENCE_STATUS_PERIOD_S: f32 = 1.0;
 
@@ -260,8 +262,12 @@ pub(super) fn fence_check(v: &mut Vehicle, hv: Vec2, dt: f32, t: f32) -> bool {
         v.in_breach = false;
         return true;
     }
-    let to = [v.pos[0] + hv[0] * dt, v.pos[1] + hv[1] * dt];
-    let breach = breaches(&v.fence, to);
+    // Along the whole step, not only where it ends: a step that cuts a
+    // zone's corner crosses the fence too.
+    let breach = (1..=FENCE_CHECK_POINTS).any(|k| {
+        let f = k as f32 / FENCE_CHECK_POINTS as f32 * dt;
+        breaches(&v.fence, [v.pos[0] + hv[0] * f, v.pos[1] + hv[1] * f])
+    });
     let rising = breach && !v.in_breach;
     v.in_breach = breach;
     if !breach {

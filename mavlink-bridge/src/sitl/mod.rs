@@ -167,6 +167,17 @@ pub const COMPONENT_ID: u8 = 1;
 /// `param2` of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
 pub const FORCE_DISARM_MAGIC: f32 = 21196.0;
 
+/// One collision event of the truth: when, which pair, in which modes.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CollisionEvent {
+    /// Simulated time (s).
+    pub t_s: f32,
+    /// The two system ids.
+    pub systems: [u8; 2],
+    /// Their flight modes then.
+    pub modes: [FlightMode; 2],
+}
+
 /// The world of simulated vehicles.
 #[derive(Debug)]
 pub struct Sitl {
@@ -186,6 +197,7 @@ pub struct Sitl {
     mission_start_t: Option<f32>,
     contact: Vec<bool>,
     collisions: u32,
+    collision_log: Vec<CollisionEvent>,
     /// Which of `cfg.injections` have fired (the reboots: once each).
     fired: Vec<bool>,
     /// Scratch of the inspection rule, per vehicle.
@@ -220,6 +232,7 @@ impl Sitl {
             mission_start_t: None,
             contact: vec![false; n * n],
             collisions: 0,
+            collision_log: Vec::new(),
             fired: vec![false; n_injections],
             scratch: (vec![0.0; n], vec![0.0; n], vec![false; n], vec![0.0; n]),
         }
@@ -577,6 +590,13 @@ impl Sitl {
                 let k = a * n + b;
                 if near && !self.contact[k] {
                     self.collisions += 1;
+                    let (ma, mb) = (va.mode, vb.mode);
+                    let (sa, sb) = (va.sys, vb.sys);
+                    self.collision_log.push(CollisionEvent {
+                        t_s: self.t,
+                        systems: [sa, sb],
+                        modes: [ma, mb],
+                    });
                 }
                 self.contact[k] = near;
             }

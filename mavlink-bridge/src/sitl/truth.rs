@@ -28,6 +28,7 @@ impl Sitl {
             horizon_s: o.horizon_s,
             energy_j: self.vehicles.iter().map(|v| v.energy_used_j).sum(),
             collisions: self.collisions,
+            collision_events: self.collision_log.clone(),
             zone_blocks: self.vehicles.iter().map(|v| v.zone_blocks).sum(),
             fence_breaches: self.vehicles.iter().map(|v| v.fence_breaches_total).sum(),
             faults: o.faults,
@@ -150,6 +151,8 @@ pub struct SitlReport {
     pub energy_j: f32,
     /// Collision events (pairs coming closer than the collision distance).
     pub collisions: u32,
+    /// Each collision event.
+    pub collision_events: Vec<super::CollisionEvent>,
     /// Blocked zone entries over all vehicles.
     pub zone_blocks: u32,
     /// Fence breaches over all vehicles.
