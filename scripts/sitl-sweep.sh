@@ -55,9 +55,9 @@ done
 wait
 
 python3 - "$out" "$blob" <<'EOF'
-import json, os, sys, subprocess, zlib
+import json, os, sys, subprocess
 out, blob = sys.argv[1], sys.argv[2]
-crc = zlib.crc32(open(blob, "rb").read())
+crc = None
 rows = []
 for name in sorted(os.listdir(os.path.join(out, "runs"))):
     d = os.path.join(out, "runs", name)
@@ -68,6 +68,7 @@ for name in sorted(os.listdir(os.path.join(out, "runs"))):
         rows.append({"mission": name, "error": str(e)})
         continue
     sc, seed, ap, mode = name.split("-", 3)
+    crc = b["blob_crc32"]
     rows.append({
         "mission": name, "scenario": sc, "seed": int(seed[1:]), "autopilot": ap,
         "safety_filter": mode == "safety", "outcome": b["outcome"],
@@ -80,7 +81,7 @@ with open(os.path.join(out, "missions.jsonl"), "w") as f:
     for r in rows:
         f.write(json.dumps(r) + "\n")
 rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-lines = [f"Commit {rev}, blob crc32 {crc:08x}, speedup 10; per scenario and filter, summed over seeds and both autopilots.", "",
+lines = [f"Commit {rev}, blob {blob} (crc32 {crc:08x}), speedup 10; per scenario and filter, summed over seeds and both autopilots.", "",
          "| scenario | filter | missions | completed | collisions | zone entries | fence breaches | coverage | delay (s) |",
          "|---|---|---|---|---|---|---|---|---|"]
 for sc in sorted({r.get("scenario") for r in rows if "scenario" in r}, key=lambda s: int(s.split("x")[0])):

@@ -9,6 +9,16 @@ cd "$(dirname "$0")/.."
 
 step() { printf '\n==> %s\n' "$*"; }
 
+# The host's test builds: the release profile without fat LTO (one codegen
+# unit and fat LTO are for the shipped binaries and the benchmarks; linking
+# every test binary that way took a third of the suite). The Cortex-M4
+# builds keep the release profile as it is (their size and cycle budgets
+# are measured on it).
+quick() {
+  CARGO_PROFILE_RELEASE_LTO=false CARGO_PROFILE_RELEASE_CODEGEN_UNITS=16 \
+    CARGO_PROFILE_RELEASE_DEBUG=0 "$@"
+}
+
 step "system packages (qemu-system-arm, gcc, python3-venv)"
 need=()
 command -v qemu-system-arm >/dev/null 2>&1 || need+=(qemu-system-arm)
@@ -54,7 +64,7 @@ cargo clippy --workspace --all-targets -- -D warnings
 
 step "the bridge with LLM grouping (feature llm)"
 cargo clippy -p swarmpilot-bridge --features llm --all-targets -- -D warnings
-cargo test -p swarmpilot-bridge --features llm --release --lib
+quick cargo test -p swarmpilot-bridge --features llm --release --lib
 
 step "runtime builds no_std for thumbv7em-none-eabihf (plain, dsp, capi)"
 cargo build -p swarmpilot-runtime --target thumbv7em-none-eabihf --release
@@ -71,7 +81,7 @@ diff -u runtime/include/swarmpilot.h "$header" || { echo "runtime/include/swarmp
 rm -f "$header"
 
 step "C ABI: a C program against libswarmpilot_ffi.a"
-cargo build -p swarmpilot-ffi --release
+quick cargo build -p swarmpilot-ffi --release
 capi_test=$(mktemp)
 gcc -std=c11 -Wall -Wextra -Werror -O1 -Iruntime/include runtime/ffi/tests/capi_test.c \
   target/release/libswarmpilot_ffi.a -lm -lpthread -ldl -o "$capi_test"
@@ -85,19 +95,19 @@ step "cargo test --workspace"
 # The end-to-end tests run the workspace's binaries (swarmpilot,
 # swarmpilot-sitl, swarmpilot-bridge); cargo test builds only the binaries
 # of packages with integration tests, so build them all first.
-cargo build --workspace --release --bins
-cargo test --workspace --release
+quick cargo build --workspace --release --bins
+quick cargo test --workspace --release
 
 step "the Python package: pip install sim/python in a fresh venv, PettingZoo's API and seed tests on every scenario"
 pysim=target/pyenv-sim
 rm -rf "$pysim"
 python3 -m venv "$pysim"
-"$pysim/bin/pip" install --quiet --disable-pip-version-check ./sim/python pytest
+quick "$pysim/bin/pip" install --quiet --disable-pip-version-check ./sim/python pytest
 (cd sim/python && "../../$pysim/bin/python" -m pytest -q tests)
 "$pysim/bin/python" -c "import swarmpilot; from pettingzoo.test import parallel_api_test; parallel_api_test(swarmpilot.parallel_env(scenario='3x8'), num_cycles=200)"
 
 step "benches compile"
-cargo bench -p swarmpilot-sim --no-run
+quick cargo bench -p swarmpilot-sim --no-run
 
 echo
 echo "scripts/test.sh: all checks passed"

@@ -11,34 +11,18 @@ use crate::modes::Autopilot;
 use crate::sitl::{Out, Sitl, SitlConfig, SitlReport};
 use mavlink::{MavHeader, MavlinkVersion};
 use std::time::Duration;
-use swarmpilot_runtime::actor::{ActionHead, ActorF32};
+use swarmpilot_runtime::actor::ActionHead;
 use swarmpilot_runtime::policy::Policy;
-use swarmpilot_runtime::quant::quantize_to_blob;
-use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_runtime::quant::{constant_actor, quantize_to_blob, synthetic_observations};
 use swarmpilot_sim::grouping::HeuristicGrouper;
-use swarmpilot_sim::{Layout, Scenario, VecEnv};
+use swarmpilot_sim::{Layout, Scenario};
 
 /// A blob whose every decision is "east at full speed", whatever it sees:
 /// a policy that flies straight at whatever lies east (a zone or the
 /// area's edge).
-fn eastward_blob(sc: &Scenario) -> Vec<u8> {
-    // A constant latent (the MLP's biases through weights too small to
-    // matter; int8 needs nonzero weights for a scale) read by a head whose
-    // east row sums it: μ ≈ (3, 0), east at tanh(3) of full speed.
-    let mut a = ActorF32::zeros();
-    a.flags.head = ActionHead::Velocity;
-    a.l1.w.iter_mut().for_each(|row| row.fill(1e-4));
-    a.l2.w.iter_mut().for_each(|row| row.fill(1e-4));
-    a.l1.b.fill(1.0);
-    a.l2.b.fill(1.0);
-    a.head.w[0].fill(3.0 / swarmpilot_runtime::actor::MLP_HIDDEN as f32);
-    let mut env = VecEnv::new(sc, 2, 1).unwrap();
-    let obs = env.reset(1).to_vec();
-    let calib: Vec<([f32; OBS_DIM], usize)> = obs
-        .chunks_exact(OBS_DIM)
-        .map(|o| (o.try_into().unwrap(), 0))
-        .collect();
-    quantize_to_blob(&a, &calib).unwrap()
+fn eastward_blob() -> Vec<u8> {
+    let a = constant_actor([3.0, 0.0], ActionHead::Velocity);
+    quantize_to_blob(&a, &synthetic_observations(1, 64)).unwrap()
 }
 
 /// Drop every `k`-th message each way (0: none), to exercise the
@@ -152,7 +136,7 @@ fn seed_with_a_zone_east(sc: &Scenario) -> u64 {
 fn the_fence_stops_a_policy_flying_at_a_zone(ap: Autopilot, action: FenceAction) {
     let sc = Scenario::load("8x20").unwrap();
     let seed = seed_with_a_zone_east(&sc);
-    let blob = eastward_blob(&sc);
+    let blob = eastward_blob();
     let sitl_cfg = || SitlConfig {
         autopilot: ap,
         ..SitlConfig::default()
@@ -226,7 +210,7 @@ fn a_fence_breach_with_rtl_sends_the_vehicle_home_on_both_autopilots() {
 #[test]
 fn the_fence_is_uploaded_and_verified_through_a_lossy_link() {
     let sc = Scenario::load("5x12").unwrap();
-    let blob = eastward_blob(&sc);
+    let blob = eastward_blob();
     for ap in [Autopilot::Ardupilot, Autopilot::Px4] {
         let sitl_cfg = SitlConfig {
             autopilot: ap,

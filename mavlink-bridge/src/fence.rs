@@ -27,13 +27,14 @@ use swarmpilot_runtime::Vec2;
 use swarmpilot_sim::Scenario;
 
 /// How far the exclusion polygons lie outside each zone by default (m):
-/// none, the fence is the zone's own edge. An autopilot that checks its
-/// fence ahead of the vehicle (PX4's GF_PREDICT, and the SITL) then stops
-/// it at the edge; give a margin for one that notices a breach only once
-/// across. The runtime's separation filter keeps setpoints 0.5 m off the
+/// the zone's own edge, plus the rounding of the mission items (10⁻⁷° of
+/// latitude and longitude, about 1 cm) with room to spare. An autopilot
+/// that checks its fence ahead of the vehicle (PX4's GF_PREDICT, and the
+/// SITL) then stops it just short of the zone; give a wider margin for one
+/// that notices a breach only once across. The runtime's separation filter keeps setpoints 0.5 m off the
 /// zones (`swarmpilot_runtime::safety`), so a filtered policy meets the
 /// fence only when its view of a vehicle is that far behind the vehicle.
-pub const DEFAULT_FENCE_MARGIN_M: f32 = 0.0;
+pub const DEFAULT_FENCE_MARGIN_M: f32 = 0.05;
 /// How far the inclusion polygon lies outside the area (m): a real
 /// vehicle has no wall at the area's edge, and one that drifts a little
 /// past it is no danger; the SITL's world ends at the edge.

@@ -374,6 +374,26 @@ pub fn random_actor(seed: u64) -> ActorF32 {
     a
 }
 
+/// An actor whose every decision has the pre-squash mean `mu` with action
+/// head `head`, whatever it observes: a constant latent (the MLP's biases,
+/// through weights too small to matter; int8 needs nonzero weights for
+/// its scales) read by a head whose row `k` sums it to `mu[k]`. For tests
+/// of what stands between a policy and the vehicles: with the velocity
+/// head, `mu = [3, 0]` flies east at `tanh 3` of full speed, straight at
+/// whatever lies there.
+pub fn constant_actor(mu: [f32; crate::actor::ACTION_DIM], head: crate::actor::ActionHead) -> ActorF32 {
+    let mut a = ActorF32::zeros();
+    a.flags.head = head;
+    a.l1.w.iter_mut().for_each(|row| row.fill(1e-4));
+    a.l2.w.iter_mut().for_each(|row| row.fill(1e-4));
+    a.l1.b.fill(1.0);
+    a.l2.b.fill(1.0);
+    for (row, m) in a.head.w.iter_mut().zip(mu) {
+        row.fill(m / MLP_HIDDEN as f32);
+    }
+    a
+}
+
 /// Observations of random swarms (5–12 UAVs, 4–20 faults, the 8×20
 /// scenario's two first zones, over a 100 m area), encoded with the
 /// runtime's encoder, with random group labels: for calibration in tests,

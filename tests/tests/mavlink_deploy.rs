@@ -22,7 +22,7 @@
 //! Ports (the tests run side by side, so no two share one): booted
 //! 25000–25062, late 25100–25162, mixed 25200–25222, reboot 25300–25362,
 //! restart 25400–25512, lossy 25600–26352 (relay front, bridge at +50),
-//! no-fly and state files 27100–27162.
+//! no-fly and state files 27100–27162, fence 27300–27312.
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -57,6 +57,8 @@ struct Case<'a> {
     port: u16,
     sitl_extra: Vec<String>,
     bridge_extra: Vec<String>,
+    /// The policy the bridge flies.
+    blob: PathBuf,
 }
 
 impl<'a> Case<'a> {
@@ -69,6 +71,7 @@ impl<'a> Case<'a> {
             port,
             sitl_extra: vec![],
             bridge_extra: vec![],
+            blob: blob(),
         }
     }
 
@@ -103,7 +106,7 @@ impl<'a> Case<'a> {
     fn bridge(&self, dir: &Path, port: u16, name: &str) -> Command {
         let mut c = Command::new(workspace_bin("swarmpilot-bridge", "swarmpilot-bridge"));
         c.arg("--blob")
-            .arg(blob())
+            .arg(&self.blob)
             .args(["--scenario", SCENARIO, "--seed", &self.seed.to_string()])
             .args(["--base-port", &port.to_string()])
             .args(["--rate", &self.speedup.to_string()])
@@ -539,5 +542,65 @@ fn a_state_file_of_another_mission_is_refused() {
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert!(err.contains(needle), "{err}");
         assert_eq!(std::fs::read(&state).unwrap(), kept, "nothing overwritten");
+    }
+}
+
+/// Whether the ray east from `p` meets a zone of `sc` (with the filter's
+/// half-metre margin either side).
+fn east_hits_a_zone(sc: &swarmpilot_sim::Scenario, p: [f32; 2]) -> bool {
+    sc.zone_rects()
+        .iter()
+        .any(|z| p[1] > z.y0 - 0.5 && p[1] < z.y1 + 0.5 && z.x1 > p[0])
+}
+
+/// A policy that flies every vehicle straight east, whatever it sees,
+/// without the filter (`--no-safety`): the autopilots' geofence, uploaded
+/// by the bridge, stops every vehicle that meets a zone, on both
+/// autopilots over UDP; the bridge reports each breach as the truth counts
+/// it and sends the vehicle home.
+#[test]
+fn the_autopilots_fence_stops_a_policy_flying_at_a_zone() {
+    use swarmpilot_runtime::actor::ActionHead;
+    use swarmpilot_runtime::quant::{constant_actor, quantize_to_blob, synthetic_observations};
+    let sc = swarmpilot_sim::Scenario::load(SCENARIO).unwrap();
+    let seed = (0..100u64)
+        .find(|&s| {
+            let l = swarmpilot_sim::Layout::of_seed(&sc, s);
+            l.uavs.iter().any(|&p| east_hits_a_zone(&sc, p))
+        })
+        .expect("a layout with a zone east of a launch point");
+    let at_zone = swarmpilot_sim::Layout::of_seed(&sc, seed)
+        .uavs
+        .iter()
+        .filter(|&&p| east_hits_a_zone(&sc, p))
+        .count() as u64;
+    let bytes = quantize_to_blob(
+        &constant_actor([3.0, 0.0], ActionHead::Velocity),
+        &synthetic_observations(1, 64),
+    )
+    .unwrap();
+    for (k, ap) in AUTOPILOTS.iter().enumerate() {
+        let mut c = Case::new("fence", ap, 10, 27300 + 10 * k as u16);
+        c.seed = seed;
+        // Not in the case's directory: `fly` empties that.
+        c.blob = temp_dir(&format!("deploy-eastward-{ap}")).join("eastward.blob");
+        std::fs::write(&c.blob, &bytes).unwrap();
+        c.bridge_extra = vec!["--no-safety".into()];
+        let f = fly(&c, Order::BridgeFirst(Duration::from_millis(500)));
+        let (t, b) = (&f.truth, &f.bridge);
+        let s = f.summary();
+        assert_eq!(f.exit, Some(0), "{}: {s}", c.tag);
+        assert_eq!(t["zone_blocks"], 0, "{}: a vehicle reached a zone: {s}", c.tag);
+        let breaches = t["fence_breaches"].as_u64().unwrap();
+        assert!(breaches >= at_zone, "{}: {breaches} breaches, {at_zone} vehicles facing a zone", c.tag);
+        assert_eq!(b["fence_breaches"], t["fence_breaches"], "{}: reported as counted", c.tag);
+        for (v, bv) in t["vehicles"].as_array().unwrap().iter().zip(b["vehicles"].as_array().unwrap()) {
+            assert_eq!(v["state"], "landed", "{}: {s}", c.tag);
+            assert_eq!(bv["fence"]["state"], "verified", "{}: {s}", c.tag);
+            if v["fence_breaches"].as_u64().unwrap() > 0 {
+                assert_eq!(bv["return_reason"], "fence_breach", "{}: {s}", c.tag);
+            }
+        }
+        eprintln!("record {}: seed {seed}, {breaches} fence breaches ({at_zone} vehicles facing a zone), 0 zone entries", c.tag);
     }
 }

@@ -115,9 +115,10 @@ struct Args {
     /// ArduCopter Brake), rtl, or report only.
     #[arg(long, value_enum, default_value_t = FenceAction::Hold)]
     fence_action: FenceAction,
-    /// How far the fence lies outside each zone (m; 0: on the zone's edge,
-    /// for an autopilot that checks ahead, as PX4's GF_PREDICT). The area's
-    /// inclusion polygon lies 2 m outside it.
+    /// How far the fence lies outside each zone (m; the default is the
+    /// zone's edge plus the items' 1 cm rounding, for an autopilot that
+    /// checks ahead, as PX4's GF_PREDICT). The area's inclusion polygon
+    /// lies 2 m outside it.
     #[arg(long, default_value_t = swarmpilot_bridge::fence::DEFAULT_FENCE_MARGIN_M)]
     fence_margin: f32,
 }
