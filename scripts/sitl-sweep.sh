@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# SITL missions with and without the bridge's safety filter, every
-# vehicle behind its geofence: scenarios × seeds × autopilots, each flown
-# by swarmpilot-sitl (the ground truth) and swarmpilot-bridge on loopback.
+# SITL missions in three safety settings: the bridge's defaults (safety
+# filter and geofence), `--no-safety` (the fence alone), and `--no-safety
+# --no-fence` (neither): scenarios × seeds × autopilots, each flown by
+# swarmpilot-sitl (the ground truth) and swarmpilot-bridge on loopback.
 # Writes one JSON line per mission (truth and bridge side by side) to
 # OUT/missions.jsonl and a table to OUT/README-table.md.
 #
@@ -29,6 +30,7 @@ one() { # scenario seed autopilot mode port
   mkdir -p "$dir"
   local extra=()
   [ "$mode" = "no-safety" ] && extra=(--no-safety)
+  [ "$mode" = "none" ] && extra=(--no-safety --no-fence)
   "$sitl" --scenario "$sc" --seed "$seed" --autopilot "$ap" --base-port "$port" \
     --speedup $speedup --exit-when-done --max-time 600 --report "$dir/truth.json" 2>/dev/null &
   local sp=$!
@@ -39,11 +41,11 @@ one() { # scenario seed autopilot mode port
 }
 
 n=0
-port=29000
+port=20000  # below the ephemeral range (32768+), where a bound port may be taken
 for sc in $scenarios; do
   for seed in $seeds; do
     for ap in px4 ardupilot; do
-      for mode in safety no-safety; do
+      for mode in safety no-safety none; do
         one "$sc" "$seed" "$ap" "$mode" "$port" &
         port=$((port + 100))
         n=$((n + 1))
@@ -71,7 +73,7 @@ for name in sorted(os.listdir(os.path.join(out, "runs"))):
     crc = b["blob_crc32"]
     rows.append({
         "mission": name, "scenario": sc, "seed": int(seed[1:]), "autopilot": ap,
-        "safety_filter": mode == "safety", "outcome": b["outcome"],
+        "safety_filter": mode == "safety", "fence": mode != "none", "outcome": b["outcome"],
         "truth": {k: t[k] for k in ("coverage_rate", "mean_inspection_delay_s", "collisions",
                                     "zone_blocks", "fence_breaches", "mission_start_s")},
         "bridge": {"fence_breaches": b["fence_breaches"], "safety": b["safety"],
@@ -82,16 +84,16 @@ with open(os.path.join(out, "missions.jsonl"), "w") as f:
         f.write(json.dumps(r) + "\n")
 rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
 lines = [f"Commit {rev}, blob {blob} (crc32 {crc:08x}), speedup 10; per scenario and filter, summed over seeds and both autopilots.", "",
-         "| scenario | filter | missions | completed | collisions | zone entries | fence breaches | coverage | delay (s) |",
-         "|---|---|---|---|---|---|---|---|---|"]
+         "| scenario | filter | fence | missions | completed | collisions | zone entries | fence breaches | coverage | delay (s) |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
 for sc in sorted({r.get("scenario") for r in rows if "scenario" in r}, key=lambda s: int(s.split("x")[0])):
-    for on in (True, False):
-        g = [r for r in rows if r.get("scenario") == sc and r["safety_filter"] == on]
+    for on, fence in ((True, True), (False, True), (False, False)):
+        g = [r for r in rows if r.get("scenario") == sc and r["safety_filter"] == on and r["fence"] == fence]
         if not g:
             continue
         m = lambda k: sum(r["truth"][k] for r in g)
         mean = lambda k: sum(r["truth"][k] for r in g) / len(g)
-        lines.append(f"| {sc} | {'on' if on else 'off'} | {len(g)} | {sum(r['outcome'] == 'completed' for r in g)} | "
+        lines.append(f"| {sc} | {'on' if on else 'off'} | {'on' if fence else 'off'} | {len(g)} | {sum(r['outcome'] == 'completed' for r in g)} | "
                      f"{m('collisions')} | {m('zone_blocks')} | {m('fence_breaches')} | "
                      f"{mean('coverage_rate'):.3f} | {mean('mean_inspection_delay_s'):.2f} |")
 open(os.path.join(out, "README-table.md"), "w").write("\n".join(lines) + "\n")

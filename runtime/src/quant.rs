@@ -381,7 +381,10 @@ pub fn random_actor(seed: u64) -> ActorF32 {
 /// of what stands between a policy and the vehicles: with the velocity
 /// head, `mu = [3, 0]` flies east at `tanh 3` of full speed, straight at
 /// whatever lies there.
-pub fn constant_actor(mu: [f32; crate::actor::ACTION_DIM], head: crate::actor::ActionHead) -> ActorF32 {
+pub fn constant_actor(
+    mu: [f32; crate::actor::ACTION_DIM],
+    head: crate::actor::ActionHead,
+) -> ActorF32 {
     let mut a = ActorF32::zeros();
     a.flags.head = head;
     a.l1.w.iter_mut().for_each(|row| row.fill(1e-4));

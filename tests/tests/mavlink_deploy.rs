@@ -590,11 +590,28 @@ fn the_autopilots_fence_stops_a_policy_flying_at_a_zone() {
         let (t, b) = (&f.truth, &f.bridge);
         let s = f.summary();
         assert_eq!(f.exit, Some(0), "{}: {s}", c.tag);
-        assert_eq!(t["zone_blocks"], 0, "{}: a vehicle reached a zone: {s}", c.tag);
+        assert_eq!(
+            t["zone_blocks"], 0,
+            "{}: a vehicle reached a zone: {s}",
+            c.tag
+        );
         let breaches = t["fence_breaches"].as_u64().unwrap();
-        assert!(breaches >= at_zone, "{}: {breaches} breaches, {at_zone} vehicles facing a zone", c.tag);
-        assert_eq!(b["fence_breaches"], t["fence_breaches"], "{}: reported as counted", c.tag);
-        for (v, bv) in t["vehicles"].as_array().unwrap().iter().zip(b["vehicles"].as_array().unwrap()) {
+        assert!(
+            breaches >= at_zone,
+            "{}: {breaches} breaches, {at_zone} vehicles facing a zone",
+            c.tag
+        );
+        assert_eq!(
+            b["fence_breaches"], t["fence_breaches"],
+            "{}: reported as counted",
+            c.tag
+        );
+        for (v, bv) in t["vehicles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(b["vehicles"].as_array().unwrap())
+        {
             assert_eq!(v["state"], "landed", "{}: {s}", c.tag);
             assert_eq!(bv["fence"]["state"], "verified", "{}: {s}", c.tag);
             if v["fence_breaches"].as_u64().unwrap() > 0 {
