@@ -3,8 +3,9 @@ the runs scripts/peer.sh made.
 
 Usage: python scripts/peer_report.py RUNS_DIR OUT_DIR   (needs matplotlib)
        python scripts/peer_report.py --levels STUDY_DIR SCENARIO
-         (a `swarmpilot study` directory: each arm's env steps to the same levels,
-         from its runs' metrics.jsonl and the study's random and greedy references)
+         (a `swarmpilot study` directory, its runs/ or its published runs.tar.gz:
+         each arm's env steps to the same levels, from its runs' metrics.jsonl
+         and the study's random and greedy references)
 """
 
 from __future__ import annotations
@@ -259,11 +260,24 @@ def levels(study, sc):
     import tomllib
 
     spec = tomllib.load(open(os.path.join(study, "study.toml"), "rb"))
+    # The runs: runs/ in the study, else its published runs.tar.gz.
+    archive = os.path.join(study, "runs.tar.gz")
+    packed = None
+    if not os.path.isdir(os.path.join(study, "runs")) and os.path.isfile(archive):
+        import tarfile
+
+        packed = tarfile.open(archive, "r:gz")
     for arm in [a["name"] for a in spec["arm"] if a["scenario"] == sc and "policy" not in a]:
-        runs = sorted(glob.glob(os.path.join(study, "runs", arm, "*", "metrics.jsonl")))
-        if not runs or arm not in summary:
+        if packed is None:
+            runs = sorted(glob.glob(os.path.join(study, "runs", arm, "*", "metrics.jsonl")))
+            ms = [read_jsonl(r) for r in runs]
+        else:
+            names = sorted(
+                n for n in packed.getnames() if n.startswith(f"runs/{arm}/") and n.endswith("/metrics.jsonl")
+            )
+            ms = [[json.loads(l) for l in packed.extractfile(n).read().decode().splitlines() if l.strip()] for n in names]
+        if not ms or arm not in summary:
             continue
-        ms = [read_jsonl(r) for r in runs]
         d = summary[arm]["mean_inspection_delay_s"]
         cells = []
         for p in LEVELS:

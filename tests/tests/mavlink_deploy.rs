@@ -190,8 +190,13 @@ impl Flight {
             );
         }
         // The filter and, behind it, the autopilots' own fence keep every
-        // vehicle out of the zones, however late the bridge's view.
-        assert_eq!(t["zone_blocks"], 0, "{tag}: a vehicle met a zone: {s}");
+        // vehicle out of the zones, however late the bridge's view. Not
+        // while no bridge runs: the autopilot's own failsafe (RTL) flies
+        // straight home, and the SITL, like the autopilots' RTL, does not
+        // route around the zones (a zone in the way blocks it).
+        if blind.is_none() {
+            assert_eq!(t["zone_blocks"], 0, "{tag}: a vehicle met a zone: {s}");
+        }
         let (ft, fb) = (
             t["faults"].as_array().unwrap(),
             b["faults"].as_array().unwrap(),

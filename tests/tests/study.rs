@@ -96,6 +96,36 @@ fn a_study_runs_resumes_and_reports_where_the_delay_goes() {
     assert!(again.status.success());
     let log = String::from_utf8_lossy(&again.stderr);
     assert!(log.contains("4 runs, 4 finished, 0 to go"), "{log}");
+
+    // Published: the runs in one archive, and the report rebuilt from it
+    // alone, byte for byte.
+    let summary_text = std::fs::read_to_string(out_dir.join("summary.json")).unwrap();
+    let packed = swarmpilot(&["study", "--pack", o]);
+    assert!(
+        packed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&packed.stderr)
+    );
+    assert!(!out_dir.join("runs").exists());
+    assert!(out_dir.join("runs.tar.gz").is_file());
+    for f in ["report.md", "summary.json", "curves-3x8-delay.png"] {
+        std::fs::remove_file(out_dir.join(f)).unwrap();
+    }
+    let collected = swarmpilot(&["study", "--collect", o]);
+    assert!(
+        collected.status.success(),
+        "{}",
+        String::from_utf8_lossy(&collected.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(out_dir.join("report.md")).unwrap(),
+        report
+    );
+    assert_eq!(
+        std::fs::read_to_string(out_dir.join("summary.json")).unwrap(),
+        summary_text
+    );
+    assert!(out_dir.join("curves-3x8-delay.png").is_file());
 }
 
 #[test]
@@ -138,5 +168,52 @@ fn bad_specs_are_clear_errors() {
         assert_eq!(out.status.code(), Some(2), "{name}: {err}");
         assert!(err.contains(needle), "{name}: {needle:?} not in {err}");
         assert!(!err.contains("panicked"), "{name}: {err}");
+    }
+}
+
+/// Every published study folder of `results/` that holds its runs as an
+/// archive (`swarmpilot study --pack`) rebuilds its report and summary
+/// from that archive alone, byte for byte: copied with nothing but its
+/// spec and archive, collected, compared with what is committed.
+#[test]
+fn published_studies_rebuild_their_reports_from_their_own_data() {
+    let results = swarmpilot_e2e::workspace_root().join("results");
+    let mut folders = Vec::new();
+    let mut stack = vec![results.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.file_name().is_some_and(|n| n == "runs.tar.gz")
+                && d.join("study.toml").is_file()
+            {
+                folders.push(d.clone());
+            }
+        }
+    }
+    folders.sort();
+    assert!(folders.len() >= 4, "published studies: {folders:?}");
+    for (k, src) in folders.iter().enumerate() {
+        let dir = temp_dir(&format!("published-{k}"));
+        for f in ["study.toml", "runs.tar.gz"] {
+            std::fs::copy(src.join(f), dir.join(f)).unwrap();
+        }
+        let out = swarmpilot(&["study", "--collect", dir.to_str().unwrap()]);
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            src.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        for f in ["report.md", "summary.json"] {
+            let want = std::fs::read_to_string(src.join(f)).unwrap();
+            let got = std::fs::read_to_string(dir.join(f)).unwrap();
+            assert!(
+                got == want,
+                "{}/{f} does not rebuild from its runs.tar.gz",
+                src.display()
+            );
+        }
     }
 }

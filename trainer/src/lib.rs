@@ -33,6 +33,7 @@ pub mod mappo;
 pub mod metrics;
 pub mod model;
 pub mod optim;
+pub mod pack;
 pub mod plot;
 pub mod ppo;
 pub mod provenance;

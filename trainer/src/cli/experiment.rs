@@ -68,9 +68,16 @@ pub struct ExperimentArgs {
     /// Only plan into this directory (commands.txt, slurm.sbatch).
     #[arg(long, conflicts_with_all = ["collect", "run_one"])]
     plan: Option<PathBuf>,
-    /// Build the report and figures of this directory from finished runs.
+    /// Build the report and figures of this directory from finished runs
+    /// (its `runs/`, else its published `runs.tar.gz`).
     #[arg(long, conflicts_with = "run_one")]
     collect: Option<PathBuf>,
+    /// Publish this directory's runs as one reproducible archive,
+    /// `runs.tar.gz` (every run's config, scenario, provenance, metrics
+    /// and result; no checkpoints), checked by reading it back, then
+    /// remove `runs/`; `--collect` reads the archive.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "plan", "collect", "run_one"])]
+    pack: Option<PathBuf>,
     /// Train and evaluate one planned run (the command of commands.txt).
     #[arg(long, value_name = "RUN_DIR")]
     run_one: Option<PathBuf>,
@@ -83,6 +90,15 @@ pub struct ExperimentArgs {
 pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
     if let Some(rd) = &a.run_one {
         return Ok(run_one(rd)?);
+    }
+    if let Some(d) = &a.pack {
+        let n = crate::pack::pack(d, true)?;
+        eprintln!(
+            "swarmpilot: packed {n} files of {} into {}",
+            d.join(crate::pack::RUNS).display(),
+            d.join(crate::pack::ARCHIVE).display()
+        );
+        return Ok(());
     }
     if let Some(d) = &a.collect {
         return Ok(collect(d)?);

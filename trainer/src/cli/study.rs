@@ -20,9 +20,16 @@ pub struct StudyArgs {
     /// Only plan into this directory (commands.txt, slurm.sbatch).
     #[arg(long, conflicts_with = "collect")]
     plan: Option<PathBuf>,
-    /// Build the report and figures of this directory from finished runs.
+    /// Build the report and figures of this directory from finished runs
+    /// (its `runs/`, else its published `runs.tar.gz`).
     #[arg(long)]
     collect: Option<PathBuf>,
+    /// Publish this directory's runs as one reproducible archive,
+    /// `runs.tar.gz` (every run's config, scenario, provenance, metrics
+    /// and result; no checkpoints), checked by reading it back, then
+    /// remove `runs/`; `--collect` reads the archive.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "plan", "collect"])]
+    pack: Option<PathBuf>,
     /// Only the arms whose names are listed (comma-separated), in the
     /// spec's order; the others stay planned.
     #[arg(long, value_delimiter = ',')]
@@ -34,6 +41,15 @@ pub struct StudyArgs {
 
 /// Runs `swarmpilot study`.
 pub fn run(a: StudyArgs) -> Result<(), CliError> {
+    if let Some(d) = &a.pack {
+        let n = crate::pack::pack(d, true)?;
+        eprintln!(
+            "swarmpilot: packed {n} files of {} into {}",
+            d.join(crate::pack::RUNS).display(),
+            d.join(crate::pack::ARCHIVE).display()
+        );
+        return Ok(());
+    }
     if let Some(d) = &a.collect {
         return Ok(collect(d)?);
     }

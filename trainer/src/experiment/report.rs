@@ -24,10 +24,11 @@ struct Finished {
     metrics: Vec<IterationMetrics>,
 }
 
-fn load_finished(dir: &Path, exp: &Experiment) -> Result<Vec<Finished>, TrainError> {
+/// The finished runs of `exp`, their directories under `root`.
+fn load_finished(root: &Path, exp: &Experiment) -> Result<Vec<Finished>, TrainError> {
     let mut out = Vec::new();
     for r in &exp.runs {
-        let rd = dir.join(&r.dir);
+        let rd = root.join(&r.dir);
         let Some(result) = read_result(&rd)? else {
             continue;
         };
@@ -138,7 +139,9 @@ const METRICS: [(&str, &str, usize); 4] = [
 /// `swarmpilot experiment --collect`: report.md and the figures from the finished runs.
 pub fn collect(dir: &Path) -> Result<(), TrainError> {
     let exp = read_experiment(dir)?;
-    let fin = load_finished(dir, &exp)?;
+    // The runs: `runs/` here, or the published archive.
+    let runs = crate::pack::open(dir)?;
+    let fin = load_finished(runs.root(), &exp)?;
     let fig = dir.join("figures");
     std::fs::create_dir_all(&fig).map_err(io(&fig))?;
     let mut md = String::new();
@@ -264,7 +267,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             .min_by(|a, b| a.0.total_cmp(&b.0));
         let Some((delay, f)) = best else { continue };
         let scenario = Scenario::load(sc)?;
-        let run_dir = dir.join(&f.run.dir);
+        let run_dir = runs.root().join(&f.run.dir);
         let flights = vec![
             fly(&run_dir.display().to_string(), &scenario, exp.eval_seed, 0)?,
             fly("local-greedy", &scenario, exp.eval_seed, 0)?,

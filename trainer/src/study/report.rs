@@ -76,7 +76,8 @@ impl ArmResult {
     }
 }
 
-fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, TrainError> {
+/// Arm `i`'s results from the run directories under `root/runs/`.
+fn read_arm(root: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, TrainError> {
     let arm = &spec.arm[i];
     let mut r = ArmResult {
         seeds_done: 0,
@@ -100,7 +101,7 @@ fn read_arm(dir: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, TrainEr
         return Ok(r);
     }
     for seed in 0..arm.seeds(spec) {
-        let rd = dir.join(format!("runs/{}/seed{seed}", arm.name));
+        let rd = root.join(format!("runs/{}/seed{seed}", arm.name));
         let Some(v) = read_result(&rd)? else {
             continue;
         };
@@ -290,8 +291,10 @@ pub const DIAGNOSTIC_TAIL: usize = 10;
 /// scenario (and the diagnostics' table and figures) from the finished runs.
 pub fn collect(dir: &Path) -> Result<(), TrainError> {
     let spec = StudySpec::load(&dir.join("study.toml"))?;
+    // The runs: `runs/` here, or the published archive.
+    let runs = crate::pack::open(dir)?;
     let results: Vec<ArmResult> = (0..spec.arm.len())
-        .map(|i| read_arm(dir, &spec, i))
+        .map(|i| read_arm(runs.root(), &spec, i))
         .collect::<Result<_, _>>()?;
     let mut scenarios: Vec<String> = Vec::new();
     for a in &spec.arm {
