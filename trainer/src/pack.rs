@@ -107,6 +107,18 @@ pub fn pack(dir: &Path, remove: bool) -> Result<usize, TrainError> {
     Ok(files.len())
 }
 
+/// `--pack DIR` of `swarmpilot study` and `experiment`: [`pack`] with
+/// `runs/` removed, and one line saying what it did.
+pub fn publish(dir: &Path) -> Result<(), TrainError> {
+    let n = pack(dir, true)?;
+    eprintln!(
+        "swarmpilot: packed {n} files of {} into {}",
+        dir.join(RUNS).display(),
+        dir.join(ARCHIVE).display()
+    );
+    Ok(())
+}
+
 fn unpack_into(archive: &Path, to: &Path) -> Result<(), TrainError> {
     let f = fs::File::open(archive).map_err(|e| io(archive, e))?;
     let mut tar = tar::Archive::new(flate2::read::GzDecoder::new(f));

@@ -54,7 +54,7 @@ use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use std::time::{Duration, Instant};
 use swarmpilot_runtime::policy::{Policy, Scratch};
-use swarmpilot_runtime::{Vec2, OBS_DIM};
+use swarmpilot_runtime::{Rect, Vec2, OBS_DIM};
 use swarmpilot_sim::grouping::{Grouper, Grouping};
 use swarmpilot_sim::navigation::Navigator;
 use swarmpilot_sim::physics::{assign_inspections, heading_and_speed, PowerModel};
@@ -1632,24 +1632,7 @@ impl<'p> Bridge<'p> {
     /// --safety` flies it.
     fn filter_setpoints(&mut self, decided: &[bool]) {
         use swarmpilot_runtime::safety::{safe_velocity, Traffic, Verdict};
-        // The simulator's filter, looking one control interval further
-        // ahead: over a radio the next decision may arrive late (or be
-        // lost), and the vehicle flies this one until it does.
-        let base = swarmpilot_sim::baselines::safety_config(&self.sc);
-        let cfg = swarmpilot_runtime::safety::SafetyConfig {
-            horizon_s: SAFETY_HORIZON_INTERVALS * base.horizon_s,
-            ..base
-        };
-        let zones = self.sc.zone_rects();
-        // Where each vehicle is now by its reports: a lost or late report
-        // leaves the last one behind the vehicle, which has flown on at
-        // its velocity (for at most REPORT_HOLD_MS).
-        let now_ms = (f64::from(self.mission_time_s) * 1000.0).round() as i64;
-        let at: Vec<Vec2> = self
-            .vehicles
-            .iter()
-            .map(|t| t.report_at(now_ms).map_or(t.pos, |r| r.pos))
-            .collect();
+        let (cfg, zones, at) = self.safety_view();
         let mut others = Vec::with_capacity(self.vehicles.len());
         for i in 0..self.vehicles.len() {
             if !decided[i] {
@@ -1757,6 +1740,34 @@ impl<'p> Bridge<'p> {
         }
     }
 
+    /// What the safety filter works from: the simulator's settings looking
+    /// [`SAFETY_HORIZON_INTERVALS`] control intervals ahead (over a radio
+    /// the next decision may arrive late, or be lost, and the vehicle flies
+    /// this one until it does), the zones, and where each vehicle is now
+    /// by its reports (a lost or late report leaves the last one behind
+    /// the vehicle, which has flown on at its velocity, for at most
+    /// [`REPORT_HOLD_MS`]).
+    fn safety_view(
+        &self,
+    ) -> (
+        swarmpilot_runtime::safety::SafetyConfig,
+        Vec<Rect>,
+        Vec<Vec2>,
+    ) {
+        let base = swarmpilot_sim::baselines::safety_config(&self.sc);
+        let cfg = swarmpilot_runtime::safety::SafetyConfig {
+            horizon_s: SAFETY_HORIZON_INTERVALS * base.horizon_s,
+            ..base
+        };
+        let now_ms = (f64::from(self.mission_time_s) * 1000.0).round() as i64;
+        let at = self
+            .vehicles
+            .iter()
+            .map(|t| t.report_at(now_ms).map_or(t.pos, |r| r.pos))
+            .collect();
+        (cfg, self.sc.zone_rects(), at)
+    }
+
     /// The way home passes the separation filter too: each returning
     /// vehicle's route velocity, against every other vehicle in the air
     /// with what it is being sent (or its reported velocity).
@@ -1765,18 +1776,7 @@ impl<'p> Bridge<'p> {
         if !self.vehicles.iter().any(|t| t.phase == Phase::Returning) {
             return;
         }
-        let base = swarmpilot_sim::baselines::safety_config(&self.sc);
-        let cfg = swarmpilot_runtime::safety::SafetyConfig {
-            horizon_s: SAFETY_HORIZON_INTERVALS * base.horizon_s,
-            ..base
-        };
-        let zones = self.sc.zone_rects();
-        let now_ms = (f64::from(self.mission_time_s) * 1000.0).round() as i64;
-        let at: Vec<Vec2> = self
-            .vehicles
-            .iter()
-            .map(|t| t.report_at(now_ms).map_or(t.pos, |r| r.pos))
-            .collect();
+        let (cfg, zones, at) = self.safety_view();
         let mut others = Vec::with_capacity(self.vehicles.len());
         for i in 0..self.vehicles.len() {
             let Some((v, vz)) = sent[i] else { continue };

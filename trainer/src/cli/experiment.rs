@@ -92,13 +92,7 @@ pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
         return Ok(run_one(rd)?);
     }
     if let Some(d) = &a.pack {
-        let n = crate::pack::pack(d, true)?;
-        eprintln!(
-            "swarmpilot: packed {n} files of {} into {}",
-            d.join(crate::pack::RUNS).display(),
-            d.join(crate::pack::ARCHIVE).display()
-        );
-        return Ok(());
+        return Ok(crate::pack::publish(d)?);
     }
     if let Some(d) = &a.collect {
         return Ok(collect(d)?);

@@ -42,13 +42,7 @@ pub struct StudyArgs {
 /// Runs `swarmpilot study`.
 pub fn run(a: StudyArgs) -> Result<(), CliError> {
     if let Some(d) = &a.pack {
-        let n = crate::pack::pack(d, true)?;
-        eprintln!(
-            "swarmpilot: packed {n} files of {} into {}",
-            d.join(crate::pack::RUNS).display(),
-            d.join(crate::pack::ARCHIVE).display()
-        );
-        return Ok(());
+        return Ok(crate::pack::publish(d)?);
     }
     if let Some(d) = &a.collect {
         return Ok(collect(d)?);
