@@ -284,6 +284,27 @@ fn delay_breakdown(
     md
 }
 
+/// The scenario `name` as the study's runs trained on it: the
+/// `scenario.toml` of the first run of an arm without overrides (the
+/// planner references are evaluated on it, so a study rebuilds its report
+/// under the settings it ran with, whatever today's defaults); the
+/// preset when no run recorded one.
+fn trained_scenario(root: &Path, spec: &StudySpec, name: &str) -> Result<Scenario, TrainError> {
+    for arm in spec
+        .arm
+        .iter()
+        .filter(|a| a.scenario == name && a.policy.is_none() && a.scenario_overrides.is_empty())
+    {
+        for seed in 0..arm.seeds(spec) {
+            let p = root.join(format!("runs/{}/seed{seed}/scenario.toml", arm.name));
+            if p.is_file() {
+                return Ok(Scenario::from_file(&p)?);
+            }
+        }
+    }
+    Ok(Scenario::load(name)?)
+}
+
 /// Iterations at the end of a run its diagnostics are averaged over.
 pub const DIAGNOSTIC_TAIL: usize = 10;
 
@@ -326,7 +347,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     ));
     let mut summary = serde_json::Map::new();
     for sc_name in &scenarios {
-        let sc = Scenario::load(sc_name)?;
+        let sc = trained_scenario(runs.root(), &spec, sc_name)?;
         md.push_str(&format!("## {}\n\n", sc.name));
         md.push_str(&table_head(
             &["arm", "what it changes", "seeds"],
