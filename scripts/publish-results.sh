@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Copies what results/ keeps of an experiment directory (written by
 # `swarmpilot experiment`): report.md, figures/, experiment.toml, and per
-# run its config.toml, job.toml and result.json (the numbers and what made
-# them; checkpoints, replay buffers and logs stay behind).
+# run its config.toml, job.toml, result.json and, where the run wrote them,
+# scenario.toml, metrics.jsonl and provenance.json (the numbers and what
+# made them; checkpoints, replay buffers and logs stay behind). Then
+# `swarmpilot experiment --pack DEST` turns DEST/runs into runs.tar.gz.
 #
 # Usage: scripts/publish-results.sh EXPERIMENT_DIR [DEST]   (DEST: results)
 set -euo pipefail
@@ -19,6 +21,9 @@ while IFS= read -r -d '' r; do
   rel=${d#"$src"/}
   mkdir -p "$dest/$rel"
   cp "$d/config.toml" "$d/job.toml" "$d/result.json" "$dest/$rel/"
+  for f in scenario.toml metrics.jsonl provenance.json; do
+    if [ -f "$d/$f" ]; then cp "$d/$f" "$dest/$rel/"; fi
+  done
   n=$((n + 1))
 done < <(find "$src/runs" -name result.json -print0)
 echo "published $n finished runs, report.md and figures/ into $dest"
