@@ -153,7 +153,7 @@ fn unpack_into(archive: &Path, to: &Path) -> Result<(), TrainError> {
 /// unpacked into a temporary directory that lives as long as this value.
 pub struct Runs {
     root: PathBuf,
-    _unpacked: Option<tempfile::TempDir>,
+    unpacked: Option<tempfile::TempDir>,
 }
 
 impl Runs {
@@ -165,7 +165,7 @@ impl Runs {
 
     /// Whether the runs came from the archive.
     pub fn from_archive(&self) -> bool {
-        self._unpacked.is_some()
+        self.unpacked.is_some()
     }
 }
 
@@ -177,14 +177,14 @@ pub fn open(dir: &Path) -> Result<Runs, TrainError> {
     if dir.join(RUNS).is_dir() || !archive.is_file() {
         return Ok(Runs {
             root: dir.to_path_buf(),
-            _unpacked: None,
+            unpacked: None,
         });
     }
     let t = tempfile::tempdir().map_err(|e| io(dir, e))?;
     unpack_into(&archive, t.path())?;
     Ok(Runs {
         root: t.path().to_path_buf(),
-        _unpacked: Some(t),
+        unpacked: Some(t),
     })
 }
 

@@ -168,6 +168,8 @@ impl FenceLink {
         }
     }
 
+    /// A new step (a step answered, or one begun again): it goes out at
+    /// the next poll.
     fn enter(&mut self, stage: Stage, now: Duration) {
         self.stage = stage;
         self.tries = 0;
@@ -179,11 +181,6 @@ impl FenceLink {
         self.stage = Stage::Failed;
         self.report.state = FenceState::Failed;
         self.report.error = Some(why);
-    }
-
-    /// A step answered: the next one goes out at the next poll.
-    fn progressed(&mut self, stage: Stage, now: Duration) {
-        self.enter(stage, now);
     }
 
     /// Queues what is due at bridge time `now` for vehicle `sys` flying
@@ -315,7 +312,7 @@ impl FenceLink {
                 if self.stage == Stage::Upload {
                     use MavMissionResult::*;
                     match a.mavtype {
-                        MAV_MISSION_ACCEPTED => self.progressed(Stage::ReadCount, now),
+                        MAV_MISSION_ACCEPTED => self.enter(Stage::ReadCount, now),
                         // What no retry changes: no fence support, no room,
                         // an item it will not take.
                         r @ (MAV_MISSION_UNSUPPORTED
@@ -351,7 +348,7 @@ impl FenceLink {
                             self.close_read_back(now, sys, out);
                         } else {
                             self.got = vec![false; self.items.len()];
-                            self.progressed(Stage::ReadItems, now);
+                            self.enter(Stage::ReadItems, now);
                         }
                     } else {
                         self.report.error = Some(format!(
@@ -405,7 +402,7 @@ impl FenceLink {
                         self.report.state = FenceState::Verified;
                         self.report.error = None;
                     } else {
-                        self.progressed(Stage::Param(next), now);
+                        self.enter(Stage::Param(next), now);
                     }
                 }
                 true
@@ -422,7 +419,7 @@ impl FenceLink {
             mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
             opaque_id: 0,
         }));
-        self.progressed(Stage::Param(0), now);
+        self.enter(Stage::Param(0), now);
     }
 
     fn send_item(&mut self, seq: u16, now: Duration, sys: u8, out: &mut Vec<MavMessage>) {
