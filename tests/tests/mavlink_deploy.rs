@@ -16,8 +16,10 @@
 //! Every mission must end with every vehicle landed in the SITL's ground
 //! truth, no vehicle at a zone (the safety filter and the geofence), the
 //! bridge's outcome `completed` (exit 0), and the bridge's view
-//! agreeing with the truth fault by fault. Each prints one line (coverage
-//! of the truth, agreement) for the record.
+//! agreeing with the truth fault by fault: the same vehicle, or, in a
+//! near-tie the bridge's late view of a lossy radio can flip, another
+//! vehicle the truth shows in sensing range within a second. Each prints
+//! one line (coverage of the truth, agreement) for the record.
 //!
 //! Ports (the tests run side by side, so no two share one): booted
 //! 25000–25062, late 25100–25162, mixed 25200–25222, reboot 25300–25362,
@@ -36,6 +38,25 @@ const SPEEDUPS: [u32; 2] = [10, 20];
 const AUTOPILOTS: [&str; 2] = ["px4", "ardupilot"];
 const SCENARIO: &str = "3x8";
 const N_UAVS: usize = 3;
+/// How close in time two reports of one inspection, and the track of the
+/// vehicle the bridge credits, must be for a near-tie (s).
+const NEAR_TIE_S: f64 = 1.0;
+/// Slack on the sensing range for a track sampled once a second and
+/// interpolated in straight lines (m).
+const TRACK_SLACK_M: f64 = 1.0;
+
+/// Distance from `p` to the segment `a`–`b` (m).
+fn segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let len2 = dx * dx + dy * dy;
+    let u = if len2 > 0.0 {
+        (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let (cx, cy) = (a.0 + u * dx, a.1 + u * dy);
+    ((p.0 - cx).powi(2) + (p.1 - cy).powi(2)).sqrt()
+}
 
 fn blob() -> PathBuf {
     workspace_root().join("tests/fixtures/demo-3x8.blob")
@@ -170,6 +191,50 @@ impl Flight {
         self.check_excusing(tag, delay_s, None);
     }
 
+    /// Whether truth fault `x`, credited by the bridge (`y`) to another
+    /// vehicle, was a near-tie: both reports time it within
+    /// [`NEAR_TIE_S`], and the truth's track of the vehicle the bridge
+    /// names comes within the sensing range (plus the track's
+    /// interpolation slack) of the fault within [`NEAR_TIE_S`] of the
+    /// truth's inspection.
+    fn near_tie(&self, x: &Value, y: &Value) -> bool {
+        let (Some(tt), Some(tb), Some(by)) = (
+            x["done_s"].as_f64(),
+            y["done_s"].as_f64(),
+            y["inspected_by"].as_u64(),
+        ) else {
+            return false;
+        };
+        if (tt - tb).abs() > NEAR_TIE_S {
+            return false;
+        }
+        let Some(start) = self.truth["mission_start_s"].as_f64() else {
+            return false;
+        };
+        let sc = swarmpilot_sim::Scenario::load(SCENARIO).expect("scenario");
+        let reach = f64::from(sc.uav.sensing_range_m) + TRACK_SLACK_M;
+        let f = (
+            x["pos"][0].as_f64().unwrap_or(f64::NAN),
+            x["pos"][1].as_f64().unwrap_or(f64::NAN),
+        );
+        let empty = vec![];
+        let track = self.truth["vehicles"]
+            .as_array()
+            .unwrap_or(&empty)
+            .iter()
+            .find(|v| v["system_id"].as_u64() == Some(by))
+            .and_then(|v| v["track"].as_array())
+            .unwrap_or(&empty);
+        let pts: Vec<[f64; 3]> = track
+            .iter()
+            .filter_map(|p| Some([p[0].as_f64()?, p[1].as_f64()?, p[2].as_f64()?]))
+            .collect();
+        let (lo, hi) = (start + tt - NEAR_TIE_S, start + tt + NEAR_TIE_S);
+        pts.windows(2)
+            .filter(|w| w[1][0] >= lo && w[0][0] <= hi)
+            .any(|w| segment_distance(f, (w[0][1], w[0][2]), (w[1][1], w[1][2])) <= reach)
+    }
+
     /// [`Flight::check_within`], except that a fault the truth has inspected
     /// within `blind` (mission time, s: no bridge was listening) may be
     /// another vehicle's in the bridge's view: a vehicle that passed it
@@ -214,6 +279,19 @@ impl Flight {
             .zip(fb)
             .filter(|(x, y)| x["inspected_by"] != y["inspected_by"] && unseen(x))
             .count();
+        // A near-tie: two vehicles reach a fault within a report interval
+        // of each other, and the bridge, which sees each position late by
+        // however many reports the radio lost, credits the other one. Both
+        // were truly there: the truth's track of the vehicle the bridge
+        // names passes within sensing range of the fault within a second
+        // of the truth's inspection, and both time it within a second.
+        let contested = ft
+            .iter()
+            .zip(fb)
+            .filter(|(x, y)| {
+                x["inspected_by"] != y["inspected_by"] && !unseen(x) && self.near_tie(x, y)
+            })
+            .count();
         let unheard = ft.iter().filter(|x| unseen(x)).count();
         // Mean completion time over the faults a bridge could see taken
         // (all but those the truth has inside `blind`); never inspected
@@ -229,7 +307,7 @@ impl Flight {
         let n = seen.len().max(1) as f64;
         let dt = (seen.iter().map(|p| p.0 - p.1).sum::<f64>() / n).abs();
         eprintln!(
-            "record {tag}: truth coverage {:.3} ({}/{}), bridge {}/{}, agreement {agree}/{} faults ({unheard} taken while no bridge listened, {excused} of them another vehicle's in the bridge's view), delay truth {:.2} s bridge {:.2} s",
+            "record {tag}: truth coverage {:.3} ({}/{}), bridge {}/{}, agreement {agree}/{} faults ({unheard} taken while no bridge listened, {excused} of them another vehicle's in the bridge's view; {contested} near-ties credited to the other vehicle), delay truth {:.2} s bridge {:.2} s",
             t["coverage_rate"].as_f64().unwrap(),
             t["inspected"],
             ft.len(),
@@ -239,7 +317,11 @@ impl Flight {
             t["mean_inspection_delay_s"].as_f64().unwrap(),
             b["mean_inspection_delay_s"].as_f64().unwrap(),
         );
-        assert_eq!(agree + excused, ft.len(), "{tag}: faults disagree: {s}");
+        assert_eq!(
+            agree + excused + contested,
+            ft.len(),
+            "{tag}: faults disagree: {s}"
+        );
         assert_eq!(t["inspected"], b["inspected"], "{tag}: {s}");
         assert!(
             dt < delay_s,
@@ -625,4 +707,38 @@ fn the_autopilots_fence_stops_a_policy_flying_at_a_zone() {
         }
         eprintln!("record {}: seed {seed}, {breaches} fence breaches ({at_zone} vehicles facing a zone), 0 zone entries", c.tag);
     }
+}
+
+#[test]
+fn a_near_tie_is_excused_only_for_a_vehicle_truly_at_the_fault_then() {
+    use serde_json::json;
+    let truth = json!({
+        "mission_start_s": 10.0,
+        "vehicles": [
+            {"system_id": 1, "track": [[14.0, -10.0, 0.0], [15.0, 0.0, 0.0], [16.0, 10.0, 0.0]]},
+            {"system_id": 2, "track": [[14.5, 5.0, -5.0], [15.5, 5.0, 5.0]]},
+            {"system_id": 3, "track": [[14.0, 50.0, 50.0], [16.0, 50.0, 51.0]]},
+            {"system_id": 4, "track": [[30.0, 0.0, 0.0], [31.0, 0.0, 1.0]]}
+        ]
+    });
+    let f = Flight {
+        truth,
+        bridge: Value::Null,
+        exit: Some(0),
+    };
+    let x = json!({"pos": [0.0, 0.0], "inspected_by": 1, "done_s": 5.0});
+    let by = |sys: u64, t: f64| json!({"pos": [0.0, 0.0], "inspected_by": sys, "done_s": t});
+    // In range (5 m off) in the same second: a near-tie.
+    assert!(f.near_tie(&x, &by(2, 5.3)));
+    // Never within range.
+    assert!(!f.near_tie(&x, &by(3, 5.3)));
+    // At the fault, but 15 s later.
+    assert!(!f.near_tie(&x, &by(4, 5.3)));
+    // The bridge times it 2 s apart.
+    assert!(!f.near_tie(&x, &by(2, 7.0)));
+    // The bridge never saw it inspected.
+    assert!(!f.near_tie(
+        &x,
+        &json!({"pos": [0.0, 0.0], "inspected_by": null, "done_s": null})
+    ));
 }
