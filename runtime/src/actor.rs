@@ -12,6 +12,7 @@
 //!   m   = [α_k·Δx_k, α_k·Δy_k]_k              (MSG_DIM = 2·K_NEIGHBOURS values)
 //!   z   = E[group]                            (EMB_DIM values)
 //! [obs, m, z] ─► ReLU(W1·+b1) ─► ReLU(W2·+b2) = h (the latent) ─► W3·+b3 = μ
+//!   recurrent actor: h ─► GRU(h, s) = s' (the new state) ─► W3·s'+b3 = μ
 //! action = head(μ)                           (the Gaussian's mean, mapped)
 //!   squash head (the paper's):  (σ¹, σ²) = (tanh μ₀, (tanh μ₁ + 1)/2)
 //!   velocity head:              θ = atan2(μ₁, μ₀), σ² = tanh |μ|,
@@ -53,6 +54,15 @@ pub const MLP_IN: usize = OBS_DIM + MSG_DIM + EMB_DIM;
 pub const MLP_HIDDEN: usize = 64;
 /// Action values: `(σ¹, σ²)`.
 pub const ACTION_DIM: usize = 2;
+/// Width of the recurrent actor's GRU state (on-policy MAPPO's rMAPPO
+/// uses 64): the memory a UAV carries from step to step.
+pub const GRU_HIDDEN: usize = 64;
+/// Rows of a GRU weight matrix: the reset, update and candidate gates
+/// (`r`, `z`, `n`, in that order, as PyTorch's `nn.GRU`).
+pub const GRU_GATES: usize = 3 * GRU_HIDDEN;
+// The head reads the latent (feed-forward) or the GRU's state (recurrent):
+// one head, one width.
+const _: () = assert!(GRU_HIDDEN == MLP_HIDDEN);
 
 /// How the action head's output `μ` becomes the paper's action `(σ¹, σ²)`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -413,6 +423,64 @@ pub struct ActorF32 {
     /// How the labels were numbered in training (the blob's
     /// `Trailer::numbering`: 0 first appearance, 1 spatial).
     pub numbering: u8,
+    /// The recurrent actor's GRU between the latent and the head (`None`:
+    /// the feed-forward actor, whose head reads the latent). Its head then
+    /// reads the GRU's new state.
+    pub gru: Option<GruF32>,
+}
+
+/// The GRU cell of the recurrent actor (PyTorch's `nn.GRUCell`), on the
+/// latent `x` and the state `s` (every component in `[−1, 1]`: a convex
+/// mix of `tanh` values, starting from zero):
+///
+/// ```text
+/// r  = σ(W_ir·x + b_ir + W_hr·s + b_hr)
+/// z  = σ(W_iz·x + b_iz + W_hz·s + b_hz)
+/// n  = tanh(W_in·x + b_in + r ⊙ (W_hn·s + b_hn))
+/// s' = (1 − z) ⊙ n + z ⊙ s
+/// ```
+#[derive(Clone, Debug, PartialEq)]
+pub struct GruF32 {
+    /// Input weights, rows `[r; z; n]`.
+    pub wi: Linear<MLP_HIDDEN, GRU_GATES>,
+    /// State weights, rows `[r; z; n]`.
+    pub wh: Linear<GRU_HIDDEN, GRU_GATES>,
+}
+
+/// The logistic function `1 / (1 + e^−x)`.
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + libm::expf(-x))
+}
+
+/// The GRU update from the gate pre-activations of the input (`gi`, bias
+/// included) and of the state (`gh`, bias included), rows `[r; z; n]`:
+/// writes `s'` over `s`. The int8 cell ([`crate::policy`]) computes its
+/// pre-activations with integer products and calls this same function.
+pub fn gru_update(gi: &[f32; GRU_GATES], gh: &[f32; GRU_GATES], s: &mut [f32; GRU_HIDDEN]) {
+    const H: usize = GRU_HIDDEN;
+    for (k, sk) in s.iter_mut().enumerate() {
+        let r = sigmoid(gi[k] + gh[k]);
+        let z = sigmoid(gi[H + k] + gh[H + k]);
+        let n = libm::tanhf(gi[2 * H + k] + r * gh[2 * H + k]);
+        *sk = (1.0 - z) * n + z * *sk;
+    }
+}
+
+impl GruF32 {
+    /// All zeros.
+    pub const fn zeros() -> Self {
+        GruF32 {
+            wi: Linear::zeros(),
+            wh: Linear::zeros(),
+        }
+    }
+
+    /// One step: `s ← GRU(x, s)`.
+    pub fn step(&self, x: &[f32; MLP_HIDDEN], s: &mut [f32; GRU_HIDDEN]) {
+        let gi = self.wi.apply(x);
+        let gh = self.wh.apply(s);
+        gru_update(&gi, &gh, s);
+    }
 }
 
 /// The first GCN layer of an encoder, `ReLU((Â·X)·W₁ + b₁)`, for the
@@ -479,7 +547,14 @@ impl ActorF32 {
             head: Linear::zeros(),
             groups: G_MAX,
             numbering: 0,
+            gru: None,
         }
+    }
+
+    /// Whether the actor is recurrent: it carries a state of
+    /// [`GRU_HIDDEN`] values from step to step ([`ActorF32::step`]).
+    pub fn recurrent(&self) -> bool {
+        self.gru.is_some()
     }
 
     /// The message `m` for an observation (zeros if the message is off).
@@ -505,15 +580,34 @@ impl ActorF32 {
         }
     }
 
-    /// The full forward pass.
+    /// The full forward pass of a feed-forward actor; a recurrent one
+    /// steps from the reset (zero) state, forgetting everything: fly a
+    /// recurrent actor with [`ActorF32::step`].
     pub fn forward(&self, obs: &[f32; OBS_DIM], group: usize) -> ActorOutput {
+        self.step(obs, group, &mut [0.0; GRU_HIDDEN])
+    }
+
+    /// One step of the actor with the state `s` (zeros at an episode's
+    /// start), which it updates; a feed-forward actor leaves `s` alone.
+    pub fn step(
+        &self,
+        obs: &[f32; OBS_DIM],
+        group: usize,
+        s: &mut [f32; GRU_HIDDEN],
+    ) -> ActorOutput {
         let (message, alpha) = self.message(obs);
         let x = mlp_input(obs, &message, &self.embedding(group));
         let mut h1 = self.l1.apply(&x);
         relu(&mut h1);
         let mut latent = self.l2.apply(&h1);
         relu(&mut latent);
-        let mean = self.head.apply(&latent);
+        let mean = match &self.gru {
+            Some(g) => {
+                g.step(&latent, s);
+                self.head.apply(s)
+            }
+            None => self.head.apply(&latent),
+        };
         ActorOutput {
             alpha,
             message,

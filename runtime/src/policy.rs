@@ -17,9 +17,9 @@
 //! on x86-64 and on a Cortex-M4.
 
 use crate::actor::{
-    aggregate, aggregate_row, attention_message, ego_graph, mlp_input, trained_row, ActorFlags,
-    EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
-    NODE_FEAT,
+    aggregate, aggregate_row, attention_message, ego_graph, gru_update, mlp_input, trained_row,
+    ActorFlags, EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, GRU_GATES, GRU_HIDDEN, G_MAX,
+    MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
 };
 use crate::kernel::{matvec_i8_fixed, matvec_i8_fixed_each};
 use crate::obs::{neighbour_present, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
@@ -27,10 +27,16 @@ use serde::{Deserialize, Serialize};
 
 /// First four bytes of every policy blob.
 pub const MAGIC: [u8; 4] = *b"SWPB";
-/// The blob format version this runtime writes. Version 2 adds, after the
-/// payload of version 1, a [`Trailer`] (the trained number of groups) and
-/// flag bit 2 (the velocity action head).
-pub const FORMAT_VERSION: u16 = 2;
+/// The newest blob format version this runtime reads and writes. Version
+/// 2 adds, after the payload of version 1, a [`Trailer`] (the trained
+/// number of groups) and flag bit 2 (the velocity action head); version 3
+/// adds, after the trailer, the recurrent actor's GRU ([`Recurrent`]).
+/// Feed-forward policies are written as version 2
+/// ([`FEED_FORWARD_VERSION`]), recurrent ones as version 3, so a runtime
+/// that cannot run the GRU refuses a recurrent blob by its version.
+pub const FORMAT_VERSION: u16 = 3;
+/// The format version of a feed-forward policy's blob.
+pub const FEED_FORWARD_VERSION: u16 = 2;
 /// The oldest format version this runtime still reads (its blobs have no
 /// trailer and the squash head).
 pub const OLDEST_FORMAT_VERSION: u16 = 1;
@@ -170,8 +176,31 @@ pub struct Trailer {
     pub numbering: u8,
 }
 
+/// What format version 3 appends after the [`Trailer`]: the GRU of the
+/// recurrent actor (between the latent and the head, whose input is then
+/// the GRU's new state), as two layers of int8 weights with `f32`
+/// dequantisation and bias (the layout of a [`GcnLayer`]):
+///
+/// - `wi` (`GRU_GATES × MLP_HIDDEN`) reads the int8 latent as it is, so its
+///   `in_scale` is the second hidden layer's `out_scale`;
+/// - `wh` (`GRU_GATES × GRU_HIDDEN`) reads the state quantised with its
+///   `in_scale` (the exporter writes `1/127`: a GRU state lies in `[−1, 1]`),
+///   and so does the head.
+#[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
+pub struct Recurrent<'a> {
+    /// Values of the state ([`GRU_HIDDEN`]): the size of the caller's
+    /// [`State`].
+    pub gru_hidden: u16,
+    /// Input weights, rows `[r; z; n]`.
+    #[serde(borrow)]
+    pub wi: GcnLayer<'a>,
+    /// State weights, rows `[r; z; n]`.
+    #[serde(borrow)]
+    pub wh: GcnLayer<'a>,
+}
+
 /// The payload (format version 1's whole payload; version 2 follows it
-/// with a [`Trailer`]).
+/// with a [`Trailer`], version 3 with a [`Trailer`] and a [`Recurrent`]).
 #[derive(Serialize, Deserialize, Debug, Clone, Copy, PartialEq)]
 pub struct Payload<'a> {
     /// Observation length ([`OBS_DIM`]).
@@ -394,6 +423,10 @@ pub struct Policy<'a> {
     p: Payload<'a>,
     /// Reciprocals of the input scales: q1, q2, k1, k2, MLP.
     inv: [f32; 5],
+    /// The recurrent actor's GRU (format version 3).
+    gru: Option<Recurrent<'a>>,
+    /// Reciprocal of the state's scale (`wh.in_scale`; 1 without a GRU).
+    inv_state: f32,
     flags: ActorFlags,
     groups: usize,
     numbering: u8,
@@ -431,6 +464,50 @@ impl Default for Scratch {
 /// Bytes of a [`Scratch`].
 pub const SCRATCH_BYTES: usize = core::mem::size_of::<Scratch>();
 
+/// A recurrent policy's memory of one UAV: the GRU state, owned by the
+/// caller like [`Scratch`] (one per UAV flown), [`GRU_HIDDEN`] values (the
+/// blob's `gru_hidden`). [`State::reset`] it at every mission or episode
+/// start; [`Policy::step`] reads and updates it. A feed-forward policy
+/// never touches it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct State {
+    s: [f32; GRU_HIDDEN],
+}
+
+impl State {
+    /// The reset state (zeros).
+    pub const fn new() -> Self {
+        State {
+            s: [0.0; GRU_HIDDEN],
+        }
+    }
+
+    /// Back to the reset state: what a UAV remembers at its start.
+    pub fn reset(&mut self) {
+        self.s = [0.0; GRU_HIDDEN];
+    }
+
+    /// The state's values.
+    pub fn values(&self) -> &[f32; GRU_HIDDEN] {
+        &self.s
+    }
+
+    /// The state's values, to write (the `f32` reference actor steps the
+    /// same array: [`crate::actor::ActorF32::step`]).
+    pub fn values_mut(&mut self) -> &mut [f32; GRU_HIDDEN] {
+        &mut self.s
+    }
+}
+
+impl Default for State {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Bytes of a [`State`].
+pub const STATE_BYTES: usize = core::mem::size_of::<State>();
+
 /// A summary of a blob for people (`swarmpilot inspect`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PolicyInfo {
@@ -448,7 +525,14 @@ pub struct PolicyInfo {
     pub parameters: usize,
     /// Multiply-accumulates of one inference.
     pub macs: usize,
+    /// Values of the recurrent state per UAV (0: feed-forward).
+    pub state_len: usize,
 }
+
+/// Weights and biases of the recurrent actor's GRU.
+pub const GRU_PARAMETERS: usize = GRU_GATES * (MLP_HIDDEN + GRU_HIDDEN) + 2 * GRU_GATES;
+/// Multiply-accumulates of the recurrent actor's GRU per step.
+pub const GRU_MACS: usize = GRU_GATES * (MLP_HIDDEN + GRU_HIDDEN);
 
 /// `(name, inputs, outputs)` of every dense layer, in execution order.
 pub const LAYERS: [(&str, usize, usize); 7] = [
@@ -527,8 +611,25 @@ impl<'a> Policy<'a> {
         } else {
             (G_MAX, 0)
         };
+        let gru = if env.version >= 3 {
+            let (g, r): (Recurrent<'a>, &[u8]) =
+                postcard::take_from_bytes(rest).map_err(map_postcard)?;
+            rest = r;
+            Some(g)
+        } else {
+            None
+        };
         if !rest.is_empty() {
             return Err(BlobError::Malformed);
+        }
+        if let Some(g) = &gru {
+            if g.gru_hidden as usize != GRU_HIDDEN {
+                return Err(BlobError::CapacityMismatch {
+                    field: "gru_hidden",
+                    blob: g.gru_hidden as u32,
+                    runtime: GRU_HIDDEN as u32,
+                });
+            }
         }
         let caps: [(&'static str, u32, usize); 11] = [
             ("obs_dim", p.obs_dim as u32, OBS_DIM),
@@ -565,6 +666,11 @@ impl<'a> Policy<'a> {
         check_hidden(&p.l1, MLP_IN, MLP_HIDDEN, "mlp_1")?;
         check_hidden(&p.l2, MLP_HIDDEN, MLP_HIDDEN, "mlp_2")?;
         check_output(&p.head, MLP_HIDDEN, ACTION_DIM, "head")?;
+        if let Some(g) = &gru {
+            check_gcn(&g.wi, MLP_HIDDEN, GRU_GATES, "gru_i")?;
+            check_gcn(&g.wh, GRU_HIDDEN, GRU_GATES, "gru_h")?;
+        }
+        let inv_state = gru.map_or(1.0, |g| 1.0 / g.wh.in_scale);
         let inv = [
             1.0 / p.q1.in_scale,
             1.0 / p.q2.in_scale,
@@ -575,6 +681,8 @@ impl<'a> Policy<'a> {
         Ok(Policy {
             p,
             inv,
+            gru,
+            inv_state,
             flags,
             groups,
             numbering,
@@ -597,9 +705,21 @@ impl<'a> Policy<'a> {
             blob_bytes: self.size,
             flags: self.flags,
             groups: self.groups,
-            parameters: PARAMETERS,
-            macs: MACS,
+            parameters: PARAMETERS + if self.recurrent() { GRU_PARAMETERS } else { 0 },
+            macs: MACS + if self.recurrent() { GRU_MACS } else { 0 },
+            state_len: if self.recurrent() { GRU_HIDDEN } else { 0 },
         }
+    }
+
+    /// Whether the policy is recurrent (format version 3): fly it with
+    /// [`Policy::step`] and a [`State`] per UAV.
+    pub fn recurrent(&self) -> bool {
+        self.gru.is_some()
+    }
+
+    /// The recurrent part, when there is one.
+    pub fn gru(&self) -> Option<&Recurrent<'a>> {
+        self.gru.as_ref()
     }
 
     /// One GCN layer's dense part on one aggregated row, written into `y`:
@@ -688,9 +808,9 @@ impl<'a> Policy<'a> {
         attention_message(&q0, &k, &g, after).0
     }
 
-    /// The pre-squash mean `μ` for an observation and a group label
-    /// (labels beyond the table use its last row).
-    pub fn mean(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
+    /// The encoder: the message, the embedding row and the MLP, leaving the
+    /// int8 latent in `s` ([`Policy::latent`]).
+    fn encode(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) {
         let msg = self.message(obs);
         let mut z = [0.0f32; EMB_DIM];
         if self.flags.group_embedding {
@@ -704,7 +824,23 @@ impl<'a> Policy<'a> {
         Self::hidden::<MLP_IN, _>(&self.p.l1, |c| quantize(x[c], inv), &mut s.h1);
         let h1 = &s.h1;
         Self::hidden::<MLP_HIDDEN, _>(&self.p.l2, |c| h1[c], &mut s.h2);
-        let acc: [i32; ACTION_DIM] = matvec_i8_fixed(self.p.head.weight, &s.h2);
+    }
+
+    /// The pre-squash mean `μ` for an observation and a group label
+    /// (labels beyond the table use its last row). A recurrent policy
+    /// steps from the reset state here ([`Policy::step_mean`] carries the
+    /// state).
+    pub fn mean(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
+        self.encode(obs, group, s);
+        match &self.gru {
+            Some(_) => self.recurrent_mean(s, &mut State::new()),
+            None => self.head(&s.h2),
+        }
+    }
+
+    /// The head on its int8 input: the pre-squash mean.
+    fn head(&self, x: &[i8; MLP_HIDDEN]) -> [f32; ACTION_DIM] {
+        let acc: [i32; ACTION_DIM] = matvec_i8_fixed(self.p.head.weight, x);
         let mut mu = [0.0f32; ACTION_DIM];
         for (o, m) in mu.iter_mut().enumerate() {
             *m = (acc[o] + i32_at(self.p.head.bias, o)) as f32 * f32_at(self.p.head.dequant, o);
@@ -712,8 +848,78 @@ impl<'a> Policy<'a> {
         mu
     }
 
+    /// The GRU step on the latent in `s` (the last [`Policy::mean`]'s
+    /// encoder), updating `state`, and the head on the new state.
+    fn recurrent_mean(&self, s: &Scratch, state: &mut State) -> [f32; ACTION_DIM] {
+        let Some(g) = &self.gru else {
+            return self.head(&s.h2);
+        };
+        let (wi, wh) = (&g.wi, &g.wh);
+        if wi.dequant.len() < 4 * GRU_GATES
+            || wi.bias.len() < 4 * GRU_GATES
+            || wh.dequant.len() < 4 * GRU_GATES
+            || wh.bias.len() < 4 * GRU_GATES
+        {
+            // Never: `from_bytes` checked the lengths (this lets the
+            // compiler drop the per-element bounds checks).
+            return [0.0; ACTION_DIM];
+        }
+        let mut gi = [0.0f32; GRU_GATES];
+        let h2 = &s.h2;
+        matvec_i8_fixed_each::<GRU_GATES, MLP_HIDDEN, _, _>(
+            wi.weight,
+            |c| h2[c],
+            |o, acc| gi[o] = acc as f32 * f32_at(wi.dequant, o) + f32_at(wi.bias, o),
+        );
+        let mut gh = [0.0f32; GRU_GATES];
+        let inv = self.inv_state;
+        let st = &state.s;
+        matvec_i8_fixed_each::<GRU_GATES, GRU_HIDDEN, _, _>(
+            wh.weight,
+            |c| quantize(st[c], inv),
+            |o, acc| gh[o] = acc as f32 * f32_at(wh.dequant, o) + f32_at(wh.bias, o),
+        );
+        gru_update(&gi, &gh, &mut state.s);
+        let q: [i8; GRU_HIDDEN] = core::array::from_fn(|c| quantize(state.s[c], inv));
+        self.head(&q)
+    }
+
+    /// The pre-squash mean of one step of the policy with the UAV's
+    /// `state` (reset at its start), which a recurrent policy updates; a
+    /// feed-forward policy leaves it alone and gives [`Policy::mean`].
+    pub fn step_mean(
+        &self,
+        obs: &[f32; OBS_DIM],
+        group: usize,
+        s: &mut Scratch,
+        state: &mut State,
+    ) -> [f32; ACTION_DIM] {
+        if self.gru.is_none() {
+            return self.mean(obs, group, s);
+        }
+        self.encode(obs, group, s);
+        self.recurrent_mean(s, state)
+    }
+
+    /// The action of one step with the UAV's `state`: what a UAV flies,
+    /// recurrent policy or not ([`Policy::step_mean`] through the action
+    /// head).
+    pub fn step(
+        &self,
+        obs: &[f32; OBS_DIM],
+        group: usize,
+        s: &mut Scratch,
+        state: &mut State,
+    ) -> [f32; ACTION_DIM] {
+        self.flags
+            .head
+            .action(&self.step_mean(obs, group, s, state))
+    }
+
     /// The action `(σ¹, σ²)`: the mean through the policy's action head
-    /// ([`crate::actor::ActionHead`]), what the UAV flies.
+    /// ([`crate::actor::ActionHead`]), what the UAV flies. A recurrent
+    /// policy steps from the reset state here, remembering nothing: fly it
+    /// with [`Policy::step`].
     pub fn act(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
         self.flags.head.action(&self.mean(obs, group, s))
     }

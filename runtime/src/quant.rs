@@ -21,7 +21,8 @@ use crate::actor::{
 };
 use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use crate::policy::{
-    Envelope, GcnLayer, HiddenLayer, OutputLayer, Payload, Trailer, FORMAT_VERSION, MAGIC,
+    Envelope, GcnLayer, HiddenLayer, OutputLayer, Payload, Recurrent, Trailer,
+    FEED_FORWARD_VERSION, FORMAT_VERSION, MAGIC,
 };
 use crate::Rect;
 
@@ -71,8 +72,8 @@ fn mse_clip(values: &[f32], max: f32) -> f32 {
         let err: f64 = values
             .iter()
             .map(|&x| {
-                let q = crate::policy::quantize(x, inv) as f32 * s;
-                ((x - q) as f64).powi(2)
+                let d = (x - crate::policy::quantize(x, inv) as f32 * s) as f64;
+                d * d
             })
             .sum();
         if err < best.0 {
@@ -257,12 +258,20 @@ pub fn quantize_to_blob(
     let s_h2 = act_scale(mse_clip(&h2_all, r.h2));
     let l1 = hidden_layer(&actor.l1, s_in, s_h1);
     let l2 = hidden_layer(&actor.l2, s_h1, s_h2);
+    // The recurrent actor's GRU reads the int8 latent as it is; its state
+    // (in [−1, 1]) is quantised at a fixed 1/127 for the state weights and
+    // for the head, which then reads the state instead of the latent.
+    let gru = actor
+        .gru
+        .as_ref()
+        .map(|g| (gcn_layer(&g.wi, s_h2), gcn_layer(&g.wh, STATE_SCALE)));
+    let s_head = if gru.is_some() { STATE_SCALE } else { s_h2 };
     let (hw, hs) = quantize_rows(&actor.head);
     let head_bias = le_i32(actor.head.b.iter().zip(&hs).map(|(&b, &sw)| {
-        libm::round(b as f64 / (s_h2 as f64 * sw as f64))
+        libm::round(b as f64 / (s_head as f64 * sw as f64))
             .clamp(-(1i64 << 30) as f64, (1i64 << 30) as f64) as i32
     }));
-    let head_dequant = le_f32(hs.iter().map(|&sw| s_h2 * sw));
+    let head_dequant = le_f32(hs.iter().map(|&sw| s_head * sw));
     let embedding = le_f32(actor.emb.iter().flatten().copied());
     fn g(o: &OwnedGcn) -> GcnLayer<'_> {
         GcnLayer {
@@ -312,17 +321,49 @@ pub fn quantize_to_blob(
         groups: actor.groups.clamp(1, G_MAX) as u8,
         numbering: actor.numbering,
     };
-    Ok(seal(&payload, &trailer))
+    Ok(match &gru {
+        Some((wi, wh)) => seal_recurrent(
+            &payload,
+            &trailer,
+            &Recurrent {
+                gru_hidden: crate::actor::GRU_HIDDEN as u16,
+                wi: g(wi),
+                wh: g(wh),
+            },
+        ),
+        None => seal(&payload, &trailer),
+    })
 }
 
-/// Wraps a payload and its trailer into the envelope (magic, version,
-/// CRC-32).
+/// The scale of the recurrent actor's int8 state: a GRU state lies in
+/// `[−1, 1]`.
+pub const STATE_SCALE: f32 = 1.0 / 127.0;
+
+/// Wraps a feed-forward policy's payload and its trailer into the envelope
+/// (magic, version [`FEED_FORWARD_VERSION`], CRC-32).
 pub fn seal(payload: &Payload<'_>, trailer: &Trailer) -> Vec<u8> {
+    seal_parts(payload, trailer, None)
+}
+
+/// Wraps a recurrent policy's payload, trailer and GRU into the envelope
+/// (format version [`FORMAT_VERSION`]).
+pub fn seal_recurrent(payload: &Payload<'_>, trailer: &Trailer, gru: &Recurrent<'_>) -> Vec<u8> {
+    seal_parts(payload, trailer, Some(gru))
+}
+
+fn seal_parts(payload: &Payload<'_>, trailer: &Trailer, gru: Option<&Recurrent<'_>>) -> Vec<u8> {
     let mut bytes = postcard::to_allocvec(payload).expect("postcard encodes into a Vec");
     bytes.extend(postcard::to_allocvec(trailer).expect("postcard encodes into a Vec"));
+    if let Some(g) = gru {
+        bytes.extend(postcard::to_allocvec(g).expect("postcard encodes into a Vec"));
+    }
     let env = Envelope {
         magic: MAGIC,
-        version: FORMAT_VERSION,
+        version: if gru.is_some() {
+            FORMAT_VERSION
+        } else {
+            FEED_FORWARD_VERSION
+        },
         crc32: crc32fast::hash(&bytes),
         payload: &bytes,
     };
@@ -371,6 +412,26 @@ pub fn random_actor(seed: u64) -> ActorF32 {
             *v = rng.gen_range(-1.0..1.0);
         }
     }
+    a
+}
+
+/// [`random_actor`] made recurrent: the same layers, and a GRU with
+/// random weights of the same range (seeded by `seed` too).
+pub fn random_recurrent_actor(seed: u64) -> ActorF32 {
+    use rand::{Rng, SeedableRng};
+    let mut a = random_actor(seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x6752_5500);
+    let mut g = crate::actor::GruF32::zeros();
+    let lim = libm::sqrtf(6.0 / (crate::actor::GRU_GATES + crate::actor::GRU_HIDDEN) as f32);
+    for row in g.wi.w.iter_mut().chain(g.wh.w.iter_mut()) {
+        for w in row.iter_mut() {
+            *w = rng.gen_range(-lim..lim);
+        }
+    }
+    for b in g.wi.b.iter_mut().chain(g.wh.b.iter_mut()) {
+        *b = rng.gen_range(-0.1..0.1);
+    }
+    a.gru = Some(g);
     a
 }
 

@@ -97,10 +97,10 @@ fn every_error_has_its_variant() {
     );
     // Version: the byte after the magic (a varint < 128).
     let mut v = b.clone();
-    v[4] = 3;
+    v[4] = 4;
     assert_eq!(
         Policy::from_bytes(&v).unwrap_err(),
-        BlobError::UnsupportedVersion(3)
+        BlobError::UnsupportedVersion(4)
     );
     v[4] = 0;
     assert_eq!(
@@ -344,5 +344,71 @@ proptest! {
         o.copy_from_slice(&vals);
         let a = p.act(&o, group, &mut Scratch::new());
         prop_assert!((-1.0..=1.0).contains(&a[0]) && (0.0..=1.0).contains(&a[1]), "{:?}", a);
+    }
+}
+
+#[test]
+fn a_recurrent_blob_is_version_3_and_steps_like_its_float_actor() {
+    use swarmpilot_runtime::actor::GRU_HIDDEN;
+    use swarmpilot_runtime::policy::{State, FEED_FORWARD_VERSION, FORMAT_VERSION, GRU_MACS};
+    use swarmpilot_runtime::quant::random_recurrent_actor;
+    let (_, ff) = blob(4);
+    assert_eq!(
+        Policy::from_bytes(&ff).unwrap().info().version,
+        FEED_FORWARD_VERSION
+    );
+    for seed in [5u64, 6] {
+        let a = random_recurrent_actor(seed);
+        let calib = synthetic_observations(seed ^ 0xca11b, 512);
+        let b = quantize_to_blob(&a, &calib).unwrap();
+        let p = Policy::from_bytes(&b).unwrap();
+        let info = p.info();
+        assert!(p.recurrent());
+        assert_eq!(info.version, FORMAT_VERSION);
+        assert_eq!(info.state_len, GRU_HIDDEN);
+        assert_eq!(info.macs, MACS + GRU_MACS);
+        // Episodes of 40 steps, the state carried from step to step: the
+        // int8 state follows the float one (no drift builds up), and the
+        // actions agree as closely as the feed-forward policy's do.
+        let obs = synthetic_observations(seed + 200, 400);
+        let mut s = Scratch::new();
+        let (mut max_err, mut sum_err, mut n, mut max_state) = (0.0f32, 0.0f64, 0, 0.0f32);
+        for episode in obs.chunks(40) {
+            let mut fs = [0.0f32; GRU_HIDDEN];
+            let mut qs = State::new();
+            for (o, g) in episode {
+                let f = a.step(o, *g, &mut fs).action;
+                let q = p.step(o, *g, &mut s, &mut qs);
+                for k in 0..2 {
+                    let e = (f[k] - q[k]).abs();
+                    max_err = max_err.max(e);
+                    sum_err += e as f64;
+                    n += 1;
+                }
+                for (x, y) in fs.iter().zip(qs.values()) {
+                    max_state = max_state.max((x - y).abs());
+                }
+            }
+        }
+        let mean = sum_err / n as f64;
+        println!(
+            "seed {seed}: max |Δaction| = {max_err:.4}, mean = {mean:.5}, max |Δstate| = {max_state:.4}"
+        );
+        assert!(max_err < 0.08, "seed {seed}: max error {max_err}");
+        assert!(mean < 0.005, "seed {seed}: mean error {mean}");
+        assert!(max_state < 0.1, "seed {seed}: state error {max_state}");
+        // The state matters: the same observation from another state
+        // gives another action, and `act` is one step from the reset state.
+        let (o, g) = &obs[0];
+        let mut fresh = State::new();
+        let first = p.step(o, *g, &mut s, &mut fresh);
+        assert_eq!(first, p.act(o, *g, &mut s));
+        assert_ne!(p.step(o, *g, &mut s, &mut fresh), first);
+        fresh.reset();
+        assert_eq!(p.step(o, *g, &mut s, &mut fresh), first);
+        // Every truncation is an error, not a panic.
+        for cut in 0..b.len() {
+            assert!(Policy::from_bytes(&b[..cut]).is_err());
+        }
     }
 }

@@ -97,6 +97,22 @@ impl ActionHeadKind {
     }
 }
 
+/// The actor's body between the latent and the head
+/// ([`swarmpilot_runtime::actor::GruF32`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// Feed-forward: the head reads the latent (the paper's actor).
+    #[default]
+    Mlp,
+    /// Recurrent (on-policy MAPPO's rMAPPO): a GRU of
+    /// [`swarmpilot_runtime::actor::GRU_HIDDEN`] between the latent and
+    /// the head, its state reset at each episode start, trained with
+    /// backpropagation through time over chunks of `data_chunk_length`
+    /// steps. MAPPO and MAPPO-LLM only.
+    Gru,
+}
+
 /// What the contrastive loss of eq. (21)–(25) acts on: the paper's "latent
 /// representations z_j" do not say which layer; each reading is measured in
 /// `results/fidelity/` (docs/training.md lists them).
@@ -446,6 +462,17 @@ pub struct TrainConfig {
     /// MADDPG always uses the squash): `velocity` (the default, measured
     /// in `results/quality/`) or `squash` (the paper's).
     pub action_head: ActionHeadKind,
+    /// The actor's body: `mlp` (feed-forward, the default) or `gru`
+    /// (recurrent; MAPPO and MAPPO-LLM). The critic stays feed-forward: it
+    /// reads the global state, which holds every UAV's position and energy
+    /// and every fault's status, so it has nothing to remember.
+    pub policy: PolicyKind,
+    /// Steps per chunk of the recurrent actor's backpropagation through
+    /// time (on-policy MAPPO's `data_chunk_length`, 10): the rollout of
+    /// each env is cut into chunks of this many steps, each starting from
+    /// the GRU state the rollout stored there, and minibatches are made of
+    /// whole chunks. Must divide the rollout length.
+    pub data_chunk_length: usize,
     /// Normalise value targets with running statistics (MAPPO's ValueNorm).
     pub value_norm: bool,
     /// Normalise advantages per rollout.
@@ -499,6 +526,8 @@ impl Default for TrainConfig {
             anneal_lr: false,
             anneal_entropy: false,
             action_head: ActionHeadKind::Velocity,
+            policy: PolicyKind::Mlp,
+            data_chunk_length: 10,
             value_norm: true,
             advantage_norm: true,
             checkpoint_every: 10,
@@ -615,6 +644,18 @@ impl TrainConfig {
         if self.episodes == 0 {
             return Err("config: episodes must be ≥ 1".into());
         }
+        if self.data_chunk_length == 0 || self.data_chunk_length > 100_000 {
+            return Err(format!(
+                "config: data_chunk_length must be in 1..=100000, got {}",
+                self.data_chunk_length
+            ));
+        }
+        if self.policy == PolicyKind::Gru && !matches!(self.algo, Algo::Mappo | Algo::MappoLlm) {
+            return Err(format!(
+                "config: policy = \"gru\" is for MAPPO and MAPPO-LLM, not {:?}",
+                self.algo
+            ));
+        }
         if self.groups > swarmpilot_runtime::actor::G_MAX {
             return Err(format!(
                 "config: groups must be 0 (the heuristic's rule) or 1..={}, got {}",
@@ -725,8 +766,9 @@ impl TrainConfig {
     /// The readings before each became a switch (session of the velocity
     /// head and of the fidelity study): what a stored config without the
     /// field was trained with.
-    pub const LEGACY_READINGS: [(&'static str, &'static str); 4] = [
+    pub const LEGACY_READINGS: [(&'static str, &'static str); 5] = [
         ("action_head", "squash"),
+        ("policy", "mlp"),
         ("contrast_target", "last-hidden"),
         ("group_numbering", "first-appearance"),
         ("self_attention", "before"),

@@ -12,19 +12,34 @@ use crate::learned::LearnedPolicy;
 use crate::mappo::load_actor;
 use serde::Serialize;
 use std::path::PathBuf;
-use swarmpilot_runtime::actor::ActorF32;
-use swarmpilot_runtime::policy::{Policy as BlobPolicy, Scratch};
+use swarmpilot_runtime::actor::{ActorF32, GRU_HIDDEN};
+use swarmpilot_runtime::policy::{Policy as BlobPolicy, Scratch, State};
 use swarmpilot_runtime::quant::quantize_to_blob;
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::baselines::{evaluate, Policy};
 use swarmpilot_sim::{EnvView, Scenario};
 
-/// Runs a policy and records every agent's (observation, group label).
+/// Runs a policy and records every agent's (observation, group label),
+/// and which sequence (one UAV's episode) each row belongs to.
 struct Recorder {
     inner: LearnedPolicy,
     rows: Vec<([f32; OBS_DIM], usize)>,
+    seqs: Vec<usize>,
+    episode: Vec<usize>,
+    episodes: usize,
     groups: Vec<Vec<u8>>,
     grouper: Box<dyn swarmpilot_sim::grouping::Grouper>,
+}
+
+/// Agent observations with their group labels, in time order within each
+/// sequence: `seqs[i]` names the UAV episode row `i` belongs to (a
+/// recurrent policy carries its state along it).
+#[derive(Clone, Debug, Default)]
+pub struct Recorded {
+    /// (observation, group label) per agent step.
+    pub rows: Vec<([f32; OBS_DIM], usize)>,
+    /// The sequence of each row.
+    pub seqs: Vec<usize>,
 }
 
 impl Policy for Recorder {
@@ -39,24 +54,33 @@ impl Policy for Recorder {
             self.groups.resize(e + 1, Vec::new());
         }
         self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
+        if self.episode.len() <= e {
+            self.episode.resize(e + 1, 0);
+        }
+        self.episode[e] = self.episodes;
+        self.episodes += 1;
         self.inner.begin_episode(e, view, obs);
     }
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
+        let nu = obs.len() / OBS_DIM;
         for (j, o) in obs.chunks_exact(OBS_DIM).enumerate() {
             let o: [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
             self.rows.push((o, self.groups[e][j] as usize));
+            self.seqs.push(self.episode[e] * nu + j);
         }
         self.inner.act(e, view, obs, out);
     }
 }
 
-/// Observations (with labels) of `episodes` episodes of the float actor.
+/// Observations (with labels and sequences) of `episodes` episodes of the
+/// float actor (a recurrent one carrying its state along each UAV's
+/// episode, as it flies).
 pub fn record_rollouts(
     sc: &Scenario,
     actor: &ActorF32,
     episodes: usize,
     seed: u64,
-) -> Result<Vec<([f32; OBS_DIM], usize)>, TrainError> {
+) -> Result<Recorded, TrainError> {
     let uses = actor.flags.group_embedding;
     let mut rec = Recorder {
         inner: LearnedPolicy::float(
@@ -65,23 +89,37 @@ pub fn record_rollouts(
             LearnedPolicy::default_grouper(uses),
         ),
         rows: Vec::new(),
+        seqs: Vec::new(),
+        episode: Vec::new(),
+        episodes: 0,
         groups: Vec::new(),
         grouper: LearnedPolicy::default_grouper(uses),
     };
     evaluate(sc, &mut rec, episodes, seed, None).map_err(|e| TrainError::Config(e.to_string()))?;
-    Ok(rec.rows)
+    Ok(Recorded {
+        rows: rec.rows,
+        seqs: rec.seqs,
+    })
 }
 
-/// Float-vs-int8 action error over `rows`: (max, mean) of `|Δ|` over both
+/// Float-vs-int8 action error over `rec`: (max, mean) of `|Δ|` over both
 /// action components; the heading's `σ¹` is compared on its circle
-/// (`σ¹ = −1` and `σ¹ = 1` are both east: `min(|Δ|, 2 − |Δ|)`).
-pub fn action_error(actor: &ActorF32, blob: &[u8], rows: &[([f32; OBS_DIM], usize)]) -> (f64, f64) {
+/// (`σ¹ = −1` and `σ¹ = 1` are both east: `min(|Δ|, 2 − |Δ|)`). A
+/// recurrent policy is stepped along each sequence from the reset state,
+/// the float actor and the blob each carrying their own state, so the
+/// error includes whatever the int8 state drifts.
+pub fn action_error(actor: &ActorF32, blob: &[u8], rec: &Recorded) -> (f64, f64) {
     let p = BlobPolicy::from_bytes(blob).expect("a blob just written");
     let mut s = Scratch::new();
+    let mut states: std::collections::HashMap<usize, ([f32; GRU_HIDDEN], State)> =
+        Default::default();
     let (mut max, mut sum, mut n) = (0.0f64, 0.0f64, 0usize);
-    for (o, g) in rows {
-        let a = actor.forward(o, *g).action;
-        let b = p.act(o, *g, &mut s);
+    for ((o, g), seq) in rec.rows.iter().zip(&rec.seqs) {
+        let (fs, qs) = states
+            .entry(*seq)
+            .or_insert_with(|| ([0.0; GRU_HIDDEN], State::new()));
+        let a = actor.step(o, *g, fs).action;
+        let b = p.step(o, *g, &mut s, qs);
         for k in 0..a.len() {
             let mut d = (a[k] - b[k]).abs() as f64;
             if k == 0 {
@@ -144,7 +182,7 @@ pub fn export(o: &ExportOptions) -> Result<ExportReport, TrainError> {
     let sc = Scenario::load(o.scenario.as_deref().unwrap_or(&cfg.scenario))
         .map_err(|e| TrainError::Config(e.to_string()))?;
     let calib = record_rollouts(&sc, &actor, o.calibration_episodes as usize, o.seed)?;
-    let blob = quantize_to_blob(&actor, &calib).map_err(|e| TrainError::Io(e.to_string()))?;
+    let blob = quantize_to_blob(&actor, &calib.rows).map_err(|e| TrainError::Io(e.to_string()))?;
     let out = o.out.clone().unwrap_or_else(|| o.dir.join("policy.blob"));
     write_atomic(&out, &blob).map_err(|e| TrainError::Io(format!("{}: {e}", out.display())))?;
     let test = record_rollouts(
@@ -161,8 +199,8 @@ pub fn export(o: &ExportOptions) -> Result<ExportReport, TrainError> {
         bytes: blob.len(),
         parameters: info.parameters,
         macs: info.macs,
-        calibration_rows: calib.len(),
-        test_rows: test.len(),
+        calibration_rows: calib.rows.len(),
+        test_rows: test.rows.len(),
         action_abs_error_max: max,
         action_abs_error_mean: mean,
         mlp_input_absmax: parsed.payload().in_scale * 127.0,

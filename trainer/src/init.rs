@@ -13,7 +13,7 @@ use rand_distr::StandardNormal;
 pub fn gain_for(name: &str) -> f64 {
     if name.starts_with("actor.head.") {
         0.01
-    } else if name.ends_with(".out.weight") || name.contains(".gate.") {
+    } else if name.ends_with(".out.weight") || name.contains(".gate.") || name.contains(".gru_") {
         1.0
     } else {
         std::f64::consts::SQRT_2

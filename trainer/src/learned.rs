@@ -5,7 +5,7 @@
 
 use std::path::Path;
 use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
-use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch};
+use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch, State};
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::baselines::Policy;
 use swarmpilot_sim::grouping::{GroupNumbering, Grouper, HeuristicGrouper, OneGroup, Shaped};
@@ -42,6 +42,10 @@ pub struct LearnedPolicy {
     scratch: Scratch,
     /// The observation encoding the policy was trained on.
     fault_claims: bool,
+    /// A recurrent policy's state per env and UAV, reset at every episode
+    /// start (empty rows for a feed-forward policy).
+    memory: Vec<Vec<State>>,
+    recurrent: bool,
 }
 
 impl std::fmt::Debug for LearnedPolicy {
@@ -59,6 +63,8 @@ impl LearnedPolicy {
         let grouper = shaped(grouper, actor.groups, actor.numbering);
         LearnedPolicy {
             fault_claims: actor.flags.fault_claims,
+            recurrent: actor.recurrent(),
+            memory: Vec::new(),
             name,
             weights: Weights::Float(Box::new(actor)),
             grouper,
@@ -83,6 +89,8 @@ impl LearnedPolicy {
         };
         Ok(LearnedPolicy {
             fault_claims: p.info().flags.fault_claims,
+            recurrent: p.recurrent(),
+            memory: Vec::new(),
             name,
             weights: Weights::Blob(bytes),
             grouper,
@@ -131,6 +139,16 @@ impl Policy for LearnedPolicy {
             self.groups.resize(e + 1, Vec::new());
         }
         self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
+        if self.memory.len() <= e {
+            self.memory.resize(e + 1, Vec::new());
+        }
+        // A recurrent policy starts every episode from the reset state.
+        let n = if self.recurrent {
+            self.groups[e].len()
+        } else {
+            0
+        };
+        self.memory[e] = vec![State::new(); n];
         let source = self.grouper.last_outcome().source.name().to_string();
         *self.sources.entry(source).or_insert(0) += 1;
     }
@@ -146,11 +164,20 @@ impl Policy for LearnedPolicy {
             .zip(out.chunks_exact_mut(ACTION_DIM))
             .enumerate();
         let label = |j: usize| groups.get(j).copied().unwrap_or(0) as usize;
+        let nu = obs.len() / OBS_DIM;
+        if self.memory.len() <= e {
+            self.memory.resize(e + 1, Vec::new());
+        }
+        let memory = &mut self.memory[e];
+        if memory.len() < nu {
+            memory.resize(nu, State::new());
+        }
         match &self.weights {
             Weights::Float(actor) => {
                 for (j, (o, a)) in rows {
                     let o: &[f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-                    a.copy_from_slice(&actor.forward(o, label(j)).action);
+                    let s = memory[j].values_mut();
+                    a.copy_from_slice(&actor.step(o, label(j), s).action);
                 }
             }
             Weights::Blob(bytes) => {
@@ -158,7 +185,7 @@ impl Policy for LearnedPolicy {
                 let p = BlobPolicy::from_bytes(bytes).expect("validated blob");
                 for (j, (o, a)) in rows {
                     let o: &[f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-                    a.copy_from_slice(&p.act(o, label(j), &mut self.scratch));
+                    a.copy_from_slice(&p.step(o, label(j), &mut self.scratch, &mut memory[j]));
                 }
             }
         }

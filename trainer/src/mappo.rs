@@ -141,6 +141,11 @@ pub fn make_grouper(
     }))
 }
 
+/// Whether a config trains the recurrent actor.
+pub fn recurrent(cfg: &TrainConfig) -> bool {
+    cfg.policy == crate::config::PolicyKind::Gru
+}
+
 /// The actor flags a config trains with.
 pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
     let f = cfg.effective_features();
@@ -193,6 +198,19 @@ struct Minibatch {
     states: Tensor,
     returns: Tensor,
     old_values: Tensor,
+    /// The recurrent actor's chunks: the GRU state each chunk starts from
+    /// `[C·N_u, H]` and the reset mask `[L, C·N_u]` (rows time-major:
+    /// [`chunk_rows`]); `None` for the feed-forward actor.
+    memory: Option<(Tensor, Tensor)>,
+}
+
+/// The rows (`t·E + e`) of the chunks `(e, t0)` of `len` steps, time-major:
+/// step 0 of every chunk, then step 1, … (the order the recurrent actor's
+/// pass reads, [`CandleActor::forward_recurrent`]).
+fn chunk_rows(chunks: &[(usize, usize)], len: usize, envs: usize) -> Vec<usize> {
+    (0..len)
+        .flat_map(|k| chunks.iter().map(move |&(e, t0)| (t0 + k) * envs + e))
+        .collect()
 }
 
 impl MappoTrainer {
@@ -205,6 +223,18 @@ impl MappoTrainer {
             .map_err(|e| TrainError::Config(e.to_string()))?;
         env.set_fault_claims(cfg.fault_claims);
         let t = scenario.world.episode_steps as usize;
+        let rollout_len = if cfg.rollout_steps == 0 {
+            t
+        } else {
+            cfg.rollout_steps
+        };
+        if recurrent(&cfg) && rollout_len % cfg.data_chunk_length != 0 {
+            return Err(TrainError::Config(format!(
+                "config: data_chunk_length {} must divide the rollout length {rollout_len} \
+                 (rollout_steps, or the episode length of {})",
+                cfg.data_chunk_length, scenario.name
+            )));
+        }
         if cfg.rollout_steps != 0 && cfg.rollout_steps < t {
             // Rollouts start fresh episodes: a shorter one would never
             // finish an episode, and the budget would never be spent.
@@ -216,7 +246,8 @@ impl MappoTrainer {
         let dev = Device::Cpu;
         let features = cfg.effective_features();
         let actor_vars = VarMap::new();
-        let mut actor = CandleActor::new(&actor_vars, actor_flags(&cfg), &dev)?;
+        let mut actor =
+            CandleActor::with_memory(&actor_vars, actor_flags(&cfg), recurrent(&cfg), &dev)?;
         actor.kernels = cfg.kernels;
         actor_vars.get(
             ACTION_DIM,
@@ -391,7 +422,51 @@ impl MappoTrainer {
             states: Tensor::from_vec(states, (n, sd), &dev)?,
             returns: Tensor::from_vec(ret, n, &dev)?,
             old_values: Tensor::from_vec(oldv, n, &dev)?,
+            memory: None,
         })
+    }
+
+    /// [`MappoTrainer::gather`] for the recurrent actor: the chunks `(e,
+    /// t0)` of `data_chunk_length` steps, rows time-major, with each
+    /// chunk's initial GRU state (stored by the rollout) and reset mask (0
+    /// at a step whose previous step ended the episode).
+    fn gather_chunks(
+        &self,
+        p: &Prepared,
+        chunks: &[(usize, usize)],
+    ) -> Result<Minibatch, TrainError> {
+        let r = &p.rollout;
+        let (len, e_n, nu) = (self.cfg.data_chunk_length, r.envs, self.env.n_agents());
+        let rows = chunk_rows(chunks, len, e_n);
+        let mut mb = self.gather(r, &rows, &p.adv, &p.raw_adv, &p.returns_n, &p.values_n)?;
+        let h = swarmpilot_runtime::actor::GRU_HIDDEN;
+        let mut h0 = Vec::with_capacity(chunks.len() * nu * h);
+        for &(e, t0) in chunks {
+            let a0 = (t0 * e_n + e) * nu;
+            h0.extend_from_slice(&r.hidden[a0 * h..(a0 + nu) * h]);
+        }
+        let mut keep = Vec::with_capacity(len * chunks.len() * nu);
+        for k in 0..len {
+            for &(e, t0) in chunks {
+                let reset = k > 0 && r.dones[(t0 + k - 1) * e_n + e];
+                keep.extend(std::iter::repeat_n(if reset { 0.0f32 } else { 1.0 }, nu));
+            }
+        }
+        let dev = Device::Cpu;
+        let c = chunks.len() * nu;
+        mb.memory = Some((
+            Tensor::from_vec(h0, (c, h), &dev)?,
+            Tensor::from_vec(keep, (len, c), &dev)?,
+        ));
+        Ok(mb)
+    }
+
+    /// The chunks `(e, t0)` of a rollout of `steps` steps of `envs` envs.
+    fn chunks(&self, steps: usize, envs: usize) -> Vec<(usize, usize)> {
+        let len = self.cfg.data_chunk_length;
+        (0..steps / len)
+            .flat_map(|c| (0..envs).map(move |e| (e, c * len)))
+            .collect()
     }
 
     /// Steps 1–3: fresh episodes, one rollout, values, GAE, targets.
@@ -475,7 +550,14 @@ impl MappoTrainer {
         let features = cfg.effective_features();
         let nu = self.env.n_agents();
         // Actor: (15) − entropy + λ·(21).
-        let out = self.actor.forward(&mb.obs, &mb.graph, &mb.groups_t)?;
+        let out = match &mb.memory {
+            Some((h0, keep)) => {
+                self.actor
+                    .forward_recurrent(&mb.obs, &mb.graph, &mb.groups_t, h0, keep)?
+                    .0
+            }
+            None => self.actor.forward(&mb.obs, &mb.graph, &mb.groups_t)?,
+        };
         let logp = gaussian_log_prob(&mb.actions, &out.mean, self.log_std.as_tensor())?;
         let log_ratio = logp.sub(&mb.old_log_probs)?;
         let pg = clipped_surrogate_loss(&log_ratio, &mb.adv_agents, cfg.clip)?;
@@ -552,17 +634,25 @@ impl MappoTrainer {
         let rows_total = p.rollout.steps * p.rollout.envs;
         let rows = agent_samples.div_ceil(nu).clamp(1, rows_total);
         let idx: Vec<usize> = (0..rows).collect();
+        let all_chunks = self.chunks(p.rollout.steps, p.rollout.envs);
+        let n_chunks = rows
+            .div_ceil(self.cfg.data_chunk_length)
+            .clamp(1, all_chunks.len());
         let mut times = Vec::with_capacity(reps);
         for i in 0..=reps {
             let t0 = Instant::now();
-            let mb = self.gather(
-                &p.rollout,
-                &idx,
-                &p.adv,
-                &p.raw_adv,
-                &p.returns_n,
-                &p.values_n,
-            )?;
+            let mb = if self.actor.recurrent() {
+                self.gather_chunks(&p, &all_chunks[..n_chunks])?
+            } else {
+                self.gather(
+                    &p.rollout,
+                    &idx,
+                    &p.adv,
+                    &p.raw_adv,
+                    &p.returns_n,
+                    &p.values_n,
+                )?
+            };
             self.update_minibatch(&mb, false)?;
             if i > 0 {
                 times.push(t0.elapsed().as_secs_f64());
@@ -597,13 +687,33 @@ impl MappoTrainer {
         let rows_total = t_len * e_n;
         let mut order: Vec<usize> = (0..rows_total).collect();
         let mb_size = rows_total.div_ceil(cfg.minibatches);
+        // The recurrent actor's minibatches are whole chunks (on-policy
+        // MAPPO's recurrent generator): `minibatches` sets of chunks.
+        let mut chunks = self.chunks(t_len, e_n);
+        let chunks_per_mb = chunks.len().div_ceil(cfg.minibatches).max(1);
         let (mut pl, mut vl, mut cl, mut kl, mut cf, mut gn, mut k) =
             (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0usize);
         let mut cos = GroupCosines::default();
+        let batches = if self.actor.recurrent() {
+            chunks.len().div_ceil(chunks_per_mb)
+        } else {
+            rows_total.div_ceil(mb_size)
+        };
         for epoch in 0..cfg.epochs {
-            order.shuffle(&mut self.rng);
-            for rows in order.chunks(mb_size) {
-                let mb = self.gather(r, rows, &p.adv, &p.raw_adv, &p.returns_n, &p.values_n)?;
+            if self.actor.recurrent() {
+                chunks.shuffle(&mut self.rng);
+            } else {
+                order.shuffle(&mut self.rng);
+            }
+            for b in 0..batches {
+                let mb = if self.actor.recurrent() {
+                    let set =
+                        &chunks[b * chunks_per_mb..((b + 1) * chunks_per_mb).min(chunks.len())];
+                    self.gather_chunks(&p, set)?
+                } else {
+                    let rows = &order[b * mb_size..((b + 1) * mb_size).min(rows_total)];
+                    self.gather(r, rows, &p.adv, &p.raw_adv, &p.returns_n, &p.values_n)?
+                };
                 // The diagnostics on the first epoch: the rollout's policy.
                 let s = self.update_minibatch(&mb, epoch == 0)?;
                 cos.add(s.cos);
@@ -721,7 +831,7 @@ pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
         ));
     }
     let vm = VarMap::new();
-    let actor = CandleActor::new(&vm, actor_flags(&cfg), &Device::Cpu)?;
+    let actor = CandleActor::with_memory(&vm, actor_flags(&cfg), recurrent(&cfg), &Device::Cpu)?;
     load_vars(path, &vm, &tensors, "")?;
     let mut a = actor.to_runtime()?;
     let sc = Scenario::load(&cfg.scenario).map_err(|e| ckpt_err(path, e.to_string()))?;

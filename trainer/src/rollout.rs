@@ -8,7 +8,7 @@ use crate::ppo::gaussian_log_prob;
 use candle_core::{Device, Result, Tensor};
 use rand::Rng;
 use rand_distr::StandardNormal;
-use swarmpilot_runtime::actor::ACTION_DIM;
+use swarmpilot_runtime::actor::{ACTION_DIM, GRU_HIDDEN};
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::env::Redundancy;
 use swarmpilot_sim::grouping::{Grouper, GroupingOutcome};
@@ -34,6 +34,10 @@ pub struct Rollout {
     pub graphs: EgoGraphRows,
     /// Group labels `[T][A]`.
     pub groups: Vec<u32>,
+    /// The recurrent actor's GRU state each step began from `[T][A][H]`
+    /// (`H = GRU_HIDDEN`; zeros at an episode's first step; empty for a
+    /// feed-forward actor): where each BPTT chunk starts.
+    pub hidden: Vec<f32>,
     /// Pre-squash actions `[T][A][2]` (what the log-probabilities are of).
     pub actions: Vec<f32>,
     /// Log-probabilities of `actions` under the behaviour policy `[T][A]`.
@@ -129,7 +133,9 @@ impl Collector {
     /// Runs `steps` steps of every env under `actor` with exploration noise
     /// `exp(log_std)`, drawing the noise from `rng`. The env must have been
     /// reset; it is left where the rollout ends (the next rollout goes on
-    /// from there).
+    /// from there). A recurrent actor starts from the zero state (the
+    /// rollout starts fresh episodes) and is reset wherever an episode
+    /// ends.
     pub fn collect(
         &mut self,
         env: &mut VecEnv,
@@ -159,6 +165,9 @@ impl Collector {
         };
         let mut state = vec![0.0f32; n_envs * sd];
         let mut env_actions = vec![0.0f32; agents * ACTION_DIM];
+        let recurrent = actor.recurrent();
+        let mut hidden = vec![0.0f32; if recurrent { agents * GRU_HIDDEN } else { 0 }];
+        let keep = Tensor::ones((1, agents), candle_core::DType::F32, &dev)?;
         for t in 0..steps {
             let obs = env.observations().to_vec();
             let graph = if actor.flags.gcn_message {
@@ -171,7 +180,15 @@ impl Collector {
             };
             let obs_t = Tensor::from_vec(obs.clone(), (agents, OBS_DIM), &dev)?;
             let groups_t = Tensor::from_vec(self.groups.clone(), agents, &dev)?;
-            let mean = actor.forward(&obs_t, &graph, &groups_t)?.mean;
+            let mean = if recurrent {
+                let h = Tensor::from_slice(&hidden, (agents, GRU_HIDDEN), &dev)?;
+                let (out, next) = actor.forward_recurrent(&obs_t, &graph, &groups_t, &h, &keep)?;
+                r.hidden.extend_from_slice(&hidden);
+                hidden = next.flatten_all()?.to_vec1()?;
+                out.mean
+            } else {
+                actor.forward(&obs_t, &graph, &groups_t)?.mean
+            };
             let mu: Vec<f32> = mean.flatten_all()?.to_vec1()?;
             let u: Vec<f32> = mu
                 .iter()
@@ -209,6 +226,9 @@ impl Collector {
                 if let Some(m) = step.finished[e] {
                     r.finished.push(m);
                     reset.push(e);
+                }
+                if recurrent && (step.terminated[e] || step.truncated[e]) {
+                    hidden[e * nu * GRU_HIDDEN..(e + 1) * nu * GRU_HIDDEN].fill(0.0);
                 }
             }
             // Algorithm 1: groups are queried when an episode starts. An

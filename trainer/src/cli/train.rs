@@ -42,6 +42,15 @@ pub struct TrainArgs {
     /// θ = (tanh μ₀ + 1)·π) [config: action_head].
     #[arg(long, value_enum)]
     action_head: Option<crate::config::ActionHeadKind>,
+    /// The actor's body: `mlp` (feed-forward) or `gru` (recurrent, trained
+    /// with BPTT over chunks of `--data-chunk-length` steps) [config:
+    /// policy].
+    #[arg(long, value_enum)]
+    policy: Option<crate::config::PolicyKind>,
+    /// Steps per BPTT chunk of the recurrent actor [config:
+    /// data_chunk_length].
+    #[arg(long)]
+    data_chunk_length: Option<usize>,
     /// What the contrastive loss acts on: the last hidden layer, a
     /// projection head (SimCLR), the embedding rows (the literal reading)
     /// or the first hidden layer [config: contrast_target].
@@ -125,6 +134,12 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
     }
     if let Some(v) = a.action_head {
         c.action_head = v;
+    }
+    if let Some(v) = a.policy {
+        c.policy = v;
+    }
+    if let Some(v) = a.data_chunk_length {
+        c.data_chunk_length = v;
     }
     if let Some(v) = a.contrast_target {
         c.contrast_target = v;

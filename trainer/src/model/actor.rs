@@ -19,8 +19,9 @@ use super::{linear, Dense};
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::{
-    aggregate, ego_graph, ActorF32, ActorFlags, Linear as RtLinear, ACTION_DIM, EMB_DIM,
-    GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
+    aggregate, ego_graph, ActorF32, ActorFlags, GruF32, Linear as RtLinear, ACTION_DIM, EMB_DIM,
+    GCN_HIDDEN, GCN_OUT, GRU_GATES, GRU_HIDDEN, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES,
+    NODE_FEAT,
 };
 use swarmpilot_runtime::obs::OBS_DIM;
 
@@ -196,14 +197,38 @@ pub struct CandleActor {
     l1: Dense,
     l2: Dense,
     head: Dense,
+    /// The recurrent actor's GRU: input and state weights, rows `[r; z; n]`.
+    gru: Option<(Dense, Dense)>,
+}
+
+/// `σ(x) = (tanh(x/2) + 1)/2`, the logistic function through `tanh` (whose
+/// backward candle has), equal to the runtime's `1/(1 + e^−x)` to rounding.
+fn sigmoid(x: &Tensor) -> Result<Tensor> {
+    x.affine(0.5, 0.0)?.tanh()?.affine(0.5, 0.5)
 }
 
 impl CandleActor {
     /// Creates the variables in `vm` (named `actor.*`), all zeros; fill them
     /// with [`CandleActor::load`] or an initialiser.
     pub fn new(vm: &VarMap, flags: ActorFlags, device: &Device) -> Result<Self> {
+        Self::with_memory(vm, flags, false, device)
+    }
+
+    /// [`CandleActor::new`], recurrent when `gru` (a GRU of
+    /// [`GRU_HIDDEN`] between the latent and the head, variables
+    /// `actor.gru_i.*` and `actor.gru_h.*`).
+    pub fn with_memory(vm: &VarMap, flags: ActorFlags, gru: bool, device: &Device) -> Result<Self> {
         let vb = VarBuilder::from_varmap(vm, DType::F32, device).pp("actor");
+        let gru = if gru {
+            Some((
+                linear(&vb, "gru_i", MLP_HIDDEN, GRU_GATES)?,
+                linear(&vb, "gru_h", GRU_HIDDEN, GRU_GATES)?,
+            ))
+        } else {
+            None
+        };
         Ok(CandleActor {
+            gru,
             flags,
             kernels: Kernels::default(),
             q1: linear(&vb, "gcn_q1", NODE_FEAT, GCN_HIDDEN)?,
@@ -243,15 +268,80 @@ impl CandleActor {
         attention::ego_attention(&h, &w2, graph, self.flags.self_after_softmax, kn)
     }
 
-    /// The forward pass for observations `[B, OBS_DIM]`, their ego graphs
-    /// and group labels `[B]` (u32; labels beyond the table use its last
-    /// row).
-    pub fn forward(
+    /// Whether the actor is recurrent.
+    pub fn recurrent(&self) -> bool {
+        self.gru.is_some()
+    }
+
+    /// The recurrent forward pass over `L = keep.dim(0)` steps of `S =
+    /// h0.dim(0)` sequences, rows time-major (`B = L·S` rows of
+    /// observations, graphs and labels, row `k·S + s` = step `k` of
+    /// sequence `s`): the encoder on all rows at once, then the GRU step by
+    /// step from the states `h0` `[S, GRU_HIDDEN]`, each state multiplied
+    /// by `keep[k]` `[S]` (0 where an episode starts at step `k`, else 1)
+    /// before step `k` reads it. The mean is read from each step's new
+    /// state; returns the pass and the states after the last step
+    /// (backpropagation runs through the whole sequence: BPTT). A
+    /// feed-forward actor ignores `h0` and `keep` and returns `h0`.
+    pub fn forward_recurrent(
         &self,
         obs: &Tensor,
         graph: &GraphBatch,
         groups: &Tensor,
-    ) -> Result<ActorForward> {
+        h0: &Tensor,
+        keep: &Tensor,
+    ) -> Result<(ActorForward, Tensor)> {
+        let (enc, latent) = self.encode(obs, graph, groups)?;
+        let Some((wi, wh)) = &self.gru else {
+            let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
+            return Ok((
+                ActorForward {
+                    mean,
+                    latent,
+                    ..enc
+                },
+                h0.clone(),
+            ));
+        };
+        let (steps, seqs) = (keep.dim(0)?, h0.dim(0)?);
+        let kn = self.kernels;
+        let gi = wi
+            .forward_with(&latent, Identity, kn)?
+            .reshape((steps, seqs, GRU_GATES))?;
+        let hh = GRU_HIDDEN;
+        let mut h = h0.clone();
+        let mut outs = Vec::with_capacity(steps);
+        for k in 0..steps {
+            h = h.broadcast_mul(&keep.get(k)?.unsqueeze(1)?)?;
+            let gh = wh.forward_with(&h, Identity, kn)?;
+            let gik = gi.get(k)?;
+            let r = sigmoid(&(gik.narrow(1, 0, hh)? + gh.narrow(1, 0, hh)?)?)?;
+            let z = sigmoid(&(gik.narrow(1, hh, hh)? + gh.narrow(1, hh, hh)?)?)?;
+            let n = (gik.narrow(1, 2 * hh, hh)? + r.mul(&gh.narrow(1, 2 * hh, hh)?)?)?.tanh()?;
+            // s' = (1 − z)·n + z·s = n + z·(s − n).
+            h = (&n + z.mul(&(&h - &n)?)?)?;
+            outs.push(h.clone());
+        }
+        let states = Tensor::cat(&outs, 0)?;
+        let mean = self.head.forward_with(&states, Identity, kn)?;
+        Ok((
+            ActorForward {
+                mean,
+                latent,
+                ..enc
+            },
+            h,
+        ))
+    }
+
+    /// The encoder's part of [`CandleActor::forward`]: the pass without its
+    /// mean, and the latent.
+    fn encode(
+        &self,
+        obs: &Tensor,
+        graph: &GraphBatch,
+        groups: &Tensor,
+    ) -> Result<(ActorForward, Tensor)> {
         let b = obs.dim(0)?;
         let msg = self.message(graph)?;
         let z = if self.flags.group_embedding {
@@ -266,13 +356,35 @@ impl CandleActor {
             .l1
             .forward_data_prefix(&x, Relu, OBS_DIM, self.kernels)?;
         let latent = self.l2.forward_with(&h1, Relu, self.kernels)?;
-        let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
-        Ok(ActorForward {
-            mean,
+        Ok((
+            ActorForward {
+                mean: latent.clone(),
+                latent: latent.clone(),
+                first_hidden: h1,
+                embedding: z,
+            },
             latent,
-            first_hidden: h1,
-            embedding: z,
-        })
+        ))
+    }
+
+    /// The forward pass for observations `[B, OBS_DIM]`, their ego graphs
+    /// and group labels `[B]` (u32; labels beyond the table use its last
+    /// row). A recurrent actor steps once from the zero state.
+    pub fn forward(
+        &self,
+        obs: &Tensor,
+        graph: &GraphBatch,
+        groups: &Tensor,
+    ) -> Result<ActorForward> {
+        if !self.recurrent() {
+            let (enc, latent) = self.encode(obs, graph, groups)?;
+            let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
+            return Ok(ActorForward { mean, ..enc });
+        }
+        let b = obs.dim(0)?;
+        let h0 = Tensor::zeros((b, GRU_HIDDEN), DType::F32, obs.device())?;
+        let keep = Tensor::ones((1, b), DType::F32, obs.device())?;
+        Ok(self.forward_recurrent(obs, graph, groups, &h0, &keep)?.0)
     }
 
     /// The weights as the runtime's reference actor.
@@ -300,6 +412,12 @@ impl CandleActor {
         a.l1 = lin(&self.l1)?;
         a.l2 = lin(&self.l2)?;
         a.head = lin(&self.head)?;
+        if let Some((wi, wh)) = &self.gru {
+            a.gru = Some(GruF32 {
+                wi: lin(wi)?,
+                wh: lin(wh)?,
+            });
+        }
         Ok(a)
     }
 
@@ -333,6 +451,10 @@ impl CandleActor {
         set(vm, "mlp_1", &a.l1)?;
         set(vm, "mlp_2", &a.l2)?;
         set(vm, "head", &a.head)?;
+        if let Some(g) = &a.gru {
+            set(vm, "gru_i", &g.wi)?;
+            set(vm, "gru_h", &g.wh)?;
+        }
         Ok(())
     }
 }
@@ -401,6 +523,66 @@ mod tests {
             // one loaded.
             assert_eq!(actor.to_runtime().unwrap(), reference);
         }
+    }
+
+    #[test]
+    fn recurrent_candle_actor_steps_as_the_runtime_reference() {
+        // Sequences of 6 steps for 40 agents, time-major, with episodes
+        // starting mid-sequence for some: the candle pass and the runtime's
+        // step by step agree on every mean and on the final states.
+        let dev = Device::Cpu;
+        let reference = swarmpilot_runtime::quant::random_recurrent_actor(7);
+        let mut vm = VarMap::new();
+        let actor = CandleActor::with_memory(&vm, reference.flags, true, &dev).unwrap();
+        CandleActor::load(&mut vm, &reference).unwrap();
+        assert_eq!(actor.to_runtime().unwrap(), reference);
+        let (steps, seqs) = (6usize, 40usize);
+        let data = synthetic_observations(11, steps * seqs);
+        let obs: Vec<f32> = data.iter().flat_map(|(o, _)| o.iter().copied()).collect();
+        let groups: Vec<u32> = data.iter().map(|(_, g)| *g as u32).collect();
+        let keep: Vec<f32> = (0..steps * seqs)
+            .map(|i| {
+                if i / seqs == 3 && i % 5 == 0 {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let h0: Vec<f32> = (0..seqs * GRU_HIDDEN)
+            .map(|i| ((i * 37) % 100) as f32 / 100.0 - 0.5)
+            .collect();
+        let graph = GraphBatch::from_obs(&obs, &dev).unwrap();
+        let (out, last) = actor
+            .forward_recurrent(
+                &Tensor::from_vec(obs, (steps * seqs, OBS_DIM), &dev).unwrap(),
+                &graph,
+                &Tensor::from_vec(groups, steps * seqs, &dev).unwrap(),
+                &Tensor::from_vec(h0.clone(), (seqs, GRU_HIDDEN), &dev).unwrap(),
+                &Tensor::from_vec(keep.clone(), (steps, seqs), &dev).unwrap(),
+            )
+            .unwrap();
+        let mean: Vec<Vec<f32>> = out.mean.to_vec2().unwrap();
+        let last: Vec<Vec<f32>> = last.to_vec2().unwrap();
+        let mut max_err = 0.0f32;
+        for s in 0..seqs {
+            let mut h = [0.0f32; GRU_HIDDEN];
+            h.copy_from_slice(&h0[s * GRU_HIDDEN..(s + 1) * GRU_HIDDEN]);
+            for k in 0..steps {
+                let i = k * seqs + s;
+                if keep[i] == 0.0 {
+                    h = [0.0; GRU_HIDDEN];
+                }
+                let r = reference.step(&data[i].0, data[i].1, &mut h);
+                for c in 0..ACTION_DIM {
+                    max_err = max_err.max((r.mean[c] - mean[i][c]).abs());
+                }
+            }
+            for (x, y) in h.iter().zip(&last[s]) {
+                max_err = max_err.max((x - y).abs());
+            }
+        }
+        assert!(max_err < 1e-5, "max |Δ| = {max_err}");
     }
 
     #[test]
