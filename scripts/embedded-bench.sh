@@ -5,6 +5,7 @@
 # cycle counter) over the golden records, divided by the MACs those
 # inferences perform (absent neighbours cost none); the same for the worst
 # case (every neighbour present, between swp_worst_start and swp_worst_end);
+# the recurrent policy's steps (between swp_rec_start and swp_rec_end);
 # the stack high-water mark (cortex-m-rt's paint-stack) and the firmware's
 # flash and RAM sizes.
 #
@@ -51,6 +52,9 @@ count() {
 }
 worst=$(count swp_worst_start swp_worst_end)
 read -r worst_insns worst_windows <<<"$worst"
+recurrent=$(count swp_rec_start swp_rec_end)
+read -r rec_insns rec_windows <<<"$recurrent"
+rec_macs=$(awk '$1 == "recurrent_macs_performed" { print $2 }' "$log")
 golden=$(count swp_bench_start swp_bench_end)
 read -r insns windows <<<"$golden"
 macs_done=$(awk '$1 == "macs_performed" { print $2 }' "$log")
@@ -80,6 +84,12 @@ ipm=$(awk -v a="$insns" -v b="$macs_done" 'BEGIN { printf "%.2f", a / b }')
 worst_per=$((worst_insns / worst_windows))
 worst_macs_per=$((worst_macs / worst_windows))
 worst_ipm=$(awk -v a="$worst_insns" -v b="$worst_macs" 'BEGIN { printf "%.2f", a / b }')
+# The recurrent policy's steps (encoder, GRU and head) over the golden
+# sequences.
+rec_per=$((rec_insns / rec_windows))
+rec_macs_per=$((rec_macs / rec_windows))
+rec_ipm=$(awk -v a="$rec_insns" -v b="$rec_macs" 'BEGIN { printf "%.2f", a / b }')
+rblob=$(stat -c %s runtime/tests/golden/recurrent.blob)
 cat <<JSON
-{"target": "cortex-m4 (qemu mps2-an386)", "inferences": $windows, "instructions_per_inference": $per, "macs": $macs, "instructions_per_mac": $ipm, "worst_instructions_per_inference": $worst_per, "worst_macs": $worst_macs_per, "worst_instructions_per_mac": $worst_ipm, "stack_bytes": $stack, "flash_bytes": $flash, "ram_bytes": $ram, "blob_bytes": $blob}
+{"target": "cortex-m4 (qemu mps2-an386)", "inferences": $windows, "instructions_per_inference": $per, "macs": $macs, "instructions_per_mac": $ipm, "worst_instructions_per_inference": $worst_per, "worst_macs": $worst_macs_per, "worst_instructions_per_mac": $worst_ipm, "recurrent_steps": $rec_windows, "recurrent_instructions_per_step": $rec_per, "recurrent_macs": $rec_macs_per, "recurrent_instructions_per_mac": $rec_ipm, "recurrent_blob_bytes": $rblob, "stack_bytes": $stack, "flash_bytes": $flash, "ram_bytes": $ram, "blob_bytes": $blob}
 JSON

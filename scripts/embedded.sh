@@ -3,7 +3,8 @@
 # under QEMU (mps2-an386, semihosting), checks the Arm int8 kernel against its
 # definition on 770 shapes (bin kernel_check), and that the actions the
 # firmware prints are bit-identical to the host's golden ones
-# (runtime/tests/golden/).
+# (runtime/tests/golden/: the feed-forward policy's, and the recurrent
+# policy's over sequences with its state carried).
 #
 # Usage: scripts/embedded.sh        (called by scripts/test.sh)
 set -euo pipefail
@@ -28,9 +29,10 @@ if ! timeout "$timeout_s" qemu-system-arm -machine mps2-an386 -cpu cortex-m4 -no
   cat "$out" >&2
   exit 1
 fi
-if ! diff <(grep -E '^[0-9a-f]{8} [0-9a-f]{8}$' "$out") runtime/tests/golden/expected.txt; then
+if ! diff <(grep -E '^[0-9a-f]{8} [0-9a-f]{8}$' "$out") \
+    <(cat runtime/tests/golden/expected.txt runtime/tests/golden/recurrent_expected.txt); then
   echo "embedded: Cortex-M4 actions differ from the host's" >&2
   exit 1
 fi
 n=$(grep -cE '^[0-9a-f]{8} [0-9a-f]{8}$' "$out")
-echo "embedded: $n actions bit-identical on Cortex-M4 (QEMU) and x86-64; $(grep stack_bytes "$out")"
+echo "embedded: $n actions bit-identical on Cortex-M4 (QEMU) and x86-64 ($(wc -l <runtime/tests/golden/recurrent_expected.txt) of them recurrent steps, the state carried over sequences of 8); $(grep stack_bytes "$out")"

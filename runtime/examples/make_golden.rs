@@ -9,11 +9,17 @@
 //! - `inputs.bin`: records of `OBS_DIM` little-endian `f32` then a
 //!   little-endian `u32` group label;
 //! - `expected.txt`: per record, the action's two `f32` as 8-digit hex bit
-//!   patterns, the format the firmware prints.
+//!   patterns, the format the firmware prints;
+//! - `recurrent.blob` and `recurrent_expected.txt`: the same for a recurrent
+//!   actor (format version 3) stepped over the same records as sequences of
+//!   `GOLDEN_SEQUENCE` steps, its state carried within each and reset at
+//!   each start.
 
 use std::path::PathBuf;
+use swarmpilot_runtime::policy::State;
 use swarmpilot_runtime::quant::{
-    golden_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
+    golden_actor, golden_recurrent_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
+    GOLDEN_SEQUENCE,
 };
 use swarmpilot_runtime::{Policy, Scratch};
 
@@ -45,6 +51,19 @@ fn main() {
         let a = policy.act(obs, *group, &mut s);
         expected.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
     }
+    let rblob = quantize_to_blob(&golden_recurrent_actor(), &calib).expect("quantise");
+    let rpolicy = Policy::from_bytes(&rblob).expect("valid blob");
+    let mut state = State::new();
+    let mut rexpected = String::new();
+    for (i, (obs, group)) in inputs.iter().enumerate() {
+        if i % GOLDEN_SEQUENCE == 0 {
+            state.reset();
+        }
+        let a = rpolicy.step(obs, *group, &mut s, &mut state);
+        rexpected.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
+    }
+    std::fs::write(dir.join("recurrent.blob"), &rblob).expect("write blob");
+    std::fs::write(dir.join("recurrent_expected.txt"), &rexpected).expect("write expected");
     std::fs::write(dir.join("policy.blob"), &blob).expect("write blob");
     std::fs::write(dir.join("inputs.bin"), &bin).expect("write inputs");
     std::fs::write(dir.join("expected.txt"), &expected).expect("write expected");

@@ -9,12 +9,24 @@
 #include <stdint.h>
 #include <stdlib.h>
 
+// Width of the recurrent actor's GRU state (on-policy MAPPO's rMAPPO
+// uses 64): the memory a UAV carries from step to step.
+#define GRU_HIDDEN 64
+
+// Rows of a GRU weight matrix: the reset, update and candidate gates
+// (`r`, `z`, `n`, in that order, as PyTorch's `nn.GRU`).
+#define GRU_GATES (3 * GRU_HIDDEN)
+
 // 64-bit words reserved for a loaded policy (1 KiB; checked against the
 // real size at compile time, for 32- and 64-bit targets).
 #define SWP_POLICY_WORDS 128
 
 // 64-bit words reserved for inference scratch space (256 bytes).
 #define SWP_SCRATCH_WORDS 32
+
+// 64-bit words of one UAV's recurrent state (256 bytes: the runtime's
+// `GRU_HIDDEN` = 64 `f32`).
+#define SWP_STATE_WORDS 32
 
 // Values of one observation vector (the runtime's `OBS_DIM`).
 #define SWP_OBS_DIM 46
@@ -30,6 +42,23 @@
 
 // Values of one action: `σ¹ ∈ [−1, 1]` (heading), `σ² ∈ [0, 1]` (speed).
 #define SWP_ACTION_DIM 2
+
+// The format version of a feed-forward policy's blob.
+#define FEED_FORWARD_VERSION 2
+
+// Weights and biases of the recurrent actor's GRU.
+#define GRU_PARAMETERS ((GRU_GATES * (MLP_HIDDEN + GRU_HIDDEN)) + (2 * GRU_GATES))
+
+// Multiply-accumulates of the recurrent actor's GRU per step.
+#define GRU_MACS (GRU_GATES * (MLP_HIDDEN + GRU_HIDDEN))
+
+// The scale of the recurrent actor's int8 state: a GRU state lies in
+// `[−1, 1]`.
+#define STATE_SCALE (1.0 / 127.0)
+
+// Steps per sequence of the recurrent golden vectors: the state is reset
+// at every record whose index is a multiple of this.
+#define GOLDEN_SEQUENCE 8
 
 // Status codes of every function (0: success).
 typedef enum SwpStatus {
@@ -109,6 +138,14 @@ typedef struct SwpScratch {
   uint64_t opaque[SWP_SCRATCH_WORDS];
 } SwpScratch;
 
+// One UAV's memory for a recurrent policy ([`swp_step`]), 8-byte
+// aligned. Opaque: reset it with [`swp_state_reset`] before the first
+// step and at every mission start; a feed-forward policy never reads it.
+typedef struct SwpState {
+  // Opaque words.
+  uint64_t opaque[SWP_STATE_WORDS];
+} SwpState;
+
 
 
 #ifdef __cplusplus
@@ -173,6 +210,38 @@ enum SwpStatus swp_act(const struct SwpPolicy *policy,
                        uint32_t group,
                        struct SwpScratch *scratch,
                        float *action_out);
+
+// Resets `*state` to what a UAV remembers at its start (zeros): before its
+// first [`swp_step`] and at every mission start.
+//
+// # Safety
+// `state` must point to a writable [`SwpState`].
+enum SwpStatus swp_state_reset(struct SwpState *state);
+
+// Writes to `*len_out` the values of recurrent state the loaded policy
+// carries per UAV: 0 for a feed-forward policy (then [`swp_step`] equals
+// [`swp_act`]), 64 for a recurrent one.
+//
+// # Safety
+// `policy` must point to an [`SwpPolicy`] (loaded or not) and `len_out`
+// to a writable `u32`.
+enum SwpStatus swp_policy_state_len(const struct SwpPolicy *policy, uint32_t *len_out);
+
+// One step of the policy for one UAV: [`swp_act`] with the UAV's
+// recurrent `state` (reset with [`swp_state_reset`] at its start), which a
+// recurrent policy reads and updates. Fly every policy with this: a
+// feed-forward one leaves the state alone.
+//
+// # Safety
+// As [`swp_act`], and `state` must point to a writable [`SwpState`] that
+// [`swp_state_reset`] initialised (a state holding non-finite values gives
+// non-finite actions, never undefined behaviour).
+enum SwpStatus swp_step(const struct SwpPolicy *policy,
+                        const float *obs,
+                        uint32_t group,
+                        struct SwpScratch *scratch,
+                        struct SwpState *state,
+                        float *action_out);
 
 #ifdef __cplusplus
 }  // extern "C"

@@ -452,17 +452,34 @@ pub fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + libm::expf(-x))
 }
 
+/// One unit of the GRU update: from the reset and update gates'
+/// pre-activations (`r_pre = W_ir·x + b_ir + W_hr·s + b_hr`, `z_pre`
+/// likewise), the candidate's input part `gi_n = W_in·x + b_in` and state
+/// part `gh_n = W_hn·s + b_hn`, the unit's new state
+/// `(1 − z)·n + z·s` with `n = tanh(gi_n + r·gh_n)`. Both the `f32`
+/// reference ([`gru_update`]) and the int8 cell ([`crate::policy`]) compute
+/// their state with this function.
+#[inline]
+pub fn gru_unit(r_pre: f32, z_pre: f32, gi_n: f32, gh_n: f32, s: f32) -> f32 {
+    let r = sigmoid(r_pre);
+    let z = sigmoid(z_pre);
+    let n = libm::tanhf(gi_n + r * gh_n);
+    (1.0 - z) * n + z * s
+}
+
 /// The GRU update from the gate pre-activations of the input (`gi`, bias
 /// included) and of the state (`gh`, bias included), rows `[r; z; n]`:
-/// writes `s'` over `s`. The int8 cell ([`crate::policy`]) computes its
-/// pre-activations with integer products and calls this same function.
+/// writes `s'` over `s` ([`gru_unit`] per unit).
 pub fn gru_update(gi: &[f32; GRU_GATES], gh: &[f32; GRU_GATES], s: &mut [f32; GRU_HIDDEN]) {
     const H: usize = GRU_HIDDEN;
     for (k, sk) in s.iter_mut().enumerate() {
-        let r = sigmoid(gi[k] + gh[k]);
-        let z = sigmoid(gi[H + k] + gh[H + k]);
-        let n = libm::tanhf(gi[2 * H + k] + r * gh[2 * H + k]);
-        *sk = (1.0 - z) * n + z * *sk;
+        *sk = gru_unit(
+            gi[k] + gh[k],
+            gi[H + k] + gh[H + k],
+            gi[2 * H + k],
+            gh[2 * H + k],
+            *sk,
+        );
     }
 }
 

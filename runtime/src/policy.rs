@@ -17,7 +17,7 @@
 //! on x86-64 and on a Cortex-M4.
 
 use crate::actor::{
-    aggregate, aggregate_row, attention_message, ego_graph, gru_update, mlp_input, trained_row,
+    aggregate, aggregate_row, attention_message, ego_graph, gru_unit, mlp_input, trained_row,
     ActorFlags, EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, GRU_GATES, GRU_HIDDEN, G_MAX,
     MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
 };
@@ -849,7 +849,11 @@ impl<'a> Policy<'a> {
     }
 
     /// The GRU step on the latent in `s` (the last [`Policy::mean`]'s
-    /// encoder), updating `state`, and the head on the new state.
+    /// encoder), updating `state`, and the head on the new state. Never
+    /// inlined: its gate buffers then live in a frame of their own, beside
+    /// the encoder's (whose message is the deepest part of an inference),
+    /// not on top of it, and not in a feed-forward policy's frames at all.
+    #[inline(never)]
     fn recurrent_mean(&self, s: &Scratch, state: &mut State) -> [f32; ACTION_DIM] {
         let Some(g) = &self.gru else {
             return self.head(&s.h2);
@@ -864,22 +868,48 @@ impl<'a> Policy<'a> {
             // compiler drop the per-element bounds checks).
             return [0.0; ACTION_DIM];
         }
-        let mut gi = [0.0f32; GRU_GATES];
-        let h2 = &s.h2;
-        matvec_i8_fixed_each::<GRU_GATES, MLP_HIDDEN, _, _>(
-            wi.weight,
-            |c| h2[c],
-            |o, acc| gi[o] = acc as f32 * f32_at(wi.dequant, o) + f32_at(wi.bias, o),
-        );
-        let mut gh = [0.0f32; GRU_GATES];
+        // Gate by gate (rows [r; z; n] are three blocks of GRU_HIDDEN rows):
+        // three buffers of GRU_HIDDEN values instead of two of GRU_GATES.
+        const H: usize = GRU_HIDDEN;
         let inv = self.inv_state;
-        let st = &state.s;
-        matvec_i8_fixed_each::<GRU_GATES, GRU_HIDDEN, _, _>(
-            wh.weight,
-            |c| quantize(st[c], inv),
-            |o, acc| gh[o] = acc as f32 * f32_at(wh.dequant, o) + f32_at(wh.bias, o),
+        let hq: [i8; H] = core::array::from_fn(|c| quantize(state.s[c], inv));
+        let h2 = &s.h2;
+        let block_i = |b: usize| wi.weight.get(b * H * MLP_HIDDEN..).unwrap_or(&[]);
+        let block_h = |b: usize| wh.weight.get(b * H * H..).unwrap_or(&[]);
+        let deq = |l: &GcnLayer<'_>, o: usize, acc: i32| {
+            acc as f32 * f32_at(l.dequant, o) + f32_at(l.bias, o)
+        };
+        // The reset and update gates' pre-activations, input and state
+        // parts summed.
+        let mut r_pre = [0.0f32; H];
+        let mut z_pre = [0.0f32; H];
+        for (b, pre) in [(0usize, &mut r_pre), (1, &mut z_pre)] {
+            matvec_i8_fixed_each::<H, MLP_HIDDEN, _, _>(
+                block_i(b),
+                |c| h2[c],
+                |o, acc| pre[o] = deq(wi, b * H + o, acc),
+            );
+            matvec_i8_fixed_each::<H, H, _, _>(
+                block_h(b),
+                |c| hq[c],
+                |o, acc| pre[o] += deq(wh, b * H + o, acc),
+            );
+        }
+        // The candidate: its input part, then its state part, unit by
+        // unit into the new state (the kernel reads `hq`, the state's
+        // quantised copy, before any unit is written).
+        let mut gi_n = [0.0f32; H];
+        matvec_i8_fixed_each::<H, MLP_HIDDEN, _, _>(
+            block_i(2),
+            |c| h2[c],
+            |o, acc| gi_n[o] = deq(wi, 2 * H + o, acc),
         );
-        gru_update(&gi, &gh, &mut state.s);
+        let st = &mut state.s;
+        matvec_i8_fixed_each::<H, H, _, _>(
+            block_h(2),
+            |c| hq[c],
+            |o, acc| st[o] = gru_unit(r_pre[o], z_pre[o], gi_n[o], deq(wh, 2 * H + o, acc), st[o]),
+        );
         let q: [i8; GRU_HIDDEN] = core::array::from_fn(|c| quantize(state.s[c], inv));
         self.head(&q)
     }

@@ -383,6 +383,20 @@ pub fn golden_actor() -> ActorF32 {
     a
 }
 
+/// The recurrent actor of the golden vectors
+/// (`runtime/tests/golden/recurrent.blob`): [`random_recurrent_actor`] of
+/// [`GOLDEN_SEED`] with the velocity head; its calibration set is the
+/// feed-forward one's.
+pub fn golden_recurrent_actor() -> ActorF32 {
+    let mut a = random_recurrent_actor(GOLDEN_SEED);
+    a.flags.head = crate::actor::ActionHead::Velocity;
+    a
+}
+
+/// Steps per sequence of the recurrent golden vectors: the state is reset
+/// at every record whose index is a multiple of this.
+pub const GOLDEN_SEQUENCE: usize = 8;
+
 /// A randomly initialised actor (uniform Glorot, seeded): for tests,
 /// golden vectors and benchmarks.
 pub fn random_actor(seed: u64) -> ActorF32 {

@@ -2,14 +2,18 @@
 //! golden seed, and this host computes the committed actions from it bit
 //! for bit (the firmware under QEMU is checked against the same file).
 
+use swarmpilot_runtime::policy::State;
 use swarmpilot_runtime::quant::{
-    golden_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
+    golden_actor, golden_recurrent_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
+    GOLDEN_SEQUENCE,
 };
 use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
 
 const BLOB: &[u8] = include_bytes!("golden/policy.blob");
 const INPUTS: &[u8] = include_bytes!("golden/inputs.bin");
 const EXPECTED: &str = include_str!("golden/expected.txt");
+const RECURRENT_BLOB: &[u8] = include_bytes!("golden/recurrent.blob");
+const RECURRENT_EXPECTED: &str = include_str!("golden/recurrent_expected.txt");
 
 #[test]
 fn quantiser_output_is_stable() {
@@ -41,4 +45,35 @@ fn host_actions_match_the_golden_bits() {
         got.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
     }
     assert_eq!(got, EXPECTED);
+}
+
+#[test]
+fn the_recurrent_golden_blob_is_stable_and_its_sequences_match() {
+    let blob = quantize_to_blob(
+        &golden_recurrent_actor(),
+        &synthetic_observations(GOLDEN_SEED + 1, 512),
+    )
+    .unwrap();
+    assert_eq!(
+        blob, RECURRENT_BLOB,
+        "the quantiser or the format changed: regenerate with make_golden and review"
+    );
+    let p = Policy::from_bytes(RECURRENT_BLOB).unwrap();
+    assert!(p.recurrent());
+    let (mut s, mut st) = (Scratch::new(), State::new());
+    let rec = 4 * (OBS_DIM + 1);
+    let mut got = String::new();
+    for (i, r) in INPUTS.chunks_exact(rec).enumerate() {
+        if i % GOLDEN_SEQUENCE == 0 {
+            st.reset();
+        }
+        let mut obs = [0.0f32; OBS_DIM];
+        for (k, v) in obs.iter_mut().enumerate() {
+            *v = f32::from_le_bytes(r[4 * k..4 * k + 4].try_into().unwrap());
+        }
+        let g = u32::from_le_bytes(r[4 * OBS_DIM..].try_into().unwrap());
+        let a = p.step(&obs, g as usize, &mut s, &mut st);
+        got.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
+    }
+    assert_eq!(got, RECURRENT_EXPECTED);
 }

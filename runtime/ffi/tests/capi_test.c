@@ -105,6 +105,43 @@ int main(int argc, char **argv)
     CHECK(action[0] >= -1.0f && action[0] <= 1.0f && action[1] >= 0.0f && action[1] <= 1.0f);
     CHECK(swp_act(&policy, NULL, 1, &scratch, action) == SWP_STATUS_INVALID_ARGUMENT);
 
+    /* A feed-forward policy carries no state; swp_step equals swp_act. */
+    static SwpState state;
+    uint32_t state_len = 99;
+    CHECK(swp_policy_state_len(&policy, &state_len) == SWP_STATUS_OK && state_len == 0);
+    CHECK(swp_state_reset(&state) == SWP_STATUS_OK);
+    float stepped[SWP_ACTION_DIM];
+    CHECK(swp_step(&policy, obs, 1, &scratch, &state, stepped) == SWP_STATUS_OK);
+    CHECK(memcmp(stepped, action, sizeof action) == 0);
+    CHECK(swp_step(&policy, obs, 1, &scratch, NULL, stepped) == SWP_STATUS_INVALID_ARGUMENT);
+    CHECK(swp_state_reset(NULL) == SWP_STATUS_INVALID_ARGUMENT);
+    CHECK(swp_policy_state_len(&none, &state_len) == SWP_STATUS_NOT_LOADED);
+
+    /* The recurrent golden blob: one state per UAV, reset at each sequence
+       start (every 8 records), the same bits as the Rust host. */
+    size_t rblob_len = 0, rexp_len = 0;
+    snprintf(path, sizeof path, "%s/recurrent.blob", argv[1]);
+    unsigned char *rblob = read_file(path, &rblob_len);
+    snprintf(path, sizeof path, "%s/recurrent_expected.txt", argv[1]);
+    char *rexpected = (char *)read_file(path, &rexp_len);
+    if (!rblob || !rexpected) { fprintf(stderr, "cannot read recurrent golden files\n"); return 2; }
+    static SwpPolicy recurrent;
+    CHECK(swp_policy_load(rblob, rblob_len, &recurrent) == SWP_STATUS_OK);
+    CHECK(swp_policy_state_len(&recurrent, &state_len) == SWP_STATUS_OK && state_len == 64);
+    cursor = rexpected;
+    for (size_t r = 0; r * rec < in_len; r++) {
+        uint32_t group;
+        if (r % 8 == 0) CHECK(swp_state_reset(&state) == SWP_STATUS_OK);
+        memcpy(obs, inputs + r * rec, 4 * SWP_OBS_DIM);
+        memcpy(&group, inputs + r * rec + 4 * SWP_OBS_DIM, 4);
+        CHECK(swp_step(&recurrent, obs, group, &scratch, &state, action) == SWP_STATUS_OK);
+        snprintf(line, sizeof line, "%08x %08x\n", bits(action[0]), bits(action[1]));
+        CHECK(strncmp(cursor, line, strlen(line)) == 0);
+        cursor += strlen(line);
+    }
+
+    free(rblob);
+    free(rexpected);
     free(flipped);
     free(blob);
     free(inputs);
