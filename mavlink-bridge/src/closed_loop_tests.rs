@@ -51,6 +51,21 @@ fn fly(
     drop_every: usize,
     limit_s: f32,
 ) -> (BridgeReport, SitlReport) {
+    fly_then(sc, seed, blob, cfg, sitl_cfg, drop_every, limit_s, |_| {})
+}
+
+/// [`fly`], handing the bridge to `after` when it ends.
+#[allow(clippy::too_many_arguments)]
+fn fly_then(
+    sc: &Scenario,
+    seed: u64,
+    blob: &[u8],
+    cfg: &BridgeConfig,
+    sitl_cfg: SitlConfig,
+    drop_every: usize,
+    limit_s: f32,
+    after: impl FnOnce(&mut Bridge<'_>),
+) -> (BridgeReport, SitlReport) {
     let policy = Policy::from_bytes(blob).unwrap();
     let mut bridge = Bridge::new(&policy, sc, seed, cfg);
     let mut sitl = Sitl::new(sc, seed, sitl_cfg);
@@ -99,7 +114,9 @@ fn fly(
         }
     }
     let outcome = bridge.outcome(status, false);
-    (bridge.report(outcome, &[]), sitl.report())
+    let report = bridge.report(outcome, &[]);
+    after(&mut bridge);
+    (report, sitl.report())
 }
 
 /// Whether the ray east from `p` meets one of the zones of `sc`.
@@ -289,4 +306,64 @@ fn a_fence_the_vehicle_cannot_store_fails_at_once_with_the_reason() {
         1,
         "a refusal for want of space is not retried"
     );
+}
+
+#[test]
+fn a_recurrent_policy_flies_with_a_memory_per_vehicle_kept_in_the_state_file() {
+    use swarmpilot_runtime::quant::random_recurrent_actor;
+    let sc = Scenario::load("3x8").unwrap();
+    let mut a = random_recurrent_actor(3);
+    a.flags.head = ActionHead::Velocity;
+    let blob = quantize_to_blob(&a, &synthetic_observations(1, 64)).unwrap();
+    let dir = std::env::temp_dir().join(format!("swp-rec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("state.json");
+    let cfg = BridgeConfig {
+        fence: None,
+        ..BridgeConfig::default()
+    };
+    let mut memory = Vec::new();
+    let (b, _) = fly_then(
+        &sc,
+        4,
+        &blob,
+        &cfg,
+        SitlConfig::default(),
+        0,
+        40.0,
+        |bridge| {
+            memory = bridge
+                .vehicles()
+                .iter()
+                .map(|v| v.memory.values().to_vec())
+                .collect();
+            bridge.save_state(&path, false).unwrap();
+        },
+    );
+    assert!(b.setpoints > 0, "{b:?}");
+    // Every vehicle that flew carries its own memory, and they differ.
+    assert_eq!(memory.len(), 3);
+    assert!(memory.iter().all(|m| m.iter().all(|x| x.is_finite())));
+    assert!(memory.iter().all(|m| m.iter().any(|&x| x != 0.0)));
+    assert_ne!(memory[0], memory[1]);
+    // A restarted bridge resumes each vehicle's memory from the state file.
+    let policy = Policy::from_bytes(&blob).unwrap();
+    let mut again = Bridge::new(&policy, &sc, 4, &cfg);
+    assert!(again.resume_state(&path).unwrap());
+    let resumed: Vec<Vec<f32>> = again
+        .vehicles()
+        .iter()
+        .map(|v| v.memory.values().to_vec())
+        .collect();
+    assert_eq!(resumed, memory);
+    // A state file whose memory is not the policy's is refused, not
+    // half-read.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut j: serde_json::Value = serde_json::from_str(&text).unwrap();
+    j["vehicles"][1]["memory"] = serde_json::json!([1.0, 2.0]);
+    std::fs::write(&path, j.to_string()).unwrap();
+    let mut third = Bridge::new(&policy, &sc, 4, &cfg);
+    let e = third.resume_state(&path).unwrap_err().to_string();
+    assert!(e.contains("memory holds 2 values"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
 }

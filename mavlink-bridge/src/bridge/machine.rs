@@ -53,7 +53,7 @@ use crate::report::{fault_outcome, ALTITUDE_TOLERANCE_M};
 use mavlink::dialects::common::*;
 use mavlink::MavHeader;
 use std::time::{Duration, Instant};
-use swarmpilot_runtime::policy::{Policy, Scratch};
+use swarmpilot_runtime::policy::{Policy, Scratch, State};
 use swarmpilot_runtime::{Rect, Vec2, OBS_DIM};
 use swarmpilot_sim::grouping::{Grouper, Grouping};
 use swarmpilot_sim::navigation::Navigator;
@@ -337,11 +337,17 @@ pub struct Vehicle {
     breaches_handled: u32,
     /// Fence traffic to send at the next tick (items asked for).
     fence_out: Vec<MavMessage>,
+    /// A recurrent policy's memory of this vehicle (the GRU state): reset
+    /// at the mission start, carried from tick to tick, kept through a
+    /// rejoin, a reboot and a bridge restart (in the state file); a
+    /// feed-forward policy never touches it.
+    pub memory: State,
 }
 
 impl Vehicle {
     fn new(sys: u8, fence: fence::FenceLink) -> Self {
         Vehicle {
+            memory: State::new(),
             fence,
             breaches_handled: 0,
             fence_out: Vec::new(),
@@ -1596,6 +1602,8 @@ impl<'p> Bridge<'p> {
                 if tr.have_pos {
                     tr.clock_offset_ms = Some(-i64::from(tr.time_ms));
                 }
+                // A recurrent policy starts the mission remembering nothing.
+                tr.memory.reset();
             }
             self.journal_due = true;
         }
@@ -1611,7 +1619,9 @@ impl<'p> Bridge<'p> {
                 continue;
             }
             let t_act = Instant::now();
-            let a = self.policy.act(&self.obs, g.label(i), &mut self.scratch);
+            let a = self
+                .policy
+                .step(&self.obs, g.label(i), &mut self.scratch, &mut tr.memory);
             self.actor_ns += t_act.elapsed().as_nanos();
             self.actor_steps += 1;
             let (theta, v) = heading_and_speed(a[0], a[1], vmax);

@@ -5,7 +5,8 @@ use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
 use swarmpilot_runtime::actor::ActionHead;
-use swarmpilot_runtime::policy::{LAYERS, MACS, PARAMETERS, SCRATCH_BYTES};
+use swarmpilot_runtime::actor::{GRU_GATES, GRU_HIDDEN, MLP_HIDDEN};
+use swarmpilot_runtime::policy::{LAYERS, SCRATCH_BYTES, STATE_BYTES};
 use swarmpilot_runtime::Policy;
 
 /// Arguments of `swarmpilot inspect`.
@@ -33,7 +34,8 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
         ("gcn_k2", pl.k2.in_scale),
         ("mlp_1", pl.in_scale),
         ("mlp_2", pl.l1.out_scale),
-        ("head", pl.l2.out_scale),
+        // A recurrent policy's head reads the GRU's state.
+        ("head", p.gru().map_or(pl.l2.out_scale, |g| g.wh.in_scale)),
     ];
     let head = match info.flags.head {
         ActionHead::Squash => "squash",
@@ -54,8 +56,11 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
             "trained_groups": info.groups,
             "capacities": {"obs_dim": pl.obs_dim, "k_neighbours": pl.k_neighbours, "k_faults": pl.k_faults,
                            "k_zones": pl.k_zones, "g_max": pl.g_max, "emb_dim": pl.emb_dim},
-            "layers": layers, "parameters": PARAMETERS, "macs_per_inference": MACS,
+            "layers": layers, "parameters": info.parameters, "macs_per_inference": info.macs,
             "scratch_bytes": SCRATCH_BYTES,
+            "recurrent": p.recurrent(),
+            "state_values": info.state_len,
+            "state_bytes": if p.recurrent() { STATE_BYTES } else { 0 },
         });
         println!("{v}");
         return Ok(());
@@ -86,8 +91,22 @@ pub fn run(a: InspectArgs) -> Result<(), CliError> {
     for (&(n, i, o), (_, s)) in LAYERS.iter().zip(scales) {
         println!("    {n:<8} {i:>3} -> {o:<3} input scale {s:.6e}");
     }
-    println!("  parameters      {PARAMETERS}");
-    println!("  MACs/inference  {MACS}");
+    if let Some(g) = p.gru() {
+        println!(
+            "    gru_i    {MLP_HIDDEN:>3} -> {GRU_GATES:<3} input scale {:.6e} (the latent)",
+            g.wi.in_scale
+        );
+        println!(
+            "    gru_h    {GRU_HIDDEN:>3} -> {GRU_GATES:<3} input scale {:.6e} (the state; the head reads it)",
+            g.wh.in_scale
+        );
+        println!(
+            "  recurrent       a GRU state of {} values per UAV ({STATE_BYTES} bytes, the caller's; reset at each start)",
+            info.state_len
+        );
+    }
+    println!("  parameters      {}", info.parameters);
+    println!("  MACs/inference  {}", info.macs);
     println!("  scratch         {SCRATCH_BYTES} bytes");
     Ok(())
 }

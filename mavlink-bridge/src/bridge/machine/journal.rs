@@ -68,6 +68,10 @@ struct JournalVehicle {
     retransmissions: u32,
     refusals: u32,
     return_reason: Option<String>,
+    /// A recurrent policy's memory of the vehicle (empty for a
+    /// feed-forward one, and in journals written before it).
+    #[serde(default)]
+    memory: Vec<f32>,
 }
 
 /// The journal file.
@@ -165,6 +169,11 @@ impl Bridge<'_> {
                     retransmissions: v.retransmissions,
                     refusals: v.refusals,
                     return_reason: v.return_reason.map(str::to_string),
+                    memory: if self.policy.recurrent() {
+                        v.memory.values().to_vec()
+                    } else {
+                        Vec::new()
+                    },
                 })
                 .collect(),
         }
@@ -222,6 +231,17 @@ impl Bridge<'_> {
             Some(g) => Some(Grouping::from_groups(g, n).map_err(|e| malformed(e.to_string()))?),
             None => None,
         };
+        let state_len = self.policy.info().state_len;
+        for v in &j.vehicles {
+            let ok = v.memory.is_empty() || v.memory.len() == state_len;
+            if !ok || v.memory.iter().any(|x| !x.is_finite()) {
+                return Err(malformed(format!(
+                    "a vehicle's policy memory holds {} values (finite: {}), the policy carries {state_len}",
+                    v.memory.len(),
+                    v.memory.iter().all(|x| x.is_finite())
+                )));
+            }
+        }
         self.mission_started = j.mission_started;
         self.mission_time_s = j.mission_time_s;
         self.eval_ms = j.eval_ms;
@@ -254,6 +274,12 @@ impl Bridge<'_> {
             v.retransmissions = s.retransmissions;
             v.refusals = s.refusals;
             v.return_reason = s.return_reason.as_deref().map(known);
+            // The policy's memory goes on where it was (a journal of a
+            // feed-forward policy, or one written before it, has none).
+            v.memory.reset();
+            if !s.memory.is_empty() {
+                v.memory.values_mut().copy_from_slice(&s.memory);
+            }
             // Home is known: not asked for again.
             if v.home_fixed {
                 v.wants[Want::Home as usize] = true;
