@@ -1,9 +1,12 @@
-//! Host speed of one UAV's inference (int8 policy and f32 reference) and of
-//! blob validation. `cargo bench -p swarmpilot-runtime --bench actor`.
+//! Host speed of one UAV's inference (int8 policy, its recurrent version
+//! and the f32 reference) and of blob validation. `cargo bench -p swarmpilot-runtime --bench actor`.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;
-use swarmpilot_runtime::quant::{quantize_to_blob, random_actor, synthetic_observations};
+use swarmpilot_runtime::policy::State;
+use swarmpilot_runtime::quant::{
+    quantize_to_blob, random_actor, random_recurrent_actor, synthetic_observations,
+};
 use swarmpilot_runtime::{Policy, Scratch};
 
 fn actor(c: &mut Criterion) {
@@ -26,6 +29,18 @@ fn actor(c: &mut Criterion) {
         b.iter(|| {
             for (o, grp) in &obs {
                 black_box(a.forward(black_box(o), *grp));
+            }
+        })
+    });
+    // The recurrent policy: one step per UAV, each with its own state.
+    let r = random_recurrent_actor(1);
+    let rblob = quantize_to_blob(&r, &calib).unwrap();
+    let rp = Policy::from_bytes(&rblob).unwrap();
+    let mut states = vec![State::new(); obs.len()];
+    g.bench_function("int8_recurrent_step_64_uavs", |b| {
+        b.iter(|| {
+            for ((o, grp), st) in obs.iter().zip(states.iter_mut()) {
+                black_box(rp.step(black_box(o), *grp, &mut s, st));
             }
         })
     });

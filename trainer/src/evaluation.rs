@@ -107,6 +107,38 @@ pub fn load_policy_grouped(
     )))
 }
 
+/// A recurrent learned policy (a run directory or a blob) flown with its
+/// memory reset before every step ([`LearnedPolicy::memoryless`]); an
+/// error for any other policy.
+pub fn load_memoryless(
+    spec: &str,
+    grouper: Option<Box<dyn swarmpilot_sim::grouping::Grouper>>,
+) -> Result<Box<dyn Policy>, TrainError> {
+    let path = Path::new(spec);
+    let p = if path.is_dir() {
+        let (_, actor) = load_actor(&crate::run_dir::checkpoint_path(path))?;
+        let uses_groups = actor.flags.group_embedding;
+        let grouper = match grouper {
+            Some(g) if uses_groups => g,
+            _ => LearnedPolicy::default_grouper(uses_groups),
+        };
+        LearnedPolicy::float(format!("{spec} (float, memoryless)"), actor, grouper)
+    } else if path.is_file() {
+        let grouper = grouper.unwrap_or_else(|| LearnedPolicy::default_grouper(true));
+        LearnedPolicy::blob_file(path, grouper).map_err(TrainError::Config)?
+    } else {
+        return Err(TrainError::Config(format!(
+            "--memoryless needs a recurrent policy (a run directory or a blob), not {spec}"
+        )));
+    };
+    if !p.recurrent() {
+        return Err(TrainError::Config(format!(
+            "--memoryless: {spec} is a feed-forward policy, it has no memory to reset"
+        )));
+    }
+    Ok(Box::new(p.memoryless()))
+}
+
 /// A metric's JSON key and how to read it off an episode.
 pub type MetricColumn = (&'static str, fn(&EpisodeMetrics) -> f64);
 

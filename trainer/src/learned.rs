@@ -46,6 +46,8 @@ pub struct LearnedPolicy {
     /// start (empty rows for a feed-forward policy).
     memory: Vec<Vec<State>>,
     recurrent: bool,
+    /// Reset the memory before every step (a diagnostic).
+    forget: bool,
 }
 
 impl std::fmt::Debug for LearnedPolicy {
@@ -65,6 +67,7 @@ impl LearnedPolicy {
             fault_claims: actor.flags.fault_claims,
             recurrent: actor.recurrent(),
             memory: Vec::new(),
+            forget: false,
             name,
             weights: Weights::Float(Box::new(actor)),
             grouper,
@@ -91,6 +94,7 @@ impl LearnedPolicy {
             fault_claims: p.info().flags.fault_claims,
             recurrent: p.recurrent(),
             memory: Vec::new(),
+            forget: false,
             name,
             weights: Weights::Blob(bytes),
             grouper,
@@ -106,6 +110,19 @@ impl LearnedPolicy {
             std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
         Self::blob(path.display().to_string(), bytes, grouper)
             .map_err(|e| format!("{}: not a valid policy blob: {e}", path.display()))
+    }
+
+    /// Whether the policy carries a memory from step to step.
+    pub fn recurrent(&self) -> bool {
+        self.recurrent
+    }
+
+    /// The same policy with its memory reset before every step: a
+    /// recurrent network remembering nothing (`eval --memoryless`),
+    /// beside the normal one what its memory is worth.
+    pub fn memoryless(mut self) -> Self {
+        self.forget = true;
+        self
     }
 
     /// The labels env `e`'s UAVs read since its episode began.
@@ -171,6 +188,9 @@ impl Policy for LearnedPolicy {
         let memory = &mut self.memory[e];
         if memory.len() < nu {
             memory.resize(nu, State::new());
+        }
+        if self.forget {
+            memory.iter_mut().for_each(State::reset);
         }
         match &self.weights {
             Weights::Float(actor) => {

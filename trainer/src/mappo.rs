@@ -1056,6 +1056,51 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
+    #[test]
+    fn the_recurrent_actor_trains_resumes_bit_for_bit_and_checks_its_chunks() {
+        use crate::config::PolicyKind;
+        let cfg = TrainConfig {
+            policy: PolicyKind::Gru,
+            ..tiny()
+        };
+        let dir = std::env::temp_dir().join(format!("swp-gru-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("c.safetensors");
+        let mut a = MappoTrainer::new(cfg.clone()).unwrap();
+        let m = a.step().unwrap();
+        assert!(m.policy_loss.is_finite() && m.approx_kl.is_finite() && m.actor_grad_norm > 0.0);
+        let before = a.runtime_actor().unwrap();
+        assert!(before.recurrent());
+        a.save_checkpoint(&p).unwrap();
+        let ma = a.step().unwrap();
+        // The GRU learns: its weights moved in the second update.
+        let after = a.runtime_actor().unwrap();
+        assert_ne!(before.gru, after.gru);
+        let mut b = MappoTrainer::resume(&p, None).unwrap();
+        let mb = b.step().unwrap();
+        let strip = crate::metrics::without_timing;
+        assert_eq!(strip(ma), strip(mb));
+        assert_eq!(after, b.runtime_actor().unwrap());
+        // The checkpoint loads as a recurrent runtime actor.
+        let (_, loaded) = load_actor(&p).unwrap();
+        assert!(loaded.recurrent());
+        // A chunk length that does not divide the rollout is refused.
+        let e = MappoTrainer::new(TrainConfig {
+            data_chunk_length: 7,
+            ..cfg.clone()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("data_chunk_length 7 must divide"), "{e}");
+        // And the recurrent actor is MAPPO's and MAPPO-LLM's only.
+        let q = TrainConfig {
+            algo: crate::config::Algo::Qmix,
+            ..cfg
+        };
+        assert!(q.validate().unwrap_err().contains("policy = \"gru\""));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
     /// One iteration of `cfg`, from the same seed: the actor it leaves.
     fn after_one_step(cfg: TrainConfig) -> ActorF32 {
         let mut t = MappoTrainer::new(cfg).unwrap();

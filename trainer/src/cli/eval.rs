@@ -55,6 +55,12 @@ pub struct EvalArgs {
     /// the zones and in the area. The report says how often it acted.
     #[arg(long)]
     safety: bool,
+    /// Fly a recurrent policy with its memory reset before every step
+    /// (the same network, remembering nothing): beside a normal run on the
+    /// same episodes, what its memory is worth. An error for a policy
+    /// without memory.
+    #[arg(long)]
+    memoryless: bool,
 }
 
 fn parse_jitter(s: &str) -> Result<f32, String> {
@@ -78,7 +84,11 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             Some(crate::mappo::base_grouper(&cfg, None)?)
         }
     };
-    let mut policy = load_policy_grouped(&a.policy, &sc, a.seed, grouper)?;
+    let mut policy = if a.memoryless {
+        crate::evaluation::load_memoryless(&a.policy, grouper)?
+    } else {
+        load_policy_grouped(&a.policy, &sc, a.seed, grouper)?
+    };
     if a.action_jitter > 0.0 {
         policy = Box::new(JitteredPolicy::new(policy, a.action_jitter, a.seed));
     }

@@ -574,8 +574,8 @@ mod tests {
                     h = [0.0; GRU_HIDDEN];
                 }
                 let r = reference.step(&data[i].0, data[i].1, &mut h);
-                for c in 0..ACTION_DIM {
-                    max_err = max_err.max((r.mean[c] - mean[i][c]).abs());
+                for (x, y) in r.mean.iter().zip(&mean[i]) {
+                    max_err = max_err.max((x - y).abs());
                 }
             }
             for (x, y) in h.iter().zip(&last[s]) {
