@@ -79,7 +79,10 @@ class SwarmParallelEnv(ParallelEnv):
     the info also holds ``episode`` = ``{"r": return, "l": steps, "t": seconds}`` (the keys
     Gymnasium's ``RecordEpisodeStatistics`` writes and Stable-Baselines3 reads; ``t`` is
     the episode's simulated duration, so infos stay a function of the seed) and
-    ``metrics``, the episode's metrics by name.
+    ``metrics``, the episode's metrics by name. ``nested_info=False`` leaves those two
+    out, so every info is flat numbers: TorchRL's ``PettingZooWrapper`` (and
+    BenchMARL through it, ``swarmpilot.benchmarl``) writes every info key as a tensor
+    and cannot take a dict.
 
     The env pickles and deep-copies (SuperSuit's vector envs, spawned processes): the
     copy is this env's scenario and arguments, not its episode in progress; call
@@ -100,6 +103,7 @@ class SwarmParallelEnv(ParallelEnv):
         action: str = "velocity",
         fault_claims: bool = False,
         nonfinite_actions: str = "raise",
+        nested_info: bool = True,
         **scenario_overrides: Any,
     ):
         env = BatchedEnv(
@@ -112,14 +116,21 @@ class SwarmParallelEnv(ParallelEnv):
             fault_claims=fault_claims,
             nonfinite_actions=nonfinite_actions,
         )
-        self._setup(env, seed, render_mode)
+        self._setup(env, seed, render_mode, nested_info)
 
-    def _setup(self, env: BatchedEnv, seed: Optional[int], render_mode: Optional[str]):
+    def _setup(
+        self,
+        env: BatchedEnv,
+        seed: Optional[int],
+        render_mode: Optional[str],
+        nested_info: bool = True,
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode={render_mode!r}: the modes are {self.metadata['render_modes']}"
             )
         self.render_mode = render_mode
+        self.nested_info = bool(nested_info)
         self._seed = seed
         self._env = env
         self._needs_seed = True
@@ -148,7 +159,10 @@ class SwarmParallelEnv(ParallelEnv):
             env.record(0, "python")
 
     def __reduce__(self):
-        return (_rebuild_parallel_env, (self._env, self._seed, self.render_mode))
+        return (
+            _rebuild_parallel_env,
+            (self._env, self._seed, self.render_mode, self.nested_info),
+        )
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]
@@ -209,10 +223,17 @@ class SwarmParallelEnv(ParallelEnv):
                 "l": int(metrics["steps"]),
                 "t": float(int(metrics["steps"]) * self.dt_s),
             }
-            infos = {
-                a: {**self._flat_info(metrics), "episode": dict(episode), "metrics": dict(metrics)}
-                for a in self.agents
-            }
+            if self.nested_info:
+                infos = {
+                    a: {
+                        **self._flat_info(metrics),
+                        "episode": dict(episode),
+                        "metrics": dict(metrics),
+                    }
+                    for a in self.agents
+                }
+            else:
+                infos = {a: self._flat_info(metrics) for a in self.agents}
         else:
             infos = {a: self._flat_info(None) for a in self.agents}
         obs_d = self._obs_dict(obs)
@@ -234,9 +255,14 @@ class SwarmParallelEnv(ParallelEnv):
         pass
 
 
-def _rebuild_parallel_env(env: BatchedEnv, seed: Optional[int], render_mode: Optional[str]):
+def _rebuild_parallel_env(
+    env: BatchedEnv,
+    seed: Optional[int],
+    render_mode: Optional[str],
+    nested_info: bool = True,
+):
     e = SwarmParallelEnv.__new__(SwarmParallelEnv)
-    e._setup(env, seed, render_mode)
+    e._setup(env, seed, render_mode, nested_info)
     return e
 
 
@@ -247,12 +273,14 @@ def parallel_env(
     action: str = "velocity",
     fault_claims: bool = False,
     nonfinite_actions: str = "raise",
+    nested_info: bool = True,
     **scenario_overrides: Any,
 ) -> SwarmParallelEnv:
     """A PettingZoo ``ParallelEnv`` of ``scenario`` (a built-in name, see
     ``scenarios()``, or a scenario file), with scenario fields overridden by keyword:
     ``parallel_env("5x12", reward={"w_delay": 1.0}, uav={"obs_radius_m": 50.0})``.
-    ``action``, ``fault_claims`` and ``nonfinite_actions``: see ``SwarmParallelEnv``.
+    ``action``, ``fault_claims``, ``nonfinite_actions`` and ``nested_info``: see
+    ``SwarmParallelEnv``.
     """
     return SwarmParallelEnv(
         scenario,
@@ -261,5 +289,6 @@ def parallel_env(
         action=action,
         fault_claims=fault_claims,
         nonfinite_actions=nonfinite_actions,
+        nested_info=nested_info,
         **scenario_overrides,
     )
