@@ -363,11 +363,13 @@ pub struct TrainConfig {
     /// minibatch order.
     pub seed: u64,
     /// Training budget: iterations run until this many episodes have
-    /// finished (Algorithm 1's outer loop). 20 000 (since
-    /// `results/quality/approach/`: with fault claims, MAPPO's delay kept
-    /// falling from 8 000 to 20 000 episodes on 5×12 and 8×20; on this
-    /// project's 2-core machine a MAPPO run then trains in about 30 s,
-    /// MAPPO-LLM in 1.5–3 min).
+    /// finished (Algorithm 1's outer loop). 40 000 (since
+    /// `results/quality/budget/`: at 40 000 episodes MAPPO's and
+    /// MAPPO-LLM's delays were lower than at 20 000 on every scenario, and
+    /// every 95 % interval lay below local-greedy's mean; on this project's
+    /// 2-core machine, two runs at a time, a MAPPO run then trains in
+    /// 30–70 s, MAPPO-LLM in 2.3–3.8 min). 20 000 before, since
+    /// `results/quality/approach/`; 8 000 in the first studies.
     pub episodes: u64,
     /// Parallel envs per rollout.
     pub envs: usize,
@@ -499,7 +501,7 @@ impl Default for TrainConfig {
             scenario: "3x8".into(),
             algo: Algo::MappoLlm,
             seed: 0,
-            episodes: 20_000,
+            episodes: 40_000,
             envs: 32,
             rollout_steps: 0,
             env_threads: 1,

@@ -23,7 +23,7 @@ use swarmpilot_sim::Scenario;
 
 /// The demo's default budget (episodes of 3×8): the trainer's default
 /// budget, so the demo shows what `swarmpilot train` gives.
-pub const DEMO_EPISODES: u64 = 20_000;
+pub const DEMO_EPISODES: u64 = 40_000;
 
 /// First record at which the coverage of the episodes finished in an
 /// iteration reached `level`: (episodes so far, wall seconds).
