@@ -310,6 +310,29 @@ def test_reset_and_step_infos_have_the_same_flat_keys():
         assert keys <= set(infos["uav_0"])
 
 
+def test_flat_infos_only_with_nested_info_off_and_it_survives_a_pickle():
+    # TorchRL's PettingZooWrapper writes every info key as a tensor: with
+    # nested_info=False the last step's info has no dicts, only the flat keys.
+    import pickle
+
+    env = swarmpilot.parallel_env("3x8", seed=3, nested_info=False, world={"episode_steps": 5})
+    env = pickle.loads(pickle.dumps(env))
+    assert env.nested_info is False
+    env.reset()
+    last = None
+    while env.agents:
+        _, _, _, _, infos = env.step({})
+        last = infos["uav_0"]
+    assert set(last) == {"ep_done"} | {f"ep_{m}" for m in swarmpilot.METRICS}
+    assert last["ep_done"] == 1.0 and all(isinstance(v, float) for v in last.values())
+    # The default keeps Gymnasium's and SB3's nested keys.
+    env = swarmpilot.parallel_env("3x8", seed=3, world={"episode_steps": 5})
+    env.reset()
+    while env.agents:
+        _, _, _, _, infos = env.step({})
+    assert set(infos["uav_0"]["episode"]) == {"r", "l", "t"}
+
+
 def test_the_envs_pickle_deepcopy_and_cross_processes(tmp_path):
     import copy
     import multiprocessing as mp
