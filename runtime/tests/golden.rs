@@ -15,6 +15,17 @@ const EXPECTED: &str = include_str!("golden/expected.txt");
 const RECURRENT_BLOB: &[u8] = include_bytes!("golden/recurrent.blob");
 const RECURRENT_EXPECTED: &str = include_str!("golden/recurrent_expected.txt");
 
+/// One record of `inputs.bin`: `OBS_DIM` little-endian `f32`, then a
+/// little-endian `u32` group label.
+fn record(r: &[u8]) -> ([f32; OBS_DIM], usize) {
+    let mut obs = [0.0f32; OBS_DIM];
+    for (i, v) in obs.iter_mut().enumerate() {
+        *v = f32::from_le_bytes(r[4 * i..4 * i + 4].try_into().unwrap());
+    }
+    let g = u32::from_le_bytes(r[4 * OBS_DIM..].try_into().unwrap());
+    (obs, g as usize)
+}
+
 #[test]
 fn quantiser_output_is_stable() {
     let blob = quantize_to_blob(
@@ -36,12 +47,8 @@ fn host_actions_match_the_golden_bits() {
     assert_eq!(INPUTS.len() % rec, 0);
     let mut got = String::new();
     for r in INPUTS.chunks_exact(rec) {
-        let mut obs = [0.0f32; OBS_DIM];
-        for (i, v) in obs.iter_mut().enumerate() {
-            *v = f32::from_le_bytes(r[4 * i..4 * i + 4].try_into().unwrap());
-        }
-        let g = u32::from_le_bytes(r[4 * OBS_DIM..].try_into().unwrap());
-        let a = p.act(&obs, g as usize, &mut s);
+        let (obs, g) = record(r);
+        let a = p.act(&obs, g, &mut s);
         got.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
     }
     assert_eq!(got, EXPECTED);
@@ -67,12 +74,8 @@ fn the_recurrent_golden_blob_is_stable_and_its_sequences_match() {
         if i % GOLDEN_SEQUENCE == 0 {
             st.reset();
         }
-        let mut obs = [0.0f32; OBS_DIM];
-        for (k, v) in obs.iter_mut().enumerate() {
-            *v = f32::from_le_bytes(r[4 * k..4 * k + 4].try_into().unwrap());
-        }
-        let g = u32::from_le_bytes(r[4 * OBS_DIM..].try_into().unwrap());
-        let a = p.step(&obs, g as usize, &mut s, &mut st);
+        let (obs, g) = record(r);
+        let a = p.step(&obs, g, &mut s, &mut st);
         got.push_str(&format!("{:08x} {:08x}\n", a[0].to_bits(), a[1].to_bits()));
     }
     assert_eq!(got, RECURRENT_EXPECTED);
