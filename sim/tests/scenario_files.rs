@@ -62,3 +62,38 @@ fn the_code_defaults_are_the_shipped_3x8_file() {
     assert_eq!(s.inspection, Inspection::default(), "[inspection]");
     assert_eq!(s.reward, Reward::default(), "[reward]");
 }
+
+/// The built-in defaults of every section (what a scenario file that leaves
+/// a section out gets) are the 3×8 file's values, written once in each
+/// place: this checks the two agree, section by section.
+#[test]
+fn the_builtin_defaults_are_the_3x8_files_values() {
+    use swarmpilot_sim::scenario::{Energy, Inspection, Radio, Reward, Uav, World};
+    let file = Scenario::load("3x8").unwrap();
+    assert_eq!(file.world, World::default(), "[world]");
+    assert_eq!(file.uav, Uav::default(), "[uav]");
+    assert_eq!(file.energy, Energy::default(), "[energy]");
+    assert_eq!(file.radio, Radio::default(), "[radio]");
+    assert_eq!(file.inspection, Inspection::default(), "[inspection]");
+    assert_eq!(file.reward, Reward::default(), "[reward]");
+    // And a file that names only the counts flies those defaults.
+    let bare = Scenario::from_toml("n_uavs = 3\nn_faults = 8\n", "bare").unwrap();
+    assert_eq!(
+        (
+            bare.world,
+            bare.uav,
+            bare.energy,
+            bare.radio,
+            bare.inspection,
+            bare.reward
+        ),
+        (
+            file.world,
+            file.uav,
+            file.energy,
+            file.radio,
+            file.inspection,
+            file.reward
+        )
+    );
+}
