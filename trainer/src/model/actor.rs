@@ -151,6 +151,24 @@ pub struct ActorForward {
     pub embedding: Tensor,
 }
 
+/// The encoder's outputs, before the head (and the GRU) give the mean.
+struct Encoded {
+    latent: Tensor,
+    first_hidden: Tensor,
+    embedding: Tensor,
+}
+
+impl Encoded {
+    fn with_mean(self, mean: Tensor) -> ActorForward {
+        ActorForward {
+            mean,
+            latent: self.latent,
+            first_hidden: self.first_hidden,
+            embedding: self.embedding,
+        }
+    }
+}
+
 /// The projection head of the contrastive loss's `projection` target
 /// (SimCLR's `g(·)`): `Linear(h) → ReLU → Linear`, read only by the loss.
 /// Its variables are named `contrast_proj.*`, outside the `actor.*` set,
@@ -291,22 +309,17 @@ impl CandleActor {
         h0: &Tensor,
         keep: &Tensor,
     ) -> Result<(ActorForward, Tensor)> {
-        let (enc, latent) = self.encode(obs, graph, groups)?;
+        let enc = self.encode(obs, graph, groups)?;
         let Some((wi, wh)) = &self.gru else {
-            let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
-            return Ok((
-                ActorForward {
-                    mean,
-                    latent,
-                    ..enc
-                },
-                h0.clone(),
-            ));
+            let mean = self
+                .head
+                .forward_with(&enc.latent, Identity, self.kernels)?;
+            return Ok((enc.with_mean(mean), h0.clone()));
         };
         let (steps, seqs) = (keep.dim(0)?, h0.dim(0)?);
         let kn = self.kernels;
         let gi = wi
-            .forward_with(&latent, Identity, kn)?
+            .forward_with(&enc.latent, Identity, kn)?
             .reshape((steps, seqs, GRU_GATES))?;
         let hh = GRU_HIDDEN;
         let mut h = h0.clone();
@@ -324,24 +337,12 @@ impl CandleActor {
         }
         let states = Tensor::cat(&outs, 0)?;
         let mean = self.head.forward_with(&states, Identity, kn)?;
-        Ok((
-            ActorForward {
-                mean,
-                latent,
-                ..enc
-            },
-            h,
-        ))
+        Ok((enc.with_mean(mean), h))
     }
 
-    /// The encoder's part of [`CandleActor::forward`]: the pass without its
-    /// mean, and the latent.
-    fn encode(
-        &self,
-        obs: &Tensor,
-        graph: &GraphBatch,
-        groups: &Tensor,
-    ) -> Result<(ActorForward, Tensor)> {
+    /// The encoder's part of [`CandleActor::forward`]: everything but the
+    /// mean.
+    fn encode(&self, obs: &Tensor, graph: &GraphBatch, groups: &Tensor) -> Result<Encoded> {
         let b = obs.dim(0)?;
         let msg = self.message(graph)?;
         let z = if self.flags.group_embedding {
@@ -356,15 +357,11 @@ impl CandleActor {
             .l1
             .forward_data_prefix(&x, Relu, OBS_DIM, self.kernels)?;
         let latent = self.l2.forward_with(&h1, Relu, self.kernels)?;
-        Ok((
-            ActorForward {
-                mean: latent.clone(),
-                latent: latent.clone(),
-                first_hidden: h1,
-                embedding: z,
-            },
+        Ok(Encoded {
             latent,
-        ))
+            first_hidden: h1,
+            embedding: z,
+        })
     }
 
     /// The forward pass for observations `[B, OBS_DIM]`, their ego graphs
@@ -377,9 +374,11 @@ impl CandleActor {
         groups: &Tensor,
     ) -> Result<ActorForward> {
         if !self.recurrent() {
-            let (enc, latent) = self.encode(obs, graph, groups)?;
-            let mean = self.head.forward_with(&latent, Identity, self.kernels)?;
-            return Ok(ActorForward { mean, ..enc });
+            let enc = self.encode(obs, graph, groups)?;
+            let mean = self
+                .head
+                .forward_with(&enc.latent, Identity, self.kernels)?;
+            return Ok(enc.with_mean(mean));
         }
         let b = obs.dim(0)?;
         let h0 = Tensor::zeros((b, GRU_HIDDEN), DType::F32, obs.device())?;
