@@ -555,9 +555,25 @@ impl Grouper for HeuristicGrouper {
     }
 }
 
+/// The grouping a policy trained on `max_groups` labels numbered by
+/// `numbering` reads: `inner`'s partition of `swarm` into at most
+/// `max_groups` groups, numbered as in training. This is the one grouping
+/// rule: [`Shaped`] (training, evaluation, export) and the MAVLink bridge
+/// both call it.
+pub fn group_for_policy(
+    inner: &mut dyn Grouper,
+    swarm: &Swarm,
+    max_groups: usize,
+    numbering: GroupNumbering,
+) -> Grouping {
+    inner
+        .group_into(swarm, max_groups)
+        .numbered(numbering, &swarm.positions(), swarm.centre())
+}
+
 /// A grouper shaped for one policy: at most `max_groups` groups (the
-/// policy's trained number), numbered by `numbering` (as in its training).
-/// Training, evaluation and the bridge all group through one of these.
+/// policy's trained number), numbered by `numbering` (as in its training),
+/// through [`group_for_policy`].
 pub struct Shaped {
     /// The grouper that proposes the partition.
     pub inner: Box<dyn Grouper>,
@@ -573,9 +589,12 @@ impl Grouper for Shaped {
     }
 
     fn group_into(&mut self, swarm: &Swarm, max_groups: usize) -> Grouping {
-        self.inner
-            .group_into(swarm, max_groups.min(self.max_groups))
-            .numbered(self.numbering, &swarm.positions(), swarm.centre())
+        group_for_policy(
+            self.inner.as_mut(),
+            swarm,
+            max_groups.min(self.max_groups),
+            self.numbering,
+        )
     }
 
     fn last_outcome(&self) -> GroupingOutcome {

@@ -3,8 +3,7 @@
 //! `--trace` format, and one recorded flight for the renderer.
 
 use crate::error::TrainError;
-use crate::learned::LearnedPolicy;
-use crate::mappo::load_actor;
+use crate::policy_io::load_learned;
 use crate::render::{Flight, FlightMetrics, FlightRecorder};
 use crate::stats::MeanCi;
 use serde_json::{json, Value};
@@ -85,26 +84,13 @@ pub fn load_policy_grouped(
             let p = crate::qmix::QmixPolicy::load(&ckpt, format!("{spec} (qmix, greedy)"))?;
             return Ok(Box::new(p));
         }
-        let (_, actor) = load_actor(&ckpt)?;
-        let uses_groups = actor.flags.group_embedding;
-        let grouper = match grouper {
-            Some(g) if uses_groups => g,
-            _ => LearnedPolicy::default_grouper(uses_groups),
-        };
-        return Ok(Box::new(LearnedPolicy::float(
-            format!("{spec} (float)"),
-            actor,
-            grouper,
-        )));
     }
-    if path.is_file() {
-        let grouper = grouper.unwrap_or_else(|| LearnedPolicy::default_grouper(true));
-        let p = LearnedPolicy::blob_file(path, grouper).map_err(TrainError::Config)?;
-        return Ok(Box::new(p));
+    match load_learned(spec, grouper)? {
+        Some(p) => Ok(Box::new(p)),
+        None => Err(TrainError::Config(format!(
+            "--policy {spec}: neither random, greedy, local-greedy, local-greedy-memoryless, optimal, a run directory nor a blob file"
+        ))),
     }
-    Err(TrainError::Config(format!(
-        "--policy {spec}: neither random, greedy, local-greedy, local-greedy-memoryless, optimal, a run directory nor a blob file"
-    )))
 }
 
 /// A recurrent learned policy (a run directory or a blob) flown with its
@@ -114,19 +100,7 @@ pub fn load_memoryless(
     spec: &str,
     grouper: Option<Box<dyn swarmpilot_sim::grouping::Grouper>>,
 ) -> Result<Box<dyn Policy>, TrainError> {
-    let path = Path::new(spec);
-    let p = if path.is_dir() {
-        let (_, actor) = load_actor(&crate::run_dir::checkpoint_path(path))?;
-        let uses_groups = actor.flags.group_embedding;
-        let grouper = match grouper {
-            Some(g) if uses_groups => g,
-            _ => LearnedPolicy::default_grouper(uses_groups),
-        };
-        LearnedPolicy::float(format!("{spec} (float, memoryless)"), actor, grouper)
-    } else if path.is_file() {
-        let grouper = grouper.unwrap_or_else(|| LearnedPolicy::default_grouper(true));
-        LearnedPolicy::blob_file(path, grouper).map_err(TrainError::Config)?
-    } else {
+    let Some(p) = load_learned(spec, grouper)? else {
         return Err(TrainError::Config(format!(
             "--memoryless needs a recurrent policy (a run directory or a blob), not {spec}"
         )));

@@ -9,7 +9,7 @@
 use crate::error::TrainError;
 use crate::fsutil::write_atomic;
 use crate::learned::LearnedPolicy;
-use crate::mappo::load_actor;
+use crate::policy_io::{default_grouper, load_actor};
 use serde::Serialize;
 use std::path::PathBuf;
 use swarmpilot_runtime::actor::{ActorF32, GRU_HIDDEN};
@@ -20,15 +20,16 @@ use swarmpilot_sim::baselines::{evaluate, Policy};
 use swarmpilot_sim::{EnvView, Scenario};
 
 /// Runs a policy and records every agent's (observation, group label),
-/// and which sequence (one UAV's episode) each row belongs to.
+/// and which sequence (one UAV's episode) each row belongs to. The label
+/// is the one the policy itself reads ([`LearnedPolicy::labels`]: its
+/// grouper shaped as it was trained), so the int8 scales are calibrated
+/// and the error measured on what the policy flies.
 struct Recorder {
     inner: LearnedPolicy,
     rows: Vec<([f32; OBS_DIM], usize)>,
     seqs: Vec<usize>,
     episode: Vec<usize>,
     episodes: usize,
-    groups: Vec<Vec<u8>>,
-    grouper: Box<dyn swarmpilot_sim::grouping::Grouper>,
 }
 
 /// Agent observations with their group labels, in time order within each
@@ -50,10 +51,6 @@ impl Policy for Recorder {
         self.inner.fault_claims()
     }
     fn begin_episode(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32]) {
-        if self.groups.len() <= e {
-            self.groups.resize(e + 1, Vec::new());
-        }
-        self.groups[e] = self.grouper.group(&view.swarm()).labels().to_vec();
         if self.episode.len() <= e {
             self.episode.resize(e + 1, 0);
         }
@@ -63,9 +60,11 @@ impl Policy for Recorder {
     }
     fn act(&mut self, e: usize, view: &EnvView<'_>, obs: &[f32], out: &mut [f32]) {
         let nu = obs.len() / OBS_DIM;
+        let labels = self.inner.labels(e);
         for (j, o) in obs.chunks_exact(OBS_DIM).enumerate() {
             let o: [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-            self.rows.push((o, self.groups[e][j] as usize));
+            let label = labels.get(j).copied().unwrap_or(0) as usize;
+            self.rows.push((o, label));
             self.seqs.push(self.episode[e] * nu + j);
         }
         self.inner.act(e, view, obs, out);
@@ -83,17 +82,11 @@ pub fn record_rollouts(
 ) -> Result<Recorded, TrainError> {
     let uses = actor.flags.group_embedding;
     let mut rec = Recorder {
-        inner: LearnedPolicy::float(
-            "float".into(),
-            actor.clone(),
-            LearnedPolicy::default_grouper(uses),
-        ),
+        inner: LearnedPolicy::float("float".into(), actor.clone(), default_grouper(uses)),
         rows: Vec::new(),
         seqs: Vec::new(),
         episode: Vec::new(),
         episodes: 0,
-        groups: Vec::new(),
-        grouper: LearnedPolicy::default_grouper(uses),
     };
     evaluate(sc, &mut rec, episodes, seed, None).map_err(|e| TrainError::Config(e.to_string()))?;
     Ok(Recorded {
@@ -205,4 +198,43 @@ pub fn export(o: &ExportOptions) -> Result<ExportReport, TrainError> {
         action_abs_error_mean: mean,
         mlp_input_absmax: parsed.payload().in_scale * 127.0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarmpilot_runtime::quant::random_actor;
+    use swarmpilot_sim::grouping::{group_for_policy, GroupNumbering, Grouper, HeuristicGrouper};
+    use swarmpilot_sim::VecEnv;
+
+    /// Calibration rows carry the labels the policy flies: the heuristic
+    /// shaped to the actor's trained groups and numbering, not the
+    /// heuristic's own labels (which use more groups on 8×20).
+    #[test]
+    fn calibration_rows_carry_the_labels_the_policy_flies() {
+        let sc = Scenario::load("8x20").unwrap();
+        let mut actor = random_actor(3);
+        actor.flags.group_embedding = true;
+        actor.groups = 2;
+        actor.numbering = GroupNumbering::Spatial.code();
+        let rec = record_rollouts(&sc, &actor, 4, 77).unwrap();
+        assert!(!rec.rows.is_empty());
+        // The first row of each episode's first step is the swarm grouped
+        // at its start: the same episodes, grouped by the one rule.
+        let mut env = VecEnv::new(&sc, 4, 1).unwrap();
+        env.reset(77);
+        let mut wider = false;
+        for e in 0..4 {
+            let swarm = env.view(e).swarm();
+            let want = group_for_policy(&mut HeuristicGrouper, &swarm, 2, GroupNumbering::Spatial);
+            wider |= HeuristicGrouper.group(&swarm).n_groups() > 2;
+            let first = rec.seqs.iter().position(|&s| s == e * sc.n_uavs).unwrap();
+            let got: Vec<u8> = (0..sc.n_uavs)
+                .map(|j| rec.rows[first + j].1 as u8)
+                .collect();
+            assert_eq!(got, want.labels(), "episode {e}");
+        }
+        assert!(wider, "the unshaped heuristic would have used more labels");
+        assert!(rec.rows.iter().all(|&(_, l)| l < 2));
+    }
 }

@@ -8,7 +8,7 @@ use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
 use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch, State};
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::baselines::Policy;
-use swarmpilot_sim::grouping::{GroupNumbering, Grouper, HeuristicGrouper, OneGroup, Shaped};
+use swarmpilot_sim::grouping::{GroupNumbering, Grouper, OneGroup};
 use swarmpilot_sim::EnvView;
 
 /// The weights a learned policy runs.
@@ -21,14 +21,13 @@ pub enum Weights {
 }
 
 /// `grouper` shaped for a policy trained on `groups` labels numbered by
-/// `numbering` (the blob's code): a swarm is never grouped into labels the
-/// policy did not train on.
+/// `numbering` (the blob's code), through [`crate::policy_io`]'s one rule.
 fn shaped(grouper: Box<dyn Grouper>, groups: usize, numbering: u8) -> Box<dyn Grouper> {
-    Box::new(Shaped {
-        inner: grouper,
-        max_groups: groups,
-        numbering: GroupNumbering::from_code(numbering).unwrap_or_default(),
-    })
+    crate::policy_io::policy_grouper(
+        grouper,
+        groups,
+        GroupNumbering::from_code(numbering).unwrap_or_default(),
+    )
 }
 
 /// A learned policy and its grouper.
@@ -122,21 +121,16 @@ impl LearnedPolicy {
     /// beside the normal one what its memory is worth.
     pub fn memoryless(mut self) -> Self {
         self.forget = true;
+        self.name = match self.name.strip_suffix(" (float)") {
+            Some(spec) => format!("{spec} (float, memoryless)"),
+            None => format!("{} (memoryless)", self.name),
+        };
         self
     }
 
     /// The labels env `e`'s UAVs read since its episode began.
     pub fn labels(&self, e: usize) -> &[u8] {
         self.groups.get(e).map(Vec::as_slice).unwrap_or(&[])
-    }
-
-    /// The heuristic grouper, or one group when the actor has no embedding.
-    pub fn default_grouper(uses_groups: bool) -> Box<dyn Grouper> {
-        if uses_groups {
-            Box::new(HeuristicGrouper)
-        } else {
-            Box::new(OneGroup)
-        }
     }
 }
 
@@ -228,9 +222,12 @@ mod tests {
             minibatches: 1,
             ..TrainConfig::default()
         };
-        let mut t = crate::mappo::MappoTrainer::new(cfg).unwrap();
+        let mut t = crate::run_dir::new_learner(cfg).unwrap();
         t.step().unwrap();
-        let actor = t.runtime_actor().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let ckpt = dir.path().join("checkpoint.safetensors");
+        t.save_checkpoint(&ckpt).unwrap();
+        let (_, actor) = crate::policy_io::load_actor(&ckpt).unwrap();
         assert_eq!(actor.groups, 3, "5×12 trains ⌈5/2⌉ = 3 labels");
         let calib = swarmpilot_runtime::quant::synthetic_observations(2, 64);
         let blob = swarmpilot_runtime::quant::quantize_to_blob(&actor, &calib).unwrap();
@@ -238,11 +235,11 @@ mod tests {
         let mut env = VecEnv::new(&sc, 16, 1).unwrap();
         env.reset(9);
         // The heuristic alone would use all four rows on 8×20.
-        let mut wide = HeuristicGrouper;
+        let mut wide = swarmpilot_sim::grouping::HeuristicGrouper;
         assert!((0..16).any(|e| wide.group(&env.view(e).swarm()).n_groups() == 4));
         let mut policies = [
-            LearnedPolicy::float("f".into(), actor, LearnedPolicy::default_grouper(true)),
-            LearnedPolicy::blob("b".into(), blob, LearnedPolicy::default_grouper(true)).unwrap(),
+            LearnedPolicy::float("f".into(), actor, crate::policy_io::default_grouper(true)),
+            LearnedPolicy::blob("b".into(), blob, crate::policy_io::default_grouper(true)).unwrap(),
         ];
         for p in &mut policies {
             for e in 0..16 {

@@ -7,6 +7,7 @@
 //! group-aware critic), the contrastive loss ([`contrastive`]), rollouts
 //! ([`rollout`]), checkpoints with bit-for-bit resume ([`checkpoint`]),
 //! run directories and the training loop that writes them ([`run_dir`]),
+//! loading a learned policy and grouping its swarm ([`policy_io`]),
 //! export to policy blobs ([`export`]), evaluation ([`evaluation`]), plots
 //! ([`plot`]), the paper's experiment ([`experiment`]) and controlled
 //! studies ([`study`]); [`cli`] parses the command line and prints. See
@@ -35,6 +36,7 @@ pub mod model;
 pub mod optim;
 pub mod pack;
 pub mod plot;
+pub mod policy_io;
 pub mod ppo;
 pub mod provenance;
 pub mod qmix;

@@ -23,11 +23,11 @@ use crate::checkpoint::{ckpt_err, load_vars, sorted_vars, var_tensors};
 use crate::config::{Algo, TrainConfig};
 use crate::error::TrainError;
 use crate::init::orthogonal_init;
-use crate::mappo::actor_flags;
 use crate::metrics::IterationMetrics;
 use crate::model::actor::{CandleActor, GraphBatch};
 use crate::model::{linear, Dense};
 use crate::optim::{Adam, AdamParams};
+use crate::policy_io::actor_flags;
 use crate::replay::{Behaviour, OffPolicyCore, OffPolicyTrainer, UpdateMeans};
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -210,7 +210,7 @@ impl MaddpgTrainer {
     pub fn runtime_actor(&self) -> std::result::Result<ActorF32, TrainError> {
         let mut a = self.online.actor.to_runtime()?;
         // No groups: one trained label, whatever the swarm.
-        crate::mappo::stamp_groups(&mut a, &self.core.cfg, 1);
+        crate::policy_io::stamp_groups(&mut a, &self.core.cfg, 1);
         Ok(a)
     }
 
@@ -419,7 +419,7 @@ mod tests {
         // The exporter's loader reads the online actor out of the
         // checkpoint: the same weights the trainer had.
         a.save_checkpoint(&p).unwrap();
-        let (cfg, actor) = crate::mappo::load_actor(&p).unwrap();
+        let (cfg, actor) = crate::policy_io::load_actor(&p).unwrap();
         assert_eq!(cfg.algo, Algo::Maddpg);
         assert_eq!(actor, a.runtime_actor().unwrap());
         assert!(!actor.flags.gcn_message && !actor.flags.group_embedding);

@@ -20,21 +20,21 @@
 //! bit-for-bit.
 
 use crate::checkpoint::{
-    ckpt_err, load_vars, read_checkpoint, read_config, read_for_resume, sorted_vars, var_tensors,
-    write_checkpoint, Loaded, RngState,
+    ckpt_err, load_vars, read_config, read_for_resume, sorted_vars, var_tensors, write_checkpoint,
+    RngState,
 };
-use crate::config::{ContrastTarget, GrouperKind, SelfAttention, TrainConfig};
+use crate::config::{ContrastTarget, TrainConfig};
 use crate::contrastive::{
     advantage_weighted_contrastive_loss, advantage_weights, ContrastMasks, GroupCosines,
 };
 use crate::error::TrainError;
 use crate::init::orthogonal_init;
 use crate::learner::iteration_seed;
-use crate::llm::LlmGrouper;
 use crate::metrics::{episode_means, IterationMetrics};
 use crate::model::actor::{CandleActor, EgoGraphRows, GraphBatch, ProjectionHead};
 use crate::model::critic::{GroupBatch, GroupCritic};
 use crate::optim::{Adam, AdamParams};
+use crate::policy_io::{actor_flags, recurrent, stamp_groups, training_grouper};
 use crate::ppo::{
     clipped_surrogate_loss, clipped_value_loss, explained_variance, gaussian_entropy,
     gaussian_log_prob, generalized_advantages, ratio_stats, ValueNorm,
@@ -48,11 +48,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
-use swarmpilot_runtime::actor::{ActorF32, ActorFlags, ACTION_DIM};
+use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
 use swarmpilot_runtime::OBS_DIM;
-use swarmpilot_sim::grouping::{
-    AntiGrouper, Grouper, HeuristicGrouper, OneGroup, OracleGrouper, Shaped,
-};
+use swarmpilot_sim::grouping::Grouper;
 use swarmpilot_sim::{Scenario, VecEnv};
 
 /// The run's counters, saved with the checkpoint.
@@ -100,66 +98,6 @@ impl std::fmt::Debug for MappoTrainer {
             .field("cfg", &self.cfg)
             .field("iteration", &self.counters.iteration)
             .finish_non_exhaustive()
-    }
-}
-
-/// The grouper a config asks for, unshaped; an LLM grouper persists its
-/// cache in `cache_file` when given.
-pub fn base_grouper(
-    cfg: &TrainConfig,
-    cache_file: Option<&Path>,
-) -> Result<Box<dyn Grouper>, TrainError> {
-    Ok(match cfg.grouper {
-        GrouperKind::Heuristic => Box::new(HeuristicGrouper),
-        GrouperKind::Oracle => Box::new(OracleGrouper),
-        GrouperKind::Anti => Box::new(AntiGrouper),
-        GrouperKind::Llm => {
-            let mut g = LlmGrouper::new(cfg.llm.clone()).map_err(TrainError::Config)?;
-            if let Some(p) = cache_file {
-                g = g.with_cache_file(p).map_err(TrainError::Config)?;
-            }
-            Box::new(g)
-        }
-    })
-}
-
-/// The grouper a run on a swarm of `n_uavs` trains with: the config's
-/// grouper, shaped to [`TrainConfig::trained_groups`] groups and numbered
-/// by `group_numbering`; one group without `llm_groups`.
-pub fn make_grouper(
-    cfg: &TrainConfig,
-    n_uavs: usize,
-    cache_file: Option<&Path>,
-) -> Result<Box<dyn Grouper>, TrainError> {
-    if !cfg.effective_features().llm_groups {
-        return Ok(Box::new(OneGroup));
-    }
-    Ok(Box::new(Shaped {
-        inner: base_grouper(cfg, cache_file)?,
-        max_groups: cfg.trained_groups(n_uavs),
-        numbering: cfg.group_numbering,
-    }))
-}
-
-/// Whether a config trains the recurrent actor.
-pub fn recurrent(cfg: &TrainConfig) -> bool {
-    cfg.policy == crate::config::PolicyKind::Gru
-}
-
-/// The actor flags a config trains with.
-pub fn actor_flags(cfg: &TrainConfig) -> ActorFlags {
-    let f = cfg.effective_features();
-    ActorFlags {
-        gcn_message: f.gcn_message,
-        group_embedding: f.llm_groups,
-        // MADDPG differentiates through the squash (`maddpg::squash_tensor`).
-        head: if cfg.algo == crate::config::Algo::Maddpg {
-            swarmpilot_runtime::actor::ActionHead::Squash
-        } else {
-            cfg.action_head.head()
-        },
-        self_after_softmax: f.gcn_message && cfg.self_attention == SelfAttention::After,
-        fault_claims: cfg.fault_claims,
     }
 }
 
@@ -289,7 +227,7 @@ impl MappoTrainer {
         )?;
         let collector = Collector::new(&env);
         Ok(MappoTrainer {
-            grouper: make_grouper(&cfg, scenario.n_uavs, None)?,
+            grouper: training_grouper(&cfg, scenario.n_uavs, None)?,
             scenario,
             env,
             collector,
@@ -816,36 +754,6 @@ impl MappoTrainer {
     }
 }
 
-/// The float actor of a checkpoint and the config it was trained with,
-/// without building a run. MAPPO-LLM, MAPPO and MADDPG have one (the
-/// runtime's actor); a QMIX run is an error (its policy is greedy over
-/// Q-values: see [`crate::qmix`]).
-pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
-    let Loaded { cfg, tensors, .. } = read_checkpoint(path)?;
-    if cfg.algo == crate::config::Algo::Qmix {
-        return Err(ckpt_err(
-            path,
-            "a QMIX run has no actor network: its policy is the argmax of Q-values over a \
-             discrete action set, which the runtime's continuous actor head cannot hold"
-                .into(),
-        ));
-    }
-    let vm = VarMap::new();
-    let actor = CandleActor::with_memory(&vm, actor_flags(&cfg), recurrent(&cfg), &Device::Cpu)?;
-    load_vars(path, &vm, &tensors, "")?;
-    let mut a = actor.to_runtime()?;
-    let sc = Scenario::load(&cfg.scenario).map_err(|e| ckpt_err(path, e.to_string()))?;
-    stamp_groups(&mut a, &cfg, sc.n_uavs);
-    Ok((cfg, a))
-}
-
-/// Records on a runtime actor how many group labels it was trained on and
-/// how they were numbered (the blob's trailer).
-pub fn stamp_groups(a: &mut ActorF32, cfg: &TrainConfig, n_uavs: usize) {
-    a.groups = cfg.trained_groups(n_uavs);
-    a.numbering = cfg.group_numbering.code();
-}
-
 impl crate::learner::Learner for MappoTrainer {
     fn config(&self) -> &TrainConfig {
         &self.cfg
@@ -870,6 +778,7 @@ impl crate::learner::Learner for MappoTrainer {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::{GrouperKind, SelfAttention};
 
     /// One rollout of `t`, gathered whole as one minibatch.
     fn whole_rollout(t: &mut MappoTrainer) -> Minibatch {
@@ -1082,7 +991,7 @@ mod tests {
         assert_eq!(strip(ma), strip(mb));
         assert_eq!(after, b.runtime_actor().unwrap());
         // The checkpoint loads as a recurrent runtime actor.
-        let (_, loaded) = load_actor(&p).unwrap();
+        let (_, loaded) = crate::policy_io::load_actor(&p).unwrap();
         assert!(loaded.recurrent());
         // A chunk length that does not divide the rollout is refused.
         let e = MappoTrainer::new(TrainConfig {

@@ -44,7 +44,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarmpilot_runtime::policy::Policy;
 use swarmpilot_runtime::Vec2;
-use swarmpilot_sim::grouping::{GroupNumbering, Grouper, Grouping};
+use swarmpilot_sim::grouping::{group_for_policy, GroupNumbering, Grouper, Grouping};
 use swarmpilot_sim::{Scenario, Swarm, UavSnapshot};
 
 /// The bridge's default MAVLink system id (MAVSDK's default for companion
@@ -343,7 +343,8 @@ pub enum BridgeError {
 /// or with feature `llm` the LLM one) sees the mission's open faults and
 /// the vehicles as telemetry reports them, and groups them as the policy
 /// was trained: into at most `max_groups` groups (the blob's trained
-/// number), numbered by the blob's `numbering` code. `None` if a position
+/// number), numbered by the blob's `numbering` code, through the one
+/// grouping rule ([`group_for_policy`]). `None` if a position
 /// lies outside the area or inside a zone.
 pub fn mission_grouping(
     grouper: &mut dyn Grouper,
@@ -358,11 +359,7 @@ pub fn mission_grouping(
         return None;
     }
     let numbering = GroupNumbering::from_code(numbering).unwrap_or_default();
-    Some(grouper.group_into(&swarm, max_groups).numbered(
-        numbering,
-        &swarm.positions(),
-        swarm.centre(),
-    ))
+    Some(group_for_policy(grouper, &swarm, max_groups, numbering))
 }
 
 /// Flies the vehicles of `sc` (layout of `seed`) with `policy`, grouped by

@@ -81,7 +81,7 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
             let mut cfg = crate::config::TrainConfig::default();
             a.grouper.apply(&mut cfg);
             cfg.validate().map_err(CliError::Input)?;
-            Some(crate::mappo::base_grouper(&cfg, None)?)
+            Some(crate::policy_io::base_grouper(&cfg, None)?)
         }
     };
     let mut policy = if a.memoryless {

@@ -190,7 +190,7 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
         }
         _ => {
             let mut g = Shaped {
-                inner: crate::mappo::base_grouper(&cfg, None)?,
+                inner: crate::policy_io::base_grouper(&cfg, None)?,
                 max_groups,
                 numbering: cfg.group_numbering,
             };

@@ -8,7 +8,7 @@
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
 use crate::error::TrainError;
-use crate::mappo::make_grouper;
+use crate::policy_io::training_grouper;
 use crate::run_dir::{checkpoint_path, create_run, read_metrics, resume_run, run_training};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -184,7 +184,7 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         let n = swarmpilot_sim::Scenario::load(&cfg.scenario)
             .map_err(|e| CliError::Input(e.to_string()))?
             .n_uavs;
-        let g = make_grouper(&cfg, n, Some(&dir.join("grouping_cache.json")))?;
+        let g = training_grouper(&cfg, n, Some(&dir.join("grouping_cache.json")))?;
         t.set_grouper(g);
     }
     let budget = cfg.episodes;
