@@ -29,6 +29,16 @@ pub trait Learner {
     }
     /// Replaces the grouper (only MAPPO-LLM uses one; others ignore it).
     fn set_grouper(&mut self, _g: Box<dyn Grouper>) {}
+    /// Times the policy update on minibatches of `agent_samples` agent
+    /// rows: the wall time of each of `reps` updates after one warm-up
+    /// (`swarmpilot bench update`). Only the PPO trainers have one
+    /// minibatch update to time; the others say so.
+    fn time_update(&mut self, _agent_samples: usize, _reps: usize) -> Result<Vec<f64>, TrainError> {
+        Err(TrainError::Config(format!(
+            "timing one update is defined for the PPO trainers (mappo, mappo-llm), not {}",
+            self.config().algo.name()
+        )))
+    }
 }
 
 /// A SplitMix64 finaliser: the env seed of iteration `i` of run `seed`.

@@ -10,10 +10,11 @@
 //! loading a learned policy and grouping its swarm ([`policy_io`]),
 //! export to policy blobs ([`export`]), evaluation ([`evaluation`]), plots
 //! ([`plot`]), the paper's experiment ([`experiment`]) and controlled
-//! studies ([`study`]); [`cli`] parses the command line and prints. See
+//! studies ([`study`]), throughput measurements ([`bench`]); [`cli`] parses the command line and prints. See
 //! `docs/training.md`.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;

@@ -773,6 +773,9 @@ impl crate::learner::Learner for MappoTrainer {
     fn set_grouper(&mut self, g: Box<dyn swarmpilot_sim::grouping::Grouper>) {
         MappoTrainer::set_grouper(self, g)
     }
+    fn time_update(&mut self, agent_samples: usize, reps: usize) -> Result<Vec<f64>, TrainError> {
+        MappoTrainer::time_update(self, agent_samples, reps)
+    }
 }
 
 #[cfg(test)]

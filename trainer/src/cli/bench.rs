@@ -1,12 +1,10 @@
-//! `swarmpilot bench`: throughput figures, printed as JSON.
+//! `swarmpilot bench`: parses the flags, runs [`crate::bench`] and prints
+//! its report as JSON.
 
 use super::CliError;
+use crate::bench;
 use clap::{Args, Subcommand};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use serde_json::json;
-use std::time::Instant;
-use swarmpilot_sim::{Scenario, VecEnv};
+use swarmpilot_sim::Scenario;
 
 /// What to benchmark.
 #[derive(Debug, Subcommand)]
@@ -111,190 +109,53 @@ pub struct EnvBenchArgs {
     fault_claims: bool,
 }
 
-/// Runs a `swarmpilot bench` subcommand.
+/// Runs a `swarmpilot bench` subcommand and prints its report as one JSON
+/// line (the measurements are in [`crate::bench`]).
 pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
-    match cmd {
-        BenchCommand::Env(a) => bench_env(a),
-        BenchCommand::Update(a) => bench_update(a),
-        BenchCommand::Train(a) => bench_train(a),
-        BenchCommand::Render(a) => bench_render(a),
-    }
-}
-
-fn bench_render(a: RenderBenchArgs) -> Result<(), CliError> {
-    use swarmpilot_sim::baselines::{evaluate, RandomPolicy, TraceEvent};
-    let sc = Scenario::load(&a.scenario)?;
-    let dir = tempfile::tempdir().map_err(|e| CliError::Runtime(e.to_string()))?;
-    let flight = crate::evaluation::fly("random", &sc, 0, 0)?;
-    let t0 = Instant::now();
-    let png = dir.path().join("episode.png");
-    crate::render::render(std::slice::from_ref(&flight), &png, 100)
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let png_s = t0.elapsed().as_secs_f64();
-    let t0 = Instant::now();
-    let gif = dir.path().join("episode.gif");
-    crate::render::render(std::slice::from_ref(&flight), &gif, 100)
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let gif_s = t0.elapsed().as_secs_f64();
-    // A trace of many episodes (eval's `--trace` format), read back for the
-    // last one (the reader keeps only that episode).
-    let n = a.episodes as usize;
-    let mut policy = RandomPolicy::new(0);
-    let mut tr = crate::evaluation::Trace::new(n, "random");
-    let mut hook = |ev: TraceEvent<'_>| tr.record(ev);
-    let ev = evaluate(&sc, &mut policy, n, 0, Some(&mut hook))
-        .map_err(|e| CliError::Input(e.to_string()))?;
-    let text = tr.finish(&ev.episodes);
-    let trace = dir.path().join("trace.jsonl");
-    std::fs::write(&trace, &text).map_err(|e| CliError::Runtime(e.to_string()))?;
-    let t0 = Instant::now();
-    let back = crate::render::Flight::from_trace(&trace, n - 1)
-        .map_err(|e| CliError::Runtime(e.to_string()))?;
-    let read_s = t0.elapsed().as_secs_f64();
-    println!(
-        "{}",
-        json!({
-            "bench": "render", "scenario": sc.name, "uavs": sc.n_uavs, "steps": flight.steps(),
-            "png_s": png_s, "gif_s": gif_s, "gif_frames": flight.steps() + 1,
-            "trace_episodes": n, "trace_bytes": text.len(), "trace_read_s": read_s,
-            "trace_steps_read": back.steps(),
-        })
-    );
-    Ok(())
-}
-
-fn bench_train(a: TrainBenchArgs) -> Result<(), CliError> {
-    let mut cfg = match &a.config {
-        Some(p) => crate::config::TrainConfig::load(p).map_err(CliError::Input)?,
-        None => crate::config::TrainConfig::default(),
-    };
-    cfg.scenario = a.scenario.clone();
-    cfg.algo = a.algo;
-    cfg.episodes = a.episodes;
-    cfg.seed = a.seed;
-    cfg.validate().map_err(CliError::Input)?;
-    let t0 = Instant::now();
-    let mut t = crate::run_dir::new_learner(cfg)?;
-    let setup_s = t0.elapsed().as_secs_f64();
-    let (mut rollout_s, mut update_s, mut last) = (0.0, 0.0, None);
-    while !t.done() {
-        let m = t.step()?;
-        rollout_s += m.rollout_s;
-        update_s += m.update_s;
-        last = Some(m);
-    }
-    let wall = t0.elapsed().as_secs_f64();
-    let m = last.unwrap_or_default();
-    let report = json!({
-        "bench": "train",
-        "algo": a.algo.name(),
-        "scenario": a.scenario,
-        "episodes": m.episodes,
-        "iterations": m.iteration,
-        "agent_steps": m.agent_steps,
-        "seed": a.seed,
-        "threads": candle_core::utils::get_num_threads(),
-        "wall_s": wall,
-        "setup_s": setup_s,
-        "rollout_s": rollout_s,
-        "update_s": update_s,
-        "agent_steps_per_s": m.agent_steps as f64 / wall,
-        "final_reward": m.reward,
-    });
-    println!("{report}");
-    Ok(())
-}
-
-fn bench_update(a: UpdateBenchArgs) -> Result<(), CliError> {
-    let sc = Scenario::load(&a.scenario)?;
-    let batch = a.batch as usize;
-    let steps = sc.world.episode_steps as usize;
-    let envs = batch.div_ceil(sc.n_uavs * steps).max(1);
-    let cfg = crate::config::TrainConfig {
-        scenario: a.scenario.clone(),
-        algo: a.algo,
-        envs,
-        kernels: a.kernels,
-        ..Default::default()
-    };
-    let mut t = crate::mappo::MappoTrainer::new(cfg)?;
-    let mut times = t.time_update(batch, a.reps as usize)?;
-    times.sort_by(f64::total_cmp);
-    let median = times[times.len() / 2];
-    let samples = batch as f64;
-    let report = json!({
-        "bench": "update",
-        "algo": format!("{:?}", a.algo),
-        "kernels": format!("{:?}", a.kernels),
-        "scenario": sc.name,
-        "batch": batch,
-        "reps": times.len(),
-        "threads": candle_core::utils::get_num_threads(),
-        "seconds_median": median,
-        "us_per_sample": median * 1e6 / samples,
-        "best_us_per_sample": times[0] * 1e6 / samples,
-    });
-    println!("{report}");
-    Ok(())
-}
-
-fn bench_env(a: EnvBenchArgs) -> Result<(), CliError> {
-    let sc = Scenario::load(&a.scenario)?;
-    let (envs, steps, threads) = (a.envs as usize, a.steps as usize, a.threads as usize);
-    let mut env = VecEnv::new(&sc, envs, threads).map_err(|e| CliError::Input(e.to_string()))?;
-    env.set_fault_claims(a.fault_claims);
-    env.reset(a.seed);
-    // A few frames of random actions, cycled, so that drawing them is not
-    // part of the timing.
-    let frames = 8;
-    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
-    let n = envs * sc.n_uavs;
-    let actions: Vec<Vec<f32>> = (0..frames)
-        .map(|_| {
-            (0..n)
-                .flat_map(|_| [rng.gen_range(-1.0f32..=1.0), rng.gen_range(0.0f32..=1.0)])
-                .collect()
-        })
-        .collect();
-    let step_err = |e: swarmpilot_sim::env::EnvError| CliError::Runtime(e.to_string());
-    env.step(&actions[0]).map_err(step_err)?;
-    let mut episodes = 0usize;
-    let mut windows = Vec::with_capacity(a.repeats as usize);
-    let mut s = 0usize;
-    for _ in 0..a.repeats {
-        let t0 = Instant::now();
-        for _ in 0..steps {
-            let out = env.step(&actions[s % frames]).map_err(step_err)?;
-            episodes += out.finished.iter().filter(|m| m.is_some()).count();
-            s += 1;
+    let line = match cmd {
+        BenchCommand::Env(a) => {
+            let sc = Scenario::load(&a.scenario)?;
+            let o = bench::EnvBench {
+                envs: a.envs as usize,
+                steps: a.steps as usize,
+                repeats: a.repeats as usize,
+                threads: a.threads as usize,
+                seed: a.seed,
+                fault_claims: a.fault_claims,
+            };
+            to_json(&bench::env(&sc, &o)?)
         }
-        windows.push(t0.elapsed().as_secs_f64());
-    }
-    let total: f64 = windows.iter().sum();
-    let mut sorted = windows.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
-    let env_steps = (envs * steps) as f64;
-    let agents = sc.n_uavs as f64;
-    let rate = |secs: f64| env_steps * agents / secs;
-    let report = json!({
-        "bench": "env",
-        "scenario": sc.name,
-        "n_uavs": sc.n_uavs,
-        "n_faults": sc.n_faults,
-        "envs": envs,
-        "steps": steps,
-        "repeats": a.repeats,
-        "threads": threads,
-        "fault_claims": a.fault_claims,
-        "seconds": total,
-        "episodes_finished": episodes,
-        "env_steps_per_s": env_steps / median,
-        "agent_steps_per_s": rate(median),
-        "agent_steps_per_s_min": rate(sorted[sorted.len() - 1]),
-        "agent_steps_per_s_max": rate(sorted[0]),
-        "windows_agent_steps_per_s": windows.iter().map(|&w| rate(w)).collect::<Vec<_>>(),
-    });
-    println!("{report}");
+        BenchCommand::Update(a) => {
+            let sc = Scenario::load(&a.scenario)?;
+            let o = bench::UpdateBench {
+                batch: a.batch as usize,
+                reps: a.reps as usize,
+                algo: a.algo,
+                kernels: a.kernels,
+            };
+            to_json(&bench::update(&sc, &o)?)
+        }
+        BenchCommand::Train(a) => {
+            let mut cfg = match &a.config {
+                Some(p) => crate::config::TrainConfig::load(p).map_err(CliError::Input)?,
+                None => crate::config::TrainConfig::default(),
+            };
+            cfg.scenario = a.scenario;
+            cfg.algo = a.algo;
+            cfg.episodes = a.episodes;
+            cfg.seed = a.seed;
+            cfg.validate().map_err(CliError::Input)?;
+            to_json(&bench::train(cfg)?)
+        }
+        BenchCommand::Render(a) => {
+            let sc = Scenario::load(&a.scenario)?;
+            to_json(&bench::render(&sc, a.episodes as usize)?)
+        }
+    };
+    println!("{line}");
     Ok(())
+}
+
+fn to_json(r: &impl serde::Serialize) -> String {
+    serde_json::to_string(r).expect("a bench report serialises")
 }
