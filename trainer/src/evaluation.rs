@@ -1,6 +1,7 @@
 //! Evaluating policies: any policy by name (a planner, a run directory, a
 //! policy blob), every metric's mean and 95 % CI, the diagnostics, the
-//! `--trace` format, and one recorded flight for the renderer.
+//! `--trace` format, and one recorded flight for the renderer;
+//! [`run`] is all of `swarmpilot eval` but the printing.
 
 use crate::error::TrainError;
 use crate::policy_io::load_learned;
@@ -9,7 +10,8 @@ use crate::stats::MeanCi;
 use serde_json::{json, Value};
 use std::path::Path;
 use swarmpilot_sim::baselines::{
-    evaluate, GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, Policy, RandomPolicy, TraceEvent,
+    delay_lower_bound, evaluate, GreedyPolicy, JitteredPolicy, LocalGreedyPolicy, OptimalPolicy,
+    Policy, RandomPolicy, SafePolicy, TraceEvent,
 };
 use swarmpilot_sim::diagnostics::{
     self, Diagnostics, EpisodeDiagnostics, HeadingByBearing, BEARING_SECTORS,
@@ -276,16 +278,13 @@ pub fn eval_json(
     episodes: u64,
     seed: u64,
 ) -> Result<Value, TrainError> {
-    let mut diagnostics = Diagnostics::new();
-    let mut hook = |ev: TraceEvent<'_>| diagnostics.record(&ev);
-    let ev = evaluate(sc, policy, episodes as usize, seed, Some(&mut hook))
-        .map_err(|e| TrainError::Config(e.to_string()))?;
+    let req = EvalRequest::new(policy.name(), episodes as usize, seed);
+    let r = evaluate_request(sc, &req, policy)?;
     let mut obj = serde_json::Map::new();
-    for (name, m) in summarise(&ev.episodes) {
-        obj.insert(name.into(), json!({"mean": m.mean, "ci95": m.ci95}));
+    for (name, m) in &r.metrics {
+        obj.insert((*name).into(), json!({"mean": m.mean, "ci95": m.ci95}));
     }
-    let (per, by_bearing) = diagnostics.finish();
-    let (d, h) = diagnostics_json(&summarise_diagnostics(&per), &by_bearing);
+    let (d, h) = diagnostics_json(&r.diagnostics, &r.by_bearing);
     obj.insert("diagnostics".into(), d);
     obj.insert("heading_error_by_bearing".into(), h);
     Ok(Value::Object(obj))
@@ -313,4 +312,227 @@ pub fn fly(spec: &str, sc: &Scenario, seed: u64, episode: usize) -> Result<Fligh
         energy_j: m.energy_j,
     });
     Ok(f)
+}
+
+/// What `swarmpilot eval` evaluates, and how.
+#[derive(Clone, Debug)]
+pub struct EvalRequest {
+    /// The policy, as [`load_policy`] takes it.
+    pub policy: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Seed: episode k is drawn from ChaCha8(seed), stream k.
+    pub seed: u64,
+    /// The config whose grouper (and LLM settings) a learned policy's
+    /// labels come from (default: the heuristic), shaped as the policy
+    /// was trained.
+    pub grouper: Option<crate::config::TrainConfig>,
+    /// Move every action value by a uniform draw from [−eps, eps].
+    pub action_jitter: f32,
+    /// Fly behind the runtime's safety filter.
+    pub safety: bool,
+    /// Fly a recurrent policy with its memory reset before every step.
+    pub memoryless: bool,
+    /// Write the `--trace` JSON lines of every episode here.
+    pub trace: Option<std::path::PathBuf>,
+}
+
+impl EvalRequest {
+    /// `episodes` episodes of `policy` from `seed`, nothing else changed.
+    pub fn new(policy: &str, episodes: usize, seed: u64) -> Self {
+        EvalRequest {
+            policy: policy.to_string(),
+            episodes,
+            seed,
+            grouper: None,
+            action_jitter: 0.0,
+            safety: false,
+            memoryless: false,
+            trace: None,
+        }
+    }
+}
+
+/// How often the safety filter acted (`eval --safety`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct FilterReport {
+    /// Velocities it decided on.
+    pub decisions: u64,
+    /// Velocities changed only to stay in the area.
+    pub kept_in: u64,
+    /// `kept_in / decisions`.
+    pub kept_in_share: f64,
+    /// Velocities it changed.
+    pub changed: u64,
+    /// `changed / decisions`.
+    pub changed_share: f64,
+    /// Velocities with no safe alternative (the least unsafe flown).
+    pub best_effort: u64,
+    /// `best_effort / decisions`.
+    pub best_effort_share: f64,
+}
+
+/// What one evaluation measured: `swarmpilot eval --json` serialises it
+/// (keys in alphabetical order), the table is printed from it.
+#[derive(Clone, Debug)]
+pub struct EvalReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// The policy's name.
+    pub policy: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Every metric's mean and 95 % CI, in table order.
+    pub metrics: Vec<(&'static str, MeanCi)>,
+    /// Every diagnostic's mean and 95 % CI, in table order.
+    pub diagnostics: Vec<(&'static str, MeanCi)>,
+    /// The heading error by the target's bearing.
+    pub by_bearing: HeadingByBearing,
+    /// The optimal planner's lower bound on the mean delay (with
+    /// `--policy optimal` only).
+    pub delay_lower_bound_s: Option<MeanCi>,
+    /// The safety filter's counts (with `safety` only).
+    pub safety_filter: Option<FilterReport>,
+    /// Episodes per grouping source (learned policies with groups).
+    pub grouping: Vec<(String, u64)>,
+}
+
+impl EvalReport {
+    /// The report as `swarmpilot eval --json` prints it.
+    pub fn to_json(&self) -> Value {
+        let mut obj = serde_json::Map::new();
+        obj.insert("scenario".into(), json!(self.scenario));
+        obj.insert("policy".into(), json!(self.policy));
+        obj.insert("episodes".into(), json!(self.episodes));
+        obj.insert("seed".into(), json!(self.seed));
+        for (name, m) in &self.metrics {
+            obj.insert((*name).into(), json!({"mean": m.mean, "ci95": m.ci95}));
+        }
+        let (d, h) = diagnostics_json(&self.diagnostics, &self.by_bearing);
+        obj.insert("diagnostics".into(), d);
+        obj.insert("heading_error_by_bearing".into(), h);
+        if let Some(b) = self.delay_lower_bound_s {
+            obj.insert(
+                "delay_lower_bound_s".into(),
+                json!({"mean": b.mean, "ci95": b.ci95}),
+            );
+        }
+        if let Some(f) = &self.safety_filter {
+            obj.insert("safety_filter".into(), json!(f));
+        }
+        if !self.grouping.is_empty() {
+            let m: serde_json::Map<String, Value> = self
+                .grouping
+                .iter()
+                .map(|(k, v)| (k.clone(), json!(v)))
+                .collect();
+            obj.insert("grouping".into(), Value::Object(m));
+        }
+        Value::Object(obj)
+    }
+}
+
+impl serde::Serialize for EvalReport {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.to_json().serialize(s)
+    }
+}
+
+/// The optimal planner's lower bound on the mean delay, from the initial
+/// states the episodes of `seed` start from.
+fn delay_bound(sc: &Scenario, episodes: usize, seed: u64) -> Result<MeanCi, TrainError> {
+    let mut env = swarmpilot_sim::VecEnv::new(sc, episodes, 1)
+        .map_err(|e| TrainError::Config(e.to_string()))?;
+    env.reset(seed);
+    let b: Vec<f64> = (0..episodes)
+        .filter_map(|e| delay_lower_bound(&env.view(e)).map(|b| b.mean_delay_s as f64))
+        .collect();
+    Ok(MeanCi::of(&b))
+}
+
+/// Evaluates `req.policy` on `req.episodes` episodes of `sc`: its metrics,
+/// the diagnostics, the lower bound (optimal planner), the safety filter's
+/// counts and the grouping sources, and the trace file when asked for.
+pub fn run(sc: &Scenario, req: &EvalRequest) -> Result<EvalReport, TrainError> {
+    let grouper = match &req.grouper {
+        None => None,
+        Some(cfg) => Some(crate::policy_io::base_grouper(cfg, None)?),
+    };
+    let mut policy = if req.memoryless {
+        load_memoryless(&req.policy, grouper)?
+    } else {
+        load_policy_grouped(&req.policy, sc, req.seed, grouper)?
+    };
+    if req.action_jitter > 0.0 {
+        policy = Box::new(JitteredPolicy::new(policy, req.action_jitter, req.seed));
+    }
+    let optimal = PolicyName::parse(&req.policy) == Some(PolicyName::Optimal);
+    let delay_lower_bound_s = if optimal {
+        Some(delay_bound(sc, req.episodes, req.seed)?)
+    } else {
+        None
+    };
+    // The filter wraps the policy (after any jitter: it filters what would
+    // be flown).
+    let mut report = if req.safety {
+        let mut safe = SafePolicy::new(policy);
+        let mut r = evaluate_request(sc, req, &mut safe)?;
+        let share = |k: u64| k as f64 / safe.decisions.max(1) as f64;
+        r.safety_filter = Some(FilterReport {
+            decisions: safe.decisions,
+            kept_in: safe.kept_in,
+            kept_in_share: share(safe.kept_in),
+            changed: safe.changed,
+            changed_share: share(safe.changed),
+            best_effort: safe.best_effort,
+            best_effort_share: share(safe.best_effort),
+        });
+        r
+    } else {
+        evaluate_request(sc, req, policy.as_mut())?
+    };
+    report.delay_lower_bound_s = delay_lower_bound_s;
+    Ok(report)
+}
+
+/// The episodes of `req` flown by `policy`, with their diagnostics and
+/// (when asked for) the trace file.
+fn evaluate_request(
+    sc: &Scenario,
+    req: &EvalRequest,
+    policy: &mut dyn Policy,
+) -> Result<EvalReport, TrainError> {
+    let mut trace = req
+        .trace
+        .as_ref()
+        .map(|_| Trace::new(req.episodes, policy.name()));
+    let mut diagnostics = Diagnostics::new();
+    let mut record = |ev: TraceEvent<'_>| {
+        diagnostics.record(&ev);
+        if let Some(t) = trace.as_mut() {
+            t.record(ev)
+        }
+    };
+    let ev = evaluate(sc, policy, req.episodes, req.seed, Some(&mut record))
+        .map_err(|e| TrainError::Config(e.to_string()))?;
+    let (per_episode, by_bearing) = diagnostics.finish();
+    if let (Some(path), Some(t)) = (&req.trace, trace) {
+        let buf = t.finish(&ev.episodes);
+        crate::fsutil::write_atomic(path, &buf)
+            .map_err(|e| TrainError::Io(format!("cannot write trace {}: {e}", path.display())))?;
+    }
+    Ok(EvalReport {
+        scenario: sc.name.clone(),
+        policy: policy.name().to_string(),
+        episodes: req.episodes,
+        seed: req.seed,
+        metrics: summarise(&ev.episodes),
+        diagnostics: summarise_diagnostics(&per_episode),
+        by_bearing,
+        delay_lower_bound_s: None,
+        safety_filter: None,
+        grouping: policy.grouping_sources(),
+    })
 }
