@@ -10,6 +10,16 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+missing=()
+command -v qemu-system-arm >/dev/null || missing+=(qemu-system-arm)
+if command -v rustup >/dev/null; then
+  rustup target list --installed | grep -qx thumbv7em-none-eabihf || missing+=("the Rust target thumbv7em-none-eabihf")
+fi
+if (( ${#missing[@]} )); then
+  echo "scripts/embedded.sh needs ${missing[*]}: install them (Debian: apt-get install qemu-system-arm; rustup target add thumbv7em-none-eabihf; scripts/test.sh does both)" >&2
+  exit 2
+fi
+
 timeout_s=120
 elf=runtime/firmware/target/thumbv7em-none-eabihf/release/swarmpilot-firmware
 (cd runtime/firmware && cargo build --release --quiet)
