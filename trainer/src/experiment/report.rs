@@ -13,7 +13,7 @@ use crate::run_dir::read_metrics;
 use crate::stats::MeanCi;
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use swarmpilot_sim::baselines::{GreedyPolicy, LocalGreedyPolicy, OptimalPolicy, RandomPolicy};
 use swarmpilot_sim::Scenario;
 
@@ -136,6 +136,38 @@ const METRICS: [(&str, &str, usize); 4] = [
     ("episode_return", "return", 1),
 ];
 
+/// What every section of the report reads: the plan, the finished runs,
+/// the planners' evaluations and where the figures go.
+struct Collected<'a> {
+    dir: &'a Path,
+    exp: &'a Experiment,
+    fin: &'a [Finished],
+    /// The runs' root (`runs/` here, or the unpacked archive).
+    root: &'a Path,
+    fig: PathBuf,
+    /// The planners on every scenario the report names.
+    refs: BTreeMap<String, Vec<(String, Value)>>,
+}
+
+impl Collected<'_> {
+    /// The finished runs of `label` on `sc`.
+    fn of(&self, sc: &str, label: &str) -> Vec<&Finished> {
+        self.fin
+            .iter()
+            .filter(|f| f.run.job.scenario == sc && f.run.job.label == label)
+            .collect()
+    }
+
+    /// A planner's mean of `key` on `sc`.
+    fn ref_mean(&self, sc: &str, name: &str, key: &str) -> Option<f64> {
+        self.refs
+            .get(sc)?
+            .iter()
+            .find(|(n, _)| n == name)
+            .and_then(|(_, v)| eval_mean(v, key))
+    }
+}
+
 /// `swarmpilot experiment --collect`: report.md and the figures from the finished runs.
 pub fn collect(dir: &Path) -> Result<(), TrainError> {
     let exp = read_experiment(dir)?;
@@ -144,29 +176,8 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     let fin = load_finished(runs.root(), &exp)?;
     let fig = dir.join("figures");
     std::fs::create_dir_all(&fig).map_err(io(&fig))?;
-    let mut md = String::new();
-    md.push_str("# swarmpilot experiment report\n\n");
-    md.push_str(&format!(
-        "Written by `swarmpilot experiment --collect {}` from the runs finished so far: **{} of {}**. \
-         Budget `{:?}`, {} seed(s) per configuration, {} evaluation episodes per policy \
-         (evaluation seed {}, the same episodes for every policy). Means are over seeds \
-         (each seed's mean over its evaluation episodes), ± the 95 % confidence interval \
-         (Student's t) over seeds; a value without ± comes from one seed.\n\n",
-        dir.display(),
-        fin.len(),
-        exp.runs.len(),
-        exp.budget,
-        exp.seeds,
-        exp.eval_episodes,
-        exp.eval_seed,
-    ));
-    let of = |sc: &str, label: &str| -> Vec<&Finished> {
-        fin.iter()
-            .filter(|f| f.run.job.scenario == sc && f.run.job.label == label)
-            .collect()
-    };
     // Reference policies per scenario.
-    let mut refs: BTreeMap<String, Vec<(String, Value)>> = BTreeMap::new();
+    let mut refs = BTreeMap::new();
     let mut all_sc: Vec<String> = exp.scenarios.clone();
     for s in exp.transfer_to.iter().chain([&exp.ablations_on]) {
         if !s.is_empty() && !all_sc.contains(s) {
@@ -176,13 +187,61 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     for s in &all_sc {
         refs.insert(s.clone(), references(s, &exp)?);
     }
-    let ref_mean = |sc: &str, name: &str, key: &str| -> Option<f64> {
-        refs.get(sc)?
-            .iter()
-            .find(|(n, _)| n == name)
-            .and_then(|(_, v)| eval_mean(v, key))
+    let c = Collected {
+        dir,
+        exp: &exp,
+        fin: &fin,
+        root: runs.root(),
+        fig,
+        refs,
     };
-    // Figures: curves per scenario, energy bars.
+    let mut md = header(&c);
+    curve_figures(&c)?;
+    let episodes_md = episode_figures(&c)?;
+    md.push_str(&figures_section(&c, &episodes_md));
+    md.push_str(&table_ii(&c));
+    md.push_str(&final_policies(&c));
+    md.push_str(&ablations(&c)?);
+    md.push_str(&int8_section(&c));
+    md.push_str(&transfer_section(&c));
+    md.push_str(&runs_section(&c));
+    let rp = dir.join("report.md");
+    write_atomic(&rp, md.as_bytes()).map_err(io(&rp))?;
+    eprintln!(
+        "swarmpilot: wrote {} and {} ({} of {} runs finished)",
+        rp.display(),
+        c.fig.display(),
+        fin.len(),
+        exp.runs.len()
+    );
+    Ok(())
+}
+
+/// The title and what the report is written from.
+fn header(c: &Collected<'_>) -> String {
+    let exp = c.exp;
+    let mut md = String::new();
+    md.push_str("# swarmpilot experiment report\n\n");
+    md.push_str(&format!(
+        "Written by `swarmpilot experiment --collect {}` from the runs finished so far: **{} of {}**. \
+         Budget `{:?}`, {} seed(s) per configuration, {} evaluation episodes per policy \
+         (evaluation seed {}, the same episodes for every policy). Means are over seeds \
+         (each seed's mean over its evaluation episodes), ± the 95 % confidence interval \
+         (Student's t) over seeds; a value without ± comes from one seed.\n\n",
+        c.dir.display(),
+        c.fin.len(),
+        exp.runs.len(),
+        exp.budget,
+        exp.seeds,
+        exp.eval_episodes,
+        exp.eval_seed,
+    ));
+    md
+}
+
+/// The learning curves per scenario and the energy bars.
+fn curve_figures(c: &Collected<'_>) -> Result<(), TrainError> {
+    let exp = c.exp;
     let mut energy_groups = Vec::new();
     for sc in &exp.scenarios {
         let sets: Vec<RunSet> = exp
@@ -190,7 +249,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             .iter()
             .map(|label| RunSet {
                 label: label.clone(),
-                runs: of(sc, label).iter().map(|f| f.metrics.clone()).collect(),
+                runs: c.of(sc, label).iter().map(|f| f.metrics.clone()).collect(),
             })
             .filter(|s| !s.runs.is_empty())
             .collect();
@@ -201,7 +260,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
         ] {
             let mut references = Vec::new();
             for r in ["greedy", "local-greedy", "optimal"] {
-                if let Some(v) = ref_mean(sc, r, key) {
+                if let Some(v) = c.ref_mean(sc, r, key) {
                     references.push(Reference {
                         label: format!("{r} planner"),
                         value: v,
@@ -221,7 +280,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
                 &sets,
                 metric,
                 &style,
-                &fig.join(format!("{name}_{}.png", sanitize(sc))),
+                &c.fig.join(format!("{name}_{}.png", sanitize(sc))),
             )
             .map_err(TrainError::Failed)?;
         }
@@ -229,7 +288,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             .algos
             .iter()
             .map(|label| {
-                let (m, _) = over_seeds(&of(sc, label), sc, "energy_j", false);
+                let (m, _) = over_seeds(&c.of(sc, label), sc, "energy_j", false);
                 Bar {
                     label: label.clone(),
                     mean: m.mean,
@@ -237,7 +296,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
                 }
             })
             .collect();
-        if let Some(v) = ref_mean(sc, "greedy", "energy_j") {
+        if let Some(v) = c.ref_mean(sc, "greedy", "energy_j") {
             bars.push(Bar {
                 label: "greedy planner".into(),
                 mean: v,
@@ -250,14 +309,18 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
         &energy_groups,
         "energy per episode (J)",
         "Energy of the final policies (evaluation; mean, 95 % CI over seeds)",
-        &fig.join("energy.png"),
+        &c.fig.join("energy.png"),
     )
-    .map_err(TrainError::Failed)?;
-    // One evaluation episode per scenario: the best finished run (lowest
-    // mean delay on its own scenario) beside local-greedy.
+    .map_err(TrainError::Failed)
+}
+
+/// One evaluation episode per scenario: the best finished run (lowest
+/// mean delay on its own scenario) beside local-greedy; the list of them.
+fn episode_figures(c: &Collected<'_>) -> Result<String, TrainError> {
     let mut episodes_md = String::new();
-    for sc in &exp.scenarios {
-        let best = fin
+    for sc in &c.exp.scenarios {
+        let best = c
+            .fin
             .iter()
             .filter(|f| f.run.job.scenario == *sc && f.run.job.label != "qmix")
             .filter_map(|f| {
@@ -267,13 +330,18 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             .min_by(|a, b| a.0.total_cmp(&b.0));
         let Some((delay, f)) = best else { continue };
         let scenario = Scenario::load(sc)?;
-        let run_dir = runs.root().join(&f.run.dir);
+        let run_dir = c.root.join(&f.run.dir);
         let flights = vec![
-            fly(&run_dir.display().to_string(), &scenario, exp.eval_seed, 0)?,
-            fly("local-greedy", &scenario, exp.eval_seed, 0)?,
+            fly(
+                &run_dir.display().to_string(),
+                &scenario,
+                c.exp.eval_seed,
+                0,
+            )?,
+            fly("local-greedy", &scenario, c.exp.eval_seed, 0)?,
         ];
         let name = format!("episode_{}.png", sanitize(sc));
-        crate::render::render(&flights, &fig.join(&name), 120)
+        crate::render::render(&flights, &c.fig.join(&name), 120)
             .map_err(|e| TrainError::Failed(format!("render: {e}")))?;
         episodes_md.push_str(&format!(
             "- {sc}: [{}]({}) (best run, mean delay {delay:.2} s) beside local-greedy, \
@@ -281,13 +349,19 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             f.run.dir, f.run.dir
         ));
     }
+    Ok(episodes_md)
+}
+
+/// The figures' section: the episodes and the curves' links.
+fn figures_section(c: &Collected<'_>, episodes_md: &str) -> String {
+    let mut md = String::new();
     md.push_str("## Figures\n\n");
     if !episodes_md.is_empty() {
         md.push_str("One episode per scenario:\n\n");
-        md.push_str(&episodes_md);
+        md.push_str(episodes_md);
         md.push('\n');
     }
-    for sc in &exp.scenarios {
+    for sc in &c.exp.scenarios {
         let s = sanitize(sc);
         md.push_str(&format!(
             "- {sc}: [reward](figures/reward_{s}.png), [inspection delay](figures/delay_{s}.png), \
@@ -297,7 +371,12 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     md.push_str("- [energy per scenario](figures/energy.png)\n\n");
     md.push_str("Curves are the training episodes' values against env steps (samples); the dashed \
                  lines are the greedy planner and, on 3×8, the optimal planner on the evaluation episodes.\n\n");
-    // Table II.
+    md
+}
+
+/// Table II: env steps until the training return reaches each level.
+fn table_ii(c: &Collected<'_>) -> String {
+    let mut md = String::new();
     md.push_str("## Samples to reach a reward level (Table II)\n\n");
     md.push_str("Levels between the random policy's return R_rand and the greedy planner's R_greedy on \
                  the evaluation episodes: L(p) = R_rand + p·(R_greedy − R_rand). A run reaches a level \
@@ -305,10 +384,10 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
                  env steps (samples) by then, mean ± 95 % CI over the seeds that reached it, and how \
                  many did.\n\n");
     let ps = [0.5, 0.75, 0.9, 1.0];
-    for sc in &exp.scenarios {
+    for sc in &c.exp.scenarios {
         let (Some(rr), Some(rg)) = (
-            ref_mean(sc, "random", "episode_return"),
-            ref_mean(sc, "greedy", "episode_return"),
+            c.ref_mean(sc, "random", "episode_return"),
+            c.ref_mean(sc, "greedy", "episode_return"),
         ) else {
             continue;
         };
@@ -323,8 +402,8 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             md.push_str("---|");
         }
         md.push('\n');
-        for label in &exp.algos {
-            let runs = of(sc, label);
+        for label in &c.exp.algos {
+            let runs = c.of(sc, label);
             if runs.is_empty() {
                 continue;
             }
@@ -351,105 +430,127 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
         }
         md.push('\n');
     }
-    // Final metrics.
-    md.push_str("## Final policies (evaluation)\n\n");
-    let table = |md: &mut String, sc: &str, rows: &[(String, Vec<&Finished>)]| {
-        md.push_str("| policy | runs |");
-        for (_, name, _) in METRICS {
-            md.push_str(&format!(" {name} |"));
-        }
-        md.push_str("\n|---|---|");
-        for _ in METRICS {
-            md.push_str("---|");
-        }
-        md.push('\n');
-        for (label, runs) in rows {
-            if runs.is_empty() {
-                continue;
-            }
-            md.push_str(&format!("| {label} | {} |", runs.len()));
-            for (key, _, prec) in METRICS {
-                md.push_str(&format!(
-                    " {} |",
-                    fmt_seeds(over_seeds(runs, sc, key, false), prec)
-                ));
-            }
-            md.push('\n');
-        }
-        for r in ["greedy", "local-greedy", "optimal", "random"] {
-            if ref_mean(sc, r, "coverage_rate").is_none() {
-                continue;
-            }
-            let name = if r == "random" {
-                "random policy".to_string()
-            } else {
-                format!("{r} planner")
-            };
-            md.push_str(&format!("| {name} | – |"));
-            for (key, _, prec) in METRICS {
-                let v = ref_mean(sc, r, key).unwrap_or(f64::NAN);
-                md.push_str(&format!(" {v:.prec$} |"));
-            }
-            md.push('\n');
-        }
-        md.push('\n');
-    };
-    for sc in &exp.scenarios {
-        md.push_str(&format!("### {sc}\n\n"));
-        let rows: Vec<(String, Vec<&Finished>)> =
-            exp.algos.iter().map(|l| (l.clone(), of(sc, l))).collect();
-        table(&mut md, sc, &rows);
+    md
+}
+
+/// One table of final-policy metrics on `sc`: the rows, then the planners.
+fn metrics_table(c: &Collected<'_>, md: &mut String, sc: &str, rows: &[(String, Vec<&Finished>)]) {
+    md.push_str("| policy | runs |");
+    for (_, name, _) in METRICS {
+        md.push_str(&format!(" {name} |"));
     }
-    // Ablations.
-    if !exp.ablations_on.is_empty() {
-        let sc = exp.ablations_on.clone();
-        md.push_str(&format!("## Ablations of MAPPO-LLM on {sc}\n\n"));
-        let mut rows = vec![(
-            "mappo-llm (all components)".to_string(),
-            of(&sc, "mappo-llm"),
-        )];
-        for x in ABLATIONS {
-            rows.push((
-                format!("mappo-llm --{x} ({})", ablation_effect(x)),
-                of(&sc, &format!("mappo-llm--{x}")),
+    md.push_str("\n|---|---|");
+    for _ in METRICS {
+        md.push_str("---|");
+    }
+    md.push('\n');
+    for (label, runs) in rows {
+        if runs.is_empty() {
+            continue;
+        }
+        md.push_str(&format!("| {label} | {} |", runs.len()));
+        for (key, _, prec) in METRICS {
+            md.push_str(&format!(
+                " {} |",
+                fmt_seeds(over_seeds(runs, sc, key, false), prec)
             ));
         }
-        rows.push((
-            "mappo (groups, embedding, contrastive loss, group critic and message all off)"
-                .to_string(),
-            of(&sc, "mappo"),
-        ));
-        table(&mut md, &sc, &rows);
-        let sets: Vec<RunSet> = rows
-            .iter()
-            .map(|(l, r)| RunSet {
-                label: l.clone(),
-                runs: r.iter().map(|f| f.metrics.clone()).collect(),
-            })
-            .filter(|s| !s.runs.is_empty())
-            .collect();
-        let style = Comparison {
-            title: format!("{sc}: ablations, coverage (mean, 95 % band over seeds)"),
-            x_axis: XAxis::EnvSteps,
-            band: Band::Ci95,
-            references: Vec::new(),
+        md.push('\n');
+    }
+    for r in ["greedy", "local-greedy", "optimal", "random"] {
+        if c.ref_mean(sc, r, "coverage_rate").is_none() {
+            continue;
+        }
+        let name = if r == "random" {
+            "random policy".to_string()
+        } else {
+            format!("{r} planner")
         };
-        let p = fig.join(format!("ablations_{}.png", sanitize(&sc)));
-        plot::compare_with(&sets, Metric::Coverage, &style, &p).map_err(TrainError::Failed)?;
-        md.push_str(&format!(
-            "Curves: [ablations](figures/ablations_{}.png)\n\n",
-            sanitize(&sc)
+        md.push_str(&format!("| {name} | – |"));
+        for (key, _, prec) in METRICS {
+            let v = c.ref_mean(sc, r, key).unwrap_or(f64::NAN);
+            md.push_str(&format!(" {v:.prec$} |"));
+        }
+        md.push('\n');
+    }
+    md.push('\n');
+}
+
+/// The final policies of every algorithm, per scenario.
+fn final_policies(c: &Collected<'_>) -> String {
+    let mut md = String::new();
+    md.push_str("## Final policies (evaluation)\n\n");
+    for sc in &c.exp.scenarios {
+        md.push_str(&format!("### {sc}\n\n"));
+        let rows: Vec<(String, Vec<&Finished>)> = c
+            .exp
+            .algos
+            .iter()
+            .map(|l| (l.clone(), c.of(sc, l)))
+            .collect();
+        metrics_table(c, &mut md, sc, &rows);
+    }
+    md
+}
+
+/// MAPPO-LLM with each component switched off, beside all and none.
+fn ablations(c: &Collected<'_>) -> Result<String, TrainError> {
+    let mut md = String::new();
+    if c.exp.ablations_on.is_empty() {
+        return Ok(md);
+    }
+    let sc = c.exp.ablations_on.clone();
+    md.push_str(&format!("## Ablations of MAPPO-LLM on {sc}\n\n"));
+    let mut rows = vec![(
+        "mappo-llm (all components)".to_string(),
+        c.of(&sc, "mappo-llm"),
+    )];
+    for x in ABLATIONS {
+        rows.push((
+            format!("mappo-llm --{x} ({})", ablation_effect(x)),
+            c.of(&sc, &format!("mappo-llm--{x}")),
         ));
     }
-    // int8 vs float.
+    rows.push((
+        "mappo (groups, embedding, contrastive loss, group critic and message all off)".to_string(),
+        c.of(&sc, "mappo"),
+    ));
+    metrics_table(c, &mut md, &sc, &rows);
+    let sets: Vec<RunSet> = rows
+        .iter()
+        .map(|(l, r)| RunSet {
+            label: l.clone(),
+            runs: r.iter().map(|f| f.metrics.clone()).collect(),
+        })
+        .filter(|s| !s.runs.is_empty())
+        .collect();
+    let style = Comparison {
+        title: format!("{sc}: ablations, coverage (mean, 95 % band over seeds)"),
+        x_axis: XAxis::EnvSteps,
+        band: Band::Ci95,
+        references: Vec::new(),
+    };
+    let p = c.fig.join(format!("ablations_{}.png", sanitize(&sc)));
+    plot::compare_with(&sets, Metric::Coverage, &style, &p).map_err(TrainError::Failed)?;
+    md.push_str(&format!(
+        "Curves: [ablations](figures/ablations_{}.png)\n\n",
+        sanitize(&sc)
+    ));
+    Ok(md)
+}
+
+/// The int8 blob against its float policy on the same episodes.
+fn int8_section(c: &Collected<'_>) -> String {
+    let mut md = String::new();
     md.push_str("## int8 blob vs float policy\n\n");
     md.push_str("The float checkpoint and its exported int8 blob (through the runtime) on the same \
                  evaluation episodes; the gap is (int8 − float) / float of the seed means.\n\n\
                  | scenario | policy | runs | coverage float | coverage int8 | delay float (s) | delay int8 (s) | delay gap |\n\
                  |---|---|---|---|---|---|---|---|\n");
-    for sc in &exp.scenarios {
-        for label in &exp.algos {
-            let runs: Vec<&Finished> = of(sc, label)
+    for sc in &c.exp.scenarios {
+        for label in &c.exp.algos {
+            let runs: Vec<&Finished> = c
+                .of(sc, label)
                 .into_iter()
                 .filter(|f| f.result.get("int8").is_some_and(|v| !v.is_null()))
                 .collect();
@@ -475,55 +576,63 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
         "\nQMIX has no blob: its greedy policy is an argmax over discrete Q-values, and the \
                  runtime's actor head is continuous.\n\n",
     );
-    // Transfer.
-    if !exp.transfer_from.is_empty() && !exp.transfer_to.is_empty() {
-        let src = &exp.transfer_from;
-        md.push_str(&format!("## Swarm-size transfer (trained on {src})\n\n"));
-        md.push_str("The observation has fixed capacities, so a policy trained on one swarm size runs \
-                     on any other unchanged. Policies trained on the source scenario, evaluated on \
-                     larger ones, beside policies trained there (where the experiment has them) and \
-                     the greedy planner.\n\n| target | policy | runs | coverage | delay (s) | energy (J) |\n|---|---|---|---|---|---|\n");
-        for tgt in &exp.transfer_to {
-            for label in &exp.algos {
-                let runs = of(src, label);
-                if !runs.is_empty() {
-                    md.push_str(&format!(
-                        "| {tgt} | {label} trained on {src} | {} | {} | {} | {} |\n",
-                        runs.len(),
-                        fmt_seeds(over_seeds(&runs, tgt, "coverage_rate", false), 3),
-                        fmt_seeds(over_seeds(&runs, tgt, "mean_inspection_delay_s", false), 2),
-                        fmt_seeds(over_seeds(&runs, tgt, "energy_j", false), 0),
-                    ));
-                }
-                let native = of(tgt, label);
-                if !native.is_empty() {
-                    md.push_str(&format!(
-                        "| {tgt} | {label} trained on {tgt} | {} | {} | {} | {} |\n",
-                        native.len(),
-                        fmt_seeds(over_seeds(&native, tgt, "coverage_rate", false), 3),
-                        fmt_seeds(
-                            over_seeds(&native, tgt, "mean_inspection_delay_s", false),
-                            2
-                        ),
-                        fmt_seeds(over_seeds(&native, tgt, "energy_j", false), 0),
-                    ));
-                }
-            }
-            md.push_str(&format!(
-                "| {tgt} | greedy planner | – | {:.3} | {:.2} | {:.0} |\n",
-                ref_mean(tgt, "greedy", "coverage_rate").unwrap_or(f64::NAN),
-                ref_mean(tgt, "greedy", "mean_inspection_delay_s").unwrap_or(f64::NAN),
-                ref_mean(tgt, "greedy", "energy_j").unwrap_or(f64::NAN),
-            ));
-        }
-        md.push('\n');
+    md
+}
+
+/// Policies trained on the source scenario flown on larger ones.
+fn transfer_section(c: &Collected<'_>) -> String {
+    let exp = c.exp;
+    let mut md = String::new();
+    if exp.transfer_from.is_empty() || exp.transfer_to.is_empty() {
+        return md;
     }
-    // Traceability.
+    let src = &exp.transfer_from;
+    md.push_str(&format!("## Swarm-size transfer (trained on {src})\n\n"));
+    md.push_str("The observation has fixed capacities, so a policy trained on one swarm size runs \
+                 on any other unchanged. Policies trained on the source scenario, evaluated on \
+                 larger ones, beside policies trained there (where the experiment has them) and \
+                 the greedy planner.\n\n| target | policy | runs | coverage | delay (s) | energy (J) |\n|---|---|---|---|---|---|\n");
+    let row = |tgt: &str, what: String, runs: &[&Finished]| {
+        format!(
+            "| {tgt} | {what} | {} | {} | {} | {} |\n",
+            runs.len(),
+            fmt_seeds(over_seeds(runs, tgt, "coverage_rate", false), 3),
+            fmt_seeds(over_seeds(runs, tgt, "mean_inspection_delay_s", false), 2),
+            fmt_seeds(over_seeds(runs, tgt, "energy_j", false), 0),
+        )
+    };
+    for tgt in &exp.transfer_to {
+        for label in &exp.algos {
+            let runs = c.of(src, label);
+            if !runs.is_empty() {
+                md.push_str(&row(tgt, format!("{label} trained on {src}"), &runs));
+            }
+            let native = c.of(tgt, label);
+            if !native.is_empty() {
+                md.push_str(&row(tgt, format!("{label} trained on {tgt}"), &native));
+            }
+        }
+        md.push_str(&format!(
+            "| {tgt} | greedy planner | – | {:.3} | {:.2} | {:.0} |\n",
+            c.ref_mean(tgt, "greedy", "coverage_rate")
+                .unwrap_or(f64::NAN),
+            c.ref_mean(tgt, "greedy", "mean_inspection_delay_s")
+                .unwrap_or(f64::NAN),
+            c.ref_mean(tgt, "greedy", "energy_j").unwrap_or(f64::NAN),
+        ));
+    }
+    md.push('\n');
+    md
+}
+
+/// Every run behind the numbers, and the runs not finished yet.
+fn runs_section(c: &Collected<'_>) -> String {
+    let mut md = String::new();
     md.push_str("## Runs\n\nEvery number above comes from these directories (each holds its \
                  `config.toml` with every hyperparameter and the seed, `metrics.jsonl`, \
                  `result.json`, `curves.png`, the checkpoint and, where exported, `policy.blob`).\n\n\
                  | run | study | seed | episodes | env steps | training wall (s) |\n|---|---|---|---|---|---|\n");
-    for f in &fin {
+    for f in c.fin {
         let t = &f.result["train"];
         md.push_str(&format!(
             "| [{d}]({d}) | {} | {} | {} | {} | {:.0} |\n",
@@ -535,10 +644,11 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
             d = f.run.dir,
         ));
     }
-    let missing: Vec<&PlannedRun> = exp
+    let missing: Vec<&PlannedRun> = c
+        .exp
         .runs
         .iter()
-        .filter(|r| !fin.iter().any(|f| f.run.dir == r.dir))
+        .filter(|r| !c.fin.iter().any(|f| f.run.dir == r.dir))
         .collect();
     if !missing.is_empty() {
         md.push_str(&format!("\nNot finished yet ({}): ", missing.len()));
@@ -546,16 +656,7 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
         md.push_str(&names.join(", "));
         md.push_str(".\n");
     }
-    let rp = dir.join("report.md");
-    write_atomic(&rp, md.as_bytes()).map_err(io(&rp))?;
-    eprintln!(
-        "swarmpilot: wrote {} and {} ({} of {} runs finished)",
-        rp.display(),
-        fig.display(),
-        fin.len(),
-        exp.runs.len()
-    );
-    Ok(())
+    md
 }
 
 #[cfg(test)]
