@@ -609,58 +609,6 @@ pub fn delay_lower_bound(view: &EnvView<'_>) -> Option<DelayBound> {
         let p0 = view.uav_pos(u);
         let t0 = view.t as f32 * dt;
         let mut stack: Vec<u8> = Vec::with_capacity(nf);
-        #[allow(clippy::too_many_arguments)]
-        fn dfs(
-            mask: usize,
-            at: Option<usize>,
-            t: f32,
-            queue: f32,
-            cost: f32,
-            ctx: &Dfs<'_>,
-            best: &mut [f32],
-            route: &mut [Vec<u8>],
-            stack: &mut Vec<u8>,
-        ) {
-            for f in 0..ctx.faults.len() {
-                if mask & (1 << f) != 0 || ctx.open & (1 << f) == 0 {
-                    continue;
-                }
-                let (from, slack) = match at {
-                    None => (ctx.p0, ctx.rs),
-                    Some(l) => (ctx.faults[l], 2.0 * ctx.rs),
-                };
-                let leg = (dist(from, ctx.faults[f]) - slack).max(0.0) / ctx.vmax;
-                let t_new = (ctx.step_ceil)(t + leg);
-                let q = if at.is_some() && t_new <= t {
-                    queue + ctx.tau
-                } else {
-                    ctx.tau
-                };
-                let c = t_new + q;
-                if c >= ctx.horizon {
-                    continue;
-                }
-                let m = mask | (1 << f);
-                let total = cost + c;
-                stack.push(f as u8);
-                if total < best[m] {
-                    best[m] = total;
-                    route[m] = stack.clone();
-                }
-                dfs(m, Some(f), t_new, q, total, ctx, best, route, stack);
-                stack.pop();
-            }
-        }
-        struct Dfs<'a> {
-            faults: &'a [Vec2],
-            open: usize,
-            p0: Vec2,
-            rs: f32,
-            vmax: f32,
-            tau: f32,
-            horizon: f32,
-            step_ceil: &'a dyn Fn(f32) -> f32,
-        }
         let ctx = Dfs {
             faults: &faults,
             open,
@@ -683,6 +631,84 @@ pub fn delay_lower_bound(view: &EnvView<'_>) -> Option<DelayBound> {
             &mut stack,
         );
     }
+    let (served, routes) = split_among_uavs(&best, &route, open, full, horizon);
+    Some(DelayBound {
+        mean_delay_s: (fixed + served) / nf as f32,
+        routes,
+    })
+}
+
+/// The state of [`delay_lower_bound`]'s route search for one UAV.
+struct Dfs<'a> {
+    faults: &'a [Vec2],
+    open: usize,
+    p0: Vec2,
+    rs: f32,
+    vmax: f32,
+    tau: f32,
+    horizon: f32,
+    step_ceil: &'a dyn Fn(f32) -> f32,
+}
+
+/// Every visiting order of the open faults from `at` (the UAV's start when
+/// `None`) at time `t`, recording per subset the least total completion
+/// time and its order (branch and bound: orders past the horizon stop).
+#[allow(clippy::too_many_arguments)]
+fn dfs(
+    mask: usize,
+    at: Option<usize>,
+    t: f32,
+    queue: f32,
+    cost: f32,
+    ctx: &Dfs<'_>,
+    best: &mut [f32],
+    route: &mut [Vec<u8>],
+    stack: &mut Vec<u8>,
+) {
+    for f in 0..ctx.faults.len() {
+        if mask & (1 << f) != 0 || ctx.open & (1 << f) == 0 {
+            continue;
+        }
+        let (from, slack) = match at {
+            None => (ctx.p0, ctx.rs),
+            Some(l) => (ctx.faults[l], 2.0 * ctx.rs),
+        };
+        let leg = (dist(from, ctx.faults[f]) - slack).max(0.0) / ctx.vmax;
+        let t_new = (ctx.step_ceil)(t + leg);
+        let q = if at.is_some() && t_new <= t {
+            queue + ctx.tau
+        } else {
+            ctx.tau
+        };
+        let c = t_new + q;
+        if c >= ctx.horizon {
+            continue;
+        }
+        let m = mask | (1 << f);
+        let total = cost + c;
+        stack.push(f as u8);
+        if total < best[m] {
+            best[m] = total;
+            route[m] = stack.clone();
+        }
+        dfs(m, Some(f), t_new, q, total, ctx, best, route, stack);
+        stack.pop();
+    }
+}
+
+/// Splits the open faults among the UAVs by dynamic programming over
+/// fault subsets: `best[u][S]` is UAV `u`'s least total completion of
+/// exactly `S` (`route[u][S]` its order), and a fault no UAV serves counts
+/// the horizon; `full` is the set of every fault. Returns the least total
+/// over the open faults and each UAV's route.
+fn split_among_uavs(
+    best: &[Vec<f32>],
+    route: &[Vec<Vec<u8>>],
+    open: usize,
+    full: usize,
+    horizon: f32,
+) -> (f32, Vec<Vec<usize>>) {
+    let nu = best.len();
     // h[S]: the best way to serve the open faults in S with UAVs 0..u; the
     // rest of S counts the horizon.
     let mut h: Vec<f32> = (0..=full)
@@ -718,10 +744,7 @@ pub fn delay_lower_bound(view: &EnvView<'_>) -> Option<DelayBound> {
         routes[u] = route[u][a].iter().map(|&f| f as usize).collect();
         s &= !a;
     }
-    Some(DelayBound {
-        mean_delay_s: (fixed + h[open]) / nf as f32,
-        routes,
-    })
+    (h[open], routes)
 }
 
 /// Flies the plan of [`delay_lower_bound`] computed at the start of each
