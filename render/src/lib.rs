@@ -564,7 +564,21 @@ fn draw_flight<DB: DrawingBackend>(
         .y_label_formatter(&|v| format!("{v:.0}"))
         .draw()
         .map_err(e)?;
-    let plot = chart.plotting_area();
+    draw_scene(chart.plotting_area(), f, marks, upto, fade, &colour)?;
+    draw_legend(&below, f, marks, upto, by_uav, &colour)
+}
+
+/// The map's contents up to step `upto`: zones, walls, each UAV's trail
+/// (the last `fade` steps full colour), the faults and the events.
+fn draw_scene<DB: DrawingBackend>(
+    plot: &DrawingArea<DB, Cartesian2d<RangedCoordf32, RangedCoordf32>>,
+    f: &Flight,
+    marks: &Marks,
+    upto: usize,
+    fade: usize,
+    colour: &dyn Fn(usize) -> RGBColor,
+) -> Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     for z in &f.zones {
         plot.draw(&Rectangle::new(
             [(z[0], z[1]), (z[2], z[3])],
@@ -651,7 +665,20 @@ fn draw_flight<DB: DrawingBackend>(
             .map_err(e)?;
         }
     }
-    // Below the map: the figures and a legend.
+    Ok(())
+}
+
+/// Below the map: the figures up to step `upto`, the colour keys (by UAV
+/// or by group) and the symbols.
+fn draw_legend<DB: DrawingBackend>(
+    below: &DrawingArea<DB, plotters::coord::Shift>,
+    f: &Flight,
+    marks: &Marks,
+    upto: usize,
+    by_uav: bool,
+    colour: &dyn Fn(usize) -> RGBColor,
+) -> Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     let inspected = f
         .faults
         .iter()
