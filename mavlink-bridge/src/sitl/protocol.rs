@@ -208,196 +208,228 @@ impl Sitl {
         self.cfg.strict && self.t - self.vehicles[i].boot_t < self.cfg.boot_s
     }
 
+    /// A COMMAND_LONG or COMMAND_INT to vehicle `i`, dispatched to its
+    /// handler; the result its COMMAND_ACK carries.
     pub(super) fn command(&mut self, i: usize, cmd: MavCmd, p: [f32; 7]) -> MavResult {
-        use MavResult::*;
-        let t = self.t;
-        let h = self.sc.world.altitude_m;
-        let px4 = self.vehicles[i].autopilot == Autopilot::Px4;
-        let strict = self.cfg.strict;
-        let booting = self.booting(i);
         match cmd {
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                let v = &mut self.vehicles[i];
-                if p[0] >= 0.5 {
-                    let offboard_unfed =
-                        strict && px4 && v.mode == FlightMode::Guided && !v.streaming(t);
-                    if v.armed {
-                        MAV_RESULT_ACCEPTED
-                    } else if v.exhausted || v.airborne() {
-                        MAV_RESULT_DENIED
-                    } else if booting || offboard_unfed {
-                        if px4 {
-                            let why = if booting {
-                                "Preflight Fail: GPS fix and EKF origin not ready"
-                            } else {
-                                "Arming denied: no offboard setpoint stream"
-                            };
-                            v.text(MavSeverity::MAV_SEVERITY_CRITICAL, why);
-                            MAV_RESULT_TEMPORARILY_REJECTED
-                        } else {
-                            v.text(MavSeverity::MAV_SEVERITY_CRITICAL, "PreArm: Need 3D Fix");
-                            MAV_RESULT_FAILED
-                        }
-                    } else if v.fence_enforced() && breaches(&v.fence, v.pos) {
-                        // Both refuse to arm outside their fence.
-                        if px4 {
-                            v.text(
-                                MavSeverity::MAV_SEVERITY_CRITICAL,
-                                "Arming denied: vehicle outside geofence",
-                            );
-                            MAV_RESULT_DENIED
-                        } else {
-                            v.text(
-                                MavSeverity::MAV_SEVERITY_CRITICAL,
-                                "PreArm: Fence: vehicle outside fence",
-                            );
-                            MAV_RESULT_FAILED
-                        }
-                    } else {
-                        v.armed = true;
-                        v.ground_since_t = t;
-                        MAV_RESULT_ACCEPTED
-                    }
-                } else if !v.airborne() {
-                    v.armed = false;
-                    MAV_RESULT_ACCEPTED
-                } else if p[1] == FORCE_DISARM_MAGIC {
-                    // Motors off in the air: it falls.
-                    v.armed = false;
-                    v.alt = 0.0;
-                    v.takeoff_to = None;
-                    MAV_RESULT_ACCEPTED
-                } else {
-                    MAV_RESULT_DENIED
-                }
-            }
-            MavCmd::MAV_CMD_NAV_TAKEOFF => {
-                let ground_amsl = self.cfg.anchor.alt_m as f32;
-                let v = &mut self.vehicles[i];
-                // The altitude the estimate is to reach, above home.
-                let to = if strict && px4 {
-                    // PX4: param7 is AMSL; NaN is MIS_TAKEOFF_ALT.
-                    if p[6].is_finite() {
-                        p[6] - ground_amsl
-                    } else {
-                        v.takeoff_alt_m
-                    }
-                } else if p[6].is_finite() && p[6] > 0.0 {
-                    p[6]
-                } else {
-                    h
-                };
-                // PX4 takes off from any mode (it switches to AUTO.TAKEOFF);
-                // ArduCopter only in GUIDED.
-                let mode_ok = (strict && px4) || v.mode == FlightMode::Guided;
-                if !v.armed || v.airborne() || !mode_ok || v.exhausted || to <= 0.0 {
-                    MAV_RESULT_DENIED
-                } else {
-                    if strict && px4 {
-                        v.mode = FlightMode::Hold; // AUTO.TAKEOFF, then AUTO.LOITER
-                    }
-                    // The vehicle holds its estimate at `to`: the truth is
-                    // off by the bias.
-                    let truth = to - v.alt_bias;
-                    v.takeoff_to = Some(truth);
-                    v.hold_alt = truth;
-                    v.target = None;
-                    MAV_RESULT_ACCEPTED
-                }
-            }
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => self.arm_disarm(i, p),
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(i, p),
             MavCmd::MAV_CMD_NAV_LAND => self.set_mode(i, FlightMode::Land),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.set_mode(i, FlightMode::ReturnToLaunch),
-            MavCmd::MAV_CMD_DO_SET_MODE => {
-                // param1: base mode; its CUSTOM_MODE_ENABLED bit says param2
-                // (and for PX4 param3) is the autopilot's custom mode.
-                if (p[0] as u32) & 1 == 0 {
-                    return MAV_RESULT_DENIED;
-                }
-                if strict && px4 {
-                    // PX4 casts param2 (main mode) and param3 (sub mode) to
-                    // bytes: a packed custom_mode reads as main mode 0.
-                    let main = (p[1].max(0.0) as u32) as u8;
-                    let sub = (p[2].max(0.0) as u32) as u8;
-                    let custom = (u32::from(main) << 16) | (u32::from(sub) << 24);
-                    if (main, sub) == (4, 2) {
-                        // AUTO.TAKEOFF (what MAVSDK's takeoff asks PX4 for):
-                        // a takeoff to MIS_TAKEOFF_ALT.
-                        let nan = f32::NAN;
-                        return self.command(
-                            i,
-                            MavCmd::MAV_CMD_NAV_TAKEOFF,
-                            [0.0, 0.0, 0.0, nan, nan, nan, nan],
-                        );
-                    }
-                    let Some(m) = Autopilot::Px4.mode_of(custom) else {
-                        let text = format!("unknown mode: main {main}, sub {sub}");
-                        self.vehicles[i].text(MavSeverity::MAV_SEVERITY_WARNING, &text);
-                        return MAV_RESULT_DENIED;
-                    };
-                    if m == FlightMode::Guided && !self.vehicles[i].streaming(t) {
-                        self.vehicles[i].text(
-                            MavSeverity::MAV_SEVERITY_WARNING,
-                            "Switching to Offboard is currently not available: no setpoint stream",
-                        );
-                        return MAV_RESULT_TEMPORARILY_REJECTED;
-                    }
-                    return self.set_mode(i, m);
-                }
-                if strict && booting && p[1] as u32 == 4 {
-                    // ArduCopter: GUIDED needs a position estimate.
-                    self.vehicles[i].text(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Flight mode change failed",
-                    );
-                    return MAV_RESULT_FAILED;
-                }
-                self.set_mode_custom(i, p[1].max(0.0) as u32)
-            }
-            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
-                let id = p[0] as u32;
-                let Some(k) = STREAMS.iter().position(|&(s, _)| s == id) else {
-                    return MAV_RESULT_DENIED;
-                };
-                let us = p[1];
-                if strict && us > 0.0 && us < TICK_S * 1e6 - 1.0 {
-                    // Faster than the physics tick: not a rate it can give.
-                    return MAV_RESULT_DENIED;
-                }
-                let v = &mut self.vehicles[i];
-                v.intervals_us[k] = if us == 0.0 {
-                    STREAMS[k].1
-                } else if us < 0.0 {
-                    -1
-                } else {
-                    // At most one message per tick.
-                    (us as i64).max((TICK_S * 1e6) as i64)
-                };
-                v.next_due_t[k] = t;
-                MAV_RESULT_ACCEPTED
-            }
-            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
-                let id = p[0] as u32;
-                if id == 148 {
-                    let msg = self.autopilot_version(i);
-                    self.vehicles[i].outbox.push(Out::Msg(msg));
-                    MAV_RESULT_ACCEPTED
-                } else if matches!(id, 49 | 242) && booting {
-                    MAV_RESULT_FAILED // no EKF origin, no home yet
-                } else if let Some(msg) = self.stream_message(i, id) {
-                    self.vehicles[i].outbox.push(Out::Msg(msg));
-                    MAV_RESULT_ACCEPTED
-                } else {
-                    MAV_RESULT_DENIED
-                }
-            }
+            MavCmd::MAV_CMD_DO_SET_MODE => self.do_set_mode(i, p),
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => self.set_message_interval(i, p),
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => self.request_message(i, p),
             // Superseded by REQUEST_MESSAGE, still what many GCSs send.
             #[allow(deprecated)]
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 let msg = self.autopilot_version(i);
                 self.vehicles[i].outbox.push(Out::Msg(msg));
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            _ => MavResult::MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// COMPONENT_ARM_DISARM: arming is refused while booting, without an
+    /// offboard stream (strict PX4), outside the fence, in the air or with
+    /// a flat battery; disarming in the air only with the force magic.
+    fn arm_disarm(&mut self, i: usize, p: [f32; 7]) -> MavResult {
+        use MavResult::*;
+        let t = self.t;
+        let px4 = self.vehicles[i].autopilot == Autopilot::Px4;
+        let strict = self.cfg.strict;
+        let booting = self.booting(i);
+        let v = &mut self.vehicles[i];
+        if p[0] >= 0.5 {
+            let offboard_unfed = strict && px4 && v.mode == FlightMode::Guided && !v.streaming(t);
+            if v.armed {
+                MAV_RESULT_ACCEPTED
+            } else if v.exhausted || v.airborne() {
+                MAV_RESULT_DENIED
+            } else if booting || offboard_unfed {
+                if px4 {
+                    let why = if booting {
+                        "Preflight Fail: GPS fix and EKF origin not ready"
+                    } else {
+                        "Arming denied: no offboard setpoint stream"
+                    };
+                    v.text(MavSeverity::MAV_SEVERITY_CRITICAL, why);
+                    MAV_RESULT_TEMPORARILY_REJECTED
+                } else {
+                    v.text(MavSeverity::MAV_SEVERITY_CRITICAL, "PreArm: Need 3D Fix");
+                    MAV_RESULT_FAILED
+                }
+            } else if v.fence_enforced() && breaches(&v.fence, v.pos) {
+                // Both refuse to arm outside their fence.
+                if px4 {
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Arming denied: vehicle outside geofence",
+                    );
+                    MAV_RESULT_DENIED
+                } else {
+                    v.text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "PreArm: Fence: vehicle outside fence",
+                    );
+                    MAV_RESULT_FAILED
+                }
+            } else {
+                v.armed = true;
+                v.ground_since_t = t;
                 MAV_RESULT_ACCEPTED
             }
-            _ => MAV_RESULT_UNSUPPORTED,
+        } else if !v.airborne() {
+            v.armed = false;
+            MAV_RESULT_ACCEPTED
+        } else if p[1] == FORCE_DISARM_MAGIC {
+            // Motors off in the air: it falls.
+            v.armed = false;
+            v.alt = 0.0;
+            v.takeoff_to = None;
+            MAV_RESULT_ACCEPTED
+        } else {
+            MAV_RESULT_DENIED
+        }
+    }
+
+    /// NAV_TAKEOFF: to param7 (PX4 strict: AMSL, NaN is MIS_TAKEOFF_ALT),
+    /// from GUIDED (ArduCopter) or any mode (PX4).
+    fn takeoff(&mut self, i: usize, p: [f32; 7]) -> MavResult {
+        use MavResult::*;
+        let px4 = self.vehicles[i].autopilot == Autopilot::Px4;
+        let strict = self.cfg.strict;
+        let h = self.sc.world.altitude_m;
+        let ground_amsl = self.cfg.anchor.alt_m as f32;
+        let v = &mut self.vehicles[i];
+        // The altitude the estimate is to reach, above home.
+        let to = if strict && px4 {
+            // PX4: param7 is AMSL; NaN is MIS_TAKEOFF_ALT.
+            if p[6].is_finite() {
+                p[6] - ground_amsl
+            } else {
+                v.takeoff_alt_m
+            }
+        } else if p[6].is_finite() && p[6] > 0.0 {
+            p[6]
+        } else {
+            h
+        };
+        // PX4 takes off from any mode (it switches to AUTO.TAKEOFF);
+        // ArduCopter only in GUIDED.
+        let mode_ok = (strict && px4) || v.mode == FlightMode::Guided;
+        if !v.armed || v.airborne() || !mode_ok || v.exhausted || to <= 0.0 {
+            MAV_RESULT_DENIED
+        } else {
+            if strict && px4 {
+                v.mode = FlightMode::Hold; // AUTO.TAKEOFF, then AUTO.LOITER
+            }
+            // The vehicle holds its estimate at `to`: the truth is
+            // off by the bias.
+            let truth = to - v.alt_bias;
+            v.takeoff_to = Some(truth);
+            v.hold_alt = truth;
+            v.target = None;
+            MAV_RESULT_ACCEPTED
+        }
+    }
+
+    /// DO_SET_MODE with a custom mode (each autopilot's numbering).
+    fn do_set_mode(&mut self, i: usize, p: [f32; 7]) -> MavResult {
+        use MavResult::*;
+        let t = self.t;
+        let px4 = self.vehicles[i].autopilot == Autopilot::Px4;
+        let strict = self.cfg.strict;
+        let booting = self.booting(i);
+        // param1: base mode; its CUSTOM_MODE_ENABLED bit says param2
+        // (and for PX4 param3) is the autopilot's custom mode.
+        if (p[0] as u32) & 1 == 0 {
+            return MAV_RESULT_DENIED;
+        }
+        if strict && px4 {
+            // PX4 casts param2 (main mode) and param3 (sub mode) to
+            // bytes: a packed custom_mode reads as main mode 0.
+            let main = (p[1].max(0.0) as u32) as u8;
+            let sub = (p[2].max(0.0) as u32) as u8;
+            let custom = (u32::from(main) << 16) | (u32::from(sub) << 24);
+            if (main, sub) == (4, 2) {
+                // AUTO.TAKEOFF (what MAVSDK's takeoff asks PX4 for):
+                // a takeoff to MIS_TAKEOFF_ALT.
+                let nan = f32::NAN;
+                return self.command(
+                    i,
+                    MavCmd::MAV_CMD_NAV_TAKEOFF,
+                    [0.0, 0.0, 0.0, nan, nan, nan, nan],
+                );
+            }
+            let Some(m) = Autopilot::Px4.mode_of(custom) else {
+                let text = format!("unknown mode: main {main}, sub {sub}");
+                self.vehicles[i].text(MavSeverity::MAV_SEVERITY_WARNING, &text);
+                return MAV_RESULT_DENIED;
+            };
+            if m == FlightMode::Guided && !self.vehicles[i].streaming(t) {
+                self.vehicles[i].text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Switching to Offboard is currently not available: no setpoint stream",
+                );
+                return MAV_RESULT_TEMPORARILY_REJECTED;
+            }
+            return self.set_mode(i, m);
+        }
+        if strict && booting && p[1] as u32 == 4 {
+            // ArduCopter: GUIDED needs a position estimate.
+            self.vehicles[i].text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Flight mode change failed",
+            );
+            return MAV_RESULT_FAILED;
+        }
+        self.set_mode_custom(i, p[1].max(0.0) as u32)
+    }
+
+    /// SET_MESSAGE_INTERVAL of one stream (0: its default, −1: off).
+    fn set_message_interval(&mut self, i: usize, p: [f32; 7]) -> MavResult {
+        use MavResult::*;
+        let t = self.t;
+        let strict = self.cfg.strict;
+        let id = p[0] as u32;
+        let Some(k) = STREAMS.iter().position(|&(s, _)| s == id) else {
+            return MAV_RESULT_DENIED;
+        };
+        let us = p[1];
+        if strict && us > 0.0 && us < TICK_S * 1e6 - 1.0 {
+            // Faster than the physics tick: not a rate it can give.
+            return MAV_RESULT_DENIED;
+        }
+        let v = &mut self.vehicles[i];
+        v.intervals_us[k] = if us == 0.0 {
+            STREAMS[k].1
+        } else if us < 0.0 {
+            -1
+        } else {
+            // At most one message per tick.
+            (us as i64).max((TICK_S * 1e6) as i64)
+        };
+        v.next_due_t[k] = t;
+        MAV_RESULT_ACCEPTED
+    }
+
+    /// REQUEST_MESSAGE: one AUTOPILOT_VERSION or stream message now.
+    fn request_message(&mut self, i: usize, p: [f32; 7]) -> MavResult {
+        use MavResult::*;
+        let booting = self.booting(i);
+        let id = p[0] as u32;
+        if id == 148 {
+            let msg = self.autopilot_version(i);
+            self.vehicles[i].outbox.push(Out::Msg(msg));
+            MAV_RESULT_ACCEPTED
+        } else if matches!(id, 49 | 242) && booting {
+            MAV_RESULT_FAILED // no EKF origin, no home yet
+        } else if let Some(msg) = self.stream_message(i, id) {
+            self.vehicles[i].outbox.push(Out::Msg(msg));
+            MAV_RESULT_ACCEPTED
+        } else {
+            MAV_RESULT_DENIED
         }
     }
 
