@@ -1268,32 +1268,12 @@ impl<'p> Bridge<'p> {
             }
         }
         out.extend(tr.fence_out.drain(..).map(|m| (i, m)));
-        let breaches = tr.fence.report().breaches;
-        if breaches > tr.breaches_handled {
-            // The autopilot stopped it (or sends it home) at the fence:
-            // the bridge does not fly the policy into it again. A breach
-            // on the way home lands it where it is.
-            tr.breaches_handled = breaches;
-            let sys = tr.sys;
-            self.log
-                .push(format!("vehicle {sys}: fence breach ({breaches} so far)"));
-            self.journal_due = true;
-            let tr = &mut self.vehicles[i];
-            match tr.phase {
-                Phase::Flying => {
-                    tr.return_reason = Some("fence_breach");
-                    tr.enter(Phase::Returning, now);
-                }
-                Phase::Returning => tr.enter(Phase::Landing, now),
-                _ => {}
-            }
-        }
+        self.handle_breaches(i, now);
         let tr = &self.vehicles[i];
         let before = tr.phase;
         let due = tr.due(now);
         let px4 = tr.px4();
         let h = self.sc.world.altitude_m;
-        let (vmax, emax) = (self.sc.uav.v_max_mps, self.sc.uav.e_max_j);
         match before {
             // No command before its autopilot's heartbeat says which
             // autopilot it is (and so its mode numbering).
@@ -1301,50 +1281,7 @@ impl<'p> Bridge<'p> {
                 self.vehicles[i].enter(Phase::Preparing, now)
             }
             Phase::Waiting => {}
-            Phase::Preparing => {
-                let streams = Want::ALL
-                    .iter()
-                    .zip(&tr.wants)
-                    .all(|(w, &got)| got || !w.required());
-                if tr.have_pos && streams && tr.in_air() {
-                    // Found flying (a restarted bridge, or a vehicle that
-                    // came up in the air): taken over where it is.
-                    let tr = &mut self.vehicles[i];
-                    tr.takeovers += 1;
-                    tr.took_off = true;
-                    if let Some(reason) = self.send_home {
-                        tr.return_reason.get_or_insert(reason);
-                        tr.enter(Phase::Returning, now);
-                    } else {
-                        tr.enter(Phase::Takeover, now);
-                    }
-                } else if tr.ready_to_arm() {
-                    // On the ground: launched, unless the mission is over
-                    // or (after a flight) too little energy is left.
-                    let low = tr.took_off && tr.energy_frac(emax) < RELAUNCH_MIN_ENERGY;
-                    let stay = match self.send_home {
-                        Some(reason) => Some(reason),
-                        None if low => Some("low_energy"),
-                        None => None,
-                    };
-                    let tr = &mut self.vehicles[i];
-                    if let Some(reason) = stay {
-                        tr.return_reason.get_or_insert(reason);
-                        tr.enter(Phase::Landed, now);
-                    } else {
-                        let next = if px4 { Phase::Arm } else { Phase::SetGuided };
-                        tr.enter(next, now);
-                    }
-                } else if due {
-                    // The first stream or message not yet arrived; the
-                    // optional ones once the required ones have.
-                    let want = Want::ALL.iter().zip(&tr.wants).find(|(_, &got)| !got);
-                    if let Some((w, _)) = want {
-                        let (cmd, p) = w.request();
-                        self.command(i, now, cmd, p, out);
-                    }
-                }
-            }
+            Phase::Preparing => self.advance_preparing(i, now, out),
             Phase::SetGuided => {
                 // PX4 accepts OFFBOARD only once setpoints stream: give the
                 // stream a second of the vehicle's time first.
@@ -1403,81 +1340,15 @@ impl<'p> Bridge<'p> {
                     self.command(i, now, MavCmd::MAV_CMD_NAV_TAKEOFF, p, out);
                 }
             }
-            Phase::Climbing => {
-                let climbing_s = tr.time_ms.saturating_sub(tr.phase_since_ms) as f32 / 1000.0;
-                let off = (tr.alt - h).abs();
-                let timed_out = climbing_s >= CLIMB_TIMEOUT_S && off <= CLIMB_TIMEOUT_TOLERANCE * h;
-                if off <= AT_ALTITUDE_M || timed_out {
-                    let next = if px4 {
-                        Phase::SetGuided
-                    } else if self.groups.is_some() {
-                        Phase::Flying
-                    } else {
-                        Phase::Ready
-                    };
-                    self.vehicles[i].enter(next, now);
-                } else if !tr.armed && tr.down() {
-                    self.vehicles[i].enter(Phase::Arm, now);
-                }
-            }
+            Phase::Climbing => self.advance_climbing(i, now),
             Phase::Ready => {
                 if self.groups.is_some() {
                     self.vehicles[i].enter(Phase::Flying, now);
                 }
             }
-            Phase::Takeover => {
-                let climbing_s = tr.time_ms.saturating_sub(tr.phase_since_ms) as f32 / 1000.0;
-                let off = (tr.alt - h).abs();
-                let at_alt = off <= AT_ALTITUDE_M
-                    || (climbing_s >= CLIMB_TIMEOUT_S && off <= CLIMB_TIMEOUT_TOLERANCE * h);
-                let streamed = tr
-                    .streaming_since_ms
-                    .is_some_and(|t| tr.time_ms.saturating_sub(t) >= 1000);
-                if !tr.in_air() {
-                    // It came down meanwhile: a vehicle on the ground.
-                    self.vehicles[i].enter(Phase::Preparing, now);
-                } else if tr.mode() == Some(FlightMode::Guided) {
-                    if at_alt {
-                        let next = if self.groups.is_some() {
-                            Phase::Flying
-                        } else {
-                            Phase::Ready
-                        };
-                        self.vehicles[i].enter(next, now);
-                    }
-                } else if due && (streamed || !px4) {
-                    self.set_mode(i, now, FlightMode::Guided, out);
-                }
-            }
+            Phase::Takeover => self.advance_takeover(i, now, out),
             Phase::Landed => {}
-            Phase::Flying => {
-                if tr.down() {
-                    // Its own failsafe landed it: on the ground again, and
-                    // launched again by the rule of Preparing.
-                    let tr = &mut self.vehicles[i];
-                    tr.last_statustext
-                        .get_or_insert_with(|| "landed during the mission".into());
-                    tr.enter(Phase::Preparing, now);
-                } else if let Some(reason) = self.send_home {
-                    let tr = &mut self.vehicles[i];
-                    tr.return_reason = Some(reason);
-                    tr.enter(Phase::Returning, now);
-                } else {
-                    // Energy for the way home and the descent, with margin.
-                    let (d, _) = self.nav.route(tr.pos, tr.home.unwrap_or(tr.pos));
-                    let need = d / vmax * self.power.power(vmax)
-                        + tr.alt / RESERVE_DESCENT_MPS * self.power.power(0.0);
-                    let left = tr.energy_frac(emax) * emax;
-                    if left <= self.cfg.reserve_factor * need {
-                        let tr = &mut self.vehicles[i];
-                        tr.return_reason = Some("low_energy");
-                        tr.enter(Phase::Returning, now);
-                    } else if tr.mode() != Some(FlightMode::Guided) && due {
-                        // Rejoined after a failsafe: take it back.
-                        self.set_mode(i, now, FlightMode::Guided, out);
-                    }
-                }
-            }
+            Phase::Flying => self.advance_flying(i, now, out),
             Phase::Returning => {
                 let home = tr.home.unwrap_or(tr.pos);
                 let d = (home[0] - tr.pos[0]).hypot(home[1] - tr.pos[1]);
@@ -1502,6 +1373,175 @@ impl<'p> Bridge<'p> {
             let line = format!("vehicle {}: {:?} -> {:?}", tr.sys, before, tr.phase);
             self.log.push(line);
             self.journal_due = true;
+        }
+    }
+
+    /// A fence breach the autopilot reported since the last tick: the
+    /// autopilot stopped the vehicle (or sends it home) at the fence, so
+    /// the bridge does not fly the policy into it again; a breach on the
+    /// way home lands it where it is.
+    fn handle_breaches(&mut self, i: usize, now: Duration) {
+        let tr = &mut self.vehicles[i];
+        let breaches = tr.fence.report().breaches;
+        if breaches > tr.breaches_handled {
+            // The autopilot stopped it (or sends it home) at the fence:
+            // the bridge does not fly the policy into it again. A breach
+            // on the way home lands it where it is.
+            tr.breaches_handled = breaches;
+            let sys = tr.sys;
+            self.log
+                .push(format!("vehicle {sys}: fence breach ({breaches} so far)"));
+            self.journal_due = true;
+            let tr = &mut self.vehicles[i];
+            match tr.phase {
+                Phase::Flying => {
+                    tr.return_reason = Some("fence_breach");
+                    tr.enter(Phase::Returning, now);
+                }
+                Phase::Returning => tr.enter(Phase::Landing, now),
+                _ => {}
+            }
+        }
+    }
+
+    /// Preparing: taken over if found flying; launched from the ground
+    /// unless the mission is over or too little energy is left; otherwise
+    /// the next stream or message it still lacks is requested.
+    fn advance_preparing(&mut self, i: usize, now: Duration, out: &mut Vec<(usize, MavMessage)>) {
+        let tr = &self.vehicles[i];
+        let due = tr.due(now);
+        let px4 = tr.px4();
+        let emax = self.sc.uav.e_max_j;
+        let streams = Want::ALL
+            .iter()
+            .zip(&tr.wants)
+            .all(|(w, &got)| got || !w.required());
+        if tr.have_pos && streams && tr.in_air() {
+            // Found flying (a restarted bridge, or a vehicle that
+            // came up in the air): taken over where it is.
+            let tr = &mut self.vehicles[i];
+            tr.takeovers += 1;
+            tr.took_off = true;
+            if let Some(reason) = self.send_home {
+                tr.return_reason.get_or_insert(reason);
+                tr.enter(Phase::Returning, now);
+            } else {
+                tr.enter(Phase::Takeover, now);
+            }
+        } else if tr.ready_to_arm() {
+            // On the ground: launched, unless the mission is over
+            // or (after a flight) too little energy is left.
+            let low = tr.took_off && tr.energy_frac(emax) < RELAUNCH_MIN_ENERGY;
+            let stay = match self.send_home {
+                Some(reason) => Some(reason),
+                None if low => Some("low_energy"),
+                None => None,
+            };
+            let tr = &mut self.vehicles[i];
+            if let Some(reason) = stay {
+                tr.return_reason.get_or_insert(reason);
+                tr.enter(Phase::Landed, now);
+            } else {
+                let next = if px4 { Phase::Arm } else { Phase::SetGuided };
+                tr.enter(next, now);
+            }
+        } else if due {
+            // The first stream or message not yet arrived; the
+            // optional ones once the required ones have.
+            let want = Want::ALL.iter().zip(&tr.wants).find(|(_, &got)| !got);
+            if let Some((w, _)) = want {
+                let (cmd, p) = w.request();
+                self.command(i, now, cmd, p, out);
+            }
+        }
+    }
+
+    /// Climbing to the mission altitude after takeoff (or timed out close
+    /// to it); back to Arm if it disarmed on the ground.
+    fn advance_climbing(&mut self, i: usize, now: Duration) {
+        let tr = &self.vehicles[i];
+        let px4 = tr.px4();
+        let h = self.sc.world.altitude_m;
+        let climbing_s = tr.time_ms.saturating_sub(tr.phase_since_ms) as f32 / 1000.0;
+        let off = (tr.alt - h).abs();
+        let timed_out = climbing_s >= CLIMB_TIMEOUT_S && off <= CLIMB_TIMEOUT_TOLERANCE * h;
+        if off <= AT_ALTITUDE_M || timed_out {
+            let next = if px4 {
+                Phase::SetGuided
+            } else if self.groups.is_some() {
+                Phase::Flying
+            } else {
+                Phase::Ready
+            };
+            self.vehicles[i].enter(next, now);
+        } else if !tr.armed && tr.down() {
+            self.vehicles[i].enter(Phase::Arm, now);
+        }
+    }
+
+    /// Taking over a vehicle found in the air: GUIDED at altitude, then
+    /// flown; back to Preparing if it came down.
+    fn advance_takeover(&mut self, i: usize, now: Duration, out: &mut Vec<(usize, MavMessage)>) {
+        let tr = &self.vehicles[i];
+        let due = tr.due(now);
+        let px4 = tr.px4();
+        let h = self.sc.world.altitude_m;
+        let climbing_s = tr.time_ms.saturating_sub(tr.phase_since_ms) as f32 / 1000.0;
+        let off = (tr.alt - h).abs();
+        let at_alt = off <= AT_ALTITUDE_M
+            || (climbing_s >= CLIMB_TIMEOUT_S && off <= CLIMB_TIMEOUT_TOLERANCE * h);
+        let streamed = tr
+            .streaming_since_ms
+            .is_some_and(|t| tr.time_ms.saturating_sub(t) >= 1000);
+        if !tr.in_air() {
+            // It came down meanwhile: a vehicle on the ground.
+            self.vehicles[i].enter(Phase::Preparing, now);
+        } else if tr.mode() == Some(FlightMode::Guided) {
+            if at_alt {
+                let next = if self.groups.is_some() {
+                    Phase::Flying
+                } else {
+                    Phase::Ready
+                };
+                self.vehicles[i].enter(next, now);
+            }
+        } else if due && (streamed || !px4) {
+            self.set_mode(i, now, FlightMode::Guided, out);
+        }
+    }
+
+    /// Flying the policy: back to Preparing if its own failsafe landed it,
+    /// home when the mission ends or the energy for the way home (with
+    /// the reserve factor) runs short, GUIDED again after a failsafe.
+    fn advance_flying(&mut self, i: usize, now: Duration, out: &mut Vec<(usize, MavMessage)>) {
+        let tr = &self.vehicles[i];
+        let due = tr.due(now);
+        let (vmax, emax) = (self.sc.uav.v_max_mps, self.sc.uav.e_max_j);
+        if tr.down() {
+            // Its own failsafe landed it: on the ground again, and
+            // launched again by the rule of Preparing.
+            let tr = &mut self.vehicles[i];
+            tr.last_statustext
+                .get_or_insert_with(|| "landed during the mission".into());
+            tr.enter(Phase::Preparing, now);
+        } else if let Some(reason) = self.send_home {
+            let tr = &mut self.vehicles[i];
+            tr.return_reason = Some(reason);
+            tr.enter(Phase::Returning, now);
+        } else {
+            // Energy for the way home and the descent, with margin.
+            let (d, _) = self.nav.route(tr.pos, tr.home.unwrap_or(tr.pos));
+            let need = d / vmax * self.power.power(vmax)
+                + tr.alt / RESERVE_DESCENT_MPS * self.power.power(0.0);
+            let left = tr.energy_frac(emax) * emax;
+            if left <= self.cfg.reserve_factor * need {
+                let tr = &mut self.vehicles[i];
+                tr.return_reason = Some("low_energy");
+                tr.enter(Phase::Returning, now);
+            } else if tr.mode() != Some(FlightMode::Guided) && due {
+                // Rejoined after a failsafe: take it back.
+                self.set_mode(i, now, FlightMode::Guided, out);
+            }
         }
     }
 
