@@ -100,13 +100,32 @@ pub fn create_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, Trai
             dir.display()
         )));
     }
-    let t = new_learner(cfg)?;
+    let mut t = new_learner(cfg)?;
+    attach_llm_cache(t.as_mut(), dir)?;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let cpath = config_path(dir);
     write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
     crate::provenance::begin(dir, t.config(), 0)?;
     Ok(t)
 }
+
+/// The LLM grouper of a run keeps its cache in the run directory
+/// (`grouping_cache.json`), whichever command created or resumed the run
+/// (`train`, `experiment`, `study`, `demo`, `reproduce`); other groupers
+/// keep nothing.
+fn attach_llm_cache(t: &mut dyn Learner, dir: &Path) -> Result<(), TrainError> {
+    let cfg = t.config();
+    if cfg.grouper != crate::config::GrouperKind::Llm || !cfg.effective_features().llm_groups {
+        return Ok(());
+    }
+    let n = swarmpilot_sim::Scenario::load(&cfg.scenario)?.n_uavs;
+    let g = crate::policy_io::training_grouper(cfg, n, Some(&dir.join(GROUPING_CACHE)))?;
+    t.set_grouper(g);
+    Ok(())
+}
+
+/// The LLM grouper's cache file in a run directory.
+pub const GROUPING_CACHE: &str = "grouping_cache.json";
 
 /// Starts `cfg` afresh in `dir` whatever it holds short of a checkpoint:
 /// a metrics log without one belongs to no resumable run and is removed
@@ -126,7 +145,8 @@ pub fn restart_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, Tra
 /// replayed bit for bit, so they are dropped: the log keeps each iteration
 /// once.
 pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, TrainError> {
-    let t = resume_learner(&checkpoint_path(dir), episodes)?;
+    let mut t = resume_learner(&checkpoint_path(dir), episodes)?;
+    attach_llm_cache(t.as_mut(), dir)?;
     let mpath = metrics_path(dir);
     let kept: Vec<String> = if mpath.exists() {
         read_metrics(dir)?
@@ -171,4 +191,39 @@ pub fn run_training(
     }
     crate::provenance::end(dir, &config_path(dir), t.iteration())?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::GrouperKind;
+
+    /// Every command that creates a run gets the LLM cache in the run
+    /// directory: a cache file that does not parse is refused by
+    /// `create_run` itself (the path `experiment`, `study` and `demo`
+    /// take), not only by `swarmpilot train`.
+    #[test]
+    fn runs_created_here_keep_the_llm_cache_in_their_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join(GROUPING_CACHE), "not json").unwrap();
+        let cfg = TrainConfig {
+            grouper: GrouperKind::Llm,
+            envs: 2,
+            episodes: 2,
+            ..TrainConfig::default()
+        };
+        let err = create_run(dir.path(), cfg.clone())
+            .err()
+            .expect("a bad cache is refused");
+        assert!(err.to_string().contains("not a grouping cache"), "{err}");
+        assert!(!config_path(dir.path()).exists(), "refused before writing");
+        // The heuristic grouper keeps no cache: the same file is not read.
+        let other = tempfile::tempdir().unwrap();
+        std::fs::write(other.path().join(GROUPING_CACHE), "not json").unwrap();
+        let heuristic = TrainConfig {
+            grouper: GrouperKind::Heuristic,
+            ..cfg
+        };
+        assert!(create_run(other.path(), heuristic).is_ok());
+    }
 }

@@ -8,7 +8,6 @@
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
 use crate::error::TrainError;
-use crate::policy_io::training_grouper;
 use crate::run_dir::{checkpoint_path, create_run, read_metrics, resume_run, run_training};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -179,14 +178,6 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         create_run(&dir, build_config(&a)?)?
     };
     let cfg = t.config().clone();
-    if cfg.grouper == GrouperKind::Llm && cfg.effective_features().llm_groups {
-        // The LLM grouper keeps its cache in the run directory.
-        let n = swarmpilot_sim::Scenario::load(&cfg.scenario)
-            .map_err(|e| CliError::Input(e.to_string()))?
-            .n_uavs;
-        let g = training_grouper(&cfg, n, Some(&dir.join("grouping_cache.json")))?;
-        t.set_grouper(g);
-    }
     let budget = cfg.episodes;
     let bar = if a.quiet {
         ProgressBar::hidden()
