@@ -19,8 +19,8 @@ if [ -z "$py" ]; then
     "$venv/bin/pip" install -q torch "benchmarl==1.5.2" "stable-baselines3==2.9.2" \
       "supersuit==3.11.0" torchrl "pettingzoo==1.28.*" "gymnasium==1.4.*"
   fi
-  "$venv/bin/pip" install -q ./sim/python
-  py=$venv/bin/python
+  "$venv/bin/pip" install -q ./python
+  py=$PWD/$venv/bin/python
 fi
 "$py" - <<'PY'
 import importlib, json
@@ -31,7 +31,7 @@ for m in mods:
     v[m] = getattr(mod, "__version__", None) or importlib.metadata.version(m)
 print(json.dumps({"versions": v}))
 PY
-cd sim/python/examples
+cd python/examples
 "$py" -W ignore sb3_supersuit_ppo.py 120000 --check
 "$py" -W ignore torchrl_rollout.py 2>/dev/null | grep '^{'
 "$py" -W ignore benchmarl_mappo.py 60000 --check 2>/dev/null | grep '^{'

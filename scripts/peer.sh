@@ -28,7 +28,7 @@ if [ -z "$py" ]; then
   venv=target/pyenv-peer
   if ! "$venv/bin/python" -c "import torch, matplotlib, swarmpilot" >/dev/null 2>&1; then
     python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --disable-pip-version-check torch matplotlib ./sim/python
+    "$venv/bin/pip" install --quiet --disable-pip-version-check torch matplotlib ./python
   fi
   py=$PWD/$venv/bin/python
 fi

@@ -98,12 +98,12 @@ step "cargo test --workspace"
 quick cargo build --workspace --release --bins
 quick cargo test --workspace --release
 
-step "the Python package: pip install sim/python in a fresh venv, PettingZoo's API and seed tests on every scenario"
+step "the Python package: pip install ./python in a fresh venv, PettingZoo's API and seed tests on every scenario"
 pysim=target/pyenv-sim
 rm -rf "$pysim"
 python3 -m venv "$pysim"
-quick "$pysim/bin/pip" install --quiet --disable-pip-version-check ./sim/python pytest
-(cd sim/python && "../../$pysim/bin/python" -m pytest -q tests)
+quick "$pysim/bin/pip" install --quiet --disable-pip-version-check ./python pytest
+(cd python && "../$pysim/bin/python" -m pytest -q tests)
 "$pysim/bin/python" -c "import swarmpilot; from pettingzoo.test import parallel_api_test; parallel_api_test(swarmpilot.parallel_env(scenario='3x8'), num_cycles=200)"
 
 step "benches compile"

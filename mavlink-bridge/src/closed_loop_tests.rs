@@ -268,7 +268,7 @@ fn a_fence_the_vehicle_cannot_store_fails_at_once_with_the_reason() {
         })
         .collect();
     let items = crate::fence::to_items(&big, &cfg.anchor);
-    let mut link = crate::bridge::machine::fence::FenceLink::new(items, cfg.fence, cfg.retry);
+    let mut link = crate::bridge::fence_link::FenceLink::new(items, cfg.fence, cfg.retry);
     let mut sitl = Sitl::new(&sc, 1, SitlConfig::default());
     let gcs = MavHeader {
         system_id: 255,

@@ -40,11 +40,13 @@
 //! through the mission's [`Anchor`]. Velocity setpoints are rotated back
 //! into each vehicle's NED frame.
 
-pub mod fence;
 mod journal;
 pub use journal::{JournalError, JOURNAL_VERSION};
 
-use super::{mission_grouping, BridgeConfig, BridgeReport, BridgeVehicle, Outcome, Phase};
+use super::fence_link as fence;
+use super::types::{
+    mission_grouping, BridgeConfig, BridgeReport, BridgeVehicle, Outcome, Phase, SafetyReport,
+};
 use crate::geo::Anchor;
 use crate::link::LinkStats;
 use crate::mission::{Mission, VehicleState};
@@ -589,7 +591,7 @@ pub struct Bridge<'p> {
     next_tick: Duration,
     next_stream: Duration,
     control_ticks: u64,
-    safety: super::SafetyReport,
+    safety: SafetyReport,
     setpoints: u64,
     actor_steps: u64,
     actor_ns: u128,
@@ -643,7 +645,7 @@ impl<'p> Bridge<'p> {
             next_tick: Duration::ZERO,
             next_stream: Duration::ZERO,
             control_ticks: 0,
-            safety: super::SafetyReport {
+            safety: SafetyReport {
                 enabled: cfg.safety,
                 ..Default::default()
             },

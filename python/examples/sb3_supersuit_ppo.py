@@ -1,7 +1,7 @@
 """Stable-Baselines3 PPO on swarmpilot through SuperSuit: every UAV a vector-env slot
 sharing one policy (parameter sharing), the velocity action.
 
-    python sim/python/examples/sb3_supersuit_ppo.py [AGENT_STEPS] [--check]
+    python python/examples/sb3_supersuit_ppo.py [AGENT_STEPS] [--check]
 
 Prints one JSON line: the learnt policy's coverage (deterministic, 20 episodes)
 beside random actions'; ``--check`` exits 1 unless it learnt past random.

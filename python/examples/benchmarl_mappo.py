@@ -1,7 +1,7 @@
 """BenchMARL's MAPPO (or IPPO, MASAC: any algorithm with continuous actions) on a
 swarmpilot task, ``swarmpilot.benchmarl``.
 
-    python sim/python/examples/benchmarl_mappo.py [FRAMES] [--algorithm ippo] [--check]
+    python python/examples/benchmarl_mappo.py [FRAMES] [--algorithm ippo] [--check]
 
 Trains on CPU, then flies the learnt policy (deterministic, 20 episodes) and random
 actions on the same env; prints one JSON line; ``--check`` exits 1 unless the policy

@@ -1,7 +1,7 @@
 """The Python package: PettingZoo's own tests on every built-in scenario, the
 seeding shared with the trainer's VecEnv, the batched env, rendering and bad input.
 
-Run: ``pip install sim/python pytest && pytest sim/python/tests`` (scripts/test.sh
+Run: ``pip install ./python pytest && pytest python/tests`` (scripts/test.sh
 does, in its own venv).
 """
 

@@ -2,7 +2,7 @@
 infos, ``nested_info=False``), its specs checked, random actions, the episode
 metrics read from the tensordict.
 
-    python sim/python/examples/torchrl_rollout.py
+    python python/examples/torchrl_rollout.py
 """
 
 import json
