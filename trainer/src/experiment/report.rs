@@ -139,7 +139,6 @@ const METRICS: [(&str, &str, usize); 4] = [
 /// What every section of the report reads: the plan, the finished runs,
 /// the planners' evaluations and where the figures go.
 struct Collected<'a> {
-    dir: &'a Path,
     exp: &'a Experiment,
     fin: &'a [Finished],
     /// The runs' root (`runs/` here, or the unpacked archive).
@@ -188,25 +187,28 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
         refs.insert(s.clone(), references(s, &exp)?);
     }
     let c = Collected {
-        dir,
         exp: &exp,
         fin: &fin,
         root: runs.root(),
         fig,
         refs,
     };
-    let mut md = header(&c);
     curve_figures(&c)?;
     let episodes_md = episode_figures(&c)?;
-    md.push_str(&figures_section(&c, &episodes_md));
-    md.push_str(&table_ii(&c));
-    md.push_str(&final_policies(&c));
-    md.push_str(&ablations(&c)?);
-    md.push_str(&int8_section(&c));
-    md.push_str(&transfer_section(&c));
-    md.push_str(&runs_section(&c));
+    let sections: Vec<(&str, String)> = vec![
+        ("header", header(&c)),
+        ("figures", figures_section(&c, &episodes_md)),
+        ("table-ii", table_ii(&c)),
+        ("final-policies", final_policies(&c)),
+        ("ablations", ablations(&c)?),
+        ("int8", int8_section(&c)),
+        ("transfer", transfer_section(&c)),
+        ("runs", runs_section(&c)),
+    ];
+    let md: String = sections.iter().map(|(_, text)| text.as_str()).collect();
     let rp = dir.join("report.md");
     write_atomic(&rp, md.as_bytes()).map_err(io(&rp))?;
+    fill_readme(dir, &sections)?;
     eprintln!(
         "swarmpilot: wrote {} and {} ({} of {} runs finished)",
         rp.display(),
@@ -217,18 +219,67 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     Ok(())
 }
 
+/// The marker lines around a section of the report copied into a
+/// hand-written page: `<!-- collect:NAME -->` and `<!-- /collect:NAME -->`.
+fn markers(name: &str) -> (String, String) {
+    (
+        format!("<!-- collect:{name} -->"),
+        format!("<!-- /collect:{name} -->"),
+    )
+}
+
+/// `text` with what lies between the markers of section `name` replaced
+/// by `content`; `text` unchanged when it has no such markers, an error
+/// when it has one without the other or in the wrong order.
+pub fn fill_marked(text: &str, name: &str, content: &str) -> Result<String, String> {
+    let (begin, end) = markers(name);
+    match (text.find(&begin), text.find(&end)) {
+        (None, None) => Ok(text.to_string()),
+        (Some(b), Some(e)) if b < e => {
+            let head = &text[..b + begin.len()];
+            Ok(format!("{head}\n\n{}\n\n{}", content.trim(), &text[e..]))
+        }
+        _ => Err(format!(
+            "the markers {begin} and {end} must both be there, in that order"
+        )),
+    }
+}
+
+/// Copies the report's sections into the directory's hand-written
+/// `README.md` between their markers ([`fill_marked`]), so the page's
+/// tables are the data's; a README without markers is left alone.
+fn fill_readme(dir: &Path, sections: &[(&str, String)]) -> Result<(), TrainError> {
+    let path = dir.join("README.md");
+    if !path.is_file() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let mut out = text.clone();
+    for (name, content) in sections {
+        out = fill_marked(&out, name, content)
+            .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
+    }
+    if out != text {
+        write_atomic(&path, out.as_bytes()).map_err(io(&path))?;
+        eprintln!(
+            "swarmpilot: filled the marked sections of {}",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 /// The title and what the report is written from.
 fn header(c: &Collected<'_>) -> String {
     let exp = c.exp;
     let mut md = String::new();
     md.push_str("# swarmpilot experiment report\n\n");
     md.push_str(&format!(
-        "Written by `swarmpilot experiment --collect {}` from the runs finished so far: **{} of {}**. \
+        "Written by `swarmpilot experiment --collect` from the runs finished so far: **{} of {}**. \
          Budget `{:?}`, {} seed(s) per configuration, {} evaluation episodes per policy \
          (evaluation seed {}, the same episodes for every policy). Means are over seeds \
          (each seed's mean over its evaluation episodes), ± the 95 % confidence interval \
          (Student's t) over seeds; a value without ± comes from one seed.\n\n",
-        c.dir.display(),
         c.fin.len(),
         exp.runs.len(),
         exp.budget,
@@ -669,6 +720,21 @@ mod tests {
             reward,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn marked_sections_are_replaced_and_bad_markers_refused() {
+        let page = "# Title\n\n<!-- collect:t -->\nold table\n<!-- /collect:t -->\n\nprose\n";
+        let got = fill_marked(page, "t", "| a |\n|---|\n| 1 |\n").unwrap();
+        assert_eq!(
+            got,
+            "# Title\n\n<!-- collect:t -->\n\n| a |\n|---|\n| 1 |\n\n<!-- /collect:t -->\n\nprose\n"
+        );
+        // Filling again gives the same page.
+        assert_eq!(fill_marked(&got, "t", "| a |\n|---|\n| 1 |").unwrap(), got);
+        assert_eq!(fill_marked(page, "other", "x").unwrap(), page);
+        assert!(fill_marked("<!-- collect:t -->", "t", "x").is_err());
+        assert!(fill_marked("<!-- /collect:t --> <!-- collect:t -->", "t", "x").is_err());
     }
 
     #[test]
