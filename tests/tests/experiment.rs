@@ -149,3 +149,30 @@ fn bad_input_is_a_clear_error() {
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The published evaluation (`results/`: its plan, its runs as one
+/// archive and its README) rebuilds from that data alone: copied with
+/// nothing else, collected, and its `report.md` and the README's marked
+/// tables (`<!-- collect:NAME -->`) come out as committed.
+#[test]
+fn the_published_evaluation_rebuilds_its_report_and_readme_tables() {
+    let results = swarmpilot_e2e::workspace_root().join("results");
+    let dir = temp_dir("published-experiment");
+    for f in ["experiment.toml", "runs.tar.gz", "README.md"] {
+        std::fs::copy(results.join(f), dir.join(f)).unwrap();
+    }
+    ok(&["experiment", "--collect", dir.to_str().unwrap()]);
+    for f in ["report.md", "README.md"] {
+        let want = std::fs::read_to_string(results.join(f)).unwrap();
+        let got = std::fs::read_to_string(dir.join(f)).unwrap();
+        assert!(got == want, "results/{f} does not rebuild from results/runs.tar.gz");
+    }
+    let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
+    for name in ["final-policies", "table-ii", "ablations", "int8", "transfer"] {
+        assert!(
+            readme.contains(&format!("<!-- collect:{name} -->")),
+            "results/README.md has no {name} table from the data"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
