@@ -165,10 +165,19 @@ fn the_published_evaluation_rebuilds_its_report_and_readme_tables() {
     for f in ["report.md", "README.md"] {
         let want = std::fs::read_to_string(results.join(f)).unwrap();
         let got = std::fs::read_to_string(dir.join(f)).unwrap();
-        assert!(got == want, "results/{f} does not rebuild from results/runs.tar.gz");
+        assert!(
+            got == want,
+            "results/{f} does not rebuild from results/runs.tar.gz"
+        );
     }
     let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
-    for name in ["final-policies", "table-ii", "ablations", "int8", "transfer"] {
+    for name in [
+        "final-policies",
+        "table-ii",
+        "ablations",
+        "int8",
+        "transfer",
+    ] {
         assert!(
             readme.contains(&format!("<!-- collect:{name} -->")),
             "results/README.md has no {name} table from the data"

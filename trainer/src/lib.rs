@@ -10,7 +10,8 @@
 //! loading a learned policy and grouping its swarm ([`policy_io`]),
 //! export to policy blobs ([`export`]), evaluation ([`evaluation`]), plots
 //! ([`plot`]), the paper's experiment ([`experiment`]) and controlled
-//! studies ([`study`]), throughput measurements ([`bench`]); [`cli`] parses the command line and prints. See
+//! studies ([`study`]) reporting through [`progress`], throughput
+//! measurements ([`bench`]); [`cli`] parses the command line and prints. See
 //! `docs/training.md`.
 #![warn(missing_docs)]
 
@@ -39,6 +40,7 @@ pub mod pack;
 pub mod plot;
 pub mod policy_io;
 pub mod ppo;
+pub mod progress;
 pub mod provenance;
 pub mod qmix;
 /// Pictures of flights (the `swarmpilot-render` crate, shared with the

@@ -109,13 +109,13 @@ pub fn pack(dir: &Path, remove: bool) -> Result<usize, TrainError> {
 
 /// `--pack DIR` of `swarmpilot study` and `experiment`: [`pack`] with
 /// `runs/` removed, and one line saying what it did.
-pub fn publish(dir: &Path) -> Result<(), TrainError> {
-    let n = pack(dir, true)?;
-    eprintln!(
-        "swarmpilot: packed {n} files of {} into {}",
-        dir.join(RUNS).display(),
-        dir.join(ARCHIVE).display()
-    );
+pub fn publish(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<(), TrainError> {
+    let files = pack(dir, true)?;
+    progress(crate::progress::Progress::Packed {
+        files,
+        from: &dir.join(RUNS),
+        into: &dir.join(ARCHIVE),
+    });
     Ok(())
 }
 

@@ -17,7 +17,7 @@
 //! - `--collect DIR` builds `DIR/report.md` and the figures from whatever
 //!   runs have finished.
 
-use super::CliError;
+use super::{print, CliError};
 use crate::config::Algo;
 use crate::experiment::plan::{build, write_plan, PlanOptions};
 use crate::experiment::report::collect;
@@ -89,13 +89,13 @@ pub struct ExperimentArgs {
 /// Runs `swarmpilot experiment`.
 pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
     if let Some(rd) = &a.run_one {
-        return Ok(run_one(rd)?);
+        return Ok(run_one(rd, &print)?);
     }
     if let Some(d) = &a.pack {
-        return Ok(crate::pack::publish(d)?);
+        return Ok(crate::pack::publish(d, &print)?);
     }
     if let Some(d) = &a.collect {
-        return Ok(collect(d)?);
+        return Ok(collect(d, &print)?);
     }
     let (exp, configs) = build(&PlanOptions {
         scenarios: a.scenarios.clone(),
@@ -127,7 +127,7 @@ pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
     };
     write_plan(d, &exp, &configs)?;
     let dirs: Vec<String> = exp.runs.iter().map(|r| r.dir.clone()).collect();
-    let failed = run_all(d, &dirs, a.jobs as usize)?;
-    collect(d)?;
+    let failed = run_all(d, &dirs, a.jobs as usize, &print)?;
+    collect(d, &print)?;
     Ok(failures(failed)?)
 }

@@ -124,3 +124,8 @@ pub fn main() -> ExitCode {
         }
     }
 }
+
+/// Prints a library call's progress, one line each on stderr.
+pub(crate) fn print(ev: crate::progress::Progress<'_>) {
+    eprintln!("{ev}");
+}

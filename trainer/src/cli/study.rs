@@ -1,7 +1,7 @@
 //! `swarmpilot study`: a controlled comparison of training configurations
 //! from one spec file; the work is [`crate::study`]'s.
 
-use super::CliError;
+use super::{print, CliError};
 use crate::experiment::runner::{failures, run_all};
 use crate::study::report::collect;
 use crate::study::{write_plan, StudySpec};
@@ -42,10 +42,10 @@ pub struct StudyArgs {
 /// Runs `swarmpilot study`.
 pub fn run(a: StudyArgs) -> Result<(), CliError> {
     if let Some(d) = &a.pack {
-        return Ok(crate::pack::publish(d)?);
+        return Ok(crate::pack::publish(d, &print)?);
     }
     if let Some(d) = &a.collect {
-        return Ok(collect(d)?);
+        return Ok(collect(d, &print)?);
     }
     let spec_path = a
         .spec
@@ -81,7 +81,7 @@ pub fn run(a: StudyArgs) -> Result<(), CliError> {
             .filter(|r| a.only.iter().any(|o| r.starts_with(&format!("runs/{o}/"))))
             .collect()
     };
-    let failed = run_all(d, &chosen, a.jobs as usize)?;
-    collect(d)?;
+    let failed = run_all(d, &chosen, a.jobs as usize, &print)?;
+    collect(d, &print)?;
     Ok(failures(failed)?)
 }

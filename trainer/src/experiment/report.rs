@@ -168,7 +168,7 @@ impl Collected<'_> {
 }
 
 /// `swarmpilot experiment --collect`: report.md and the figures from the finished runs.
-pub fn collect(dir: &Path) -> Result<(), TrainError> {
+pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<(), TrainError> {
     let exp = read_experiment(dir)?;
     // The runs: `runs/` here, or the published archive.
     let runs = crate::pack::open(dir)?;
@@ -208,14 +208,15 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     let md: String = sections.iter().map(|(_, text)| text.as_str()).collect();
     let rp = dir.join("report.md");
     write_atomic(&rp, md.as_bytes()).map_err(io(&rp))?;
-    fill_readme(dir, &sections)?;
-    eprintln!(
-        "swarmpilot: wrote {} and {} ({} of {} runs finished)",
-        rp.display(),
-        c.fig.display(),
-        fin.len(),
-        exp.runs.len()
-    );
+    let filled = fill_readme(dir, &sections)?;
+    progress(crate::progress::Progress::Wrote {
+        path: &rp,
+        figures: Some(&c.fig),
+        runs: Some((fin.len(), exp.runs.len())),
+    });
+    if let Some(path) = filled {
+        progress(crate::progress::Progress::Filled { path: &path });
+    }
     Ok(())
 }
 
@@ -248,10 +249,11 @@ pub fn fill_marked(text: &str, name: &str, content: &str) -> Result<String, Stri
 /// Copies the report's sections into the directory's hand-written
 /// `README.md` between their markers ([`fill_marked`]), so the page's
 /// tables are the data's; a README without markers is left alone.
-fn fill_readme(dir: &Path, sections: &[(&str, String)]) -> Result<(), TrainError> {
+/// Returns the page when it changed.
+fn fill_readme(dir: &Path, sections: &[(&str, String)]) -> Result<Option<PathBuf>, TrainError> {
     let path = dir.join("README.md");
     if !path.is_file() {
-        return Ok(());
+        return Ok(None);
     }
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
     let mut out = text.clone();
@@ -259,14 +261,11 @@ fn fill_readme(dir: &Path, sections: &[(&str, String)]) -> Result<(), TrainError
         out = fill_marked(&out, name, content)
             .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
     }
-    if out != text {
-        write_atomic(&path, out.as_bytes()).map_err(io(&path))?;
-        eprintln!(
-            "swarmpilot: filled the marked sections of {}",
-            path.display()
-        );
+    if out == text {
+        return Ok(None);
     }
-    Ok(())
+    write_atomic(&path, out.as_bytes()).map_err(io(&path))?;
+    Ok(Some(path))
 }
 
 /// The title and what the report is written from.

@@ -9,6 +9,7 @@ use crate::evaluation::{eval_json, load_policy};
 use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
 use crate::plot;
+use crate::progress::{Progress, Reporter};
 use crate::provenance::cpu_model;
 use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
 use serde_json::{json, Value};
@@ -31,13 +32,10 @@ pub fn read_result(run_dir: &Path) -> Result<Option<Value>, TrainError> {
 
 /// `swarmpilot experiment --run-one`: trains (or resumes) the run in `dir`, evaluates it and
 /// writes `result.json`.
-pub fn run_one(dir: &Path) -> Result<(), TrainError> {
+pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
     let result_path = dir.join("result.json");
     if result_path.exists() {
-        eprintln!(
-            "swarmpilot: {} is finished (result.json); skipped",
-            dir.display()
-        );
+        progress(Progress::Skipped { dir });
         return Ok(());
     }
     let jpath = dir.join("job.toml");
@@ -112,14 +110,19 @@ pub fn run_one(dir: &Path) -> Result<(), TrainError> {
     });
     let text = serde_json::to_string_pretty(&result).expect("result serialises");
     write_atomic(&result_path, text.as_bytes()).map_err(io(&result_path))?;
-    eprintln!("swarmpilot: {} done", dir.display());
+    progress(Progress::Finished { dir });
     Ok(())
 }
 
 /// Runs every run directory here (`dir/RUN` for each of `run_dirs`) that
 /// has no `result.json` yet, `jobs` processes at a time; returns the
 /// failures.
-pub fn run_all(dir: &Path, run_dirs: &[String], jobs: usize) -> Result<Vec<String>, TrainError> {
+pub fn run_all(
+    dir: &Path,
+    run_dirs: &[String],
+    jobs: usize,
+    progress: Reporter<'_>,
+) -> Result<Vec<String>, TrainError> {
     let exe = std::env::current_exe()
         .map_err(|e| TrainError::Failed(format!("cannot locate the swarmpilot binary: {e}")))?;
     let todo: Vec<PathBuf> = run_dirs
@@ -128,12 +131,11 @@ pub fn run_all(dir: &Path, run_dirs: &[String], jobs: usize) -> Result<Vec<Strin
         .filter(|d| !d.join("result.json").exists())
         .collect();
     let total = run_dirs.len();
-    eprintln!(
-        "swarmpilot: {} runs, {} finished, {} to go, {jobs} at a time",
+    progress(Progress::Plan {
         total,
-        total - todo.len(),
-        todo.len()
-    );
+        finished: total - todo.len(),
+        jobs,
+    });
     let queue = std::sync::Mutex::new(todo.into_iter());
     let failed = std::sync::Mutex::new(Vec::new());
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -156,17 +158,20 @@ pub fn run_all(dir: &Path, run_dirs: &[String], jobs: usize) -> Result<Vec<Strin
                 });
                 let k = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
                 match status {
-                    Ok(st) if st.success() => eprintln!(
-                        "[{:>6.0} s] {k} done: {}",
-                        t0.elapsed().as_secs_f64(),
-                        rd.display()
-                    ),
+                    Ok(st) if st.success() => progress(Progress::RunDone {
+                        dir: &rd,
+                        k,
+                        elapsed_s: t0.elapsed().as_secs_f64(),
+                    }),
                     other => {
                         let why = match other {
                             Ok(st) => format!("exit {st} (see {})", rd.join("log.txt").display()),
                             Err(e) => e.to_string(),
                         };
-                        eprintln!("swarmpilot experiment: {} failed: {why}", rd.display());
+                        progress(Progress::RunFailed {
+                            dir: &rd,
+                            why: &why,
+                        });
                         failed
                             .lock()
                             .expect("failed lock")

@@ -310,7 +310,7 @@ pub const DIAGNOSTIC_TAIL: usize = 10;
 
 /// Writes `report.md`, `summary.json` and one learning-curve figure per
 /// scenario (and the diagnostics' table and figures) from the finished runs.
-pub fn collect(dir: &Path) -> Result<(), TrainError> {
+pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<(), TrainError> {
     let spec = StudySpec::load(&dir.join("study.toml"))?;
     // The runs: `runs/` here, or the published archive.
     let runs = crate::pack::open(dir)?;
@@ -455,6 +455,10 @@ pub fn collect(dir: &Path) -> Result<(), TrainError> {
     let sp = dir.join("summary.json");
     let text = serde_json::to_string_pretty(&Value::Object(summary)).expect("summary");
     write_atomic(&sp, text.as_bytes()).map_err(io(&sp))?;
-    eprintln!("swarmpilot: wrote {}", rp.display());
+    progress(crate::progress::Progress::Wrote {
+        path: &rp,
+        figures: None,
+        runs: None,
+    });
     Ok(())
 }
