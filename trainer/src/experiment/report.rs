@@ -144,6 +144,8 @@ struct Collected<'a> {
     /// The runs' root (`runs/` here, or the unpacked archive).
     root: &'a Path,
     fig: PathBuf,
+    /// Whether the run directories are there to link to (not packed).
+    linked: bool,
     /// The planners on every scenario the report names.
     refs: BTreeMap<String, Vec<(String, Value)>>,
 }
@@ -191,6 +193,7 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
         fin: &fin,
         root: runs.root(),
         fig,
+        linked: dir.join("runs").is_dir(),
         refs,
     };
     curve_figures(&c)?;
@@ -393,10 +396,14 @@ fn episode_figures(c: &Collected<'_>) -> Result<String, TrainError> {
         let name = format!("episode_{}.png", sanitize(sc));
         crate::render::render(&flights, &c.fig.join(&name), 120)
             .map_err(|e| TrainError::Failed(format!("render: {e}")))?;
+        let run = if c.linked {
+            format!("[{d}]({d})", d = f.run.dir)
+        } else {
+            format!("`{}`", f.run.dir)
+        };
         episodes_md.push_str(&format!(
-            "- {sc}: [{}]({}) (best run, mean delay {delay:.2} s) beside local-greedy, \
-             evaluation episode 0: ![{sc}](figures/{name})\n",
-            f.run.dir, f.run.dir
+            "- {sc}: {run} (best run, mean delay {delay:.2} s) beside local-greedy, \
+             evaluation episode 0: ![{sc}](figures/{name})\n"
         ));
     }
     Ok(episodes_md)
@@ -678,20 +685,26 @@ fn transfer_section(c: &Collected<'_>) -> String {
 /// Every run behind the numbers, and the runs not finished yet.
 fn runs_section(c: &Collected<'_>) -> String {
     let mut md = String::new();
-    md.push_str("## Runs\n\nEvery number above comes from these directories (each holds its \
+    md.push_str("## Runs\n\nEvery number above comes from these directories (here, or packed in \
+                 `runs.tar.gz` without their checkpoints; each holds its \
                  `config.toml` with every hyperparameter and the seed, `metrics.jsonl`, \
                  `result.json`, `curves.png`, the checkpoint and, where exported, `policy.blob`).\n\n\
                  | run | study | seed | episodes | env steps | training wall (s) |\n|---|---|---|---|---|---|\n");
     for f in c.fin {
         let t = &f.result["train"];
+        // A published folder keeps its runs packed: nothing to link to.
+        let d = if c.linked {
+            format!("[{d}]({d})", d = f.run.dir)
+        } else {
+            format!("`{}`", f.run.dir)
+        };
         md.push_str(&format!(
-            "| [{d}]({d}) | {} | {} | {} | {} | {:.0} |\n",
+            "| {d} | {} | {} | {} | {} | {:.0} |\n",
             f.run.study,
             f.run.job.seed,
             t["episodes"],
             t["env_steps"],
             t["wall_s_this_process"].as_f64().unwrap_or(f64::NAN),
-            d = f.run.dir,
         ));
     }
     let missing: Vec<&PlannedRun> = c
