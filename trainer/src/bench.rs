@@ -187,7 +187,7 @@ pub fn update(sc: &Scenario, o: &UpdateBench) -> Result<UpdateBenchReport, Train
         kernels: o.kernels,
         ..Default::default()
     };
-    let mut t = crate::run_dir::new_learner(cfg)?;
+    let mut t = crate::run_dir::new_learner(cfg, sc.clone())?;
     let mut times = t.time_update(o.batch, o.reps)?;
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
@@ -239,12 +239,12 @@ pub struct TrainBenchReport {
     pub final_reward: f64,
 }
 
-/// Trains `cfg` in memory (no files) to its budget and times it.
-pub fn train(cfg: TrainConfig) -> Result<TrainBenchReport, TrainError> {
+/// Trains `cfg` on `sc` in memory (no files) to its budget and times it.
+pub fn train(cfg: TrainConfig, sc: Scenario) -> Result<TrainBenchReport, TrainError> {
     cfg.validate().map_err(TrainError::Config)?;
     let (algo, scenario, seed) = (cfg.algo.name(), cfg.scenario.clone(), cfg.seed);
     let t0 = Instant::now();
-    let mut t = crate::run_dir::new_learner(cfg)?;
+    let mut t = crate::run_dir::new_learner(cfg, sc)?;
     let setup_s = t0.elapsed().as_secs_f64();
     let (mut rollout_s, mut update_s, mut last) = (0.0, 0.0, None);
     while !t.done() {

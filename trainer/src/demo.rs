@@ -94,9 +94,10 @@ pub fn run_demo(
             episodes: a.episodes,
             ..TrainConfig::default()
         };
-        restart_run(&dir, cfg)?
+        let sc = Scenario::load(&cfg.scenario)?;
+        restart_run(&dir, cfg, sc)?
     };
-    let cfg = t.config().clone();
+    let (cfg, sc) = (t.config().clone(), t.scenario().clone());
     // Train.
     progress(DemoEvent::Start {
         done: t.episodes().min(cfg.episodes),
@@ -120,7 +121,6 @@ pub fn run_demo(
         scenario: None,
     })?;
     // Evaluate side by side.
-    let sc = Scenario::load(&cfg.scenario)?;
     let n = a.eval_episodes as usize;
     let specs = [
         ("MAPPO-LLM, float", dir.display().to_string()),

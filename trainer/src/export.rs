@@ -139,8 +139,9 @@ pub struct ExportOptions {
     pub test_episodes: u64,
     /// Seed of the calibration episodes (the test episodes use seed + 1).
     pub seed: u64,
-    /// Scenario to roll out on (default: the run's).
-    pub scenario: Option<String>,
+    /// Scenario to roll out on (default: the run's own,
+    /// [`crate::run_dir::run_scenario`]).
+    pub scenario: Option<Scenario>,
 }
 
 /// What [`export`] wrote and measured.
@@ -172,8 +173,10 @@ pub struct ExportReport {
 pub fn export(o: &ExportOptions) -> Result<ExportReport, TrainError> {
     let ckpt = crate::run_dir::checkpoint_path(&o.dir);
     let (cfg, actor) = load_actor(&ckpt)?;
-    let sc = Scenario::load(o.scenario.as_deref().unwrap_or(&cfg.scenario))
-        .map_err(|e| TrainError::Config(e.to_string()))?;
+    let sc = match &o.scenario {
+        Some(sc) => sc.clone(),
+        None => crate::run_dir::run_scenario(&o.dir, &cfg)?,
+    };
     let calib = record_rollouts(&sc, &actor, o.calibration_episodes as usize, o.seed)?;
     let blob = quantize_to_blob(&actor, &calib.rows).map_err(|e| TrainError::Io(e.to_string()))?;
     let out = o.out.clone().unwrap_or_else(|| o.dir.join("policy.blob"));

@@ -222,7 +222,8 @@ mod tests {
             minibatches: 1,
             ..TrainConfig::default()
         };
-        let mut t = crate::run_dir::new_learner(cfg).unwrap();
+        let sc = crate::run_dir::named_scenario(&cfg);
+        let mut t = crate::run_dir::new_learner(cfg, sc).unwrap();
         t.step().unwrap();
         let dir = tempfile::tempdir().unwrap();
         let ckpt = dir.path().join("checkpoint.safetensors");

@@ -10,11 +10,15 @@ use crate::error::TrainError;
 use crate::metrics::IterationMetrics;
 use std::path::Path;
 use swarmpilot_sim::grouping::Grouper;
+use swarmpilot_sim::Scenario;
 
 /// A training run of any algorithm.
 pub trait Learner {
     /// The run's configuration.
     fn config(&self) -> &TrainConfig;
+    /// The scenario it trains on (the value `config().scenario` named when
+    /// the run was created).
+    fn scenario(&self) -> &Scenario;
     /// Runs one iteration (collection + update) and returns its record.
     fn step(&mut self) -> Result<IterationMetrics, TrainError>;
     /// Writes the checkpoint atomically (`--resume` continues bit for bit).

@@ -39,6 +39,7 @@ use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::actor::{squash, ActorF32, ACTION_DIM};
 use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_sim::Scenario;
 
 /// The centralised critic `Q(s, a)`.
 #[derive(Debug)]
@@ -285,8 +286,8 @@ impl MaddpgTrainer {
 }
 
 impl OffPolicyTrainer for MaddpgTrainer {
-    fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
-        let mut core = OffPolicyCore::new(cfg, Algo::Maddpg, ACTION_DIM)?;
+    fn new(cfg: TrainConfig, sc: Scenario) -> std::result::Result<Self, TrainError> {
+        let mut core = OffPolicyCore::new(cfg, sc, Algo::Maddpg, ACTION_DIM)?;
         let (nu, sd) = (core.env.n_agents(), core.env.state_dim());
         let online = Nets::new(&core.cfg, nu, sd)?;
         let target = Nets::new(&core.cfg, nu, sd)?;
@@ -403,7 +404,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-maddpg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("checkpoint.safetensors");
-        let mut a = MaddpgTrainer::new(tiny()).unwrap();
+        let mut a = MaddpgTrainer::new(tiny(), crate::run_dir::named_scenario(&tiny())).unwrap();
         let before = a.runtime_actor().unwrap();
         let m1 = a.step().unwrap();
         assert_eq!((m1.iteration, m1.episodes), (1, 4));
@@ -411,7 +412,8 @@ mod tests {
         assert_ne!(a.runtime_actor().unwrap(), before, "the actor moved");
         a.save_checkpoint(&p).unwrap();
         let m2 = a.step().unwrap();
-        let mut b = MaddpgTrainer::resume_from(&p, None).unwrap();
+        let mut b =
+            MaddpgTrainer::resume_from(&p, crate::run_dir::named_scenario(&tiny()), None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
         let strip = crate::metrics::without_timing;

@@ -152,11 +152,11 @@ fn chunk_rows(chunks: &[(usize, usize)], len: usize, envs: usize) -> Vec<usize> 
 }
 
 impl MappoTrainer {
-    /// A fresh run (initialised networks, iteration 0).
-    pub fn new(cfg: TrainConfig) -> Result<Self, TrainError> {
+    /// A fresh run of `cfg` on `scenario` (initialised networks, iteration
+    /// 0). The scenario is the value `cfg.scenario` names, loaded by the
+    /// caller (see [`crate::run_dir`]).
+    pub fn new(cfg: TrainConfig, scenario: Scenario) -> Result<Self, TrainError> {
         cfg.validate().map_err(TrainError::Config)?;
-        let scenario =
-            Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))?;
         let mut env = VecEnv::new(&scenario, cfg.envs, cfg.env_threads)
             .map_err(|e| TrainError::Config(e.to_string()))?;
         env.set_fault_claims(cfg.fault_claims);
@@ -728,12 +728,16 @@ impl MappoTrainer {
         read_config(path)
     }
 
-    /// Restores a run from a checkpoint written by [`MappoTrainer::save_checkpoint`].
-    /// The checkpoint's config is used except for `episodes` (so a resumed
-    /// run may be extended).
-    pub fn resume(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
+    /// Restores a run on `scenario` from a checkpoint written by
+    /// [`MappoTrainer::save_checkpoint`]. The checkpoint's config is used
+    /// except for `episodes` (so a resumed run may be extended).
+    pub fn resume(
+        path: &Path,
+        scenario: Scenario,
+        episodes: Option<u64>,
+    ) -> Result<Self, TrainError> {
         let (cfg, c, tensors) = read_for_resume::<Counters>(path, episodes)?;
-        let mut t = MappoTrainer::new(cfg)?;
+        let mut t = MappoTrainer::new(cfg, scenario)?;
         load_vars(path, &t.actor_vars, &tensors, "")?;
         load_vars(path, &t.critic_vars, &tensors, "")?;
         t.opt_actor
@@ -757,6 +761,9 @@ impl MappoTrainer {
 impl crate::learner::Learner for MappoTrainer {
     fn config(&self) -> &TrainConfig {
         &self.cfg
+    }
+    fn scenario(&self) -> &Scenario {
+        &self.scenario
     }
     fn step(&mut self) -> Result<IterationMetrics, TrainError> {
         MappoTrainer::step(self)
@@ -782,6 +789,18 @@ impl crate::learner::Learner for MappoTrainer {
 mod tests {
     use super::*;
     use crate::config::{GrouperKind, SelfAttention};
+
+    /// A fresh trainer of `cfg` on the scenario it names.
+    fn new(cfg: TrainConfig) -> Result<MappoTrainer, TrainError> {
+        let sc = crate::run_dir::named_scenario(&cfg);
+        MappoTrainer::new(cfg, sc)
+    }
+
+    /// The run of checkpoint `p` resumed on the scenario its config names.
+    fn resume(p: &Path, episodes: Option<u64>) -> Result<MappoTrainer, TrainError> {
+        let sc = crate::run_dir::named_scenario(&read_config(p)?);
+        MappoTrainer::resume(p, sc, episodes)
+    }
 
     /// One rollout of `t`, gathered whole as one minibatch.
     fn whole_rollout(t: &mut MappoTrainer) -> Minibatch {
@@ -811,7 +830,7 @@ mod tests {
     #[test]
     fn fault_claims_reach_the_env_and_the_policy_flags() {
         for claims in [false, true] {
-            let t = MappoTrainer::new(TrainConfig {
+            let t = new(TrainConfig {
                 fault_claims: claims,
                 ..tiny()
             })
@@ -823,7 +842,7 @@ mod tests {
 
     #[test]
     fn the_schedules_decay_to_zero_over_the_budget() {
-        let mut t = MappoTrainer::new(TrainConfig {
+        let mut t = new(TrainConfig {
             anneal_lr: true,
             anneal_entropy: true,
             ..tiny()
@@ -852,8 +871,8 @@ mod tests {
         // candle's plain ops: the losses, diagnostics and every parameter
         // after them agree to float rounding.
         use crate::model::ops::Kernels;
-        let mut fused = MappoTrainer::new(tiny()).unwrap();
-        let mut reference = MappoTrainer::new(TrainConfig {
+        let mut fused = new(tiny()).unwrap();
+        let mut reference = new(TrainConfig {
             kernels: Kernels::Reference,
             ..tiny()
         })
@@ -923,7 +942,7 @@ mod tests {
 
     #[test]
     fn an_iteration_updates_everything_and_reports_finite_diagnostics() {
-        let mut t = MappoTrainer::new(tiny()).unwrap();
+        let mut t = new(tiny()).unwrap();
         let before = t.runtime_actor().unwrap();
         let m = t.step().unwrap();
         assert_eq!(m.iteration, 1);
@@ -950,11 +969,11 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-ckpt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("c.safetensors");
-        let mut a = MappoTrainer::new(tiny()).unwrap();
+        let mut a = new(tiny()).unwrap();
         a.step().unwrap();
         a.save_checkpoint(&p).unwrap();
         let ma = a.step().unwrap();
-        let mut b = MappoTrainer::resume(&p, None).unwrap();
+        let mut b = resume(&p, None).unwrap();
         assert_eq!(b.iteration(), 1);
         let mb = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
@@ -963,7 +982,7 @@ mod tests {
         assert_eq!(a.runtime_actor().unwrap(), b.runtime_actor().unwrap());
         // A corrupt file is an error naming the file, not a panic.
         std::fs::write(&p, b"not a checkpoint").unwrap();
-        let e = MappoTrainer::resume(&p, None).unwrap_err().to_string();
+        let e = resume(&p, None).unwrap_err().to_string();
         assert!(e.contains("c.safetensors"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
@@ -978,7 +997,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-gru-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("c.safetensors");
-        let mut a = MappoTrainer::new(cfg.clone()).unwrap();
+        let mut a = new(cfg.clone()).unwrap();
         let m = a.step().unwrap();
         assert!(m.policy_loss.is_finite() && m.approx_kl.is_finite() && m.actor_grad_norm > 0.0);
         let before = a.runtime_actor().unwrap();
@@ -988,7 +1007,7 @@ mod tests {
         // The GRU learns: its weights moved in the second update.
         let after = a.runtime_actor().unwrap();
         assert_ne!(before.gru, after.gru);
-        let mut b = MappoTrainer::resume(&p, None).unwrap();
+        let mut b = resume(&p, None).unwrap();
         let mb = b.step().unwrap();
         let strip = crate::metrics::without_timing;
         assert_eq!(strip(ma), strip(mb));
@@ -997,7 +1016,7 @@ mod tests {
         let (_, loaded) = crate::policy_io::load_actor(&p).unwrap();
         assert!(loaded.recurrent());
         // A chunk length that does not divide the rollout is refused.
-        let e = MappoTrainer::new(TrainConfig {
+        let e = new(TrainConfig {
             data_chunk_length: 7,
             ..cfg.clone()
         })
@@ -1015,7 +1034,7 @@ mod tests {
 
     /// One iteration of `cfg`, from the same seed: the actor it leaves.
     fn after_one_step(cfg: TrainConfig) -> ActorF32 {
-        let mut t = MappoTrainer::new(cfg).unwrap();
+        let mut t = new(cfg).unwrap();
         t.step().unwrap();
         t.runtime_actor().unwrap()
     }
@@ -1111,7 +1130,7 @@ mod tests {
     #[test]
     fn the_embedding_target_moves_only_the_embedding_and_the_projection_stays_out_of_the_blob() {
         let dev = Device::Cpu;
-        let mut t = MappoTrainer::new(tiny()).unwrap();
+        let mut t = new(tiny()).unwrap();
         let mb = whole_rollout(&mut t);
         let out = t.actor.forward(&mb.obs, &mb.graph, &mb.groups_t).unwrap();
         let masks = ContrastMasks::new(&mb.groups, t.env.n_agents(), &dev).unwrap();
@@ -1147,7 +1166,7 @@ mod tests {
             contrast_target: ContrastTarget::Projection,
             ..tiny()
         };
-        let mut t = MappoTrainer::new(cfg).unwrap();
+        let mut t = new(cfg).unwrap();
         let proj = |t: &MappoTrainer| -> Vec<f32> {
             let d = t.actor_vars.data().lock().unwrap();
             d["contrast_proj.l2.weight"]
@@ -1163,7 +1182,7 @@ mod tests {
         let calib = swarmpilot_runtime::quant::synthetic_observations(1, 64);
         let with = swarmpilot_runtime::quant::quantize_to_blob(&t.runtime_actor().unwrap(), &calib)
             .unwrap();
-        let plain = MappoTrainer::new(tiny()).unwrap().runtime_actor().unwrap();
+        let plain = new(tiny()).unwrap().runtime_actor().unwrap();
         let without = swarmpilot_runtime::quant::quantize_to_blob(&plain, &calib).unwrap();
         // The blob's integers are varints, so its length depends on the
         // values; what it holds is the runtime's fixed actor, nothing more.

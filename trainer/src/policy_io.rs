@@ -143,7 +143,8 @@ pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
     load_vars(path, &vm, &tensors, "")?;
     let mut a = actor.to_runtime()?;
     // The trained group count depends on the swarm the run trained on.
-    let sc = Scenario::load(&cfg.scenario).map_err(|e| ckpt_err(path, e.to_string()))?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let sc = crate::run_dir::run_scenario(dir, &cfg)?;
     stamp_groups(&mut a, &cfg, sc.n_uavs);
     Ok((cfg, a))
 }
@@ -178,4 +179,113 @@ pub fn load_learned(
         return Ok(Some(p));
     }
     Ok(None)
+}
+
+/// The groups of one initial state, as `swarmpilot group` shows them:
+/// the config's grouper, shaped as training shapes it (at most the trained
+/// number of groups, numbered by `group_numbering`). Fields in the order
+/// the JSON has always printed them.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct InitialGrouping {
+    /// The LLM endpoint's key status (the LLM grouper only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub api_key: Option<String>,
+    /// Why the grouper fell back, when it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// The groups: lists of UAV indices from 0.
+    pub groups: Vec<Vec<usize>>,
+    /// The scenario's name.
+    pub scenario: String,
+    /// The seed of the initial state (episode 0 of this seed).
+    pub seed: u64,
+    /// Where the grouping came from (`llm`, `heuristic`, `fallback`, …).
+    pub source: &'static str,
+}
+
+/// What the LLM grouper would send for one initial state; nothing is sent
+/// and no key is needed.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct LlmRequestPreview {
+    /// The key's status (which variable, set or not).
+    pub api_key: String,
+    /// The prompt, rendered.
+    pub prompt: String,
+    /// The request body, exactly as it would be POSTed.
+    pub request: serde_json::Value,
+    /// The scenario's name.
+    pub scenario: String,
+    /// The seed of the initial state.
+    pub seed: u64,
+    /// Where it would be POSTed (`{base_url}/chat/completions`).
+    pub url: String,
+}
+
+/// The swarm of episode 0 of `seed` on `sc`, as the grouper sees it.
+fn initial_swarm(sc: &Scenario, seed: u64) -> Result<swarmpilot_sim::Swarm, TrainError> {
+    let mut env =
+        swarmpilot_sim::VecEnv::new(sc, 1, 1).map_err(|e| TrainError::Config(e.to_string()))?;
+    env.reset(seed);
+    Ok(env.view(0).swarm())
+}
+
+/// Groups the initial state of episode 0 of `seed` on `sc` with `cfg`'s
+/// grouper (an LLM request when it is the LLM grouper).
+pub fn group_initial_state(
+    cfg: &TrainConfig,
+    sc: &Scenario,
+    seed: u64,
+) -> Result<InitialGrouping, TrainError> {
+    let swarm = initial_swarm(sc, seed)?;
+    let max_groups = cfg.trained_groups(sc.n_uavs);
+    let (uavs, centre) = (swarm.positions(), swarm.centre());
+    let (grouping, outcome, api_key) = match cfg.grouper {
+        GrouperKind::Llm => {
+            let mut llm = LlmGrouper::new(cfg.llm.clone()).map_err(TrainError::Config)?;
+            let r = llm.request(&swarm);
+            let g = r
+                .grouping
+                .capped(max_groups)
+                .numbered(cfg.group_numbering, &uavs, centre);
+            (g, r.outcome, Some(llm.key_status()))
+        }
+        _ => {
+            let mut g = Shaped {
+                inner: base_grouper(cfg, None)?,
+                max_groups,
+                numbering: cfg.group_numbering,
+            };
+            (g.group(&swarm), g.last_outcome(), None)
+        }
+    };
+    Ok(InitialGrouping {
+        api_key,
+        error: outcome.error.clone(),
+        groups: grouping.groups(),
+        scenario: sc.name.clone(),
+        seed,
+        source: outcome.source.name(),
+    })
+}
+
+/// What the LLM grouper of `cfg` would send for the initial state of
+/// episode 0 of `seed` on `sc`.
+pub fn preview_llm_request(
+    cfg: &TrainConfig,
+    sc: &Scenario,
+    seed: u64,
+) -> Result<LlmRequestPreview, TrainError> {
+    let swarm = initial_swarm(sc, seed)?;
+    let llm = LlmGrouper::new(cfg.llm.clone()).map_err(TrainError::Config)?;
+    Ok(LlmRequestPreview {
+        api_key: llm.key_status(),
+        prompt: llm.prompt(&swarm),
+        request: llm.request_body(&swarm),
+        scenario: sc.name.clone(),
+        seed,
+        url: format!(
+            "{}/chat/completions",
+            cfg.llm.base_url.trim_end_matches('/')
+        ),
+    })
 }

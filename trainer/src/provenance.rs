@@ -119,11 +119,6 @@ fn io(p: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
     move |e| TrainError::Io(format!("{}: {e}", p.display()))
 }
 
-/// The scenario a config trains on, resolved.
-pub fn resolved_scenario(cfg: &TrainConfig) -> Result<Scenario, TrainError> {
-    Scenario::load(&cfg.scenario).map_err(|e| TrainError::Config(e.to_string()))
-}
-
 fn values(cfg: &TrainConfig, sc: &Scenario) -> (Value, Value) {
     (
         serde_json::to_value(cfg).expect("the config serialises"),
@@ -162,16 +157,20 @@ fn write(dir: &Path, p: &Provenance) -> Result<(), TrainError> {
     write_atomic(&path, text.as_bytes()).map_err(io(&path))
 }
 
-/// A session starts training the run in `dir` on `cfg` from
-/// `from_iteration`: writes `scenario.toml` (the resolved scenario, every
-/// key) and records the session in `provenance.json` (created for a fresh
-/// run). A resumed run whose recorded config or scenario differs from this
-/// one's is marked inconsistent.
-pub fn begin(dir: &Path, cfg: &TrainConfig, from_iteration: u64) -> Result<(), TrainError> {
-    let sc = resolved_scenario(cfg)?;
+/// A session starts training the run in `dir` on `cfg` and `sc` from
+/// `from_iteration`: writes `scenario.toml` (the scenario, every key) and
+/// records the session in `provenance.json` (created for a fresh run). A
+/// resumed run whose recorded config or scenario differs from this one's
+/// is marked inconsistent.
+pub fn begin(
+    dir: &Path,
+    cfg: &TrainConfig,
+    sc: &Scenario,
+    from_iteration: u64,
+) -> Result<(), TrainError> {
     let spath = scenario_path(dir);
     write_atomic(&spath, sc.to_toml().as_bytes()).map_err(io(&spath))?;
-    let (config, scenario) = values(cfg, &sc);
+    let (config, scenario) = values(cfg, sc);
     let build = Build::current();
     let mut p = match read(dir)? {
         Some(p) if from_iteration > 0 => p,
@@ -184,7 +183,7 @@ pub fn begin(dir: &Path, cfg: &TrainConfig, from_iteration: u64) -> Result<(), T
         },
     };
     let mut why = Vec::new();
-    let (same_config, same_scenario) = p.records(cfg, &sc);
+    let (same_config, same_scenario) = p.records(cfg, sc);
     if !same_config {
         why.push("the config differs from the one the run started with");
     }

@@ -37,7 +37,7 @@ use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::OBS_DIM;
 use swarmpilot_sim::baselines::Policy;
-use swarmpilot_sim::EnvView;
+use swarmpilot_sim::{EnvView, Scenario};
 
 /// The shared agent Q-network.
 #[derive(Debug)]
@@ -276,8 +276,8 @@ impl QmixTrainer {
 }
 
 impl OffPolicyTrainer for QmixTrainer {
-    fn new(cfg: TrainConfig) -> std::result::Result<Self, TrainError> {
-        let mut core = OffPolicyCore::new(cfg, Algo::Qmix, 1)?;
+    fn new(cfg: TrainConfig, sc: Scenario) -> std::result::Result<Self, TrainError> {
+        let mut core = OffPolicyCore::new(cfg, sc, Algo::Qmix, 1)?;
         let (nu, sd) = (core.env.n_agents(), core.env.state_dim());
         let table = core.cfg.qmix.action_table();
         let online = Nets::new(&core.cfg.qmix, table.len(), nu, sd)?;
@@ -474,7 +474,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-qmix-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("c.safetensors");
-        let mut a = QmixTrainer::new(tiny()).unwrap();
+        let mut a = QmixTrainer::new(tiny(), crate::run_dir::named_scenario(&tiny())).unwrap();
         let m1 = a.step().unwrap();
         assert_eq!((m1.iteration, m1.episodes), (1, 4));
         assert_eq!(m1.env_steps as usize, a.core.buf.transitions());
@@ -483,7 +483,8 @@ mod tests {
         assert_eq!(a.core.state.updates, 3);
         a.save_checkpoint(&p).unwrap();
         let m2 = a.step().unwrap();
-        let mut b = QmixTrainer::resume_from(&p, None).unwrap();
+        let mut b =
+            QmixTrainer::resume_from(&p, crate::run_dir::named_scenario(&tiny()), None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
         let strip = crate::metrics::without_timing;

@@ -428,6 +428,8 @@ pub struct OffPolicyState {
 pub(crate) struct OffPolicyCore {
     /// The configuration.
     pub cfg: crate::config::TrainConfig,
+    /// The scenario the envs run.
+    pub scenario: swarmpilot_sim::Scenario,
     /// The envs episodes are collected in.
     pub env: VecEnv,
     /// The replay buffer.
@@ -441,11 +443,12 @@ pub(crate) struct OffPolicyCore {
 }
 
 impl OffPolicyCore {
-    /// Checks `cfg` (its algorithm must be `algo`), builds its envs and an
-    /// empty buffer of `action_width` stored values per agent, and seeds
-    /// the generator with the run's seed.
+    /// Checks `cfg` (its algorithm must be `algo`), builds its envs on
+    /// `sc` and an empty buffer of `action_width` stored values per agent,
+    /// and seeds the generator with the run's seed.
     pub fn new(
         cfg: crate::config::TrainConfig,
+        sc: swarmpilot_sim::Scenario,
         algo: crate::config::Algo,
         action_width: usize,
     ) -> Result<Self, TrainError> {
@@ -458,8 +461,6 @@ impl OffPolicyCore {
                 cfg.algo.name()
             )));
         }
-        let sc = swarmpilot_sim::Scenario::load(&cfg.scenario)
-            .map_err(|e| TrainError::Config(e.to_string()))?;
         let mut env = VecEnv::new(&sc, cfg.envs, cfg.env_threads)
             .map_err(|e| TrainError::Config(e.to_string()))?;
         env.set_fault_claims(cfg.fault_claims);
@@ -473,6 +474,7 @@ impl OffPolicyCore {
         let rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
         Ok(OffPolicyCore {
             cfg,
+            scenario: sc,
             env,
             buf,
             rng,
@@ -524,7 +526,10 @@ impl OffPolicyCore {
 /// [`crate::learner::Learner`] interface follow from these methods.
 pub(crate) trait OffPolicyTrainer: Sized {
     /// A fresh run.
-    fn new(cfg: crate::config::TrainConfig) -> Result<Self, TrainError>;
+    fn new(
+        cfg: crate::config::TrainConfig,
+        sc: swarmpilot_sim::Scenario,
+    ) -> Result<Self, TrainError>;
     /// The config, env, buffer, generator and counters.
     fn core(&self) -> &OffPolicyCore;
     /// The same, to restore into.
@@ -556,13 +561,17 @@ pub(crate) trait OffPolicyTrainer: Sized {
         crate::checkpoint::write_checkpoint(path, &t, json, &core.cfg)
     }
 
-    /// Restores a run from its checkpoint (`episodes` may extend it): the
-    /// networks, the buffer, the generator and the counters, so it goes on
-    /// bit for bit.
-    fn resume_from(path: &Path, episodes: Option<u64>) -> Result<Self, TrainError> {
+    /// Restores a run on `sc` from its checkpoint (`episodes` may extend
+    /// it): the networks, the buffer, the generator and the counters, so it
+    /// goes on bit for bit.
+    fn resume_from(
+        path: &Path,
+        sc: swarmpilot_sim::Scenario,
+        episodes: Option<u64>,
+    ) -> Result<Self, TrainError> {
         let (cfg, s, tensors) =
             crate::checkpoint::read_for_resume::<OffPolicyState>(path, episodes)?;
-        let mut t = Self::new(cfg)?;
+        let mut t = Self::new(cfg, sc)?;
         t.load_networks(path, &tensors, s.updates)?;
         let core = t.core_mut();
         core.buf.load(path, &tensors, s.replay)?;
@@ -575,6 +584,9 @@ pub(crate) trait OffPolicyTrainer: Sized {
 impl<T: OffPolicyTrainer> crate::learner::Learner for T {
     fn config(&self) -> &crate::config::TrainConfig {
         &self.core().cfg
+    }
+    fn scenario(&self) -> &swarmpilot_sim::Scenario {
+        &self.core().scenario
     }
     fn step(&mut self) -> Result<crate::metrics::IterationMetrics, TrainError> {
         self.train_step()

@@ -72,7 +72,8 @@ pub fn reproduce(run: &Path, out: &Path) -> Result<ReproduceReport, TrainError> 
     let same_binary = recorded_build
         .as_ref()
         .is_some_and(|b| b.git_commit == build.git_commit && !b.git_dirty && !build.git_dirty);
-    let mut t = create_run(out, cfg)?;
+    let sc = crate::run_dir::run_scenario(run, &cfg)?;
+    let mut t = create_run(out, cfg, sc)?;
     run_training(t.as_mut(), out, |_, _| {})?;
     let mut differences = checkpoint::differences(&checkpoint_path(run), &checkpoint_path(out))?;
     let (ma, mb) = (read_metrics(run)?, read_metrics(out)?);

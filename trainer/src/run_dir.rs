@@ -13,6 +13,11 @@
 //!
 //! `swarmpilot train`, `demo`, `experiment` and `study` all go through
 //! [`create_run`] or [`resume_run`], then [`run_training`].
+//!
+//! The scenario travels as a value: the command that creates a run loads
+//! it once (the CLI, the experiment and study runners) and passes it in; a
+//! run on disk is read back through [`run_scenario`], the one place a
+//! run's `scenario.toml` is read.
 
 use crate::config::Algo;
 use crate::config::TrainConfig;
@@ -26,25 +31,53 @@ use crate::qmix::QmixTrainer;
 use crate::replay::OffPolicyTrainer;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use swarmpilot_sim::Scenario;
 
-/// A fresh run of the config's algorithm.
-pub fn new_learner(cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
+/// A fresh run of the config's algorithm on `sc`.
+pub fn new_learner(cfg: TrainConfig, sc: Scenario) -> Result<Box<dyn Learner>, TrainError> {
     Ok(match cfg.algo {
-        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::new(cfg)?),
-        Algo::Qmix => Box::new(QmixTrainer::new(cfg)?),
-        Algo::Maddpg => Box::new(MaddpgTrainer::new(cfg)?),
+        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::new(cfg, sc)?),
+        Algo::Qmix => Box::new(QmixTrainer::new(cfg, sc)?),
+        Algo::Maddpg => Box::new(MaddpgTrainer::new(cfg, sc)?),
     })
 }
 
-/// Resumes the run of a checkpoint (its algorithm is in its config);
-/// `episodes` may extend the budget.
-pub fn resume_learner(path: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, TrainError> {
+/// Resumes the run of a checkpoint on `sc` (its algorithm is in its
+/// config); `episodes` may extend the budget.
+pub fn resume_learner(
+    path: &Path,
+    sc: Scenario,
+    episodes: Option<u64>,
+) -> Result<Box<dyn Learner>, TrainError> {
     let cfg = crate::checkpoint::read_config(path)?;
     Ok(match cfg.algo {
-        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::resume(path, episodes)?),
-        Algo::Qmix => Box::new(QmixTrainer::resume_from(path, episodes)?),
-        Algo::Maddpg => Box::new(MaddpgTrainer::resume_from(path, episodes)?),
+        Algo::MappoLlm | Algo::Mappo => Box::new(MappoTrainer::resume(path, sc, episodes)?),
+        Algo::Qmix => Box::new(QmixTrainer::resume_from(path, sc, episodes)?),
+        Algo::Maddpg => Box::new(MaddpgTrainer::resume_from(path, sc, episodes)?),
     })
+}
+
+/// The scenario a run on disk trained on: its `scenario.toml` (every key,
+/// written when the run started), or for a run older than that file the
+/// scenario its config names.
+pub fn run_scenario(dir: &Path, cfg: &TrainConfig) -> Result<Scenario, TrainError> {
+    let p = crate::provenance::scenario_path(dir);
+    let spec = if p.is_file() {
+        p.display().to_string()
+    } else {
+        cfg.scenario.clone()
+    };
+    Scenario::load(&spec).map_err(|e| TrainError::Run {
+        path: dir.display().to_string(),
+        reason: format!("its scenario: {e}"),
+    })
+}
+
+/// The scenario `cfg` names, loaded (for tests, which build trainers
+/// without a CLI in front).
+#[cfg(test)]
+pub(crate) fn named_scenario(cfg: &TrainConfig) -> Scenario {
+    Scenario::load(&cfg.scenario).expect("the test config names a scenario")
 }
 
 /// The checkpoint of a run directory.
@@ -90,22 +123,27 @@ fn metrics_line(m: &IterationMetrics) -> String {
     serde_json::to_string(m).expect("metrics serialise")
 }
 
-/// Starts a new run of `cfg` in `dir` (created if missing; its
-/// `config.toml` written). A directory that already holds a run (a
-/// checkpoint or a metrics log) is refused: resume it instead.
-pub fn create_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
+/// Starts a new run of `cfg` on `sc` in `dir` (created if missing; its
+/// `config.toml` and `scenario.toml` written). A directory that already
+/// holds a run (a checkpoint or a metrics log) is refused: resume it
+/// instead.
+pub fn create_run(
+    dir: &Path,
+    cfg: TrainConfig,
+    sc: Scenario,
+) -> Result<Box<dyn Learner>, TrainError> {
     if checkpoint_path(dir).exists() || metrics_path(dir).exists() {
         return Err(TrainError::Config(format!(
             "{} already holds a run: pass --resume to continue it, or another --out",
             dir.display()
         )));
     }
-    let mut t = new_learner(cfg)?;
+    let mut t = new_learner(cfg, sc)?;
     attach_llm_cache(t.as_mut(), dir)?;
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let cpath = config_path(dir);
     write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
-    crate::provenance::begin(dir, t.config(), 0)?;
+    crate::provenance::begin(dir, t.config(), t.scenario(), 0)?;
     Ok(t)
 }
 
@@ -118,7 +156,7 @@ fn attach_llm_cache(t: &mut dyn Learner, dir: &Path) -> Result<(), TrainError> {
     if cfg.grouper != crate::config::GrouperKind::Llm || !cfg.effective_features().llm_groups {
         return Ok(());
     }
-    let n = swarmpilot_sim::Scenario::load(&cfg.scenario)?.n_uavs;
+    let n = t.scenario().n_uavs;
     let g = crate::policy_io::training_grouper(cfg, n, Some(&dir.join(GROUPING_CACHE)))?;
     t.set_grouper(g);
     Ok(())
@@ -132,20 +170,26 @@ pub const GROUPING_CACHE: &str = "grouping_cache.json";
 /// (what an interrupted first iteration leaves); `config.toml` is written.
 /// For planned runs (`experiment`, `study`, `demo`), which resume when a
 /// checkpoint exists and restart otherwise.
-pub fn restart_run(dir: &Path, cfg: TrainConfig) -> Result<Box<dyn Learner>, TrainError> {
+pub fn restart_run(
+    dir: &Path,
+    cfg: TrainConfig,
+    sc: Scenario,
+) -> Result<Box<dyn Learner>, TrainError> {
     let mpath = metrics_path(dir);
     if mpath.exists() {
         std::fs::remove_file(&mpath).map_err(io(&mpath))?;
     }
-    create_run(dir, cfg)
+    create_run(dir, cfg, sc)
 }
 
 /// Continues the run in `dir` from its checkpoint (`episodes` may extend
-/// the budget). Metrics lines written after the checkpoint will be
-/// replayed bit for bit, so they are dropped: the log keeps each iteration
-/// once.
+/// the budget), on the scenario it started with ([`run_scenario`]).
+/// Metrics lines written after the checkpoint will be replayed bit for
+/// bit, so they are dropped: the log keeps each iteration once.
 pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>, TrainError> {
-    let mut t = resume_learner(&checkpoint_path(dir), episodes)?;
+    let ckpt = checkpoint_path(dir);
+    let sc = run_scenario(dir, &crate::checkpoint::read_config(&ckpt)?)?;
+    let mut t = resume_learner(&ckpt, sc, episodes)?;
     attach_llm_cache(t.as_mut(), dir)?;
     let mpath = metrics_path(dir);
     let kept: Vec<String> = if mpath.exists() {
@@ -160,7 +204,7 @@ pub fn resume_run(dir: &Path, episodes: Option<u64>) -> Result<Box<dyn Learner>,
     write_atomic(&mpath, kept.concat().as_bytes()).map_err(io(&mpath))?;
     let cpath = config_path(dir);
     write_atomic(&cpath, t.config().to_toml().as_bytes()).map_err(io(&cpath))?;
-    crate::provenance::begin(dir, t.config(), t.iteration())?;
+    crate::provenance::begin(dir, t.config(), t.scenario(), t.iteration())?;
     Ok(t)
 }
 
@@ -212,7 +256,8 @@ mod tests {
             episodes: 2,
             ..TrainConfig::default()
         };
-        let err = create_run(dir.path(), cfg.clone())
+        let sc = named_scenario(&cfg);
+        let err = create_run(dir.path(), cfg.clone(), sc.clone())
             .err()
             .expect("a bad cache is refused");
         assert!(err.to_string().contains("not a grouping cache"), "{err}");
@@ -224,6 +269,6 @@ mod tests {
             grouper: GrouperKind::Heuristic,
             ..cfg
         };
-        assert!(create_run(other.path(), heuristic).is_ok());
+        assert!(create_run(other.path(), heuristic, sc).is_ok());
     }
 }

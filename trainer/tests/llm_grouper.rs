@@ -530,7 +530,8 @@ fn training_records_every_grouping_outcome_and_never_stalls() {
         llm: cfg(&s, LlmMode::JsonObject, "SWP_TEST_KEY_UNSET", 5.0),
         ..TrainConfig::default()
     };
-    let mut t = MappoTrainer::new(cfg).unwrap();
+    let sc = swarmpilot_sim::Scenario::load(&cfg.scenario).unwrap();
+    let mut t = MappoTrainer::new(cfg, sc).unwrap();
     let m = t.step().unwrap();
     let g = &m.grouping;
     // One grouping per episode start (4 envs, plus the episodes begun after

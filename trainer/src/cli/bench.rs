@@ -145,7 +145,8 @@ pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
             cfg.episodes = a.episodes;
             cfg.seed = a.seed;
             cfg.validate().map_err(CliError::Input)?;
-            to_json(&bench::train(cfg)?)
+            let sc = Scenario::load(&cfg.scenario)?;
+            to_json(&bench::train(cfg, sc)?)
         }
         BenchCommand::Render(a) => {
             let sc = Scenario::load(&a.scenario)?;

@@ -37,7 +37,11 @@ pub fn run(a: ExportArgs) -> Result<(), CliError> {
         calibration_episodes: a.calibration_episodes,
         test_episodes: a.test_episodes,
         seed: a.seed,
-        scenario: a.scenario,
+        scenario: a
+            .scenario
+            .as_deref()
+            .map(swarmpilot_sim::Scenario::load)
+            .transpose()?,
     })?;
     println!(
         "{}",

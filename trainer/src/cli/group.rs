@@ -4,12 +4,11 @@
 
 use super::CliError;
 use crate::config::{GroupNumbering, GrouperKind, TrainConfig};
-use crate::llm::{LlmGrouper, LlmMode, ReplyFormat};
+use crate::llm::{LlmMode, ReplyFormat};
+use crate::policy_io::{group_initial_state, preview_llm_request};
 use clap::Args;
-use serde_json::json;
 use std::path::PathBuf;
-use swarmpilot_sim::grouping::{Grouper, Shaped};
-use swarmpilot_sim::{Scenario, VecEnv};
+use swarmpilot_sim::Scenario;
 
 /// The grouper flags shared by `train` and `group` (each overrides the same
 /// key of the config file's `[llm]` table).
@@ -146,79 +145,32 @@ pub fn run(a: GroupArgs) -> Result<(), CliError> {
     a.shape.apply(&mut cfg);
     cfg.validate().map_err(CliError::Input)?;
     let sc = Scenario::load(&a.scenario)?;
-    let mut env = VecEnv::new(&sc, 1, 1).map_err(|e| CliError::Input(e.to_string()))?;
-    env.reset(a.seed);
-    let swarm = env.view(0).swarm();
-    let mut llm = LlmGrouper::new(cfg.llm.clone()).map_err(CliError::Input)?;
     if a.show_prompt {
-        // What would be sent, and nothing sent.
-        let request = llm.request_body(&swarm);
-        let url = format!(
-            "{}/chat/completions",
-            cfg.llm.base_url.trim_end_matches('/')
-        );
+        let p = preview_llm_request(&cfg, &sc, a.seed)?;
         if a.json {
-            let v = json!({
-                "scenario": sc.name,
-                "seed": a.seed,
-                "url": url,
-                "prompt": llm.prompt(&swarm),
-                "request": request,
-                "api_key": llm.key_status(),
-            });
-            println!("{v}");
+            println!("{}", serde_json::to_string(&p).expect("JSON"));
         } else {
-            println!("{}", llm.prompt(&swarm));
-            println!("--- request body (POST {url}) ---");
-            println!("{}", serde_json::to_string_pretty(&request).expect("JSON"));
-            println!("--- {} ---", llm.key_status());
+            println!("{}", p.prompt);
+            println!("--- request body (POST {}) ---", p.url);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&p.request).expect("JSON")
+            );
+            println!("--- {} ---", p.api_key);
         }
         return Ok(());
     }
-    // Shaped as in training: at most the trained number of groups,
-    // numbered by the config's `group_numbering`.
-    let max_groups = cfg.trained_groups(sc.n_uavs);
-    let (uavs, centre) = (swarm.positions(), swarm.centre());
-    let (grouping, outcome) = match cfg.grouper {
-        GrouperKind::Llm => {
-            let r = llm.request(&swarm);
-            let g = r
-                .grouping
-                .capped(max_groups)
-                .numbered(cfg.group_numbering, &uavs, centre);
-            (g, r.outcome)
-        }
-        _ => {
-            let mut g = Shaped {
-                inner: crate::policy_io::base_grouper(&cfg, None)?,
-                max_groups,
-                numbering: cfg.group_numbering,
-            };
-            (g.group(&swarm), g.last_outcome())
-        }
-    };
+    let g = group_initial_state(&cfg, &sc, a.seed)?;
     if a.json {
-        let mut v = json!({
-            "scenario": sc.name,
-            "seed": a.seed,
-            "groups": grouping.groups(),
-            "source": outcome.source.name(),
-        });
-        if let Some(e) = &outcome.error {
-            v["error"] = json!(e);
-        }
-        if cfg.grouper == GrouperKind::Llm {
-            v["api_key"] = json!(llm.key_status());
-        }
-        println!("{v}");
+        println!("{}", serde_json::to_string(&g).expect("JSON"));
     } else {
-        println!("groups: {:?}", grouping.groups());
-        println!("source: {}", outcome.source.name());
-        if let Some(e) = &outcome.error {
+        println!("groups: {:?}", g.groups);
+        println!("source: {}", g.source);
+        if let Some(e) = &g.error {
             println!("error: {e}");
         }
-        if cfg.grouper == GrouperKind::Llm {
-            println!("api key: {}", llm.key_status());
+        if let Some(k) = &g.api_key {
+            println!("api key: {k}");
         }
     }
     Ok(())

@@ -175,7 +175,9 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         }
         resume_run(&dir, a.episodes)?
     } else {
-        create_run(&dir, build_config(&a)?)?
+        let cfg = build_config(&a)?;
+        let sc = swarmpilot_sim::Scenario::load(&cfg.scenario)?;
+        create_run(&dir, cfg, sc)?
     };
     let cfg = t.config().clone();
     let budget = cfg.episodes;

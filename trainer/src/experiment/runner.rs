@@ -48,9 +48,10 @@ pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
         resume_run(dir, None)?
     } else {
         let cfg = TrainConfig::load(&dir.join("config.toml")).map_err(TrainError::Config)?;
-        restart_run(dir, cfg)?
+        let sc = Scenario::load(&cfg.scenario)?;
+        restart_run(dir, cfg, sc)?
     };
-    let cfg = t.config().clone();
+    let (cfg, trained) = (t.config().clone(), t.scenario().clone());
     run_training(t.as_mut(), dir, |_, _| {})?;
     let train_s = t0.elapsed().as_secs_f64();
     let metrics = read_metrics(dir)?;
@@ -82,9 +83,8 @@ pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
             scenario: None,
         })?;
         exported = serde_json::to_value(report).expect("the report serialises");
-        let sc = Scenario::load(&job.scenario)?;
-        let mut p = load_policy(&blob.display().to_string(), &sc, job.eval_seed)?;
-        int8 = eval_json(&sc, p.as_mut(), job.eval_episodes, job.eval_seed)?;
+        let mut p = load_policy(&blob.display().to_string(), &trained, job.eval_seed)?;
+        int8 = eval_json(&trained, p.as_mut(), job.eval_episodes, job.eval_seed)?;
     }
     let last = metrics.last().cloned().unwrap_or_default();
     let result = json!({

@@ -1,6 +1,7 @@
 //! The bridge machine's unit tests: scripted vehicles, no sockets.
 
 use super::*;
+use crate::geo::Anchor;
 use swarmpilot_runtime::quant::{quantize_to_blob, random_actor};
 use swarmpilot_sim::grouping::HeuristicGrouper;
 use swarmpilot_sim::VecEnv;
