@@ -2,8 +2,9 @@
 # Copies what results/ keeps of an experiment directory (written by
 # `swarmpilot experiment`): report.md, figures/, experiment.toml, and per
 # run its config.toml, job.toml, result.json and, where the run wrote them,
-# scenario.toml, metrics.jsonl and provenance.json (the numbers and what
-# made them; checkpoints, replay buffers and logs stay behind). Then
+# scenario.toml, metrics.jsonl, provenance.json and policy.blob (the
+# numbers, what made them, and the int8 policy the episode figures fly;
+# checkpoints, replay buffers and logs stay behind). Then
 # `swarmpilot experiment --pack DEST` turns DEST/runs into runs.tar.gz.
 #
 # Usage: scripts/publish-results.sh EXPERIMENT_DIR [DEST]   (DEST: results)
@@ -21,7 +22,7 @@ while IFS= read -r -d '' r; do
   rel=${d#"$src"/}
   mkdir -p "$dest/$rel"
   cp "$d/config.toml" "$d/job.toml" "$d/result.json" "$dest/$rel/"
-  for f in scenario.toml metrics.jsonl provenance.json; do
+  for f in scenario.toml metrics.jsonl provenance.json policy.blob; do
     if [ -f "$d/$f" ]; then cp "$d/$f" "$dest/$rel/"; fi
   done
   n=$((n + 1))

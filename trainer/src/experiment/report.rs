@@ -384,13 +384,17 @@ fn episode_figures(c: &Collected<'_>) -> Result<String, TrainError> {
         let Some((delay, f)) = best else { continue };
         let scenario = Scenario::load(sc)?;
         let run_dir = c.root.join(&f.run.dir);
+        // A published run keeps its int8 blob, not its checkpoint: the
+        // figure flies what the folder holds, and says which.
+        let (spec, flown) = if crate::run_dir::checkpoint_path(&run_dir).is_file() {
+            (run_dir.clone(), "float policy")
+        } else if run_dir.join("policy.blob").is_file() {
+            (run_dir.join("policy.blob"), "int8 blob")
+        } else {
+            continue;
+        };
         let flights = vec![
-            fly(
-                &run_dir.display().to_string(),
-                &scenario,
-                c.exp.eval_seed,
-                0,
-            )?,
+            fly(&spec.display().to_string(), &scenario, c.exp.eval_seed, 0)?,
             fly("local-greedy", &scenario, c.exp.eval_seed, 0)?,
         ];
         let name = format!("episode_{}.png", sanitize(sc));
@@ -402,8 +406,8 @@ fn episode_figures(c: &Collected<'_>) -> Result<String, TrainError> {
             format!("`{}`", f.run.dir)
         };
         episodes_md.push_str(&format!(
-            "- {sc}: {run} (best run, mean delay {delay:.2} s) beside local-greedy, \
-             evaluation episode 0: ![{sc}](figures/{name})\n"
+            "- {sc}: {run} (best run, mean delay {delay:.2} s; its {flown}) beside \
+             local-greedy, evaluation episode 0: ![{sc}](figures/{name})\n"
         ));
     }
     Ok(episodes_md)
