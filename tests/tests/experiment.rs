@@ -122,6 +122,51 @@ fn plan_partial_collect_resume_and_the_full_report() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The runs run on threads of one process: one that fails is reported
+/// (with its log) while the others finish.
+#[test]
+fn a_failed_run_is_reported_and_the_others_finish() {
+    let dir = temp_dir("experiment-fail");
+    let d = dir.to_str().unwrap();
+    let plan = [
+        "experiment",
+        "--budget",
+        "smoke",
+        "--scenarios",
+        "3x8",
+        "--algos",
+        "mappo",
+        "--seeds",
+        "2",
+        "--ablations-on",
+        "none",
+        "--transfer-from",
+        "none",
+    ];
+    ok(&[&plan[..], &["--plan", d]].concat());
+    let broken = dir.join("runs/3x8/mappo/seed1");
+    let cfg = std::fs::read_to_string(broken.join("config.toml")).unwrap();
+    std::fs::write(broken.join("config.toml"), cfg + "lr = \n").unwrap();
+    let out = swarmpilot(&[&plan[..], &["--out", d, "--jobs", "2"]].concat());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("1 run(s) failed") && err.contains("seed1"),
+        "{err}"
+    );
+    assert!(
+        dir.join("runs/3x8/mappo/seed0/result.json").exists(),
+        "{err}"
+    );
+    assert!(!broken.join("result.json").exists());
+    let log = std::fs::read_to_string(broken.join("log.txt")).unwrap();
+    assert!(
+        log.contains("config.toml") && log.contains("error"),
+        "{log}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn bad_input_is_a_clear_error() {
     let dir = temp_dir("experiment-bad");

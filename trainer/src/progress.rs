@@ -33,7 +33,7 @@ pub enum Progress<'a> {
     RunFailed {
         /// Its directory.
         dir: &'a Path,
-        /// Why (exit status and where its log is, or the error).
+        /// Why (the error or the panic, and where its log is).
         why: &'a str,
     },
     /// A run asked for was already finished.

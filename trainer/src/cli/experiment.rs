@@ -5,13 +5,13 @@
 //! ablations on one scenario and the swarm-size transfer study become
 //! *runs*: a directory with its `config.toml` (every hyperparameter) and
 //! `job.toml` (what to evaluate), trained and evaluated by one
-//! self-contained command, `swarmpilot experiment --run-one RUN_DIR`, that
-//! writes only into its own directory and ends with `result.json`
+//! self-contained call (for a cluster, the command `swarmpilot experiment
+//! --run-one RUN_DIR`) that writes only into its own directory and ends with `result.json`
 //! (atomically). A run with a `result.json` is finished and skipped; one
 //! with a checkpoint resumes.
 //!
-//! - `--out DIR` plans the runs, executes them here (`--jobs` processes
-//!   side by side), then collects.
+//! - `--out DIR` plans the runs, executes them here (`--jobs` runs
+//!   side by side on threads of this process), then collects.
 //! - `--plan DIR` only plans: `DIR/commands.txt` (one command per line, for
 //!   GNU parallel), `DIR/slurm.sbatch` (a job array over those lines).
 //! - `--collect DIR` builds `DIR/report.md` and the figures from whatever
@@ -81,7 +81,8 @@ pub struct ExperimentArgs {
     /// Train and evaluate one planned run (the command of commands.txt).
     #[arg(long, value_name = "RUN_DIR")]
     run_one: Option<PathBuf>,
-    /// Runs side by side with `--out` (each one process, one thread).
+    /// Runs side by side with `--out` (each on its own thread, one thread
+    /// for its networks).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
     jobs: u64,
 }

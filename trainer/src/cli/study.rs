@@ -34,7 +34,8 @@ pub struct StudyArgs {
     /// spec's order; the others stay planned.
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
-    /// Runs side by side with `--out` (each one process, one thread).
+    /// Runs side by side with `--out` (each on its own thread, one thread
+    /// for its networks).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
     jobs: u64,
 }

@@ -5,15 +5,16 @@
 //! ablations on one scenario and the swarm-size transfer study become
 //! *runs*: a directory with its `config.toml` (every hyperparameter) and
 //! `job.toml` (what to evaluate), trained and evaluated by one
-//! self-contained command, `swarmpilot experiment --run-one RUN_DIR`
-//! ([`runner::run_one`]), that writes only into its own directory and ends
-//! with `result.json` (atomically). A run with a `result.json` is finished
+//! self-contained call, [`runner::run_one`] (on a cluster the command
+//! `swarmpilot experiment --run-one RUN_DIR`), that writes only into its
+//! own directory and ends with `result.json` (atomically). A run with a `result.json` is finished
 //! and skipped; one with a checkpoint resumes.
 //!
 //! - [`plan`]: the runs that [`plan::PlanOptions`] describe, written to a
 //!   directory with `commands.txt` (one command per line, for GNU parallel)
 //!   and `slurm.sbatch` (a job array over those lines).
-//! - [`runner`]: one run, or every unfinished run of a directory, here.
+//! - [`runner`]: one run, or every unfinished run of a directory, here,
+//!   side by side on threads.
 //! - [`report`]: `report.md` and the figures from whatever runs have
 //!   finished.
 //!

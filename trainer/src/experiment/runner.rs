@@ -1,6 +1,6 @@
 //! Running planned runs: one (train or resume, evaluate, export, write
-//! `result.json`), or every unfinished one of a directory, here, as child
-//! processes side by side.
+//! `result.json`), or every unfinished one of a directory, here, side by
+//! side on threads of this process.
 
 use super::Job;
 use crate::config::{Algo, TrainConfig};
@@ -13,7 +13,11 @@ use crate::progress::{Progress, Reporter};
 use crate::provenance::cpu_model;
 use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
 use serde_json::{json, Value};
+use std::io::Write;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 use std::time::Instant;
 use swarmpilot_sim::Scenario;
 
@@ -114,17 +118,23 @@ pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
     Ok(())
 }
 
+/// Stack of each thread that runs jobs: a training's deepest call chain
+/// (candle's backward pass over the attention graph) wants more than a
+/// spawned thread's 2 MiB default.
+pub const JOB_STACK_BYTES: usize = 64 << 20;
+
 /// Runs every run directory here (`dir/RUN` for each of `run_dirs`) that
-/// has no `result.json` yet, `jobs` processes at a time; returns the
-/// failures.
+/// has no `result.json` yet, `jobs` at a time, each on its own thread in
+/// this process ([`run_one`], its events written to the run's `log.txt`);
+/// returns the failures. A run that fails or panics is reported and the
+/// others go on. (A cluster runs the same [`run_one`] through
+/// `commands.txt`, one process per run.)
 pub fn run_all(
     dir: &Path,
     run_dirs: &[String],
     jobs: usize,
     progress: Reporter<'_>,
 ) -> Result<Vec<String>, TrainError> {
-    let exe = std::env::current_exe()
-        .map_err(|e| TrainError::Failed(format!("cannot locate the swarmpilot binary: {e}")))?;
     let todo: Vec<PathBuf> = run_dirs
         .iter()
         .map(|r| dir.join(r))
@@ -136,52 +146,74 @@ pub fn run_all(
         finished: total - todo.len(),
         jobs,
     });
-    let queue = std::sync::Mutex::new(todo.into_iter());
-    let failed = std::sync::Mutex::new(Vec::new());
-    let done = std::sync::atomic::AtomicUsize::new(0);
+    let queue = Mutex::new(todo.into_iter());
+    let failed = Mutex::new(Vec::new());
+    let done = AtomicUsize::new(0);
     let t0 = Instant::now();
-    std::thread::scope(|s| {
-        for _ in 0..jobs {
-            s.spawn(|| loop {
-                let next = queue.lock().expect("queue lock").next();
-                let Some(rd) = next else { break };
-                let log = std::fs::File::create(rd.join("log.txt"));
-                let status = log.and_then(|f| {
-                    let f2 = f.try_clone()?;
-                    std::process::Command::new(&exe)
-                        .arg("experiment")
-                        .arg("--run-one")
-                        .arg(&rd)
-                        .stdout(f)
-                        .stderr(f2)
-                        .status()
-                });
-                let k = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
-                match status {
-                    Ok(st) if st.success() => progress(Progress::RunDone {
-                        dir: &rd,
-                        k,
-                        elapsed_s: t0.elapsed().as_secs_f64(),
-                    }),
-                    other => {
-                        let why = match other {
-                            Ok(st) => format!("exit {st} (see {})", rd.join("log.txt").display()),
-                            Err(e) => e.to_string(),
-                        };
-                        progress(Progress::RunFailed {
+    std::thread::scope(|s| -> Result<(), TrainError> {
+        for k in 0..jobs.max(1) {
+            std::thread::Builder::new()
+                .name(format!("job{k}"))
+                .stack_size(JOB_STACK_BYTES)
+                .spawn_scoped(s, || loop {
+                    let next = queue.lock().expect("queue lock").next();
+                    let Some(rd) = next else { break };
+                    let outcome = run_logged(&rd);
+                    let k = done.fetch_add(1, Ordering::SeqCst) + 1;
+                    match outcome {
+                        Ok(()) => progress(Progress::RunDone {
                             dir: &rd,
-                            why: &why,
-                        });
-                        failed
-                            .lock()
-                            .expect("failed lock")
-                            .push(format!("{}: {why}", rd.display()));
+                            k,
+                            elapsed_s: t0.elapsed().as_secs_f64(),
+                        }),
+                        Err(why) => {
+                            progress(Progress::RunFailed {
+                                dir: &rd,
+                                why: &why,
+                            });
+                            failed
+                                .lock()
+                                .expect("failed lock")
+                                .push(format!("{}: {why}", rd.display()));
+                        }
                     }
-                }
-            });
+                })
+                .map_err(|e| TrainError::Failed(format!("cannot start a job thread: {e}")))?;
         }
-    });
+        Ok(())
+    })?;
     Ok(failed.into_inner().expect("failed lock"))
+}
+
+/// [`run_one`] with its events written to `rd/log.txt`, an error or a
+/// panic turned into the reason it failed.
+fn run_logged(rd: &Path) -> Result<(), String> {
+    let log_path = rd.join("log.txt");
+    let log = std::fs::File::create(&log_path)
+        .map_err(|e| format!("cannot write {}: {e}", log_path.display()))?;
+    let log = Mutex::new(log);
+    let say = |line: &dyn std::fmt::Display| {
+        // The log is a convenience: a full disk shows up in the run's own writes.
+        let _ = writeln!(log.lock().expect("log lock"), "{line}");
+    };
+    let report = |p: Progress<'_>| say(&p);
+    let see = format!("see {}", log_path.display());
+    match catch_unwind(AssertUnwindSafe(|| run_one(rd, &report))) {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => {
+            say(&format_args!("swarmpilot: error: {e}"));
+            Err(format!("{e} ({see})"))
+        }
+        Err(panic) => {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic".into());
+            say(&format_args!("swarmpilot: panicked: {what}"));
+            Err(format!("panicked: {what} ({see})"))
+        }
+    }
 }
 
 /// `Ok` when no run failed, else one error listing the failures.

@@ -12,15 +12,16 @@
 //!
 //! - [`write_plan`] (`--out DIR` or `--plan DIR`) plans (`DIR/study.toml`, one run directory per arm and
 //!   seed with its `config.toml`, `scenario.toml` and `job.toml`), runs
-//!   here (`--jobs` processes side by side, resumable: finished runs are
+//!   here (`--jobs` runs side by side, resumable: finished runs are
 //!   skipped, interrupted ones resume from their checkpoint), and collects.
 //!   with `commands.txt` and `slurm.sbatch`; `--out` then runs the runs
 //!   ([`crate::experiment::runner::run_all`]).
 //! - [`report::collect`] (`--collect DIR`) writes `DIR/report.md`, `DIR/summary.json` and the
 //!   learning-curve figures from whatever runs have finished.
 //!
-//! The run directories are `experiment` runs: `swarmpilot experiment
-//! --run-one RUN_DIR` trains and evaluates each.
+//! The run directories are `experiment` runs:
+//! [`crate::experiment::runner::run_one`] (on a cluster, `swarmpilot
+//! experiment --run-one RUN_DIR`) trains and evaluates each.
 
 pub mod report;
 
