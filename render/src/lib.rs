@@ -21,6 +21,7 @@ use serde::Deserialize;
 use std::io::BufRead;
 use std::path::Path;
 use std::sync::Once;
+use swarmpilot_sim::grouping::GroupLabel;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
@@ -76,7 +77,7 @@ pub struct Flight {
     /// Each UAV's positions, launch first, one per step after it.
     pub tracks: Vec<Vec<[f32; 2]>>,
     /// Each UAV's group label (all 0 when the policy reads no groups).
-    pub groups: Vec<usize>,
+    pub groups: Vec<GroupLabel>,
     /// Step length (s).
     pub dt_s: f32,
     /// Collision distance (m).
@@ -107,7 +108,7 @@ struct StartLine {
     walls: Vec<WallLine>,
     uavs: Vec<[f32; 2]>,
     #[serde(default)]
-    groups: Vec<usize>,
+    groups: Vec<GroupLabel>,
     #[serde(default = "one")]
     dt_s: f32,
     #[serde(default = "two")]
@@ -355,7 +356,11 @@ impl Flight {
             }
             tracks.push(tr);
             ids.push(veh["system_id"].as_u64().unwrap_or(k as u64));
-            groups.push(veh["group"].as_u64().unwrap_or(0) as usize);
+            let g = veh["group"].as_u64().unwrap_or(0);
+            groups.push(
+                GroupLabel::try_from(g)
+                    .map_err(|_| err(format!("vehicle {k}: group label {g} out of range")))?,
+            );
         }
         if tracks.is_empty() {
             return Err(err("no vehicle".into()));
@@ -534,7 +539,7 @@ fn draw_flight<DB: DrawingBackend>(
     register_font();
     // Colour by group; a policy without groups (one label) by UAV.
     let by_uav = f.groups.iter().all(|&g| g == f.groups[0]);
-    let colour = |j: usize| group_colour(if by_uav { j } else { f.groups[j] });
+    let colour = |j: usize| group_colour(if by_uav { j } else { usize::from(f.groups[j]) });
     area.fill(&WHITE).map_err(e)?;
     let (map, below) = area.split_vertically(PANEL_PX);
     // A long policy name (a run directory's path) keeps its end.
@@ -703,11 +708,11 @@ fn draw_legend<DB: DrawingBackend>(
             .map(|j| (colour(j), format!("UAV {j}")))
             .collect()
     } else {
-        let mut g: Vec<usize> = f.groups.clone();
+        let mut g: Vec<GroupLabel> = f.groups.clone();
         g.sort_unstable();
         g.dedup();
         g.iter()
-            .map(|&g| (group_colour(g), format!("group {g}")))
+            .map(|&g| (group_colour(usize::from(g)), format!("group {g}")))
             .collect()
     };
     let style = ("sans-serif", 12).into_font();

@@ -48,6 +48,13 @@ pub const MSG_DIM: usize = 2 * K_NEIGHBOURS;
 pub const G_MAX: usize = 4;
 /// Width of a group embedding row.
 pub const EMB_DIM: usize = 4;
+/// A UAV's group label: the row of the group embedding table it reads
+/// (`0..G_MAX`; a label past the rows a policy was trained on reads its
+/// last trained row, [`trained_row`]). The one label type of the stack:
+/// the simulator's `Grouping`, the trainer's rollouts and the bridge hold
+/// it; it widens to `u32` only where a candle index tensor is built, and
+/// the C ABI takes a `uint32_t`.
+pub type GroupLabel = u8;
 /// Input of the MLP: observation, message, group embedding.
 pub const MLP_IN: usize = OBS_DIM + MSG_DIM + EMB_DIM;
 /// Width of the MLP's hidden layers; the second one is the latent `h`.
@@ -367,8 +374,8 @@ pub fn velocity_action(mu: &[f32; ACTION_DIM]) -> [f32; ACTION_DIM] {
 /// The embedding row a label reads when the table was trained on `groups`
 /// labels: the label itself, or the last trained row for labels beyond them
 /// (and never beyond the table).
-pub fn trained_row(group: usize, groups: usize) -> usize {
-    group.min(groups.clamp(1, G_MAX) - 1)
+pub fn trained_row(group: GroupLabel, groups: usize) -> usize {
+    usize::from(group).min(groups.clamp(1, G_MAX) - 1)
 }
 
 /// Assembles the MLP input `[obs, m, z]`.
@@ -589,7 +596,7 @@ impl ActorF32 {
 
     /// The group embedding row (zeros if embeddings are off; labels beyond
     /// the trained ones read the last trained row, [`trained_row`]).
-    pub fn embedding(&self, group: usize) -> [f32; EMB_DIM] {
+    pub fn embedding(&self, group: GroupLabel) -> [f32; EMB_DIM] {
         if self.flags.group_embedding {
             self.emb[trained_row(group, self.groups)]
         } else {
@@ -600,7 +607,7 @@ impl ActorF32 {
     /// The full forward pass of a feed-forward actor; a recurrent one
     /// steps from the reset (zero) state, forgetting everything: fly a
     /// recurrent actor with [`ActorF32::step`].
-    pub fn forward(&self, obs: &[f32; OBS_DIM], group: usize) -> ActorOutput {
+    pub fn forward(&self, obs: &[f32; OBS_DIM], group: GroupLabel) -> ActorOutput {
         self.step(obs, group, &mut [0.0; GRU_HIDDEN])
     }
 
@@ -609,7 +616,7 @@ impl ActorF32 {
     pub fn step(
         &self,
         obs: &[f32; OBS_DIM],
-        group: usize,
+        group: GroupLabel,
         s: &mut [f32; GRU_HIDDEN],
     ) -> ActorOutput {
         let (message, alpha) = self.message(obs);

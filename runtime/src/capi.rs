@@ -10,6 +10,7 @@
 //! [`SwpStatus`] code; none of them can panic or unwind.
 #![allow(unsafe_code)]
 
+use crate::actor::GroupLabel;
 use crate::geom::Rect;
 use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, OBS_DIM};
 use crate::policy::{BlobError, Policy, Scratch, State};
@@ -375,6 +376,13 @@ unsafe fn encode(
     SwpStatus::Ok
 }
 
+/// A C label as the runtime's [`GroupLabel`]: one past its range
+/// saturates, and so reads the last trained embedding row as any label
+/// past the trained ones does.
+fn c_label(group: u32) -> GroupLabel {
+    GroupLabel::try_from(group).unwrap_or(GroupLabel::MAX)
+}
+
 /// Runs the actor on `obs[0..SWP_OBS_DIM]` for group label `group` and
 /// writes the action `(σ¹, σ²)` to `action_out[0..2]`.
 ///
@@ -406,7 +414,7 @@ pub unsafe extern "C" fn swp_act(
     let s = scratch as *mut Scratch;
     // SAFETY: the scratch storage is large and aligned enough (asserted at
     // compile time) and `Scratch` is plain integers, valid for any bytes.
-    let a = p.act(&o, group as usize, unsafe { &mut *s });
+    let a = p.act(&o, c_label(group), unsafe { &mut *s });
     // SAFETY: `action_out` holds 2 floats.
     unsafe { core::ptr::copy_nonoverlapping(a.as_ptr(), action_out, 2) };
     SwpStatus::Ok
@@ -503,7 +511,7 @@ pub unsafe extern "C" fn swp_step(
     // (asserted at compile time); both are plain numbers, valid for any
     // bytes.
     let (s, st) = unsafe { (&mut *(scratch as *mut Scratch), &mut *(state as *mut State)) };
-    let a = p.step(&o, group as usize, s, st);
+    let a = p.step(&o, c_label(group), s, st);
     // SAFETY: `action_out` holds 2 floats.
     unsafe { core::ptr::copy_nonoverlapping(a.as_ptr(), action_out, 2) };
     SwpStatus::Ok

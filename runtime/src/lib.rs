@@ -34,7 +34,7 @@ pub mod policy;
 pub mod quant;
 pub mod safety;
 
-pub use actor::{ActorF32, ActorFlags};
+pub use actor::{ActorF32, ActorFlags, GroupLabel};
 pub use geom::{Rect, Vec2};
 pub use obs::{Ego, Neighbour, ObsEncoder, ObsError, ObsScale, OBS_DIM};
 pub use policy::{BlobError, Policy, Scratch};

@@ -18,8 +18,8 @@
 
 use crate::actor::{
     aggregate, aggregate_row, attention_message, ego_graph, gru_unit, mlp_input, trained_row,
-    ActorFlags, EgoGraph, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, GRU_GATES, GRU_HIDDEN, G_MAX,
-    MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
+    ActorFlags, EgoGraph, GroupLabel, ACTION_DIM, EMB_DIM, GCN_HIDDEN, GCN_OUT, GRU_GATES,
+    GRU_HIDDEN, G_MAX, MLP_HIDDEN, MLP_IN, MSG_DIM, NODES, NODE_FEAT,
 };
 use crate::kernel::{matvec_i8_fixed, matvec_i8_fixed_each};
 use crate::obs::{neighbour_present, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
@@ -810,7 +810,7 @@ impl<'a> Policy<'a> {
 
     /// The encoder: the message, the embedding row and the MLP, leaving the
     /// int8 latent in `s` ([`Policy::latent`]).
-    fn encode(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) {
+    fn encode(&self, obs: &[f32; OBS_DIM], group: GroupLabel, s: &mut Scratch) {
         let msg = self.message(obs);
         let mut z = [0.0f32; EMB_DIM];
         if self.flags.group_embedding {
@@ -830,7 +830,12 @@ impl<'a> Policy<'a> {
     /// (labels beyond the table use its last row). A recurrent policy
     /// steps from the reset state here ([`Policy::step_mean`] carries the
     /// state).
-    pub fn mean(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
+    pub fn mean(
+        &self,
+        obs: &[f32; OBS_DIM],
+        group: GroupLabel,
+        s: &mut Scratch,
+    ) -> [f32; ACTION_DIM] {
         self.encode(obs, group, s);
         match &self.gru {
             Some(_) => self.recurrent_mean(s, &mut State::new()),
@@ -920,7 +925,7 @@ impl<'a> Policy<'a> {
     pub fn step_mean(
         &self,
         obs: &[f32; OBS_DIM],
-        group: usize,
+        group: GroupLabel,
         s: &mut Scratch,
         state: &mut State,
     ) -> [f32; ACTION_DIM] {
@@ -937,7 +942,7 @@ impl<'a> Policy<'a> {
     pub fn step(
         &self,
         obs: &[f32; OBS_DIM],
-        group: usize,
+        group: GroupLabel,
         s: &mut Scratch,
         state: &mut State,
     ) -> [f32; ACTION_DIM] {
@@ -950,7 +955,12 @@ impl<'a> Policy<'a> {
     /// ([`crate::actor::ActionHead`]), what the UAV flies. A recurrent
     /// policy steps from the reset state here, remembering nothing: fly it
     /// with [`Policy::step`].
-    pub fn act(&self, obs: &[f32; OBS_DIM], group: usize, s: &mut Scratch) -> [f32; ACTION_DIM] {
+    pub fn act(
+        &self,
+        obs: &[f32; OBS_DIM],
+        group: GroupLabel,
+        s: &mut Scratch,
+    ) -> [f32; ACTION_DIM] {
         self.flags.head.action(&self.mean(obs, group, s))
     }
 

@@ -16,8 +16,8 @@ extern crate alloc;
 use alloc::vec::Vec;
 
 use crate::actor::{
-    aggregate, aggregate_row, ego_graph, gcn_first, mlp_input, relu, ActorF32, Linear, EMB_DIM,
-    GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, NODES, NODE_FEAT,
+    aggregate, aggregate_row, ego_graph, gcn_first, mlp_input, relu, ActorF32, GroupLabel, Linear,
+    EMB_DIM, GCN_HIDDEN, GCN_OUT, G_MAX, MLP_HIDDEN, NODES, NODE_FEAT,
 };
 use crate::obs::{Ego, Neighbour, ObsEncoder, ObsScale, K_FAULTS, K_NEIGHBOURS, K_ZONES, OBS_DIM};
 use crate::policy::{
@@ -212,7 +212,7 @@ fn gcn_second_input_max(
 /// (observations with their group labels), and writes the policy blob.
 pub fn quantize_to_blob(
     actor: &ActorF32,
-    calibration: &[([f32; OBS_DIM], usize)],
+    calibration: &[([f32; OBS_DIM], GroupLabel)],
 ) -> Result<Vec<u8>, QuantError> {
     if calibration.is_empty() {
         return Err(QuantError::NoCalibration);
@@ -476,7 +476,7 @@ pub fn constant_actor(
 /// scenario's two first zones, over a 100 m area), encoded with the
 /// runtime's encoder, with random group labels: for calibration in tests,
 /// golden vectors and benchmarks. The trainer calibrates on rollouts.
-pub fn synthetic_observations(seed: u64, n: usize) -> Vec<([f32; OBS_DIM], usize)> {
+pub fn synthetic_observations(seed: u64, n: usize) -> Vec<([f32; OBS_DIM], GroupLabel)> {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let enc = ObsEncoder::new(ObsScale {
@@ -513,7 +513,7 @@ pub fn synthetic_observations(seed: u64, n: usize) -> Vec<([f32; OBS_DIM], usize
             .collect();
         let mut o = [0.0f32; OBS_DIM];
         enc.encode(&ego, &nb, &faults, &zones, &mut o);
-        out.push((o, rng.gen_range(0..G_MAX)));
+        out.push((o, rng.gen_range(0..G_MAX) as GroupLabel));
     }
     out
 }

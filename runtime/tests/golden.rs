@@ -7,7 +7,7 @@ use swarmpilot_runtime::quant::{
     golden_actor, golden_recurrent_actor, quantize_to_blob, synthetic_observations, GOLDEN_SEED,
     GOLDEN_SEQUENCE,
 };
-use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
+use swarmpilot_runtime::{GroupLabel, Policy, Scratch, OBS_DIM};
 
 const BLOB: &[u8] = include_bytes!("golden/policy.blob");
 const INPUTS: &[u8] = include_bytes!("golden/inputs.bin");
@@ -17,13 +17,13 @@ const RECURRENT_EXPECTED: &str = include_str!("golden/recurrent_expected.txt");
 
 /// One record of `inputs.bin`: `OBS_DIM` little-endian `f32`, then a
 /// little-endian `u32` group label.
-fn record(r: &[u8]) -> ([f32; OBS_DIM], usize) {
+fn record(r: &[u8]) -> ([f32; OBS_DIM], GroupLabel) {
     let mut obs = [0.0f32; OBS_DIM];
     for (i, v) in obs.iter_mut().enumerate() {
         *v = f32::from_le_bytes(r[4 * i..4 * i + 4].try_into().unwrap());
     }
     let g = u32::from_le_bytes(r[4 * OBS_DIM..].try_into().unwrap());
-    (obs, g as usize)
+    (obs, GroupLabel::try_from(g).expect("a golden label fits"))
 }
 
 #[test]

@@ -336,7 +336,7 @@ proptest! {
     #[test]
     fn any_observation_gives_a_finite_action_in_range(
         vals in proptest::collection::vec(prop_oneof![Just(f32::NAN), Just(f32::INFINITY), Just(f32::NEG_INFINITY), -2.0f32..2.0], OBS_DIM),
-        group in 0usize..100,
+        group in 0u8..=u8::MAX,
     ) {
         let (_, b) = blob(11);
         let p = Policy::from_bytes(&b).unwrap();

@@ -18,7 +18,7 @@ use crate::scenario::Scenario;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use swarmpilot_runtime::geom::dist;
-use swarmpilot_runtime::Vec2;
+use swarmpilot_runtime::{GroupLabel, Vec2};
 
 /// A policy for every agent of one env at a time, with full access to the
 /// env's state (learned policies only read the observations).
@@ -38,7 +38,7 @@ pub trait Policy {
     }
     /// The group labels env `e`'s UAVs read in its current episode (one per
     /// UAV); empty for policies that read no groups.
-    fn group_labels(&self, _e: usize) -> Vec<usize> {
+    fn group_labels(&self, _e: usize) -> Vec<GroupLabel> {
         Vec::new()
     }
     /// Whether this policy reads observations with fault claims
@@ -119,7 +119,7 @@ impl<P: Policy> Policy for JitteredPolicy<P> {
         self.inner.grouping_sources()
     }
 
-    fn group_labels(&self, e: usize) -> Vec<usize> {
+    fn group_labels(&self, e: usize) -> Vec<GroupLabel> {
         self.inner.group_labels(e)
     }
 
@@ -203,7 +203,7 @@ impl<P: Policy> Policy for SafePolicy<P> {
         self.inner.grouping_sources()
     }
 
-    fn group_labels(&self, e: usize) -> Vec<usize> {
+    fn group_labels(&self, e: usize) -> Vec<GroupLabel> {
         self.inner.group_labels(e)
     }
 
@@ -265,7 +265,7 @@ impl Policy for Box<dyn Policy> {
     fn grouping_sources(&self) -> Vec<(String, u64)> {
         self.as_ref().grouping_sources()
     }
-    fn group_labels(&self, e: usize) -> Vec<usize> {
+    fn group_labels(&self, e: usize) -> Vec<GroupLabel> {
         self.as_ref().group_labels(e)
     }
     fn fault_claims(&self) -> bool {
@@ -820,7 +820,7 @@ pub enum TraceEvent<'a> {
         view: EnvView<'a>,
         /// The policy's group labels for the episode
         /// ([`Policy::group_labels`]; empty without groups).
-        groups: Vec<usize>,
+        groups: Vec<GroupLabel>,
     },
     /// Env `e` completed step `view.t`.
     Step {

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use swarmpilot_runtime::obs::OBS_DIM;
-use swarmpilot_runtime::{Ego, ObsEncoder, Rect, Vec2};
+use swarmpilot_runtime::{Ego, GroupLabel, ObsEncoder, Rect, Vec2};
 
 /// Values per agent action: `(σ¹, σ²)`.
 pub const ACTION_DIM: usize = 2;
@@ -642,7 +642,7 @@ impl EnvView<'_> {
     /// over all pairs and over pairs with the same label in `labels` (one
     /// per UAV). A diagnostic of coordination: two UAVs closing on one
     /// fault spend one trip for nothing.
-    pub fn redundancy(&self, labels: &[u32]) -> Redundancy {
+    pub fn redundancy(&self, labels: &[GroupLabel]) -> Redundancy {
         let n = self.ux.len();
         let target: Vec<Option<usize>> = (0..n).map(|j| self.closing_on(j)).collect();
         let mut r = Redundancy::default();

@@ -10,6 +10,7 @@
 //! (an LLM reply, a file) with the same rules.
 
 use crate::swarm::Swarm;
+pub use swarmpilot_runtime::actor::GroupLabel;
 use swarmpilot_runtime::actor::G_MAX;
 use swarmpilot_runtime::geom::dist2;
 use swarmpilot_runtime::Vec2;
@@ -94,7 +95,7 @@ impl GroupNumbering {
 /// [`Grouping::numbered`], in the canonical spatial order).
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Grouping {
-    labels: Vec<u8>,
+    labels: Vec<GroupLabel>,
     n_groups: usize,
 }
 
@@ -140,13 +141,13 @@ impl Grouping {
 
     /// Renumbers arbitrary labels by first appearance.
     fn canonical(raw: &[usize]) -> Self {
-        let mut map: Vec<(usize, u8)> = Vec::new();
+        let mut map: Vec<(usize, GroupLabel)> = Vec::new();
         let labels = raw
             .iter()
             .map(|&r| match map.iter().find(|(k, _)| *k == r) {
                 Some(&(_, v)) => v,
                 None => {
-                    let v = map.len() as u8;
+                    let v = map.len() as GroupLabel;
                     map.push((r, v));
                     v
                 }
@@ -197,9 +198,9 @@ impl Grouping {
                     })
                     .collect();
                 keys.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                let mut new_of = vec![0u8; self.n_groups];
+                let mut new_of: Vec<GroupLabel> = vec![0; self.n_groups];
                 for (new, &(_, _, old)) in keys.iter().enumerate() {
-                    new_of[old] = new as u8;
+                    new_of[old] = new as GroupLabel;
                 }
                 Grouping {
                     labels: self.labels.iter().map(|&l| new_of[l as usize]).collect(),
@@ -210,12 +211,12 @@ impl Grouping {
     }
 
     /// UAV `j`'s group.
-    pub fn label(&self, j: usize) -> usize {
-        self.labels[j] as usize
+    pub fn label(&self, j: usize) -> GroupLabel {
+        self.labels[j]
     }
 
     /// All labels, by UAV.
-    pub fn labels(&self) -> &[u8] {
+    pub fn labels(&self) -> &[GroupLabel] {
         &self.labels
     }
 
@@ -757,11 +758,7 @@ mod tests {
                     if h.label(x) == h.label(y) {
                         // Round-robin: two members of one cluster share a
                         // group only when the cluster is larger than k.
-                        let size = h
-                            .labels()
-                            .iter()
-                            .filter(|&&l| l as usize == h.label(x))
-                            .count();
+                        let size = h.labels().iter().filter(|&&l| l == h.label(x)).count();
                         assert!(size > 3 || a.label(x) != a.label(y), "{h:?} {a:?}");
                     }
                 }

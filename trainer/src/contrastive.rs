@@ -17,6 +17,7 @@
 
 use crate::model::ops::{gram, Kernels};
 use candle_core::{CpuStorage, CustomOp2, DType, Device, Layout, Result, Shape, Tensor, D};
+use swarmpilot_runtime::GroupLabel;
 
 /// Floor of `‖h‖` in the cosine similarity, and of `1 − p`.
 const EPS: f64 = 1e-6;
@@ -25,7 +26,7 @@ const EPS: f64 = 1e-6;
 #[derive(Debug)]
 pub struct ContrastMasks {
     /// The labels `[M·N]` they were built from.
-    pub labels: Vec<u32>,
+    pub labels: Vec<GroupLabel>,
     /// Agents per env-step.
     pub n: usize,
     /// `[M, N, N]`: 1 where `k ≠ j` is in `j`'s group.
@@ -42,7 +43,7 @@ pub struct ContrastMasks {
 
 impl ContrastMasks {
     /// Masks for `labels` `[M·N]` (row-major by env-step).
-    pub fn new(labels: &[u32], n: usize, device: &Device) -> Result<Self> {
+    pub fn new(labels: &[GroupLabel], n: usize, device: &Device) -> Result<Self> {
         let m = labels.len() / n;
         let mut pos = vec![0.0f32; m * n * n];
         let mut neg = vec![0.0f32; m * n * n];
@@ -100,7 +101,7 @@ impl GroupCosines {
     /// The cosines of `latent` `[M·N, H]` (row-major, `N = n` agents per
     /// env-step) under `labels` `[M·N]`, each unordered pair once; `‖h‖` is
     /// floored as in the loss.
-    pub fn of(latent: &[f32], h: usize, labels: &[u32], n: usize) -> Self {
+    pub fn of(latent: &[f32], h: usize, labels: &[GroupLabel], n: usize) -> Self {
         let mut c = GroupCosines::default();
         if h == 0 || n == 0 {
             return c;
@@ -231,7 +232,7 @@ pub fn advantage_weighted_contrastive_loss(
 /// `s_jk = u_j·u_k/χ` and `u = z/max(‖z‖, ε)`.
 #[derive(Clone, Debug)]
 struct FusedContrastive {
-    labels: Vec<u32>,
+    labels: Vec<GroupLabel>,
     n: usize,
     chi: f32,
 }
@@ -457,7 +458,7 @@ mod tests {
         let dev = Device::Cpu;
         // One step, three agents: 0 and 1 grouped, 2 alone.
         let h = [[1.0f32, 0.0], [0.6, 0.8], [0.0, 1.0]];
-        let labels = [0u32, 0, 1];
+        let labels = [0u8, 0, 1];
         let w = [1.0f32, 2.0, 0.5];
         let chi = 0.5f32;
         let sim = |a: &[f32; 2], b: &[f32; 2]| {
@@ -506,7 +507,7 @@ mod tests {
             [0.5, 0.0, 1.0],
             [0.2, 0.7, 0.7],
         ];
-        let labels = [0u32, 0, 1, 1];
+        let labels = [0u8, 0, 1, 1];
         let masks = ContrastMasks::new(&labels, 4, &dev).unwrap();
         let w = Tensor::ones((1, 4), candle_core::DType::F32, &dev).unwrap();
         let var = candle_core::Var::new(&h0, &dev).unwrap();
@@ -531,7 +532,7 @@ mod tests {
         // the square root).
         let dev = Device::Cpu;
         let h0 = [[0.0f32, 0.0, 0.0], [0.0, 1.0, 0.3], [0.5, 0.0, 1.0]];
-        let masks = ContrastMasks::new(&[0u32, 0, 1], 3, &dev).unwrap();
+        let masks = ContrastMasks::new(&[0u8, 0, 1], 3, &dev).unwrap();
         let w = Tensor::ones((1, 3), candle_core::DType::F32, &dev).unwrap();
         let var = candle_core::Var::new(&h0, &dev).unwrap();
         let loss =
@@ -549,7 +550,7 @@ mod tests {
         // Each agent alone in its own group: only negatives; a single
         // group: only positives; zero weights: zero loss.
         let latent = Tensor::new(&[[1.0f32, 0.0], [0.0, 1.0]], &dev).unwrap();
-        for labels in [[0u32, 1], [0, 0]] {
+        for labels in [[0u8, 1], [0, 0]] {
             let m = ContrastMasks::new(&labels, 2, &dev).unwrap();
             let w = Tensor::ones((1, 2), candle_core::DType::F32, &dev).unwrap();
             let l: f32 = advantage_weighted_contrastive_loss(&latent, &m, &w, 1.0, Kernels::Fused)
@@ -579,7 +580,7 @@ mod tests {
                 3usize,
                 4usize,
                 6usize,
-                vec![0u32, 0, 1, 1, 0, 1, 2, 2, 0, 0, 0, 0],
+                vec![0u8, 0, 1, 1, 0, 1, 2, 2, 0, 0, 0, 0],
             ),
             (2, 5, 3, vec![0, 1, 0, 2, 1, 3, 3, 3, 3, 0]),
         ] {

@@ -12,7 +12,7 @@ use crate::learned::LearnedPolicy;
 use crate::policy_io::{default_grouper, load_actor};
 use serde::Serialize;
 use std::path::PathBuf;
-use swarmpilot_runtime::actor::{ActorF32, GRU_HIDDEN};
+use swarmpilot_runtime::actor::{ActorF32, GroupLabel, GRU_HIDDEN};
 use swarmpilot_runtime::policy::{Policy as BlobPolicy, Scratch, State};
 use swarmpilot_runtime::quant::quantize_to_blob;
 use swarmpilot_runtime::OBS_DIM;
@@ -26,7 +26,7 @@ use swarmpilot_sim::{EnvView, Scenario};
 /// and the error measured on what the policy flies.
 struct Recorder {
     inner: LearnedPolicy,
-    rows: Vec<([f32; OBS_DIM], usize)>,
+    rows: Vec<([f32; OBS_DIM], GroupLabel)>,
     seqs: Vec<usize>,
     episode: Vec<usize>,
     episodes: usize,
@@ -38,7 +38,7 @@ struct Recorder {
 #[derive(Clone, Debug, Default)]
 pub struct Recorded {
     /// (observation, group label) per agent step.
-    pub rows: Vec<([f32; OBS_DIM], usize)>,
+    pub rows: Vec<([f32; OBS_DIM], GroupLabel)>,
     /// The sequence of each row.
     pub seqs: Vec<usize>,
 }
@@ -63,7 +63,7 @@ impl Policy for Recorder {
         let labels = self.inner.labels(e);
         for (j, o) in obs.chunks_exact(OBS_DIM).enumerate() {
             let o: [f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
-            let label = labels.get(j).copied().unwrap_or(0) as usize;
+            let label = labels.get(j).copied().unwrap_or(0);
             self.rows.push((o, label));
             self.seqs.push(self.episode[e] * nu + j);
         }

@@ -6,7 +6,7 @@
 use std::path::Path;
 use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
 use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch, State};
-use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_runtime::{GroupLabel, OBS_DIM};
 use swarmpilot_sim::baselines::Policy;
 use swarmpilot_sim::grouping::{GroupNumbering, Grouper, OneGroup};
 use swarmpilot_sim::EnvView;
@@ -35,7 +35,7 @@ pub struct LearnedPolicy {
     name: String,
     weights: Weights,
     grouper: Box<dyn Grouper>,
-    groups: Vec<Vec<u8>>,
+    groups: Vec<Vec<GroupLabel>>,
     /// Episodes per grouping source.
     sources: std::collections::BTreeMap<String, u64>,
     scratch: Scratch,
@@ -129,14 +129,14 @@ impl LearnedPolicy {
     }
 
     /// The labels env `e`'s UAVs read since its episode began.
-    pub fn labels(&self, e: usize) -> &[u8] {
+    pub fn labels(&self, e: usize) -> &[GroupLabel] {
         self.groups.get(e).map(Vec::as_slice).unwrap_or(&[])
     }
 }
 
 impl Policy for LearnedPolicy {
-    fn group_labels(&self, e: usize) -> Vec<usize> {
-        self.labels(e).iter().map(|&l| l as usize).collect()
+    fn group_labels(&self, e: usize) -> Vec<GroupLabel> {
+        self.labels(e).to_vec()
     }
     fn fault_claims(&self) -> bool {
         self.fault_claims
@@ -174,7 +174,7 @@ impl Policy for LearnedPolicy {
             .chunks_exact(OBS_DIM)
             .zip(out.chunks_exact_mut(ACTION_DIM))
             .enumerate();
-        let label = |j: usize| groups.get(j).copied().unwrap_or(0) as usize;
+        let label = |j: usize| groups.get(j).copied().unwrap_or(0);
         let nu = obs.len() / OBS_DIM;
         if self.memory.len() <= e {
             self.memory.resize(e + 1, Vec::new());

@@ -49,7 +49,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
 use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
-use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_runtime::{GroupLabel, OBS_DIM};
 use swarmpilot_sim::grouping::Grouper;
 use swarmpilot_sim::{Scenario, VecEnv};
 
@@ -127,7 +127,7 @@ struct MinibatchStats {
 struct Minibatch {
     obs: Tensor,
     graph: GraphBatch,
-    groups: Vec<u32>,
+    groups: Vec<GroupLabel>,
     groups_t: Tensor,
     actions: Tensor,
     old_log_probs: Tensor,
@@ -289,7 +289,7 @@ impl MappoTrainer {
         &self,
         states: &[f32],
         obs: &[f32],
-        groups: &[u32],
+        groups: &[GroupLabel],
     ) -> Result<Vec<f32>, TrainError> {
         let dev = Device::Cpu;
         let sd = self.env.state_dim();
@@ -351,7 +351,7 @@ impl MappoTrainer {
         Ok(Minibatch {
             obs: Tensor::from_vec(obs, (n * nu, OBS_DIM), &dev)?,
             graph,
-            groups_t: Tensor::from_vec(groups.clone(), n * nu, &dev)?,
+            groups_t: crate::model::label_tensor(&groups, &dev)?,
             groups,
             actions: Tensor::from_vec(actions, (n * nu, ACTION_DIM), &dev)?,
             old_log_probs: Tensor::from_vec(lp, n * nu, &dev)?,

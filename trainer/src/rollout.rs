@@ -9,7 +9,7 @@ use candle_core::{Device, Result, Tensor};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use swarmpilot_runtime::actor::{ACTION_DIM, GRU_HIDDEN};
-use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_runtime::{GroupLabel, OBS_DIM};
 use swarmpilot_sim::env::Redundancy;
 use swarmpilot_sim::grouping::{Grouper, GroupingOutcome};
 use swarmpilot_sim::{EpisodeMetrics, VecEnv};
@@ -33,7 +33,7 @@ pub struct Rollout {
     /// every minibatch of the update.
     pub graphs: EgoGraphRows,
     /// Group labels `[T][A]`.
-    pub groups: Vec<u32>,
+    pub groups: Vec<GroupLabel>,
     /// The recurrent actor's GRU state each step began from `[T][A][H]`
     /// (`H = GRU_HIDDEN`; zeros at an episode's first step; empty for a
     /// feed-forward actor): where each BPTT chunk starts.
@@ -50,7 +50,7 @@ pub struct Rollout {
     /// Observations after the last step `[A][OBS_DIM]` (for bootstrapping).
     pub last_obs: Vec<f32>,
     /// Group labels after the last step `[A]`.
-    pub last_groups: Vec<u32>,
+    pub last_groups: Vec<GroupLabel>,
     /// Global states after the last step `[E][state_dim]`.
     pub last_states: Vec<f32>,
     /// Metrics of the episodes that finished during the rollout.
@@ -95,7 +95,7 @@ impl GroupingTally {
 /// Samples the rollout's actions and keeps the group labels of every env.
 #[derive(Debug)]
 pub struct Collector {
-    groups: Vec<u32>,
+    groups: Vec<GroupLabel>,
     started: bool,
     tally: GroupingTally,
 }
@@ -108,7 +108,7 @@ impl Collector {
     }
 
     /// The current group labels `[A]`.
-    pub fn groups(&self) -> &[u32] {
+    pub fn groups(&self) -> &[GroupLabel] {
         &self.groups
     }
 
@@ -126,7 +126,7 @@ impl Collector {
         let g = grouper.group(&env.view(e).swarm());
         self.tally.record(&grouper.last_outcome());
         for j in 0..nu {
-            self.groups[e * nu + j] = g.label(j) as u32;
+            self.groups[e * nu + j] = g.label(j);
         }
     }
 
@@ -179,7 +179,7 @@ impl Collector {
                 GraphBatch::none(agents)
             };
             let obs_t = Tensor::from_vec(obs.clone(), (agents, OBS_DIM), &dev)?;
-            let groups_t = Tensor::from_vec(self.groups.clone(), agents, &dev)?;
+            let groups_t = crate::model::label_tensor(&self.groups, &dev)?;
             let mean = if recurrent {
                 let h = Tensor::from_slice(&hidden, (agents, GRU_HIDDEN), &dev)?;
                 let (out, next) = actor.forward_recurrent(&obs_t, &graph, &groups_t, &h, &keep)?;

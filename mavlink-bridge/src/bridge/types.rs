@@ -12,7 +12,7 @@ use crate::report::FaultReport;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
-use swarmpilot_runtime::Vec2;
+use swarmpilot_runtime::{GroupLabel, Vec2};
 use swarmpilot_sim::grouping::{group_for_policy, GroupNumbering, Grouper, Grouping};
 use swarmpilot_sim::{Scenario, Swarm, UavSnapshot};
 
@@ -212,7 +212,7 @@ pub struct BridgeVehicle {
     /// Why it was sent home (`mission_done`, `low_energy`, `horizon`).
     pub return_reason: Option<&'static str>,
     /// Group label the actor used.
-    pub group: usize,
+    pub group: GroupLabel,
     /// Its autopilot, from its autopilot's heartbeat (`None`: never heard).
     pub autopilot: Option<Autopilot>,
     /// Its local origin in the mission frame (from GPS_GLOBAL_ORIGIN).

@@ -17,7 +17,7 @@ use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use swarmpilot_runtime::obs::{K_NEIGHBOURS, NEIGHBOURS_AT, NEIGHBOUR_SLOT};
 use swarmpilot_runtime::policy::{State, GRU_MACS};
-use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
+use swarmpilot_runtime::{GroupLabel, Policy, Scratch, OBS_DIM};
 
 /// Steps per sequence of the recurrent golden vectors
 /// (`swarmpilot_runtime::quant::GOLDEN_SEQUENCE`, which needs `alloc`).
@@ -151,6 +151,12 @@ fn stack_high_water() -> usize {
     top - p
 }
 
+/// A golden record's label (a `u32`, as the C ABI takes it) as the
+/// runtime's label type; one past its range saturates.
+fn label(raw: u32) -> GroupLabel {
+    GroupLabel::try_from(raw).unwrap_or(GroupLabel::MAX)
+}
+
 #[entry]
 fn main() -> ! {
     let policy = match Policy::from_bytes(BLOB) {
@@ -170,7 +176,7 @@ fn main() -> ! {
             *v = f32::from_le_bytes([r[4 * i], r[4 * i + 1], r[4 * i + 2], r[4 * i + 3]]);
         }
         let o = 4 * OBS_DIM;
-        let group = u32::from_le_bytes([r[o], r[o + 1], r[o + 2], r[o + 3]]) as usize;
+        let group = label(u32::from_le_bytes([r[o], r[o + 1], r[o + 2], r[o + 3]]));
         let obs = core::hint::black_box(obs);
         swp_bench_start();
         let a = policy.act(&obs, group, &mut scratch);
@@ -201,7 +207,7 @@ fn main() -> ! {
             *v = f32::from_le_bytes([r[4 * k], r[4 * k + 1], r[4 * k + 2], r[4 * k + 3]]);
         }
         let o = 4 * OBS_DIM;
-        let group = u32::from_le_bytes([r[o], r[o + 1], r[o + 2], r[o + 3]]) as usize;
+        let group = label(u32::from_le_bytes([r[o], r[o + 1], r[o + 2], r[o + 3]]));
         let obs = core::hint::black_box(obs);
         swp_rec_start();
         let a = recurrent.step(&obs, group, &mut scratch, &mut state);

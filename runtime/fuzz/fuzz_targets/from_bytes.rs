@@ -3,7 +3,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use swarmpilot_runtime::{Policy, Scratch, OBS_DIM};
+use swarmpilot_runtime::{GroupLabel, Policy, Scratch, OBS_DIM};
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(p) = Policy::from_bytes(data) {
@@ -12,7 +12,8 @@ fuzz_target!(|data: &[u8]| {
         for (o, b) in obs.iter_mut().zip(data.iter().rev()) {
             *o = (*b as f32 - 128.0) / 64.0;
         }
-        let _ = p.act(&obs, data.len(), &mut Scratch::new());
+        let group = GroupLabel::try_from(data.len()).unwrap_or(GroupLabel::MAX);
+        let _ = p.act(&obs, group, &mut Scratch::new());
     }
     // Inputs that start like a blob reach the deeper checks more often.
     let mut framed = b"SWPB\x01".to_vec();

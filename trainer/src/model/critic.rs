@@ -28,7 +28,7 @@ use super::{linear, Dense};
 use candle_core::{DType, Device, Result, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 use swarmpilot_runtime::actor::G_MAX;
-use swarmpilot_runtime::OBS_DIM;
+use swarmpilot_runtime::{GroupLabel, OBS_DIM};
 
 /// Width of every hidden layer of the critic (on-policy's default).
 pub const CRITIC_HIDDEN: usize = 64;
@@ -81,12 +81,12 @@ pub struct GroupBatch {
 impl GroupBatch {
     /// Builds the segments of `labels` (`[M·N_u]`, row-major by step;
     /// labels are clamped to `G_MAX − 1`, as in the actor).
-    pub fn new(labels: &[u32], n_agents: usize, device: &Device) -> Result<Self> {
+    pub fn new(labels: &[GroupLabel], n_agents: usize, device: &Device) -> Result<Self> {
         let m = labels.len() / n_agents;
         let mut segment = Vec::with_capacity(labels.len());
         let mut count = vec![0u32; m * G_MAX];
         for (i, &l) in labels.iter().enumerate() {
-            let s = (i / n_agents) * G_MAX + (l as usize).min(G_MAX - 1);
+            let s = (i / n_agents) * G_MAX + usize::from(l).min(G_MAX - 1);
             segment.push(s as u32);
             count[s] += 1;
         }
@@ -230,7 +230,7 @@ mod tests {
         let (_vm, c) = setup(true);
         let nu = 5;
         let (_, obs) = inputs(1, nu, 1);
-        let labels = [2u32, 0, 2, 2, 0];
+        let labels = [2u8, 0, 2, 2, 0];
         let gb = GroupBatch::new(&labels, nu, &Device::Cpu).unwrap();
         let got: Vec<f32> = c
             .group_context(&obs, &gb)
@@ -242,7 +242,7 @@ mod tests {
         let phi: Vec<Vec<f32>> = c.phi.forward(&obs, c.kernels).unwrap().to_vec2().unwrap();
         let d = CRITIC_HIDDEN;
         let mut g_t = Vec::new();
-        for k in [0u32, 2] {
+        for k in [0u8, 2] {
             let members: Vec<usize> = (0..nu).filter(|&j| labels[j] == k).collect();
             let mut g = vec![0.0f32; d];
             for &j in &members {
@@ -287,7 +287,7 @@ mod tests {
         let nu = 4;
         let (s, obs) = inputs(1, nu, 2);
         let dev = Device::Cpu;
-        let v = |obs: &Tensor, labels: &[u32]| -> f32 {
+        let v = |obs: &Tensor, labels: &[GroupLabel]| -> f32 {
             let gb = GroupBatch::new(labels, nu, &dev).unwrap();
             c.forward(&s, obs, &gb).unwrap().to_vec1::<f32>().unwrap()[0]
         };
@@ -298,8 +298,8 @@ mod tests {
         let perm = [3usize, 1, 0, 2];
         let rows: Vec<Tensor> = perm.iter().map(|&j| obs.get(j).unwrap()).collect();
         let permuted = Tensor::stack(&rows, 0).unwrap();
-        let labels = [0u32, 1, 0, 3];
-        let pl: Vec<u32> = perm.iter().map(|&j| labels[j]).collect();
+        let labels = [0u8, 1, 0, 3];
+        let pl: Vec<GroupLabel> = perm.iter().map(|&j| labels[j]).collect();
         assert!((base - v(&permuted, &pl)).abs() < 1e-5);
         // A different partition changes the value.
         assert!((base - v(&obs, &[0, 0, 0, 0])).abs() > 1e-6);
@@ -310,7 +310,7 @@ mod tests {
         let (vm, c) = setup(true);
         let nu = 3;
         let (s, obs) = inputs(8, nu, 4);
-        let labels: Vec<u32> = (0..8 * nu as u32).map(|i| (i * 7 / 3) % 3).collect();
+        let labels: Vec<GroupLabel> = (0..8 * nu as u8).map(|i| (i * 7 / 3) % 3).collect();
         let gb = GroupBatch::new(&labels, nu, &Device::Cpu).unwrap();
         let loss = c
             .forward(&s, &obs, &gb)

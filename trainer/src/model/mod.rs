@@ -8,8 +8,16 @@ pub mod attention;
 pub mod critic;
 pub mod ops;
 
-use candle_core::{Module, Result, Tensor};
+use candle_core::{Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
+use swarmpilot_runtime::GroupLabel;
+
+/// Group labels `[N]` as candle's index tensor (`u32`, the one place the
+/// label type widens for candle's gathers).
+pub fn label_tensor(labels: &[GroupLabel], device: &Device) -> Result<Tensor> {
+    let wide: Vec<u32> = labels.iter().map(|&l| u32::from(l)).collect();
+    Tensor::from_vec(wide, labels.len(), device)
+}
 
 /// A dense layer `y = x·Wᵀ + b` over the last dimension of a 2-D or 3-D
 /// input, with variables `{name}.weight` `[o, i]` and `{name}.bias` `[o]`

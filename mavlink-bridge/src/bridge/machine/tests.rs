@@ -9,7 +9,7 @@ use swarmpilot_sim::VecEnv;
 fn blob(sc: &Scenario) -> Vec<u8> {
     let mut env = VecEnv::new(sc, 2, 1).unwrap();
     let obs = env.reset(1).to_vec();
-    let calib: Vec<([f32; OBS_DIM], usize)> = obs
+    let calib: Vec<([f32; OBS_DIM], swarmpilot_runtime::GroupLabel)> = obs
         .chunks_exact(OBS_DIM)
         .map(|o| (o.try_into().unwrap(), 0))
         .collect();
