@@ -197,8 +197,8 @@ fn bad_input_is_a_clear_error() {
 
 /// The published evaluation (`results/`: its plan, its runs as one
 /// archive and its README) rebuilds from that data alone: copied with
-/// nothing else, collected, and its `report.md` and the README's marked
-/// tables (`<!-- collect:NAME -->`) come out as committed.
+/// nothing else, collected, and its `report.md`, every figure and the
+/// README's marked tables (`<!-- collect:NAME -->`) come out as committed.
 #[test]
 fn the_published_evaluation_rebuilds_its_report_and_readme_tables() {
     let results = swarmpilot_e2e::workspace_root().join("results");
@@ -215,6 +215,20 @@ fn the_published_evaluation_rebuilds_its_report_and_readme_tables() {
             "results/{f} does not rebuild from results/runs.tar.gz"
         );
     }
+    // Every figure too, byte for byte (the episodes fly the runs' blobs).
+    let mut figures = 0;
+    for e in std::fs::read_dir(results.join("figures")).unwrap() {
+        let name = e.unwrap().file_name();
+        let want = std::fs::read(results.join("figures").join(&name)).unwrap();
+        let got = std::fs::read(dir.join("figures").join(&name)).unwrap_or_default();
+        assert!(
+            got == want,
+            "results/figures/{} does not rebuild from results/runs.tar.gz",
+            name.to_string_lossy()
+        );
+        figures += 1;
+    }
+    assert!(figures >= 10, "results/figures holds {figures} figures");
     let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
     for name in [
         "final-policies",

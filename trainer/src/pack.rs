@@ -9,7 +9,9 @@
 //! times, owners and modes fixed, so packing the same runs twice gives the
 //! same bytes (and a diff of a republished study shows only what changed).
 //! Checkpoints (`*.safetensors`) are left out: they are the trained
-//! weights, which `swarmpilot reproduce` rebuilds from the run's own files.
+//! weights, which `swarmpilot reproduce` rebuilds from the run's own files;
+//! so are each run's `curves.png` (drawn from its `metrics.jsonl`) and
+//! `log.txt`.
 
 use crate::error::TrainError;
 use std::fs;
@@ -21,10 +23,12 @@ pub const ARCHIVE: &str = "runs.tar.gz";
 /// The directory of the runs inside a study or experiment folder.
 pub const RUNS: &str = "runs";
 
-/// Files of a run that are not published (checkpoints: weights, rebuilt
-/// by `swarmpilot reproduce`).
+/// Files of a run that are not published: checkpoints (the weights,
+/// rebuilt by `swarmpilot reproduce`), the learning-curve picture (drawn
+/// again from `metrics.jsonl` by `swarmpilot plot`) and the progress log.
 fn published(path: &Path) -> bool {
-    path.extension().is_none_or(|e| e != "safetensors")
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    !(name.ends_with(".safetensors") || name == "curves.png" || name == "log.txt")
 }
 
 fn io(p: &Path, e: impl std::fmt::Display) -> TrainError {
@@ -200,12 +204,18 @@ mod tests {
             ("runs/a/seed1/result.json", "{\"x\": 2}\n"),
             ("runs/b/seed0/metrics.jsonl", "{}\n{}\n"),
             ("runs/b/seed0/checkpoint.safetensors", "weights"),
+            ("runs/b/seed0/curves.png", "picture"),
+            ("runs/b/seed0/log.txt", "progress"),
         ] {
             let f = d.path().join(p);
             fs::create_dir_all(f.parent().unwrap()).unwrap();
             fs::write(f, body).unwrap();
         }
-        assert_eq!(pack(d.path(), false).unwrap(), 3, "checkpoints stay out");
+        assert_eq!(
+            pack(d.path(), false).unwrap(),
+            3,
+            "checkpoints, curves and logs stay out"
+        );
         let first = fs::read(d.path().join(ARCHIVE)).unwrap();
         pack(d.path(), false).unwrap();
         assert_eq!(

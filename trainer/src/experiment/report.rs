@@ -393,10 +393,11 @@ fn episode_figures(c: &Collected<'_>) -> Result<String, TrainError> {
         } else {
             continue;
         };
-        let flights = vec![
-            fly(&spec.display().to_string(), &scenario, c.exp.eval_seed, 0)?,
-            fly("local-greedy", &scenario, c.exp.eval_seed, 0)?,
-        ];
+        let mut learned = fly(&spec.display().to_string(), &scenario, c.exp.eval_seed, 0)?;
+        // Named by the run, not by where it was read (an unpacked archive
+        // lives in a temporary directory): the figure rebuilds byte for byte.
+        learned.policy = format!("{} ({flown})", f.run.dir);
+        let flights = vec![learned, fly("local-greedy", &scenario, c.exp.eval_seed, 0)?];
         let name = format!("episode_{}.png", sanitize(sc));
         crate::render::render(&flights, &c.fig.join(&name), 120)
             .map_err(|e| TrainError::Failed(format!("render: {e}")))?;
@@ -690,9 +691,10 @@ fn transfer_section(c: &Collected<'_>) -> String {
 fn runs_section(c: &Collected<'_>) -> String {
     let mut md = String::new();
     md.push_str("## Runs\n\nEvery number above comes from these directories (here, or packed in \
-                 `runs.tar.gz` without their checkpoints; each holds its \
-                 `config.toml` with every hyperparameter and the seed, `metrics.jsonl`, \
-                 `result.json`, `curves.png`, the checkpoint and, where exported, `policy.blob`).\n\n\
+                 `runs.tar.gz` without their checkpoints, curves and logs; each holds its \
+                 `config.toml` with every hyperparameter and the seed, `scenario.toml`, \
+                 `metrics.jsonl`, `result.json`, `provenance.json`, `curves.png`, the \
+                 checkpoint and, where exported, `policy.blob`).\n\n\
                  | run | study | seed | episodes | env steps | training wall (s) |\n|---|---|---|---|---|---|\n");
     for f in c.fin {
         let t = &f.result["train"];
