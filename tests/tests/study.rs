@@ -174,7 +174,8 @@ fn bad_specs_are_clear_errors() {
 /// Every published study folder of `results/` that holds its runs as an
 /// archive (`swarmpilot study --pack`) rebuilds its report and summary
 /// from that archive alone, byte for byte: copied with nothing but its
-/// spec and archive, collected, compared with what is committed.
+/// spec, archive and README, collected, compared with what is committed
+/// (the README's marked tables included).
 #[test]
 fn published_studies_rebuild_their_reports_from_their_own_data() {
     let results = swarmpilot_e2e::workspace_root().join("results");
@@ -194,10 +195,15 @@ fn published_studies_rebuild_their_reports_from_their_own_data() {
     }
     folders.sort();
     assert!(folders.len() >= 4, "published studies: {folders:?}");
+    let mut marked = 0;
     for (k, src) in folders.iter().enumerate() {
         let dir = temp_dir(&format!("published-{k}"));
-        for f in ["study.toml", "runs.tar.gz"] {
-            std::fs::copy(src.join(f), dir.join(f)).unwrap();
+        let readme = std::fs::read_to_string(src.join("README.md")).unwrap_or_default();
+        marked += usize::from(readme.contains("<!-- collect:arms-"));
+        for f in ["study.toml", "runs.tar.gz", "README.md"] {
+            if src.join(f).is_file() {
+                std::fs::copy(src.join(f), dir.join(f)).unwrap();
+            }
         }
         let out = swarmpilot(&["study", "--collect", dir.to_str().unwrap()]);
         assert!(
@@ -206,7 +212,12 @@ fn published_studies_rebuild_their_reports_from_their_own_data() {
             src.display(),
             String::from_utf8_lossy(&out.stderr)
         );
-        for f in ["report.md", "summary.json"] {
+        // The README's tables between `<!-- collect:… -->` markers are the
+        // data's: the page comes out as committed.
+        for f in ["report.md", "summary.json", "README.md"] {
+            if !src.join(f).is_file() {
+                continue;
+            }
             let want = std::fs::read_to_string(src.join(f)).unwrap();
             let got = std::fs::read_to_string(dir.join(f)).unwrap();
             assert!(
@@ -216,4 +227,8 @@ fn published_studies_rebuild_their_reports_from_their_own_data() {
             );
         }
     }
+    assert!(
+        marked >= 1,
+        "no published study README has its tables from the data"
+    );
 }

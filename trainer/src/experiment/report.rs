@@ -253,7 +253,10 @@ pub fn fill_marked(text: &str, name: &str, content: &str) -> Result<String, Stri
 /// `README.md` between their markers ([`fill_marked`]), so the page's
 /// tables are the data's; a README without markers is left alone.
 /// Returns the page when it changed.
-fn fill_readme(dir: &Path, sections: &[(&str, String)]) -> Result<Option<PathBuf>, TrainError> {
+pub(crate) fn fill_readme<S: AsRef<str>>(
+    dir: &Path,
+    sections: &[(S, String)],
+) -> Result<Option<PathBuf>, TrainError> {
     let path = dir.join("README.md");
     if !path.is_file() {
         return Ok(None);
@@ -261,7 +264,7 @@ fn fill_readme(dir: &Path, sections: &[(&str, String)]) -> Result<Option<PathBuf
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
     let mut out = text.clone();
     for (name, content) in sections {
-        out = fill_marked(&out, name, content)
+        out = fill_marked(&out, name.as_ref(), content)
             .map_err(|e| TrainError::Config(format!("{}: {e}", path.display())))?;
     }
     if out == text {

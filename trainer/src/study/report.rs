@@ -6,7 +6,7 @@ use super::{Arm, StudySpec};
 use crate::error::{io_at as io, TrainError};
 use crate::evaluation::{eval_json, load_policy};
 use crate::experiment::plan::sanitize;
-use crate::experiment::report::fmt_ci;
+use crate::experiment::report::{fill_readme, fmt_ci};
 use crate::experiment::runner::read_result;
 use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
@@ -309,7 +309,12 @@ fn trained_scenario(root: &Path, spec: &StudySpec, name: &str) -> Result<Scenari
 pub const DIAGNOSTIC_TAIL: usize = 10;
 
 /// Writes `report.md`, `summary.json` and one learning-curve figure per
-/// scenario (and the diagnostics' table and figures) from the finished runs.
+/// scenario (and the diagnostics' table and figures) from the finished
+/// runs, and copies the report's tables into the folder's hand-written
+/// `README.md` wherever it marks them: `<!-- collect:arms-SC -->` (the arms
+/// and planners on scenario `SC`, e.g. `arms-5x12`), `delay-SC` (where the
+/// delay goes) and `diagnostics-SC` (the mechanism's diagnostics), each
+/// closed by its `<!-- /collect:… -->`.
 pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<(), TrainError> {
     let spec = StudySpec::load(&dir.join("study.toml"))?;
     // The runs: `runs/` here, or the published archive.
@@ -346,9 +351,12 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
         spec.eval_seed
     ));
     let mut summary = serde_json::Map::new();
+    // The sections a hand-written README may hold between markers.
+    let mut sections: Vec<(String, String)> = Vec::new();
     for sc_name in &scenarios {
         let sc = trained_scenario(runs.root(), &spec, sc_name)?;
         md.push_str(&format!("## {}\n\n", sc.name));
+        let table_at = md.len();
         md.push_str(&table_head(
             &["arm", "what it changes", "seeds"],
             METRICS
@@ -415,7 +423,11 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
             summary.insert(format!("{}/{name}", sc.name), v);
         }
         md.push('\n');
-        md.push_str(&delay_breakdown(&spec, &results, sc_name, &ref_evals));
+        let tag = sanitize(&sc.name);
+        sections.push((format!("arms-{tag}"), md[table_at..].to_string()));
+        let breakdown = delay_breakdown(&spec, &results, sc_name, &ref_evals);
+        md.push_str(&breakdown);
+        sections.push((format!("delay-{tag}"), breakdown));
         let sets: Vec<RunSet> = spec
             .arm
             .iter()
@@ -443,7 +455,9 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
                     .map_err(TrainError::Failed)?;
                 md.push_str(&format!("![{} {stem}]({fig})\n\n", sc.name));
             }
-            md.push_str(&diagnostics(&sc.name, &sets, dir)?);
+            let diag = diagnostics(&sc.name, &sets, dir)?;
+            md.push_str(&diag);
+            sections.push((format!("diagnostics-{tag}"), diag));
         }
     }
     md.push_str(
@@ -460,5 +474,8 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
         figures: None,
         runs: None,
     });
+    if let Some(path) = fill_readme(dir, &sections)? {
+        progress(crate::progress::Progress::Filled { path: &path });
+    }
     Ok(())
 }
