@@ -130,3 +130,86 @@ fn runs_record_their_provenance_and_reproduce_bit_for_bit() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// A published run keeps no checkpoint (`experiment --pack` leaves the
+/// checkpoints, curves and logs out): moved elsewhere, it still retrains
+/// bit for bit from its own files, its metrics, its evaluation in
+/// `result.json` and its int8 blob compared; an edited result is caught.
+#[test]
+fn a_published_run_reproduces_from_its_own_files() {
+    let root = temp_dir("reproduce-published");
+    let d = root.join("exp");
+    let out = swarmpilot(&[
+        "experiment",
+        "--budget",
+        "smoke",
+        "--scenarios",
+        "3x8",
+        "--algos",
+        "mappo-llm",
+        "--seeds",
+        "1",
+        "--ablations-on",
+        "none",
+        "--transfer-from",
+        "none",
+        "--out",
+        d.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // What the archive holds of the run, somewhere else.
+    let src = d.join("runs/3x8/mappo-llm/seed0");
+    let run = root.join("published");
+    std::fs::create_dir_all(&run).unwrap();
+    for f in [
+        "config.toml",
+        "scenario.toml",
+        "job.toml",
+        "metrics.jsonl",
+        "result.json",
+        "provenance.json",
+        "policy.blob",
+    ] {
+        std::fs::copy(src.join(f), run.join(f)).unwrap();
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+    let again = root.join("again");
+    let out = swarmpilot(&[
+        "reproduce",
+        run.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["identical"], true, "{r}");
+    let compared = r["compared"].to_string();
+    for what in ["metrics", "eval 3x8", "int8 blob"] {
+        assert!(compared.contains(what), "{what} not compared: {compared}");
+    }
+    assert!(!compared.contains("checkpoint"), "{compared}");
+    // A result edited after the fact does not reproduce.
+    let rpath = run.join("result.json");
+    let mut result: Value =
+        serde_json::from_str(&std::fs::read_to_string(&rpath).unwrap()).unwrap();
+    result["eval"]["3x8"]["mean_inspection_delay_s"]["mean"] = serde_json::json!(1.0);
+    std::fs::write(&rpath, result.to_string()).unwrap();
+    let out = swarmpilot(&[
+        "reproduce",
+        run.to_str().unwrap(),
+        "--out",
+        root.join("edited").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        r["differences"].to_string().contains("evaluation on 3x8"),
+        "{r}"
+    );
+    std::fs::remove_dir_all(&root).ok();
+}

@@ -3,18 +3,24 @@
 //! A run directory's `config.toml` and `scenario.toml` name every key
 //! ([`crate::provenance`]), so the run they describe can be trained again
 //! without today's defaults leaking in. [`reproduce`] does that into a new
-//! directory and compares the result with the original: every checkpoint
-//! tensor, the training state, the config, and every metric of every
-//! iteration (wall-clock fields aside). With the binary the run recorded
-//! (same commit, clean tree) they must be the same bit for bit.
+//! directory and compares the result with whatever the original kept:
+//! every checkpoint tensor, the training state and the config (where the
+//! checkpoint is there), every metric of every iteration (wall-clock
+//! fields aside), and for a planned run (a published one keeps no
+//! checkpoint) its `result.json` evaluation on every scenario it lists and
+//! its int8 blob, byte for byte. With the binary the run recorded (same
+//! commit, clean tree) they must be the same bit for bit.
 
 use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::error::TrainError;
+use crate::experiment::runner::{job_evaluations, job_export, read_job, read_result};
+use crate::export::export;
 use crate::metrics::IterationMetrics;
 use crate::provenance::{self, scenario_path, Build};
 use crate::run_dir::{checkpoint_path, config_path, create_run, read_metrics, run_training};
 use serde::Serialize;
+use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 /// What [`reproduce`] found.
@@ -32,7 +38,9 @@ pub struct ReproduceReport {
     pub same_binary: bool,
     /// Iterations retrained.
     pub iterations: u64,
-    /// Every tensor, the state, the config and every metric agree.
+    /// What was compared: `checkpoint`, `metrics`, `eval SC`, `int8 blob`.
+    pub compared: Vec<String>,
+    /// Everything compared agrees.
     pub identical: bool,
     /// What differs, when something does.
     pub differences: Vec<String>,
@@ -75,8 +83,13 @@ pub fn reproduce(run: &Path, out: &Path) -> Result<ReproduceReport, TrainError> 
     let sc = crate::run_dir::run_scenario(run, &cfg)?;
     let mut t = create_run(out, cfg, sc)?;
     run_training(t.as_mut(), out, |_, _| {})?;
-    let mut differences = checkpoint::differences(&checkpoint_path(run), &checkpoint_path(out))?;
+    let (mut compared, mut differences) = (Vec::new(), Vec::new());
+    if checkpoint_path(run).is_file() {
+        differences = checkpoint::differences(&checkpoint_path(run), &checkpoint_path(out))?;
+        compared.push("checkpoint".to_string());
+    }
     let (ma, mb) = (read_metrics(run)?, read_metrics(out)?);
+    compared.push(format!("metrics ({} iterations)", ma.len()));
     if ma.len() != mb.len() {
         differences.push(format!(
             "{} iterations logged, {} retrained",
@@ -89,6 +102,9 @@ pub fn reproduce(run: &Path, out: &Path) -> Result<ReproduceReport, TrainError> 
     }) {
         differences.push(format!("metrics first differ at iteration {}", a.iteration));
     }
+    if run.join("job.toml").is_file() {
+        planned_outputs(run, out, &mut compared, &mut differences)?;
+    }
     Ok(ReproduceReport {
         run: run.to_path_buf(),
         out: out.to_path_buf(),
@@ -96,7 +112,44 @@ pub fn reproduce(run: &Path, out: &Path) -> Result<ReproduceReport, TrainError> 
         build,
         same_binary,
         iterations: t.iteration(),
+        compared,
         identical: differences.is_empty(),
         differences,
     })
+}
+
+/// A planned run's outputs redone in `out` and compared with `run`'s: the
+/// evaluation on every scenario of its `job.toml` against its
+/// `result.json`, and its int8 blob when it kept one.
+fn planned_outputs(
+    run: &Path,
+    out: &Path,
+    compared: &mut Vec<String>,
+    differences: &mut Vec<String>,
+) -> Result<(), TrainError> {
+    let job = read_job(run)?;
+    std::fs::copy(run.join("job.toml"), out.join("job.toml"))
+        .map_err(|e| TrainError::Io(format!("{}: {e}", out.join("job.toml").display())))?;
+    if let Some(result) = read_result(run)? {
+        for (sc, got) in job_evaluations(out, &job)? {
+            compared.push(format!("eval {sc}"));
+            // Compared as `result.json` holds it: written out and read back
+            // (serde_json's float parsing is not an exact inverse of its
+            // printing, so a fresh value is put through the same text).
+            let got: Value = serde_json::from_str(&got.to_string()).expect("JSON reads back");
+            if result["eval"].get(&sc) != Some(&got) {
+                differences.push(format!("the evaluation on {sc} differs from result.json"));
+            }
+        }
+    }
+    let blob = run.join("policy.blob");
+    if blob.is_file() {
+        export(&job_export(out, &job))?;
+        compared.push("int8 blob".to_string());
+        let same = std::fs::read(&blob).ok() == std::fs::read(out.join("policy.blob")).ok();
+        if !same {
+            differences.push("the int8 blob differs".to_string());
+        }
+    }
+    Ok(())
 }

@@ -34,6 +34,56 @@ pub fn read_result(run_dir: &Path) -> Result<Option<Value>, TrainError> {
         .map_err(|e| TrainError::Config(format!("{}: {e}", rp.display())))
 }
 
+/// A run's `job.toml`: what it evaluates once trained.
+pub fn read_job(dir: &Path) -> Result<Job, TrainError> {
+    let jpath = dir.join("job.toml");
+    let jtext = std::fs::read_to_string(&jpath)
+        .map_err(|e| TrainError::Config(format!("cannot read {}: {e}", jpath.display())))?;
+    toml::from_str(&jtext).map_err(|e| TrainError::Config(format!("{}: {e}", jpath.display())))
+}
+
+/// The final policy in `dir` on each of the job's evaluation scenarios,
+/// on the job's episodes: `result.json`'s `eval`. The training scenario is
+/// read from the run's own `scenario.toml` where it has one (a study names
+/// that file by the absolute path it was planned at, which a published or
+/// moved run no longer has).
+pub fn job_evaluations(
+    dir: &Path,
+    job: &Job,
+) -> Result<serde_json::Map<String, Value>, TrainError> {
+    let spec = dir.display().to_string();
+    let own = crate::provenance::scenario_path(dir);
+    let mut evals = serde_json::Map::new();
+    for s in &job.eval_scenarios {
+        let sc = if *s == job.scenario && own.is_file() {
+            Scenario::load(&own.display().to_string())?
+        } else {
+            Scenario::load(s)?
+        };
+        let mut p = load_policy(&spec, &sc, job.eval_seed)?;
+        evals.insert(
+            s.clone(),
+            eval_json(&sc, p.as_mut(), job.eval_episodes, job.eval_seed)?,
+        );
+    }
+    Ok(evals)
+}
+
+/// Seed of the rollouts a job's export calibrates and tests its blob on.
+pub const EXPORT_SEED: u64 = 1_000_003;
+
+/// How a job exports the run in `dir` to `dir/policy.blob`.
+pub fn job_export(dir: &Path, job: &Job) -> ExportOptions {
+    ExportOptions {
+        dir: dir.to_path_buf(),
+        out: Some(dir.join("policy.blob")),
+        calibration_episodes: job.export_episodes[0],
+        test_episodes: job.export_episodes[1],
+        seed: EXPORT_SEED,
+        scenario: None,
+    }
+}
+
 /// `swarmpilot experiment --run-one`: trains (or resumes) the run in `dir`, evaluates it and
 /// writes `result.json`.
 pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
@@ -42,11 +92,7 @@ pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
         progress(Progress::Skipped { dir });
         return Ok(());
     }
-    let jpath = dir.join("job.toml");
-    let jtext = std::fs::read_to_string(&jpath)
-        .map_err(|e| TrainError::Config(format!("cannot read {}: {e}", jpath.display())))?;
-    let job: Job = toml::from_str(&jtext)
-        .map_err(|e| TrainError::Config(format!("{}: {e}", jpath.display())))?;
+    let job = read_job(dir)?;
     let t0 = Instant::now();
     let mut t = if checkpoint_path(dir).exists() {
         resume_run(dir, None)?
@@ -65,27 +111,11 @@ pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
         &dir.join("curves.png"),
     )
     .map_err(TrainError::Failed)?;
-    let spec = dir.display().to_string();
-    let mut evals = serde_json::Map::new();
-    for s in &job.eval_scenarios {
-        let sc = Scenario::load(s)?;
-        let mut p = load_policy(&spec, &sc, job.eval_seed)?;
-        evals.insert(
-            s.clone(),
-            eval_json(&sc, p.as_mut(), job.eval_episodes, job.eval_seed)?,
-        );
-    }
+    let evals = job_evaluations(dir, &job)?;
     let (mut int8, mut exported) = (Value::Null, Value::Null);
     if job.export && cfg.algo != Algo::Qmix {
         let blob = dir.join("policy.blob");
-        let report = export(&ExportOptions {
-            dir: dir.to_path_buf(),
-            out: Some(blob.clone()),
-            calibration_episodes: job.export_episodes[0],
-            test_episodes: job.export_episodes[1],
-            seed: 1_000_003,
-            scenario: None,
-        })?;
+        let report = export(&job_export(dir, &job))?;
         exported = serde_json::to_value(report).expect("the report serialises");
         let mut p = load_policy(&blob.display().to_string(), &trained, job.eval_seed)?;
         int8 = eval_json(&trained, p.as_mut(), job.eval_episodes, job.eval_seed)?;
