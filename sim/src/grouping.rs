@@ -584,6 +584,23 @@ pub struct Shaped {
     pub numbering: GroupNumbering,
 }
 
+impl Shaped {
+    /// `inner` shaped for a policy trained on `max_groups` labels numbered
+    /// by `numbering`: a swarm is never grouped into labels the policy did
+    /// not train on, and they are numbered as in its training.
+    pub fn boxed(
+        inner: Box<dyn Grouper>,
+        max_groups: usize,
+        numbering: GroupNumbering,
+    ) -> Box<dyn Grouper> {
+        Box::new(Shaped {
+            inner,
+            max_groups,
+            numbering,
+        })
+    }
+}
+
 impl Grouper for Shaped {
     fn group(&mut self, swarm: &Swarm) -> Grouping {
         self.group_into(swarm, self.max_groups)

@@ -8,7 +8,7 @@ use swarmpilot_runtime::actor::{ActorF32, ACTION_DIM};
 use swarmpilot_runtime::policy::{BlobError, Policy as BlobPolicy, Scratch, State};
 use swarmpilot_runtime::{GroupLabel, OBS_DIM};
 use swarmpilot_sim::baselines::Policy;
-use swarmpilot_sim::grouping::{GroupNumbering, Grouper, OneGroup};
+use swarmpilot_sim::grouping::{GroupNumbering, Grouper, OneGroup, Shaped};
 use swarmpilot_sim::EnvView;
 
 /// The weights a learned policy runs.
@@ -21,9 +21,9 @@ pub enum Weights {
 }
 
 /// `grouper` shaped for a policy trained on `groups` labels numbered by
-/// `numbering` (the blob's code), through [`crate::policy_io`]'s one rule.
+/// `numbering` (the blob's code), through the one rule ([`Shaped`]).
 fn shaped(grouper: Box<dyn Grouper>, groups: usize, numbering: u8) -> Box<dyn Grouper> {
-    crate::policy_io::policy_grouper(
+    Shaped::boxed(
         grouper,
         groups,
         GroupNumbering::from_code(numbering).unwrap_or_default(),
@@ -201,53 +201,6 @@ impl Policy for LearnedPolicy {
                     let o: &[f32; OBS_DIM] = o.try_into().expect("OBS_DIM chunk");
                     a.copy_from_slice(&p.step(o, label(j), &mut self.scratch, &mut memory[j]));
                 }
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::config::TrainConfig;
-    use swarmpilot_sim::{Scenario, VecEnv};
-
-    #[test]
-    fn a_5x12_policy_flown_on_8x20_reads_only_trained_rows() {
-        let cfg = TrainConfig {
-            scenario: "5x12".into(),
-            envs: 2,
-            episodes: 2,
-            epochs: 1,
-            minibatches: 1,
-            ..TrainConfig::default()
-        };
-        let sc = crate::run_dir::named_scenario(&cfg);
-        let mut t = crate::run_dir::new_learner(cfg, sc).unwrap();
-        t.step().unwrap();
-        let dir = tempfile::tempdir().unwrap();
-        let ckpt = dir.path().join("checkpoint.safetensors");
-        t.save_checkpoint(&ckpt).unwrap();
-        let (_, actor) = crate::policy_io::load_actor(&ckpt).unwrap();
-        assert_eq!(actor.groups, 3, "5×12 trains ⌈5/2⌉ = 3 labels");
-        let calib = swarmpilot_runtime::quant::synthetic_observations(2, 64);
-        let blob = swarmpilot_runtime::quant::quantize_to_blob(&actor, &calib).unwrap();
-        let sc = Scenario::load("8x20").unwrap();
-        let mut env = VecEnv::new(&sc, 16, 1).unwrap();
-        env.reset(9);
-        // The heuristic alone would use all four rows on 8×20.
-        let mut wide = swarmpilot_sim::grouping::HeuristicGrouper;
-        assert!((0..16).any(|e| wide.group(&env.view(e).swarm()).n_groups() == 4));
-        let mut policies = [
-            LearnedPolicy::float("f".into(), actor, crate::policy_io::default_grouper(true)),
-            LearnedPolicy::blob("b".into(), blob, crate::policy_io::default_grouper(true)).unwrap(),
-        ];
-        for p in &mut policies {
-            for e in 0..16 {
-                p.begin_episode(e, &env.view(e), &[]);
-                let l = p.labels(e);
-                assert_eq!(l.len(), 8);
-                assert!(l.iter().all(|&g| g < 3), "{}: env {e} reads {l:?}", p.name);
             }
         }
     }

@@ -50,5 +50,6 @@ pub mod replay;
 pub mod reproduce;
 pub mod rollout;
 pub mod run_dir;
+pub mod run_files;
 pub mod stats;
 pub mod study;

@@ -404,7 +404,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-maddpg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("checkpoint.safetensors");
-        let mut a = MaddpgTrainer::new(tiny(), crate::run_dir::named_scenario(&tiny())).unwrap();
+        let mut a = MaddpgTrainer::new(tiny(), crate::run_files::named_scenario(&tiny())).unwrap();
         let before = a.runtime_actor().unwrap();
         let m1 = a.step().unwrap();
         assert_eq!((m1.iteration, m1.episodes), (1, 4));
@@ -412,8 +412,8 @@ mod tests {
         assert_ne!(a.runtime_actor().unwrap(), before, "the actor moved");
         a.save_checkpoint(&p).unwrap();
         let m2 = a.step().unwrap();
-        let mut b =
-            MaddpgTrainer::resume_from(&p, crate::run_dir::named_scenario(&tiny()), None).unwrap();
+        let mut b = MaddpgTrainer::resume_from(&p, crate::run_files::named_scenario(&tiny()), None)
+            .unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
         let strip = crate::metrics::without_timing;

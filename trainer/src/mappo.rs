@@ -792,13 +792,13 @@ mod tests {
 
     /// A fresh trainer of `cfg` on the scenario it names.
     fn new(cfg: TrainConfig) -> Result<MappoTrainer, TrainError> {
-        let sc = crate::run_dir::named_scenario(&cfg);
+        let sc = crate::run_files::named_scenario(&cfg);
         MappoTrainer::new(cfg, sc)
     }
 
     /// The run of checkpoint `p` resumed on the scenario its config names.
     fn resume(p: &Path, episodes: Option<u64>) -> Result<MappoTrainer, TrainError> {
-        let sc = crate::run_dir::named_scenario(&read_config(p)?);
+        let sc = crate::run_files::named_scenario(&read_config(p)?);
         MappoTrainer::resume(p, sc, episodes)
     }
 

@@ -8,7 +8,8 @@
 //!   group count and numbering stamped ([`stamp_groups`]);
 //! - a learned policy from a run directory or a blob ([`load_learned`]);
 //! - its grouper. The config's grouper ([`base_grouper`]) is shaped to the
-//!   labels the policy was trained on ([`policy_grouper`], through
+//!   labels the policy was trained on ([`Shaped::boxed`], which
+//!   [`LearnedPolicy`] applies to its trained count and numbering, through
 //!   [`swarmpilot_sim::grouping::group_for_policy`], the rule the MAVLink
 //!   bridge uses too). Training groups with [`training_grouper`], the same
 //!   shape.
@@ -27,7 +28,7 @@ use candle_nn::VarMap;
 use std::path::Path;
 use swarmpilot_runtime::actor::{ActionHead, ActorF32, ActorFlags};
 use swarmpilot_sim::grouping::{
-    AntiGrouper, GroupNumbering, Grouper, HeuristicGrouper, OneGroup, OracleGrouper, Shaped,
+    AntiGrouper, Grouper, HeuristicGrouper, OneGroup, OracleGrouper, Shaped,
 };
 use swarmpilot_sim::Scenario;
 
@@ -73,24 +74,9 @@ pub fn base_grouper(
     })
 }
 
-/// `inner` shaped for a policy trained on `groups` labels numbered by
-/// `numbering`: a swarm is never grouped into labels the policy did not
-/// train on, and they are numbered as in its training.
-pub fn policy_grouper(
-    inner: Box<dyn Grouper>,
-    groups: usize,
-    numbering: GroupNumbering,
-) -> Box<dyn Grouper> {
-    Box::new(Shaped {
-        inner,
-        max_groups: groups,
-        numbering,
-    })
-}
-
 /// The grouper a run on a swarm of `n_uavs` trains with: the config's
 /// grouper shaped to [`TrainConfig::trained_groups`] groups numbered by
-/// `group_numbering` ([`policy_grouper`]); one group without
+/// `group_numbering` ([`Shaped::boxed`]); one group without
 /// `llm_groups`.
 pub fn training_grouper(
     cfg: &TrainConfig,
@@ -100,7 +86,7 @@ pub fn training_grouper(
     if !cfg.effective_features().llm_groups {
         return Ok(Box::new(OneGroup));
     }
-    Ok(policy_grouper(
+    Ok(Shaped::boxed(
         base_grouper(cfg, cache_file)?,
         cfg.trained_groups(n_uavs),
         cfg.group_numbering,
@@ -144,7 +130,7 @@ pub fn load_actor(path: &Path) -> Result<(TrainConfig, ActorF32), TrainError> {
     let mut a = actor.to_runtime()?;
     // The trained group count depends on the swarm the run trained on.
     let dir = path.parent().unwrap_or(Path::new("."));
-    let sc = crate::run_dir::run_scenario(dir, &cfg)?;
+    let sc = crate::run_files::run_scenario(dir, &cfg)?;
     stamp_groups(&mut a, &cfg, sc.n_uavs);
     Ok((cfg, a))
 }
@@ -161,7 +147,7 @@ pub fn load_learned(
 ) -> Result<Option<LearnedPolicy>, TrainError> {
     let path = Path::new(spec);
     if path.is_dir() {
-        let (_, actor) = load_actor(&crate::run_dir::checkpoint_path(path))?;
+        let (_, actor) = load_actor(&crate::run_files::checkpoint_path(path))?;
         let uses_groups = actor.flags.group_embedding;
         let grouper = match grouper {
             Some(g) if uses_groups => g,

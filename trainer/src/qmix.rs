@@ -474,7 +474,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("swp-qmix-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("c.safetensors");
-        let mut a = QmixTrainer::new(tiny(), crate::run_dir::named_scenario(&tiny())).unwrap();
+        let mut a = QmixTrainer::new(tiny(), crate::run_files::named_scenario(&tiny())).unwrap();
         let m1 = a.step().unwrap();
         assert_eq!((m1.iteration, m1.episodes), (1, 4));
         assert_eq!(m1.env_steps as usize, a.core.buf.transitions());
@@ -484,7 +484,7 @@ mod tests {
         a.save_checkpoint(&p).unwrap();
         let m2 = a.step().unwrap();
         let mut b =
-            QmixTrainer::resume_from(&p, crate::run_dir::named_scenario(&tiny()), None).unwrap();
+            QmixTrainer::resume_from(&p, crate::run_files::named_scenario(&tiny()), None).unwrap();
         let m2b = b.step().unwrap();
         // Compared as JSON (NaN, for no finished episode, is null there).
         let strip = crate::metrics::without_timing;

@@ -30,8 +30,12 @@ use crate::metrics::IterationMetrics;
 use crate::qmix::QmixTrainer;
 use crate::replay::OffPolicyTrainer;
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use swarmpilot_sim::Scenario;
+
+#[cfg(test)]
+pub(crate) use crate::run_files::named_scenario;
+pub use crate::run_files::{checkpoint_path, config_path, metrics_path, run_scenario};
 
 /// A fresh run of the config's algorithm on `sc`.
 pub fn new_learner(cfg: TrainConfig, sc: Scenario) -> Result<Box<dyn Learner>, TrainError> {
@@ -55,44 +59,6 @@ pub fn resume_learner(
         Algo::Qmix => Box::new(QmixTrainer::resume_from(path, sc, episodes)?),
         Algo::Maddpg => Box::new(MaddpgTrainer::resume_from(path, sc, episodes)?),
     })
-}
-
-/// The scenario a run on disk trained on: its `scenario.toml` (every key,
-/// written when the run started), or for a run older than that file the
-/// scenario its config names.
-pub fn run_scenario(dir: &Path, cfg: &TrainConfig) -> Result<Scenario, TrainError> {
-    let p = crate::provenance::scenario_path(dir);
-    let spec = if p.is_file() {
-        p.display().to_string()
-    } else {
-        cfg.scenario.clone()
-    };
-    Scenario::load(&spec).map_err(|e| TrainError::Run {
-        path: dir.display().to_string(),
-        reason: format!("its scenario: {e}"),
-    })
-}
-
-/// The scenario `cfg` names, loaded (for tests, which build trainers
-/// without a CLI in front).
-#[cfg(test)]
-pub(crate) fn named_scenario(cfg: &TrainConfig) -> Scenario {
-    Scenario::load(&cfg.scenario).expect("the test config names a scenario")
-}
-
-/// The checkpoint of a run directory.
-pub fn checkpoint_path(dir: &Path) -> PathBuf {
-    dir.join("checkpoint.safetensors")
-}
-
-/// The per-iteration log of a run directory.
-pub fn metrics_path(dir: &Path) -> PathBuf {
-    dir.join("metrics.jsonl")
-}
-
-/// The configuration of a run directory.
-pub fn config_path(dir: &Path) -> PathBuf {
-    dir.join("config.toml")
 }
 
 fn io(p: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
@@ -241,6 +207,9 @@ pub fn run_training(
 mod tests {
     use super::*;
     use crate::config::GrouperKind;
+    use swarmpilot_sim::baselines::Policy;
+    use swarmpilot_sim::grouping::Grouper;
+    use swarmpilot_sim::VecEnv;
 
     /// Every command that creates a run gets the LLM cache in the run
     /// directory: a cache file that does not parse is refused by
@@ -270,5 +239,60 @@ mod tests {
             ..cfg
         };
         assert!(create_run(other.path(), heuristic, sc).is_ok());
+    }
+
+    /// A policy flies with no more labels than it trained on, float or int8
+    /// (the grouper shaped by `LearnedPolicy`, the one rule).
+    #[test]
+    fn a_5x12_policy_flown_on_8x20_reads_only_trained_rows() {
+        let cfg = TrainConfig {
+            scenario: "5x12".into(),
+            envs: 2,
+            episodes: 2,
+            epochs: 1,
+            minibatches: 1,
+            ..TrainConfig::default()
+        };
+        let sc = named_scenario(&cfg);
+        let mut t = new_learner(cfg, sc).unwrap();
+        t.step().unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let ckpt = dir.path().join("checkpoint.safetensors");
+        t.save_checkpoint(&ckpt).unwrap();
+        let (_, actor) = crate::policy_io::load_actor(&ckpt).unwrap();
+        assert_eq!(actor.groups, 3, "5×12 trains ⌈5/2⌉ = 3 labels");
+        let calib = swarmpilot_runtime::quant::synthetic_observations(2, 64);
+        let blob = swarmpilot_runtime::quant::quantize_to_blob(&actor, &calib).unwrap();
+        let sc = Scenario::load("8x20").unwrap();
+        let mut env = VecEnv::new(&sc, 16, 1).unwrap();
+        env.reset(9);
+        // The heuristic alone would use all four rows on 8×20.
+        let mut wide = swarmpilot_sim::grouping::HeuristicGrouper;
+        assert!((0..16).any(|e| wide.group(&env.view(e).swarm()).n_groups() == 4));
+        let mut policies = [
+            crate::learned::LearnedPolicy::float(
+                "f".into(),
+                actor,
+                crate::policy_io::default_grouper(true),
+            ),
+            crate::learned::LearnedPolicy::blob(
+                "b".into(),
+                blob,
+                crate::policy_io::default_grouper(true),
+            )
+            .unwrap(),
+        ];
+        for p in &mut policies {
+            for e in 0..16 {
+                p.begin_episode(e, &env.view(e), &[]);
+                let l = p.labels(e);
+                assert_eq!(l.len(), 8);
+                assert!(
+                    l.iter().all(|&g| g < 3),
+                    "{}: env {e} reads {l:?}",
+                    p.name()
+                );
+            }
+        }
     }
 }
