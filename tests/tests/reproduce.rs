@@ -39,6 +39,19 @@ fn train(dir: &Path, algo: &str, episodes: &str) {
     );
 }
 
+/// `swarmpilot reproduce RUN --out OUT`: its output and its JSON report
+/// (`null` when it printed none).
+fn reproduce(run: &Path, out: &Path) -> (std::process::Output, Value) {
+    let o = swarmpilot(&[
+        "reproduce",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let r = serde_json::from_slice(&o.stdout).unwrap_or(Value::Null);
+    (o, r)
+}
+
 fn provenance(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("provenance.json")).unwrap()).unwrap()
 }
@@ -84,15 +97,9 @@ fn runs_record_their_provenance_and_reproduce_bit_for_bit() {
         }
         // Retrained from its own files: the same bit for bit.
         let again = root.join(format!("{algo}-again"));
-        let out = swarmpilot(&[
-            "reproduce",
-            run.to_str().unwrap(),
-            "--out",
-            again.to_str().unwrap(),
-        ]);
+        let (out, r) = reproduce(&run, &again);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(out.status.success(), "{algo}: {err}");
-        let r: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(r["identical"], true, "{r}");
         assert_eq!(r["differences"], serde_json::json!([]));
         assert!(err.contains("reproduced bit for bit"), "{err}");
@@ -105,24 +112,13 @@ fn runs_record_their_provenance_and_reproduce_bit_for_bit() {
         .unwrap()
         .replace("seed = 5", "seed = 6");
     std::fs::write(&cpath, edited).unwrap();
-    let out = swarmpilot(&[
-        "reproduce",
-        run.to_str().unwrap(),
-        "--out",
-        root.join("edited").to_str().unwrap(),
-    ]);
+    let (out, r) = reproduce(&run, &root.join("edited"));
     assert_eq!(out.status.code(), Some(1));
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["identical"], false);
     let why = r["differences"].to_string();
     assert!(why.contains("tensor") && why.contains("config"), "{why}");
     // A missing run is bad input.
-    let out = swarmpilot(&[
-        "reproduce",
-        root.join("nope").to_str().unwrap(),
-        "--out",
-        root.join("x").to_str().unwrap(),
-    ]);
+    let (out, _) = reproduce(&root.join("nope"), &root.join("x"));
     assert_eq!(
         out.status.code(),
         Some(2),
@@ -178,15 +174,9 @@ fn a_published_run_reproduces_from_its_own_files() {
     }
     std::fs::remove_dir_all(&d).unwrap();
     let again = root.join("again");
-    let out = swarmpilot(&[
-        "reproduce",
-        run.to_str().unwrap(),
-        "--out",
-        again.to_str().unwrap(),
-    ]);
+    let (out, r) = reproduce(&run, &again);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["identical"], true, "{r}");
     let compared = r["compared"].to_string();
     for what in ["metrics", "eval 3x8", "int8 blob"] {
@@ -199,14 +189,8 @@ fn a_published_run_reproduces_from_its_own_files() {
         serde_json::from_str(&std::fs::read_to_string(&rpath).unwrap()).unwrap();
     result["eval"]["3x8"]["mean_inspection_delay_s"]["mean"] = serde_json::json!(1.0);
     std::fs::write(&rpath, result.to_string()).unwrap();
-    let out = swarmpilot(&[
-        "reproduce",
-        run.to_str().unwrap(),
-        "--out",
-        root.join("edited").to_str().unwrap(),
-    ]);
+    let (out, r) = reproduce(&run, &root.join("edited"));
     assert_eq!(out.status.code(), Some(1));
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(
         r["differences"].to_string().contains("evaluation on 3x8"),
         "{r}"
