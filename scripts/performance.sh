@@ -6,12 +6,13 @@
 # quotes it). Run it on an idle machine: the figures are wall-clock.
 #
 # Usage: scripts/performance.sh OUT.jsonl
-# Needs the release binary: cargo build --release -p swarmpilot-trainer --bin swarmpilot
+# Builds the release binary of this checkout first (the full release
+# profile), so each line's commit is the binary's.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:?usage: scripts/performance.sh OUT.jsonl}
 bin=target/release/swarmpilot
-[ -x "$bin" ] || { echo "missing $bin: cargo build --release -p swarmpilot-trainer --bin swarmpilot" >&2; exit 2; }
+cargo build --release -q -p swarmpilot-trainer --bin swarmpilot
 command -v python3 >/dev/null || { echo "scripts/performance.sh needs python3" >&2; exit 2; }
 commit=$(git rev-parse HEAD)
 dirty=$([ -z "$(git status --porcelain --untracked-files=no)" ] && echo false || echo true)
