@@ -35,7 +35,9 @@ pub enum Budget {
     /// The whole pipeline in a few minutes: tiny runs, few evaluation
     /// episodes, one seed unless `--seeds` says otherwise. For tests.
     Smoke,
-    /// The budget of the real results (`results/README.md`).
+    /// The budget of the real results (`results/README.md`): `train`'s
+    /// own (`TrainConfig::default().episodes`), 5 seeds, 100 evaluation
+    /// episodes.
     Default,
 }
 

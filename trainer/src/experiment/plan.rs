@@ -53,10 +53,9 @@ fn run_config(
         ..TrainConfig::default()
     };
     match budget {
-        Budget::Default => {
-            c.episodes = 8000;
-            c.checkpoint_every = 25;
-        }
+        // `train`'s own budget, so the experiment measures what a user
+        // gets (the runs published before 2026-12-22 used 8 000).
+        Budget::Default => c.checkpoint_every = 25,
         Budget::Smoke => {
             c.episodes = 8;
             c.envs = 4;
