@@ -315,6 +315,12 @@ impl Flight {
     }
 }
 
+/// The scenario a `--report` file names (to load it before
+/// [`Flight::from_report`]).
+pub fn report_scenario(path: &Path) -> Result<String, RenderError> {
+    Ok(read_report(path)?.1)
+}
+
 impl Flight {
     /// A MAVLink flight from a `swarmpilot-sitl --report` (the SITL's
     /// ground truth) or `swarmpilot-bridge --report` (the bridge's view)
@@ -327,12 +333,7 @@ impl Flight {
         scenario: &swarmpilot_sim::Scenario,
     ) -> Result<Self, RenderError> {
         let err = |m: String| RenderError::Trace(format!("report {}: {m}", path.display()));
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| err(format!("not JSON ({e})")))?;
-        let name = v["scenario"]
-            .as_str()
-            .ok_or_else(|| err("no \"scenario\"".into()))?;
+        let (v, name) = read_report(path)?;
         if name != scenario.name {
             return Err(err(format!(
                 "a report of scenario {name}, not {}",
@@ -843,6 +844,19 @@ pub fn render(flights: &[Flight], path: &Path, frame_ms: u32) -> Result<(), Rend
     } else {
         render_png(flights, path)
     }
+}
+
+/// A MAVLink report file as JSON, with the scenario it names.
+fn read_report(path: &Path) -> Result<(serde_json::Value, String), RenderError> {
+    let err = |m: String| RenderError::Trace(format!("report {}: {m}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| err(format!("not JSON ({e})")))?;
+    let name = v["scenario"]
+        .as_str()
+        .ok_or_else(|| err("no \"scenario\"".into()))?
+        .to_string();
+    Ok((v, name))
 }
 
 #[cfg(test)]

@@ -24,20 +24,36 @@ fn io_err(e: impl std::fmt::Display) -> TrainError {
     TrainError::Io(e.to_string())
 }
 
-/// Options of the simulator benchmark.
-#[derive(Clone, Debug)]
+/// A count flag in `1..=max` read as a `usize`.
+fn count(max: u64) -> clap::builder::RangedU64ValueParser<usize> {
+    clap::builder::RangedU64ValueParser::new().range(1..=max)
+}
+
+/// Options of the simulator benchmark (`swarmpilot bench env`'s flags).
+#[derive(Clone, Debug, clap::Args)]
 pub struct EnvBench {
     /// Parallel envs.
+    #[arg(long, default_value_t = 1024, value_parser = count(1_000_000))]
     pub envs: usize,
     /// Steps per timed window (after one untimed warm-up step).
+    #[arg(long, default_value_t = 100, value_parser = count(1_000_000))]
     pub steps: usize,
-    /// Timed windows, one after another on the same envs.
+    /// Timed windows of `--steps` steps, one after another on the same
+    /// envs. The report's rates are the median window's (short windows on a
+    /// shared machine scatter by ±15 %); the slowest and fastest are
+    /// reported beside it, and every window in `windows_agent_steps_per_s`.
+    #[arg(long, default_value_t = 5, value_parser = count(1000))]
     pub repeats: usize,
     /// Worker threads stepping the envs.
+    #[arg(long, default_value_t = 1, value_parser = count(256))]
     pub threads: usize,
     /// Seed of the envs and the actions.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Encode the observations with fault claims.
+    /// Encode the observations with fault claims (the trainer's default
+    /// since results/quality/approach); `--fault-claims false` times the
+    /// paper's layout.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub fault_claims: bool,
 }
 
@@ -137,16 +153,21 @@ pub fn env(sc: &Scenario, o: &EnvBench) -> Result<EnvBenchReport, TrainError> {
     })
 }
 
-/// Options of the update benchmark.
-#[derive(Clone, Debug)]
+/// Options of the update benchmark (`swarmpilot bench update`'s flags).
+#[derive(Clone, Debug, clap::Args)]
 pub struct UpdateBench {
     /// Agent samples per update.
+    #[arg(long, default_value_t = 4096, value_parser = count(1_000_000))]
     pub batch: usize,
-    /// Timed updates (after one warm-up).
+    /// Timed updates (after one warm-up); the median is reported.
+    #[arg(long, default_value_t = 10, value_parser = count(10_000))]
     pub reps: usize,
     /// Algorithm (its default networks).
+    #[arg(long, value_enum, default_value = "mappo-llm")]
     pub algo: Algo,
-    /// The networks' small ops.
+    /// The networks' small ops: fused CPU kernels, or candle's plain ops
+    /// (`crate::model::ops`), for a side-by-side in one build.
+    #[arg(long, value_enum, default_value = "fused")]
     pub kernels: Kernels,
 }
 

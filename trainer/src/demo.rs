@@ -14,7 +14,7 @@ use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
 use crate::provenance::cpu_model;
-use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
+use crate::run_dir::{checkpoint_path, restart_run, resume_run, run_training};
 use crate::stats::MeanCi;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -34,16 +34,20 @@ pub fn episodes_to(metrics: &[IterationMetrics], level: f64) -> Option<(u64, f64
         .map(|m| (m.episodes, m.wall_s))
 }
 
-/// What the demo does.
-#[derive(Clone, Debug, PartialEq)]
+/// What the demo does: `swarmpilot demo`'s flags.
+#[derive(Clone, Debug, PartialEq, clap::Args)]
 pub struct DemoOptions {
     /// Run directory (continued if it holds a checkpoint).
+    #[arg(long, default_value = "runs/demo")]
     pub out: PathBuf,
     /// Training budget in episodes.
+    #[arg(long, default_value_t = DEMO_EPISODES)]
     pub episodes: u64,
     /// Seed of the training run.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Evaluation episodes per policy (seed 0, the same for all).
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=100_000))]
     pub eval_episodes: u64,
 }
 
@@ -106,9 +110,7 @@ pub fn run_demo(
     });
     run_training(t.as_mut(), &dir, |_, m| progress(DemoEvent::Iteration(m)))?;
     progress(DemoEvent::Trained);
-    let metrics = read_metrics(&dir)?;
-    let curves = dir.join("curves.png");
-    crate::plot::training_curves(&metrics, &cfg.label(), &curves).map_err(TrainError::Failed)?;
+    let metrics = crate::run_dir::draw_curves(&dir, &cfg.label())?;
     let train_s = metrics.last().map(|m| m.wall_s).unwrap_or(0.0);
     // Export.
     let blob = dir.join("policy.blob");

@@ -434,6 +434,65 @@ impl EvalReport {
     }
 }
 
+/// The report as `swarmpilot eval` prints it without `--json`: one line
+/// per metric and diagnostic (mean ± 95 % CI), then the safety filter's
+/// counts and the grouping sources when there are any.
+impl std::fmt::Display for EvalReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut text = format!(
+            "scenario {}  policy {}  episodes {}  seed {}\n",
+            self.scenario, self.policy, self.episodes, self.seed
+        );
+        for (name, m) in &self.metrics {
+            text.push_str(&format!("  {name:<26} {:>12.4} ± {:.4}\n", m.mean, m.ci95));
+        }
+        if let Some(b) = self.delay_lower_bound_s {
+            text.push_str(&format!(
+                "  {:<26} {:>12.4} ± {:.4}  (lower bound on mean_inspection_delay_s)\n",
+                "delay_lower_bound_s", b.mean, b.ci95
+            ));
+        }
+        text.push_str("  diagnostics\n");
+        for (name, m) in &self.diagnostics {
+            text.push_str(&format!(
+                "    {name:<26} {:>10.4} ± {:.4}\n",
+                m.mean, m.ci95
+            ));
+        }
+        let sectors: Vec<String> = self
+            .by_bearing
+            .mean_deg
+            .iter()
+            .enumerate()
+            .map(|(s, d)| format!("{}°: {d:.0}", 45 * s))
+            .collect();
+        text.push_str(&format!(
+            "    heading error by the target's bearing (deg): {}\n",
+            sectors.join(", ")
+        ));
+        if let Some(sf) = &self.safety_filter {
+            text.push_str(&format!(
+                "  safety filter: changed {} of {} velocities ({:.1} %), no safe one for {}; \
+             {} only to stay in the area\n",
+                sf.changed,
+                sf.decisions,
+                100.0 * sf.changed_share,
+                sf.best_effort,
+                sf.kept_in
+            ));
+        }
+        if !self.grouping.is_empty() {
+            let list: Vec<String> = self
+                .grouping
+                .iter()
+                .map(|(k, v)| format!("{k} {v}"))
+                .collect();
+            text.push_str(&format!("  groupings: {}\n", list.join(", ")));
+        }
+        f.write_str(&text)
+    }
+}
+
 impl serde::Serialize for EvalReport {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         self.to_json().serialize(s)

@@ -27,6 +27,7 @@ pub mod experiment;
 pub mod export;
 pub mod fsutil;
 pub mod init;
+pub mod inspect;
 pub mod learned;
 pub mod learner;
 /// LLM-guided grouping (the `swarmpilot-llm` crate, shared with the bridge).

@@ -103,6 +103,17 @@ pub struct IterationMetrics {
     pub latent_cos_cross: f64,
 }
 
+impl IterationMetrics {
+    /// The one-line progress summary `train` and `demo` show: iteration,
+    /// steps/s, coverage and reward.
+    pub fn progress_line(&self) -> String {
+        format!(
+            "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
+            self.iteration, self.steps_per_s, self.coverage, self.reward
+        )
+    }
+}
+
 fn nan() -> f64 {
     f64::NAN
 }

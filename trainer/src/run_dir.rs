@@ -84,6 +84,49 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<IterationMetrics>, TrainError> {
         .collect()
 }
 
+/// Draws `DIR/curves.png` from the run's `metrics.jsonl` under `title`,
+/// and returns the metrics it drew.
+pub fn draw_curves(dir: &Path, title: &str) -> Result<Vec<IterationMetrics>, TrainError> {
+    let metrics = read_metrics(dir)?;
+    crate::plot::training_curves(&metrics, title, &dir.join("curves.png"))
+        .map_err(TrainError::Failed)?;
+    Ok(metrics)
+}
+
+/// The runs of `dirs` pooled by configuration, for
+/// [`crate::plot::compare_runs`]: runs whose `config.toml` agree on
+/// everything but the seed and the budget form one set, labelled by the
+/// config (numbered when two configurations share a label).
+pub fn pool_runs(dirs: &[std::path::PathBuf]) -> Result<Vec<crate::plot::RunSet>, TrainError> {
+    let mut sets: Vec<crate::plot::RunSet> = Vec::new();
+    let mut keys: Vec<TrainConfig> = Vec::new();
+    for dir in dirs {
+        let cfg = TrainConfig::load(&config_path(dir)).map_err(TrainError::Config)?;
+        let metrics = read_metrics(dir)?;
+        let key = TrainConfig {
+            seed: 0,
+            episodes: 1,
+            ..cfg.clone()
+        };
+        match keys.iter().position(|k| *k == key) {
+            Some(i) => sets[i].runs.push(metrics),
+            None => {
+                let mut label = format!("{} {}", cfg.label(), cfg.scenario);
+                let same = sets.iter().filter(|s| s.label.starts_with(&label)).count();
+                if same > 0 {
+                    label.push_str(&format!(" (config {})", same + 1));
+                }
+                keys.push(key);
+                sets.push(crate::plot::RunSet {
+                    label,
+                    runs: vec![metrics],
+                });
+            }
+        }
+    }
+    Ok(sets)
+}
+
 /// A finished iteration's JSON line (NaN, for no finished episode, as null).
 fn metrics_line(m: &IterationMetrics) -> String {
     serde_json::to_string(m).expect("metrics serialise")

@@ -60,22 +60,11 @@ pub struct TrainBenchArgs {
 /// Arguments of `swarmpilot bench update`.
 #[derive(Debug, Args)]
 pub struct UpdateBenchArgs {
-    /// Agent samples per update.
-    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
-    batch: u64,
     /// Built-in scenario name or path to a TOML file.
     #[arg(long, default_value = "3x8")]
     scenario: String,
-    /// Timed updates (after one warm-up); the median is reported.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=10_000))]
-    reps: u64,
-    /// Algorithm (its default networks).
-    #[arg(long, value_enum, default_value = "mappo-llm")]
-    algo: crate::config::Algo,
-    /// The networks' small ops: fused CPU kernels, or candle's plain ops
-    /// (`crate::model::ops`), for a side-by-side in one build.
-    #[arg(long, value_enum, default_value = "fused")]
-    kernels: crate::model::ops::Kernels,
+    #[command(flatten)]
+    options: bench::UpdateBench,
 }
 
 /// Arguments of `swarmpilot bench env`.
@@ -84,56 +73,17 @@ pub struct EnvBenchArgs {
     /// Built-in scenario name or path to a TOML file.
     #[arg(long, default_value = "8x20")]
     scenario: String,
-    /// Parallel envs.
-    #[arg(long, default_value_t = 1024, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
-    envs: u64,
-    /// Steps per timed window (after one untimed warm-up step).
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
-    steps: u64,
-    /// Timed windows of `--steps` steps, one after another on the same
-    /// envs. The report's rates are the median window's (short windows on a
-    /// shared machine scatter by ±15 %); the slowest and fastest are
-    /// reported beside it, and every window in `windows_agent_steps_per_s`.
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..=1000))]
-    repeats: u64,
-    /// Worker threads stepping the envs.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=256))]
-    threads: u64,
-    /// Seed of the envs and the actions.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Encode the observations with fault claims (the trainer's default
-    /// since results/quality/approach); `--fault-claims false` times the
-    /// paper's layout.
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-    fault_claims: bool,
+    #[command(flatten)]
+    options: bench::EnvBench,
 }
 
 /// Runs a `swarmpilot bench` subcommand and prints its report as one JSON
 /// line (the measurements are in [`crate::bench`]).
 pub fn run(cmd: BenchCommand) -> Result<(), CliError> {
     let line = match cmd {
-        BenchCommand::Env(a) => {
-            let sc = Scenario::load(&a.scenario)?;
-            let o = bench::EnvBench {
-                envs: a.envs as usize,
-                steps: a.steps as usize,
-                repeats: a.repeats as usize,
-                threads: a.threads as usize,
-                seed: a.seed,
-                fault_claims: a.fault_claims,
-            };
-            to_json(&bench::env(&sc, &o)?)
-        }
+        BenchCommand::Env(a) => to_json(&bench::env(&Scenario::load(&a.scenario)?, &a.options)?),
         BenchCommand::Update(a) => {
-            let sc = Scenario::load(&a.scenario)?;
-            let o = bench::UpdateBench {
-                batch: a.batch as usize,
-                reps: a.reps as usize,
-                algo: a.algo,
-                kernels: a.kernels,
-            };
-            to_json(&bench::update(&sc, &o)?)
+            to_json(&bench::update(&Scenario::load(&a.scenario)?, &a.options)?)
         }
         BenchCommand::Train(a) => {
             let mut cfg = match &a.config {

@@ -1,7 +1,7 @@
 //! `swarmpilot eval`: metrics of a policy over many episodes.
 
 use super::CliError;
-use crate::evaluation::{EvalReport, EvalRequest};
+use crate::evaluation::EvalRequest;
 use clap::Args;
 use std::io::Write;
 use std::path::PathBuf;
@@ -88,61 +88,10 @@ pub fn run(a: EvalArgs) -> Result<(), CliError> {
     let text = if a.json {
         format!("{}\n", r.to_json())
     } else {
-        table(&r)
+        r.to_string()
     };
     let out = std::io::stdout();
     let mut out = out.lock();
     out.write_all(text.as_bytes())
         .map_err(|e| CliError::Runtime(e.to_string()))
-}
-
-/// The report as `swarmpilot eval` prints it without `--json`.
-fn table(r: &EvalReport) -> String {
-    let mut text = format!(
-        "scenario {}  policy {}  episodes {}  seed {}\n",
-        r.scenario, r.policy, r.episodes, r.seed
-    );
-    for (name, m) in &r.metrics {
-        text.push_str(&format!("  {name:<26} {:>12.4} ± {:.4}\n", m.mean, m.ci95));
-    }
-    if let Some(b) = r.delay_lower_bound_s {
-        text.push_str(&format!(
-            "  {:<26} {:>12.4} ± {:.4}  (lower bound on mean_inspection_delay_s)\n",
-            "delay_lower_bound_s", b.mean, b.ci95
-        ));
-    }
-    text.push_str("  diagnostics\n");
-    for (name, m) in &r.diagnostics {
-        text.push_str(&format!(
-            "    {name:<26} {:>10.4} ± {:.4}\n",
-            m.mean, m.ci95
-        ));
-    }
-    let sectors: Vec<String> = r
-        .by_bearing
-        .mean_deg
-        .iter()
-        .enumerate()
-        .map(|(s, d)| format!("{}°: {d:.0}", 45 * s))
-        .collect();
-    text.push_str(&format!(
-        "    heading error by the target's bearing (deg): {}\n",
-        sectors.join(", ")
-    ));
-    if let Some(f) = &r.safety_filter {
-        text.push_str(&format!(
-            "  safety filter: changed {} of {} velocities ({:.1} %), no safe one for {}; \
-             {} only to stay in the area\n",
-            f.changed,
-            f.decisions,
-            100.0 * f.changed_share,
-            f.best_effort,
-            f.kept_in
-        ));
-    }
-    if !r.grouping.is_empty() {
-        let list: Vec<String> = r.grouping.iter().map(|(k, v)| format!("{k} {v}")).collect();
-        text.push_str(&format!("  groupings: {}\n", list.join(", ")));
-    }
-    text
 }

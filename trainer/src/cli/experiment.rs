@@ -18,50 +18,17 @@
 //!   runs have finished.
 
 use super::{print, CliError};
-use crate::config::Algo;
 use crate::experiment::plan::{build, write_plan, PlanOptions};
 use crate::experiment::report::collect;
 use crate::experiment::runner::{failures, run_all, run_one};
-use crate::experiment::Budget;
 use clap::Args;
 use std::path::PathBuf;
 
 /// Arguments of `swarmpilot experiment`.
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// Scenarios, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "3x8,5x12,8x20")]
-    scenarios: Vec<String>,
-    /// Algorithms, comma-separated.
-    #[arg(
-        long,
-        value_enum,
-        value_delimiter = ',',
-        default_value = "mappo-llm,mappo,qmix,maddpg"
-    )]
-    algos: Vec<Algo>,
-    /// Seeds per combination (0, 1, …).
-    #[arg(long)]
-    seeds: Option<u64>,
-    /// Training episodes per run (default: the budget's).
-    #[arg(long)]
-    episodes: Option<u64>,
-    /// Evaluation episodes per policy (default: the budget's).
-    #[arg(long)]
-    eval_episodes: Option<u64>,
-    /// The budget preset.
-    #[arg(long, value_enum, default_value = "default")]
-    budget: Budget,
-    /// Scenario of the MAPPO-LLM ablations ("none" to skip them).
-    #[arg(long, default_value = "5x12")]
-    ablations_on: String,
-    /// Scenario whose policies are evaluated on the larger swarms ("none"
-    /// to skip the transfer study).
-    #[arg(long, default_value = "5x12")]
-    transfer_from: String,
-    /// Scenarios of the transfer study, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "8x20,16x40")]
-    transfer_to: Vec<String>,
+    #[command(flatten)]
+    plan_options: PlanOptions,
     /// Plan, run here and collect into this directory.
     #[arg(long, conflicts_with_all = ["plan", "collect", "run_one"])]
     out: Option<PathBuf>,
@@ -98,17 +65,7 @@ pub fn run(a: ExperimentArgs) -> Result<(), CliError> {
     if let Some(d) = &a.collect {
         return Ok(collect(d, &print)?);
     }
-    let (exp, configs) = build(&PlanOptions {
-        scenarios: a.scenarios.clone(),
-        algos: a.algos.clone(),
-        seeds: a.seeds,
-        episodes: a.episodes,
-        eval_episodes: a.eval_episodes,
-        budget: a.budget,
-        ablations_on: a.ablations_on.clone(),
-        transfer_from: a.transfer_from.clone(),
-        transfer_to: a.transfer_to.clone(),
-    })?;
+    let (exp, configs) = build(&a.plan_options)?;
     if let Some(d) = &a.plan {
         write_plan(d, &exp, &configs)?;
         eprintln!(

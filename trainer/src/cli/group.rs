@@ -69,27 +69,12 @@ fn parse_numbering(s: &str) -> Result<GroupNumbering, String> {
 impl GrouperArgs {
     /// Applies the flags to a config.
     pub fn apply(&self, c: &mut TrainConfig) {
-        if let Some(v) = self.grouper {
-            c.grouper = v;
-        }
-        if let Some(v) = &self.llm_base_url {
-            c.llm.base_url = v.clone();
-        }
-        if let Some(v) = &self.llm_model {
-            c.llm.model = v.clone();
-        }
-        if let Some(v) = &self.llm_api_key_env {
-            c.llm.api_key_env = v.clone();
-        }
-        if let Some(v) = self.llm_mode {
-            c.llm.mode = v;
-        }
-        if let Some(v) = self.llm_reply_format {
-            c.llm.reply_format = v;
-        }
-        if let Some(v) = self.llm_timeout {
-            c.llm.timeout_s = v;
-        }
+        set_given!(c;
+            self.grouper => grouper, self.llm_base_url => llm.base_url,
+            self.llm_model => llm.model, self.llm_api_key_env => llm.api_key_env,
+            self.llm_mode => llm.mode, self.llm_reply_format => llm.reply_format,
+            self.llm_timeout => llm.timeout_s,
+        );
         if let Some(v) = &self.llm_prompt {
             c.llm.prompt_template = v.display().to_string();
         }
@@ -99,12 +84,7 @@ impl GrouperArgs {
 impl GroupShapeArgs {
     /// Writes the flags given into the config.
     pub fn apply(&self, c: &mut TrainConfig) {
-        if let Some(v) = self.groups {
-            c.groups = v as usize;
-        }
-        if let Some(v) = self.group_numbering {
-            c.group_numbering = v;
-        }
+        set_given!(c; self.groups => groups, self.group_numbering => group_numbering);
     }
 }
 

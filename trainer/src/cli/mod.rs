@@ -7,6 +7,16 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// Writes each flag that was given (`Some`) into its config key:
+/// `set_given!(config; flags.seed => seed, flags.llm_model => llm.model)`.
+macro_rules! set_given {
+    ($c:expr; $($flag:expr => $($key:ident).+),* $(,)?) => {
+        $(if let Some(v) = &$flag {
+            $c.$($key).+ = ToOwned::to_owned(v).into();
+        })*
+    };
+}
+
 mod bench;
 mod demo;
 pub mod eval;
@@ -123,6 +133,24 @@ pub fn main() -> ExitCode {
             e.exit_code()
         }
     }
+}
+
+/// A progress bar over `len` episodes (hidden when `quiet`), its line
+/// starting with `prefix`.
+pub(crate) fn episode_bar(len: u64, quiet: bool, prefix: &str) -> indicatif::ProgressBar {
+    let bar = if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(len)
+    };
+    let template =
+        format!("{prefix}{{elapsed_precise}} [{{bar:30}}] episodes {{pos}}/{{len}} {{msg}}");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&template)
+            .expect("progress template")
+            .progress_chars("=> "),
+    );
+    bar
 }
 
 /// Prints a library call's progress, one line each on stderr.

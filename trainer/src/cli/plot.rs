@@ -3,9 +3,8 @@
 //! everything but the seed and the budget are pooled.
 
 use super::CliError;
-use crate::config::TrainConfig;
-use crate::plot::{compare_runs, Metric, RunSet};
-use crate::run_dir::read_metrics;
+use crate::plot::{compare_runs, Metric};
+use crate::run_dir::pool_runs;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -25,32 +24,7 @@ pub struct PlotArgs {
 
 /// Runs `swarmpilot plot`.
 pub fn run(a: PlotArgs) -> Result<(), CliError> {
-    let mut sets: Vec<RunSet> = Vec::new();
-    let mut keys: Vec<TrainConfig> = Vec::new();
-    for dir in &a.dirs {
-        let cfg = TrainConfig::load(&dir.join("config.toml")).map_err(CliError::Input)?;
-        let metrics = read_metrics(dir)?;
-        let key = TrainConfig {
-            seed: 0,
-            episodes: 1,
-            ..cfg.clone()
-        };
-        match keys.iter().position(|k| *k == key) {
-            Some(i) => sets[i].runs.push(metrics),
-            None => {
-                let mut label = format!("{} {}", cfg.label(), cfg.scenario);
-                let same = sets.iter().filter(|s| s.label.starts_with(&label)).count();
-                if same > 0 {
-                    label.push_str(&format!(" (config {})", same + 1));
-                }
-                keys.push(key);
-                sets.push(RunSet {
-                    label,
-                    runs: vec![metrics],
-                });
-            }
-        }
-    }
+    let sets = pool_runs(&a.dirs)?;
     compare_runs(&sets, a.metric, &a.out).map_err(CliError::Runtime)?;
     eprintln!(
         "swarmpilot: wrote {} ({} runs, {} configurations)",

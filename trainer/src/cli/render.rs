@@ -60,39 +60,26 @@ fn input(e: RenderError) -> CliError {
     }
 }
 
-/// The scenario name a report states.
-fn report_scenario(path: &std::path::Path) -> Result<String, CliError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| CliError::Input(format!("report {}: {e}", path.display())))?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| CliError::Input(format!("report {}: not JSON ({e})", path.display())))?;
-    v["scenario"]
-        .as_str()
-        .map(str::to_string)
-        .ok_or_else(|| CliError::Input(format!("report {}: no \"scenario\"", path.display())))
-}
-
 /// Runs `swarmpilot render`.
 pub fn run(a: RenderArgs) -> Result<(), CliError> {
     let episode = a.episode as usize;
+    if a.report.len() > 2 || a.trace.len() > 2 {
+        return Err(CliError::Input(
+            "render: at most two --report or --trace files".into(),
+        ));
+    }
     let flights: Vec<Flight> = if !a.report.is_empty() {
-        if a.report.len() > 2 {
-            return Err(CliError::Input("render: at most two --report files".into()));
-        }
         let mut fs = Vec::new();
         for r in &a.report {
             let name = match &a.scenario {
                 Some(s) => s.clone(),
-                None => report_scenario(r)?,
+                None => crate::render::report_scenario(r).map_err(input)?,
             };
             let sc = Scenario::load(&name)?;
             fs.push(Flight::from_report(r, &sc).map_err(input)?);
         }
         fs
     } else if !a.trace.is_empty() {
-        if a.trace.len() > 2 {
-            return Err(CliError::Input("render: at most two --trace files".into()));
-        }
         let mut fs = Vec::new();
         for t in &a.trace {
             let f = Flight::from_trace(t, episode).map_err(input)?;

@@ -4,7 +4,7 @@
 use super::{print, CliError};
 use crate::experiment::runner::{failures, run_all};
 use crate::study::report::collect;
-use crate::study::{write_plan, StudySpec};
+use crate::study::{select_arms, write_plan, StudySpec};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -53,13 +53,8 @@ pub fn run(a: StudyArgs) -> Result<(), CliError> {
         .as_ref()
         .ok_or_else(|| CliError::Input("--out and --plan need --spec SPEC.toml".into()))?;
     let spec = StudySpec::load(spec_path)?;
-    for o in &a.only {
-        if !spec.arm.iter().any(|x| &x.name == o) {
-            return Err(CliError::Input(format!(
-                "--only {o}: the spec has no such arm"
-            )));
-        }
-    }
+    // An arm the spec lacks is refused before anything is written.
+    select_arms(&spec, Vec::new(), &a.only)?;
     let Some(d) = a.out.as_ref().or(a.plan.as_ref()) else {
         return Err(CliError::Input(
             "say where: --out DIR (plan, run here, collect), --plan DIR or --collect DIR".into(),
@@ -75,13 +70,7 @@ pub fn run(a: StudyArgs) -> Result<(), CliError> {
         );
         return Ok(());
     }
-    let chosen: Vec<String> = if a.only.is_empty() {
-        dirs
-    } else {
-        dirs.into_iter()
-            .filter(|r| a.only.iter().any(|o| r.starts_with(&format!("runs/{o}/"))))
-            .collect()
-    };
+    let chosen = select_arms(&spec, dirs, &a.only)?;
     let failed = run_all(d, &chosen, a.jobs as usize, &print)?;
     collect(d, &print)?;
     Ok(failures(failed)?)

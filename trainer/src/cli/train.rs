@@ -8,9 +8,8 @@
 use super::CliError;
 use crate::config::{Algo, GrouperKind, TrainConfig};
 use crate::error::TrainError;
-use crate::run_dir::{checkpoint_path, create_run, read_metrics, resume_run, run_training};
+use crate::run_dir::{checkpoint_path, create_run, draw_curves, resume_run, run_training};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
 /// Arguments of `swarmpilot train`.
@@ -113,45 +112,13 @@ fn build_config(a: &TrainArgs) -> Result<TrainConfig, CliError> {
         Some(p) => TrainConfig::load(p).map_err(CliError::Input)?,
         None => TrainConfig::default(),
     };
-    if let Some(v) = &a.scenario {
-        c.scenario = v.clone();
-    }
-    if let Some(v) = a.algo {
-        c.algo = v;
-    }
-    if let Some(v) = a.episodes {
-        c.episodes = v;
-    }
-    if let Some(v) = a.seed {
-        c.seed = v;
-    }
-    if let Some(v) = a.envs {
-        c.envs = v;
-    }
-    if let Some(v) = a.kernels {
-        c.kernels = v;
-    }
-    if let Some(v) = a.action_head {
-        c.action_head = v;
-    }
-    if let Some(v) = a.policy {
-        c.policy = v;
-    }
-    if let Some(v) = a.data_chunk_length {
-        c.data_chunk_length = v;
-    }
-    if let Some(v) = a.contrast_target {
-        c.contrast_target = v;
-    }
-    if let Some(v) = a.contrast_coef {
-        c.contrast_coef = v;
-    }
-    if let Some(v) = a.contrast_temperature {
-        c.contrast_temperature = v;
-    }
-    if let Some(v) = a.self_attention {
-        c.self_attention = v;
-    }
+    set_given!(c;
+        a.scenario => scenario, a.algo => algo, a.episodes => episodes, a.seed => seed,
+        a.envs => envs, a.kernels => kernels, a.action_head => action_head,
+        a.policy => policy, a.data_chunk_length => data_chunk_length,
+        a.contrast_target => contrast_target, a.contrast_coef => contrast_coef,
+        a.contrast_temperature => contrast_temperature, a.self_attention => self_attention,
+    );
     a.grouper.apply(&mut c);
     a.shape.apply(&mut c);
     c.features.llm_groups &= !a.no_llm_groups;
@@ -181,23 +148,11 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
     };
     let cfg = t.config().clone();
     let budget = cfg.episodes;
-    let bar = if a.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(cfg.episodes)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] episodes {pos}/{len} {msg}")
-            .expect("progress template")
-            .progress_chars("=> "),
-    );
+    let bar = super::episode_bar(cfg.episodes, a.quiet, "");
     bar.set_position(t.episodes().min(cfg.episodes));
     let quiet = a.quiet;
     run_training(t.as_mut(), &dir, |t, m| {
-        let mut msg = format!(
-            "it {} | {:.0} steps/s | coverage {:.3} | reward {:.1}",
-            m.iteration, m.steps_per_s, m.coverage, m.reward
-        );
+        let mut msg = m.progress_line();
         if t.config().grouper == GrouperKind::Llm {
             let g = &m.grouping;
             msg.push_str(&format!(
@@ -215,16 +170,14 @@ pub fn run(a: TrainArgs) -> Result<(), CliError> {
         }
     })?;
     bar.finish();
-    let all = read_metrics(&dir)?;
-    let png = dir.join("curves.png");
-    crate::plot::training_curves(&all, &cfg.label(), &png).map_err(CliError::Runtime)?;
+    let all = draw_curves(&dir, &cfg.label())?;
     eprintln!(
         "swarmpilot: {} iterations, {} episodes; wrote {}, {}, {}",
         t.iteration(),
         all.last().map(|m| m.episodes).unwrap_or(0),
         dir.join("metrics.jsonl").display(),
         ckpt.display(),
-        png.display()
+        dir.join("curves.png").display()
     );
     Ok(())
 }

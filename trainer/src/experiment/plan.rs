@@ -8,28 +8,41 @@ use crate::fsutil::write_atomic;
 use std::path::Path;
 use swarmpilot_sim::Scenario;
 
-/// What an experiment covers: the library form of `swarmpilot
-/// experiment`'s flags.
-#[derive(Clone, Debug, PartialEq)]
+/// What an experiment covers: `swarmpilot experiment`'s planning flags.
+#[derive(Clone, Debug, PartialEq, clap::Args)]
 pub struct PlanOptions {
-    /// Scenarios of the main study (names or files).
+    /// Scenarios, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "3x8,5x12,8x20")]
     pub scenarios: Vec<String>,
-    /// Algorithms of the main study.
+    /// Algorithms, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "mappo-llm,mappo,qmix,maddpg"
+    )]
     pub algos: Vec<Algo>,
-    /// Seeds per combination (0, 1, …; default: the budget's).
+    /// Seeds per combination (0, 1, …).
+    #[arg(long)]
     pub seeds: Option<u64>,
     /// Training episodes per run (default: the budget's).
+    #[arg(long)]
     pub episodes: Option<u64>,
     /// Evaluation episodes per policy (default: the budget's).
+    #[arg(long)]
     pub eval_episodes: Option<u64>,
     /// The budget preset.
+    #[arg(long, value_enum, default_value = "default")]
     pub budget: Budget,
-    /// Scenario of the MAPPO-LLM ablations ("none" or empty: none).
+    /// Scenario of the MAPPO-LLM ablations ("none" to skip them).
+    #[arg(long, default_value = "5x12")]
     pub ablations_on: String,
     /// Scenario whose policies are evaluated on the larger swarms ("none"
-    /// or empty: no transfer study).
+    /// to skip the transfer study).
+    #[arg(long, default_value = "5x12")]
     pub transfer_from: String,
-    /// Scenarios of the transfer study.
+    /// Scenarios of the transfer study, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "8x20,16x40")]
     pub transfer_to: Vec<String>,
 }
 

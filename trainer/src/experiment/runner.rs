@@ -8,10 +8,9 @@ use crate::error::{io_at as io, TrainError};
 use crate::evaluation::{eval_json, load_policy};
 use crate::export::{export, ExportOptions};
 use crate::fsutil::write_atomic;
-use crate::plot;
 use crate::progress::{Progress, Reporter};
 use crate::provenance::cpu_model;
-use crate::run_dir::{checkpoint_path, read_metrics, restart_run, resume_run, run_training};
+use crate::run_dir::{checkpoint_path, draw_curves, restart_run, resume_run, run_training};
 use serde_json::{json, Value};
 use std::io::Write;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -104,13 +103,10 @@ pub fn run_one(dir: &Path, progress: Reporter<'_>) -> Result<(), TrainError> {
     let (cfg, trained) = (t.config().clone(), t.scenario().clone());
     run_training(t.as_mut(), dir, |_, _| {})?;
     let train_s = t0.elapsed().as_secs_f64();
-    let metrics = read_metrics(dir)?;
-    plot::training_curves(
-        &metrics,
+    let metrics = draw_curves(
+        dir,
         &format!("{} {} seed {}", job.label, job.scenario, job.seed),
-        &dir.join("curves.png"),
-    )
-    .map_err(TrainError::Failed)?;
+    )?;
     let evals = job_evaluations(dir, &job)?;
     let (mut int8, mut exported) = (Value::Null, Value::Null);
     if job.export && cfg.algo != Algo::Qmix {

@@ -197,6 +197,29 @@ impl Arm {
     }
 }
 
+/// The planned run directories (`runs/ARM/seedK`) of the arms named in
+/// `only`, in plan order; all of them when `only` is empty. A name the
+/// spec has no arm for is an error.
+pub fn select_arms(
+    spec: &StudySpec,
+    dirs: Vec<String>,
+    only: &[String],
+) -> Result<Vec<String>, TrainError> {
+    if let Some(o) = only
+        .iter()
+        .find(|o| !spec.arm.iter().any(|x| &x.name == *o))
+    {
+        return Err(TrainError::Config(format!(
+            "--only {o}: the spec has no such arm"
+        )));
+    }
+    if only.is_empty() {
+        return Ok(dirs);
+    }
+    let chosen = |r: &String| only.iter().any(|o| r.starts_with(&format!("runs/{o}/")));
+    Ok(dirs.into_iter().filter(chosen).collect())
+}
+
 /// Plans the study into `dir`: `study.toml`, and per run its
 /// `scenario.toml`, `config.toml` (existing ones are kept) and `job.toml`.
 pub fn write_plan(dir: &Path, spec: &StudySpec) -> Result<Vec<String>, TrainError> {
