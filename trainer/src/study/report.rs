@@ -305,6 +305,127 @@ fn trained_scenario(root: &Path, spec: &StudySpec, name: &str) -> Result<Scenari
     Ok(Scenario::load(name)?)
 }
 
+/// One scenario's part of the report: the arms' table with the planners,
+/// where the delay goes, the learning curves and the diagnostics; with the
+/// sections a README may quote, and each arm's and planner's summary.
+fn scenario_section(
+    dir: &Path,
+    root: &Path,
+    spec: &StudySpec,
+    results: &[ArmResult],
+    sc_name: &str,
+    summary: &mut serde_json::Map<String, Value>,
+) -> Result<(String, Vec<(String, String)>), TrainError> {
+    let mut md = String::new();
+    let mut sections = Vec::new();
+    let sc = trained_scenario(root, spec, sc_name)?;
+    md.push_str(&format!("## {}\n\n", sc.name));
+    let table_at = md.len();
+    md.push_str(&table_head(
+        &["arm", "what it changes", "seeds"],
+        METRICS
+            .iter()
+            .map(|m| m.1.to_string())
+            .chain(["p (delay)".to_string()]),
+    ));
+    for (i, a) in spec
+        .arm
+        .iter()
+        .enumerate()
+        .filter(|(_, a)| a.scenario == sc_name)
+    {
+        let r = &results[i];
+        md.push_str(&format!("| {} | {} | {} |", a.name, a.note, r.seeds_done));
+        let mut row = serde_json::Map::new();
+        for m in METRICS {
+            let s = &r.metrics[m.0];
+            md.push_str(&format!(" {} |", fmt_ci(&s.ci(), s.values.len(), m.2)));
+            row.insert(
+                m.0.into(),
+                json!({"mean": s.ci().mean, "ci95": s.ci().ci95, "per_seed": s.values}),
+            );
+        }
+        let p = a
+            .compare_to
+            .as_ref()
+            .and_then(|c| spec.arm.iter().position(|x| &x.name == c))
+            .map(|j| {
+                welch_p(
+                    &r.metrics["mean_inspection_delay_s"].values,
+                    &results[j].metrics["mean_inspection_delay_s"].values,
+                )
+            });
+        match (&a.compare_to, p) {
+            (Some(c), Some(p)) => md.push_str(&format!(" {} vs {c} |\n", fmt_p(p))),
+            _ => md.push_str(" |\n"),
+        }
+        row.insert("seeds".into(), json!(r.seeds_done));
+        row.insert("p_delay".into(), json!(p.filter(|p| p.is_finite())));
+        row.insert("train_s".into(), json!(r.train_s));
+        summary.insert(a.name.clone(), Value::Object(row));
+    }
+    let mut refs = Vec::new();
+    let mut ref_evals = Vec::new();
+    for name in &spec.references {
+        let Ok(mut pol) = load_policy(name, &sc, spec.eval_seed) else {
+            continue;
+        };
+        let v = eval_json(&sc, pol.as_mut(), spec.eval_episodes, spec.eval_seed)?;
+        md.push_str(&format!("| *{name}* | planner | – |"));
+        for m in METRICS {
+            let x = v[m.0]["mean"].as_f64().unwrap_or(f64::NAN);
+            md.push_str(&format!(" {x:.*} |", m.2));
+        }
+        md.push_str(" |\n");
+        refs.push(Reference {
+            label: name.clone(),
+            value: v["mean_inspection_delay_s"]["mean"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
+        });
+        ref_evals.push((name.clone(), v.clone()));
+        summary.insert(format!("{}/{name}", sc.name), v);
+    }
+    md.push('\n');
+    let tag = sanitize(&sc.name);
+    sections.push((format!("arms-{tag}"), md[table_at..].to_string()));
+    let breakdown = delay_breakdown(spec, results, sc_name, &ref_evals);
+    md.push_str(&breakdown);
+    sections.push((format!("delay-{tag}"), breakdown));
+    let sets: Vec<RunSet> = spec
+        .arm
+        .iter()
+        .zip(results)
+        .filter(|(a, r)| a.scenario == sc_name && !r.curves.is_empty())
+        .map(|(a, r)| RunSet {
+            label: a.name.clone(),
+            runs: r.curves.clone(),
+        })
+        .collect();
+    if !sets.is_empty() {
+        for (metric, stem) in [(Metric::Delay, "delay"), (Metric::Reward, "return")] {
+            let fig = format!("curves-{}-{stem}.png", sanitize(&sc.name));
+            let style = Comparison {
+                title: format!("{} — {}", sc.name, metric.caption()),
+                x_axis: XAxis::Episodes,
+                band: Band::Ci95,
+                references: if metric == Metric::Delay {
+                    refs.clone()
+                } else {
+                    Vec::new()
+                },
+            };
+            plot::compare_with(&sets, metric, &style, &dir.join(&fig))
+                .map_err(TrainError::Failed)?;
+            md.push_str(&format!("![{} {stem}]({fig})\n\n", sc.name));
+        }
+        let diag = diagnostics(&sc.name, &sets, dir)?;
+        md.push_str(&diag);
+        sections.push((format!("diagnostics-{tag}"), diag));
+    }
+    Ok((md, sections))
+}
+
 /// Iterations at the end of a run its diagnostics are averaged over.
 pub const DIAGNOSTIC_TAIL: usize = 10;
 
@@ -354,111 +475,10 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
     // The sections a hand-written README may hold between markers.
     let mut sections: Vec<(String, String)> = Vec::new();
     for sc_name in &scenarios {
-        let sc = trained_scenario(runs.root(), &spec, sc_name)?;
-        md.push_str(&format!("## {}\n\n", sc.name));
-        let table_at = md.len();
-        md.push_str(&table_head(
-            &["arm", "what it changes", "seeds"],
-            METRICS
-                .iter()
-                .map(|m| m.1.to_string())
-                .chain(["p (delay)".to_string()]),
-        ));
-        for (i, a) in spec
-            .arm
-            .iter()
-            .enumerate()
-            .filter(|(_, a)| &a.scenario == sc_name)
-        {
-            let r = &results[i];
-            md.push_str(&format!("| {} | {} | {} |", a.name, a.note, r.seeds_done));
-            let mut row = serde_json::Map::new();
-            for m in METRICS {
-                let s = &r.metrics[m.0];
-                md.push_str(&format!(" {} |", fmt_ci(&s.ci(), s.values.len(), m.2)));
-                row.insert(
-                    m.0.into(),
-                    json!({"mean": s.ci().mean, "ci95": s.ci().ci95, "per_seed": s.values}),
-                );
-            }
-            let p = a
-                .compare_to
-                .as_ref()
-                .and_then(|c| spec.arm.iter().position(|x| &x.name == c))
-                .map(|j| {
-                    welch_p(
-                        &r.metrics["mean_inspection_delay_s"].values,
-                        &results[j].metrics["mean_inspection_delay_s"].values,
-                    )
-                });
-            match (&a.compare_to, p) {
-                (Some(c), Some(p)) => md.push_str(&format!(" {} vs {c} |\n", fmt_p(p))),
-                _ => md.push_str(" |\n"),
-            }
-            row.insert("seeds".into(), json!(r.seeds_done));
-            row.insert("p_delay".into(), json!(p.filter(|p| p.is_finite())));
-            row.insert("train_s".into(), json!(r.train_s));
-            summary.insert(a.name.clone(), Value::Object(row));
-        }
-        let mut refs = Vec::new();
-        let mut ref_evals = Vec::new();
-        for name in &spec.references {
-            let Ok(mut pol) = load_policy(name, &sc, spec.eval_seed) else {
-                continue;
-            };
-            let v = eval_json(&sc, pol.as_mut(), spec.eval_episodes, spec.eval_seed)?;
-            md.push_str(&format!("| *{name}* | planner | – |"));
-            for m in METRICS {
-                let x = v[m.0]["mean"].as_f64().unwrap_or(f64::NAN);
-                md.push_str(&format!(" {x:.*} |", m.2));
-            }
-            md.push_str(" |\n");
-            refs.push(Reference {
-                label: name.clone(),
-                value: v["mean_inspection_delay_s"]["mean"]
-                    .as_f64()
-                    .unwrap_or(f64::NAN),
-            });
-            ref_evals.push((name.clone(), v.clone()));
-            summary.insert(format!("{}/{name}", sc.name), v);
-        }
-        md.push('\n');
-        let tag = sanitize(&sc.name);
-        sections.push((format!("arms-{tag}"), md[table_at..].to_string()));
-        let breakdown = delay_breakdown(&spec, &results, sc_name, &ref_evals);
-        md.push_str(&breakdown);
-        sections.push((format!("delay-{tag}"), breakdown));
-        let sets: Vec<RunSet> = spec
-            .arm
-            .iter()
-            .zip(&results)
-            .filter(|(a, r)| &a.scenario == sc_name && !r.curves.is_empty())
-            .map(|(a, r)| RunSet {
-                label: a.name.clone(),
-                runs: r.curves.clone(),
-            })
-            .collect();
-        if !sets.is_empty() {
-            for (metric, stem) in [(Metric::Delay, "delay"), (Metric::Reward, "return")] {
-                let fig = format!("curves-{}-{stem}.png", sanitize(&sc.name));
-                let style = Comparison {
-                    title: format!("{} — {}", sc.name, metric.caption()),
-                    x_axis: XAxis::Episodes,
-                    band: Band::Ci95,
-                    references: if metric == Metric::Delay {
-                        refs.clone()
-                    } else {
-                        Vec::new()
-                    },
-                };
-                plot::compare_with(&sets, metric, &style, &dir.join(&fig))
-                    .map_err(TrainError::Failed)?;
-                md.push_str(&format!("![{} {stem}]({fig})\n\n", sc.name));
-            }
-            let diag = diagnostics(&sc.name, &sets, dir)?;
-            md.push_str(&diag);
-            sections.push((format!("diagnostics-{tag}"), diag));
-        }
+        let (text, quoted) =
+            scenario_section(dir, runs.root(), &spec, &results, sc_name, &mut summary)?;
+        md.push_str(&text);
+        sections.extend(quoted);
     }
     md.push_str(
         "Each run's directory holds its `config.toml` (every hyperparameter), `scenario.toml`, \
