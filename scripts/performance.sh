@@ -1,9 +1,17 @@
 #!/usr/bin/env bash
-# The CLI's speed figures, measured and kept raw: `swarmpilot bench` env,
-# update and train on fixed settings, each report one JSON line with the
-# binary's commit, the machine and the time, appended to OUT.jsonl; then a
-# markdown table of what OUT.jsonl holds, on stdout (results/performance.md
-# quotes it). Run it on an idle machine: the figures are wall-clock.
+# The speed and memory figures, measured and kept raw: each report is one
+# JSON line with the commit, the machine and the time, appended to OUT.jsonl.
+# - `swarmpilot bench` env, update and train on fixed settings;
+# - the batched env stepped from Python (python/bench/batched_env.py, in a
+#   venv of its own with the package built from this checkout);
+# - the actor on the host (criterion: `cargo bench -p swarmpilot-runtime
+#   --features alloc --bench actor`, each bench's median);
+# - the actor on a Cortex-M4 under QEMU (scripts/embedded-bench.sh: exact
+#   instruction counts, stack, flash; skipped with a note without
+#   qemu-system-arm).
+# Then a markdown table of what OUT.jsonl holds, on stdout
+# (results/performance.md quotes it). Run it on an idle machine: all but
+# the Cortex-M4's figures are wall-clock.
 #
 # Usage: scripts/performance.sh OUT.jsonl
 # Builds the release binary of this checkout first (the full release
@@ -12,26 +20,27 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:?usage: scripts/performance.sh OUT.jsonl}
 bin=target/release/swarmpilot
-cargo build --release -q -p swarmpilot-trainer --bin swarmpilot
 command -v python3 >/dev/null || { echo "scripts/performance.sh needs python3" >&2; exit 2; }
+cargo build --release -q -p swarmpilot-trainer --bin swarmpilot
 commit=$(git rev-parse HEAD)
 dirty=$([ -z "$(git status --porcelain --untracked-files=no)" ] && echo false || echo true)
 cpu=$(lscpu 2>/dev/null | sed -n 's/^Model name: *//p' | head -1)
 threads=$(nproc)
 
-measure() { # the bench's arguments
-  local report
-  report=$("$bin" bench "$@")
-  python3 - "$commit" "$dirty" "$cpu" "$threads" "$report" "$@" >>"$out" <<'EOF'
+record() { # COMMAND REPORT_JSON: one line of OUT.jsonl
+  python3 - "$commit" "$dirty" "$cpu" "$threads" "$1" "$2" >>"$out" <<'EOF'
 import json, sys, datetime
-commit, dirty, cpu, threads, report, *args = sys.argv[1:]
+commit, dirty, cpu, threads, command, report = sys.argv[1:]
 print(json.dumps({
     "commit": commit, "dirty": dirty == "true", "cpu": cpu, "cpu_threads": int(threads),
     "utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-    "command": "swarmpilot bench " + " ".join(args), "report": json.loads(report),
+    "command": command, "report": json.loads(report),
 }))
 EOF
-  echo "measured: swarmpilot bench $*" >&2
+  echo "measured: $1" >&2
+}
+measure() { # the bench's arguments
+  record "swarmpilot bench $*" "$("$bin" bench "$@")"
 }
 
 for sc in 5x12 8x20; do
@@ -46,6 +55,39 @@ for algo in mappo mappo-llm; do
   measure train --scenario 5x12 --algo "$algo" --episodes 1600 --seed 0
 done
 
+# The env from Python.
+pyenv=target/pyenv-perf
+if ! "$pyenv/bin/python" -c "import swarmpilot, numpy" >/dev/null 2>&1; then
+  rm -rf "$pyenv"
+  python3 -m venv "$pyenv"
+  "$pyenv/bin/pip" install --quiet --disable-pip-version-check ./python
+fi
+for sc in 5x12 8x20; do
+  record "python python/bench/batched_env.py 1024 1000 $sc 1 --json" \
+    "$("$pyenv/bin/python" python/bench/batched_env.py 1024 1000 "$sc" 1 --json)"
+done
+
+# The actor on the host: criterion's median of each bench.
+cargo bench -q -p swarmpilot-runtime --features alloc --bench actor -- --noplot >/dev/null
+criterion() { # ESTIMATES_JSON NAME UAVS
+  python3 -c "import json, sys; e = json.load(open(sys.argv[1])); print(json.dumps({'bench': 'criterion', 'name': sys.argv[2], 'uavs': int(sys.argv[3]), 'median_ns': e['median']['point_estimate']}))" "$@"
+}
+for b in int8_policy_act_64_uavs f32_reference_forward_64_uavs int8_recurrent_step_64_uavs; do
+  record "cargo bench -p swarmpilot-runtime --features alloc --bench actor -- $b" \
+    "$(criterion "target/criterion/actor/$b/new/estimates.json" "$b" 64)"
+done
+record "cargo bench -p swarmpilot-runtime --features alloc --bench actor -- policy_from_bytes" \
+  "$(criterion target/criterion/policy_from_bytes/new/estimates.json policy_from_bytes 1)"
+
+# The actor on a Cortex-M4 (exact counts, so an idle machine is not needed).
+if command -v qemu-system-arm >/dev/null 2>&1; then
+  m4=$(scripts/embedded-bench.sh)
+  record "scripts/embedded-bench.sh" \
+    "$(python3 -c "import json, sys; r = json.loads(sys.argv[1]); r['bench'] = 'cortex-m4'; print(json.dumps(r))" "$m4")"
+else
+  echo "scripts/performance.sh: no qemu-system-arm, so no Cortex-M4 figures" >&2
+fi
+
 python3 - "$out" <<'EOF'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
@@ -53,12 +95,24 @@ print("| measured (UTC) | commit | command | figure |")
 print("|---|---|---|---|")
 for r in rows:
     b = r["report"]
-    if b["bench"] == "env":
+    kind = b.get("bench")
+    if kind == "env":
         fig = f"{b['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s ({b['env_steps_per_s'] / 1e3:.0f} k env-steps/s)"
-    elif b["bench"] == "update":
+    elif kind == "update":
         fig = f"{b['us_per_sample']:.2f} µs per agent sample (best {b['best_us_per_sample']:.2f})"
-    elif b["bench"] == "train":
+    elif kind == "train":
         fig = f"{b['wall_s']:.2f} s wall (rollout {b['rollout_s']:.2f} s, update {b['update_s']:.2f} s), {b['iterations']} iterations"
+    elif kind == "python":
+        fig = f"{b['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s from Python ({b['env_steps_per_s'] / 1e3:.0f} k env-steps/s)"
+    elif kind == "criterion" and b["uavs"] > 1:
+        fig = f"{b['median_ns'] / 1e3 / b['uavs']:.2f} µs per UAV ({b['median_ns'] / 1e3:.1f} µs for {b['uavs']}, median)"
+    elif kind == "criterion":
+        fig = f"{b['median_ns'] / 1e3:.2f} µs (median)"
+    elif kind == "cortex-m4":
+        fig = (f"{b['instructions_per_inference']} instructions per inference, {b['instructions_per_mac']} per MAC "
+               f"(every neighbour present: {b['worst_instructions_per_inference']}, {b['worst_instructions_per_mac']}); "
+               f"recurrent step {b['recurrent_instructions_per_step']}, {b['recurrent_instructions_per_mac']} per MAC; "
+               f"stack {b['stack_bytes']} B, flash {b['flash_bytes']} B, static RAM {b['ram_bytes']} B")
     else:
         fig = json.dumps(b)
     dirty = " (dirty)" if r["dirty"] else ""

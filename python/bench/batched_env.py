@@ -1,13 +1,14 @@
 """Throughput of swarmpilot's batched env stepped from Python, random actions.
 
-Usage: python batched_env.py NUM_ENVS N_STEPS [SCENARIO] [THREADS]
+Usage: python batched_env.py NUM_ENVS N_STEPS [SCENARIO] [THREADS] [--json]
 
 The loop of the usual VMAS benchmark (``vmas.make_env(...)`` then
 ``env.step(env.get_random_actions())`` N_STEPS times): actions are drawn with NumPy
 inside the timed loop, every env auto-resets when its episode ends, and every step
 returns all observations, rewards and flags as NumPy arrays. Prints env-steps/s,
-agent-steps/s and both per CPU second.
+agent-steps/s and both per CPU second (with ``--json``, as one JSON object).
 """
+import json
 import sys
 import time
 
@@ -15,6 +16,8 @@ import numpy as np
 
 import swarmpilot
 
+as_json = "--json" in sys.argv[1:]
+sys.argv = [a for a in sys.argv if a != "--json"]
 num_envs = int(sys.argv[1])
 n_steps = int(sys.argv[2])
 scenario = sys.argv[3] if len(sys.argv) > 3 else "5x12"
@@ -42,6 +45,14 @@ for _ in range(n_steps):
 dt = time.perf_counter() - t0
 cpu = time.process_time() - c0
 sps = num_envs * n_steps / dt
+if as_json:
+    report = {
+        "bench": "python", "scenario": scenario, "n_agents": n_agents, "num_envs": num_envs,
+        "steps": n_steps, "threads": threads, "wall_s": dt, "cpu_s": cpu,
+        "env_steps_per_s": sps, "agent_steps_per_s": sps * n_agents, "obs_dim": int(obs.shape[-1]),
+    }
+    print(json.dumps(report))
+    sys.exit(0)
 print(
     f"swarmpilot {scenario} n_agents={n_agents} num_envs={num_envs} steps={n_steps} "
     f"threads={threads} wall={dt:.3f}s env_steps/s={sps:,.0f} "
