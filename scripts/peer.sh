@@ -10,7 +10,7 @@
 # Resumable: a run with its result is skipped. Settings (environment):
 #   SWP_PEER_SCENARIOS  scenarios           (default "3x8 5x12")
 #   SWP_PEER_SEEDS      seeds               (default "0 1 2 3 4")
-#   SWP_PEER_EPISODES   our training budget (default 8000 episodes, the study's)
+#   SWP_PEER_EPISODES   our training budget (default 40000 episodes, `swarmpilot train`'s)
 #   SWP_PEER_JOBS       runs side by side   (default 2, each one thread)
 #   SWP_PEER_PYTHON     a python with torch and the swarmpilot package; default: a
 #                       venv in target/pyenv-peer, made here (torch is ~5 GB)
@@ -20,7 +20,7 @@ cd "$(dirname "$0")/.."
 out=${1:-runs/peer}
 scenarios=${SWP_PEER_SCENARIOS:-"3x8 5x12"}
 seeds=${SWP_PEER_SEEDS:-"0 1 2 3 4"}
-episodes=${SWP_PEER_EPISODES:-8000}
+episodes=${SWP_PEER_EPISODES:-40000}
 jobs=${SWP_PEER_JOBS:-2}
 
 py=${SWP_PEER_PYTHON:-}

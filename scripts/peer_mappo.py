@@ -34,6 +34,8 @@ import argparse
 import dataclasses
 import json
 import os
+import platform
+import subprocess
 import time
 from dataclasses import dataclass
 
@@ -308,8 +310,15 @@ def main(args: Args):
         log.flush()
     log.close()
     torch.save(agent.state_dict(), os.path.join(args.out, "actor.pt"))
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
     result = {
         "trainer": "scripts/peer_mappo.py",
+        "commit": commit,
+        "versions": {"python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
+        "cpu": platform.processor() or platform.machine(),
         "args": dataclasses.asdict(args),
         "train": {"iterations": iteration, "episodes": episodes, "env_steps": env_steps, "wall_s": time.perf_counter() - t0},
         "eval_seed": args.eval_seed,

@@ -1,7 +1,14 @@
-"""The peer cross-check's report: results/peer/README.md's tables and figures from
-the runs scripts/peer.sh made.
+"""The peer cross-check's report: results/peer/'s tables and figures from the runs
+scripts/peer.sh made.
 
-Usage: python scripts/peer_report.py RUNS_DIR OUT_DIR   (needs matplotlib)
+Usage: python scripts/peer_report.py RUNS OUT_DIR   (needs numpy and matplotlib)
+         RUNS is peer.sh's directory or a runs.tar.gz this script wrote: from a
+         directory it also publishes OUT_DIR/runs.tar.gz, every file the report
+         reads (each run's metrics.jsonl and evaluation, the planners'), so
+         `peer_report.py OUT_DIR/runs.tar.gz OUT_DIR` rebuilds it
+       python scripts/peer_report.py --check OUT_DIR   (needs numpy only)
+         rebuilds OUT_DIR/tables.md and summary.json from OUT_DIR/runs.tar.gz
+         and fails on any difference
        python scripts/peer_report.py --levels STUDY_DIR SCENARIO
          (a `swarmpilot study` directory, its runs/ or its published runs.tar.gz:
          each arm's env steps to the same levels, from its runs' metrics.jsonl
@@ -10,17 +17,17 @@ Usage: python scripts/peer_report.py RUNS_DIR OUT_DIR   (needs matplotlib)
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
 import math
 import os
 import platform
 import sys
+import tarfile
+import tempfile
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
 METRICS = [
     ("coverage_rate", "coverage", 3),
@@ -120,35 +127,83 @@ def samples_to_reach(metrics, level, window=5):
     return None
 
 
+class Runs:
+    """peer.sh's run directory, or the archive of what the report read from one.
+    Every file read is remembered (`read`), so it can be published."""
+
+    def __init__(self, path):
+        self.files = {}
+        if os.path.isdir(path):
+            self.root = path
+        else:
+            self.root = None
+            with tarfile.open(path, "r:gz") as t:
+                for m in t.getmembers():
+                    if m.isfile():
+                        self.files[m.name] = t.extractfile(m).read()
+        self.read = {}
+
+    def text(self, rel):
+        """The file's text, or None when it is absent."""
+        if self.root is None:
+            data = self.files.get(rel)
+        else:
+            p = os.path.join(self.root, rel)
+            data = open(p, "rb").read() if os.path.isfile(p) else None
+        if data is not None:
+            self.read[rel] = data
+        return None if data is None else data.decode()
+
+    def seeds(self, rel):
+        """The seedK directories under rel."""
+        if self.root is None:
+            names = {n[len(rel) + 1 :].split("/")[0] for n in self.files if n.startswith(rel + "/")}
+        else:
+            d = os.path.join(self.root, rel)
+            names = {x for x in os.listdir(d) if os.path.isdir(os.path.join(d, x))} if os.path.isdir(d) else set()
+        return sorted(x for x in names if x.startswith("seed"))
+
+    def publish(self, path):
+        """Writes every file read as a reproducible archive (sorted, no times)."""
+        raw = io.BytesIO()
+        with tarfile.open(fileobj=raw, mode="w", format=tarfile.PAX_FORMAT) as t:
+            for name in sorted(self.read):
+                info = tarfile.TarInfo(name)
+                info.size, info.mtime, info.mode = len(self.read[name]), 0, 0o644
+                t.addfile(info, io.BytesIO(self.read[name]))
+        with open(path + ".tmp", "wb") as f:
+            with gzip.GzipFile(fileobj=f, mode="wb", mtime=0, filename="") as g:
+                g.write(raw.getvalue())
+        os.replace(path + ".tmp", path)
+
+
+def parse_jsonl(text):
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
 def load(runs, sc):
     out = {}
     for who in ("ours", "peer"):
-        d = os.path.join(runs, who, sc)
-        seeds = sorted(x for x in os.listdir(d) if x.startswith("seed") and os.path.isdir(os.path.join(d, x))) if os.path.isdir(d) else []
         rs = []
-        for s in seeds:
-            rd = os.path.join(d, s)
-            if who == "ours":
-                ev_path = os.path.join(rd, "eval.json")
-                if not os.path.exists(ev_path):
-                    continue
-                ev = json.load(open(ev_path))
-                ev = {k: ev[k]["mean"] for k, _, _ in METRICS}
-                metrics = read_jsonl(os.path.join(rd, "metrics.jsonl"))
-            else:
-                rp = os.path.join(rd, "result.json")
-                if not os.path.exists(rp):
-                    continue
-                r = json.load(open(rp))
-                ev = {k: r["eval"][k]["mean"] for k, _, _ in METRICS}
-                metrics = read_jsonl(os.path.join(rd, "metrics.jsonl"))
+        for s in runs.seeds(f"{who}/{sc}"):
+            rd = f"{who}/{sc}/{s}"
+            ev_text = runs.text(f"{rd}/eval.json" if who == "ours" else f"{rd}/result.json")
+            if ev_text is None:
+                continue
+            ev = json.loads(ev_text)
+            ev = ev if who == "ours" else ev["eval"]
+            ev = {k: ev[k]["mean"] for k, _, _ in METRICS}
+            metrics = parse_jsonl(runs.text(f"{rd}/metrics.jsonl"))
+            # Published with the rest: what trained it (binary, config, times).
+            for f in ("provenance.json", "config.toml", "scenario.toml"):
+                runs.text(f"{rd}/{f}")
             rs.append({"seed": s, "eval": ev, "metrics": metrics})
         out[who] = rs
     refs = {}
     for p in ("random", "greedy", "local-greedy"):
-        f = os.path.join(runs, "ref", f"{sc}-{p}.json")
-        if os.path.exists(f):
-            v = json.load(open(f))
+        v = runs.text(f"ref/{sc}-{p}.json")
+        if v is not None:
+            v = json.loads(v)
             refs[p] = {k: v[k]["mean"] for k, _, _ in METRICS}
     return out, refs
 
@@ -170,10 +225,21 @@ def curve(ax, runs, key, label, colour):
         ax.fill_between(grid, m - ci, m + ci, color=colour, alpha=0.2)
 
 
-def main(runs, out_dir):
+def main(runs_path, out_dir, figures=True):
     os.makedirs(out_dir, exist_ok=True)
+    runs = Runs(runs_path)
+    if figures:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
     md = []
     summary = {}
+    # The machine the runs trained on, kept in the archive.
+    host = runs.text("host.txt")
+    if host is None:
+        host = platform.processor() or platform.machine()
+        runs.read["host.txt"] = host.encode()
     for sc in ("3x8", "5x12"):
         data, refs = load(runs, sc)
         if not data["ours"] and not data["peer"]:
@@ -223,6 +289,10 @@ def main(runs, out_dir):
                         cells.append(f"{fmt(m, ci, n, 0)} ({n}/{len(rs)})")
                 md.append(f"| {name} | " + " | ".join(cells) + " |")
             md.append("")
+        png = f"curves-{sc}.png"
+        md.append(f"![{sc} learning curves]({png})\n")
+        if not figures:
+            continue
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for ax, (key, title) in zip(axes, (("delay", "inspection delay (s)"), ("reward", "return"))):
             curve(ax, data["ours"], key, "swarmpilot MAPPO", "tab:blue")
@@ -235,16 +305,30 @@ def main(runs, out_dir):
             ax.set_title(f"{sc}: training episodes' {title}")
             ax.legend(fontsize=8)
         fig.tight_layout()
-        png = f"curves-{sc}.png"
         fig.savefig(os.path.join(out_dir, png), dpi=90)
         plt.close(fig)
-        md.append(f"![{sc} learning curves]({png})\n")
-    with open(os.path.join(out_dir, "tables.md.tmp"), "w") as f:
-        f.write("\n".join(md) + "\n")
-    os.replace(os.path.join(out_dir, "tables.md.tmp"), os.path.join(out_dir, "tables.md"))
-    with open(os.path.join(out_dir, "summary.json"), "w") as f:
-        json.dump({"host": platform.processor() or platform.machine(), **summary}, f, indent=1)
+    write(os.path.join(out_dir, "tables.md"), "\n".join(md) + "\n")
+    write(os.path.join(out_dir, "summary.json"), json.dumps({"host": host, **summary}, indent=1))
+    if runs.root is not None:
+        runs.publish(os.path.join(out_dir, "runs.tar.gz"))
     print("\n".join(md))
+
+
+def write(path, text):
+    with open(path + ".tmp", "w") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)
+
+
+def check(out_dir):
+    """Rebuilds the tables and summary from out_dir's archive; 1 on a difference."""
+    with tempfile.TemporaryDirectory() as tmp:
+        main(os.path.join(out_dir, "runs.tar.gz"), tmp, figures=False)
+        bad = [f for f in ("tables.md", "summary.json")
+               if open(os.path.join(tmp, f)).read() != open(os.path.join(out_dir, f)).read()]
+    for f in bad:
+        print(f"{out_dir}/{f} does not rebuild from its runs.tar.gz", file=sys.stderr)
+    return 1 if bad else 0
 
 
 def levels(study, sc):
@@ -293,5 +377,7 @@ def levels(study, sc):
 if __name__ == "__main__":
     if sys.argv[1] == "--levels":
         levels(sys.argv[2], sys.argv[3])
+    elif sys.argv[1] == "--check":
+        sys.exit(check(sys.argv[2]))
     else:
         main(sys.argv[1], sys.argv[2])

@@ -200,46 +200,50 @@ fn bad_input_is_a_clear_error() {
 /// nothing else, collected, and its `report.md`, every figure and the
 /// README's marked tables (`<!-- collect:NAME -->`) come out as committed.
 #[test]
-fn the_published_evaluation_rebuilds_its_report_and_readme_tables() {
+fn the_published_evaluations_rebuild_their_reports_and_readme_tables() {
     let results = swarmpilot_e2e::workspace_root().join("results");
-    let dir = temp_dir("published-experiment");
+    // Today's evaluation at the root, the 8 000-episode one beside it.
+    for (k, published) in [results.clone(), results.join("headline-8k")]
+        .iter()
+        .enumerate()
+    {
+        rebuilds(published, &format!("published-experiment-{k}"));
+    }
+}
+
+/// Collects a copy of the published evaluation in `published` from its
+/// archive alone and compares the report, the README and every figure.
+fn rebuilds(published: &Path, tag: &str) {
+    let name = published.display().to_string();
+    let dir = temp_dir(tag);
     for f in ["experiment.toml", "runs.tar.gz", "README.md"] {
-        std::fs::copy(results.join(f), dir.join(f)).unwrap();
+        std::fs::copy(published.join(f), dir.join(f)).unwrap_or_else(|e| panic!("{name}/{f}: {e}"));
     }
     ok(&["experiment", "--collect", dir.to_str().unwrap()]);
     for f in ["report.md", "README.md"] {
-        let want = std::fs::read_to_string(results.join(f)).unwrap();
+        let want = std::fs::read_to_string(published.join(f)).unwrap();
         let got = std::fs::read_to_string(dir.join(f)).unwrap();
-        assert!(
-            got == want,
-            "results/{f} does not rebuild from results/runs.tar.gz"
-        );
+        assert!(got == want, "{name}/{f} does not rebuild from its runs.tar.gz");
     }
     // Every figure too, byte for byte (the episodes fly the runs' blobs).
     let mut figures = 0;
-    for e in std::fs::read_dir(results.join("figures")).unwrap() {
-        let name = e.unwrap().file_name();
-        let want = std::fs::read(results.join("figures").join(&name)).unwrap();
-        let got = std::fs::read(dir.join("figures").join(&name)).unwrap_or_default();
+    for e in std::fs::read_dir(published.join("figures")).unwrap() {
+        let file = e.unwrap().file_name();
+        let want = std::fs::read(published.join("figures").join(&file)).unwrap();
+        let got = std::fs::read(dir.join("figures").join(&file)).unwrap_or_default();
         assert!(
             got == want,
-            "results/figures/{} does not rebuild from results/runs.tar.gz",
-            name.to_string_lossy()
+            "{name}/figures/{} does not rebuild from its runs.tar.gz",
+            file.to_string_lossy()
         );
         figures += 1;
     }
-    assert!(figures >= 10, "results/figures holds {figures} figures");
+    assert!(figures >= 10, "{name}/figures holds {figures} figures");
     let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
-    for name in [
-        "final-policies",
-        "table-ii",
-        "ablations",
-        "int8",
-        "transfer",
-    ] {
+    for table in ["final-policies", "table-ii", "ablations", "int8", "transfer"] {
         assert!(
-            readme.contains(&format!("<!-- collect:{name} -->")),
-            "results/README.md has no {name} table from the data"
+            readme.contains(&format!("<!-- collect:{table} -->")),
+            "{name}/README.md has no {table} table from the data"
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
