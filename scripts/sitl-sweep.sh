@@ -83,19 +83,10 @@ with open(os.path.join(out, "missions.jsonl"), "w") as f:
     for r in rows:
         f.write(json.dumps(r) + "\n")
 rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+sys.path.insert(0, "scripts")
+from safety_tables import sitl_table  # the README's table, checked by scripts/test.sh
 lines = [f"Commit {rev}, blob {blob} (crc32 {crc:08x}), speedup 10; per scenario and filter, summed over seeds and both autopilots.", "",
-         "| scenario | filter | fence | missions | completed | collisions | zone entries | fence breaches | coverage | delay (s) |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
-for sc in sorted({r.get("scenario") for r in rows if "scenario" in r}, key=lambda s: int(s.split("x")[0])):
-    for on, fence in ((True, True), (False, True), (False, False)):
-        g = [r for r in rows if r.get("scenario") == sc and r["safety_filter"] == on and r["fence"] == fence]
-        if not g:
-            continue
-        m = lambda k: sum(r["truth"][k] for r in g)
-        mean = lambda k: sum(r["truth"][k] for r in g) / len(g)
-        lines.append(f"| {sc} | {'on' if on else 'off'} | {'on' if fence else 'off'} | {len(g)} | {sum(r['outcome'] == 'completed' for r in g)} | "
-                     f"{m('collisions')} | {m('zone_blocks')} | {m('fence_breaches')} | "
-                     f"{mean('coverage_rate'):.3f} | {mean('mean_inspection_delay_s'):.2f} |")
+         sitl_table(rows).rstrip()]
 open(os.path.join(out, "README-table.md"), "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))
 EOF
