@@ -7,8 +7,8 @@ Usage: python scripts/peer_report.py RUNS OUT_DIR   (needs numpy and matplotlib)
          reads (each run's metrics.jsonl and evaluation, the planners'), so
          `peer_report.py OUT_DIR/runs.tar.gz OUT_DIR` rebuilds it
        python scripts/peer_report.py --check OUT_DIR   (needs numpy only)
-         rebuilds OUT_DIR/tables.md and summary.json from OUT_DIR/runs.tar.gz
-         and fails on any difference
+         rebuilds OUT_DIR/tables.md, summary.json and README.md's peer-tables
+         block from OUT_DIR/runs.tar.gz and fails on any difference
        python scripts/peer_report.py --levels STUDY_DIR SCENARIO
          (a `swarmpilot study` directory, its runs/ or its published runs.tar.gz:
          each arm's env steps to the same levels, from its runs' metrics.jsonl
@@ -225,7 +225,18 @@ def curve(ax, runs, key, label, colour):
         ax.fill_between(grid, m - ci, m + ci, color=colour, alpha=0.2)
 
 
-def main(runs_path, out_dir, figures=True):
+def cpu_model():
+    """The CPU's model name (Linux), else what platform says."""
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def main(runs_path, out_dir, figures=True, echo=True):
     os.makedirs(out_dir, exist_ok=True)
     runs = Runs(runs_path)
     if figures:
@@ -238,7 +249,7 @@ def main(runs_path, out_dir, figures=True):
     # The machine the runs trained on, kept in the archive.
     host = runs.text("host.txt")
     if host is None:
-        host = platform.processor() or platform.machine()
+        host = cpu_model()
         runs.read["host.txt"] = host.encode()
     for sc in ("3x8", "5x12"):
         data, refs = load(runs, sc)
@@ -308,10 +319,26 @@ def main(runs_path, out_dir, figures=True):
         fig.savefig(os.path.join(out_dir, png), dpi=90)
         plt.close(fig)
     write(os.path.join(out_dir, "tables.md"), "\n".join(md) + "\n")
+    fill_readme(os.path.join(out_dir, "README.md"), "\n".join(md) + "\n")
     write(os.path.join(out_dir, "summary.json"), json.dumps({"host": host, **summary}, indent=1))
     if runs.root is not None:
         runs.publish(os.path.join(out_dir, "runs.tar.gz"))
-    print("\n".join(md))
+    if echo:
+        print("\n".join(md))
+
+
+MARK = ("<!-- collect:peer-tables -->\n", "<!-- /collect:peer-tables -->")
+
+
+def fill_readme(path, tables):
+    """Copies the tables into the README between its peer-tables markers."""
+    if not os.path.isfile(path):
+        return
+    text = open(path).read()
+    i, j = text.find(MARK[0]), text.find(MARK[1])
+    if i < 0 or j < i:
+        return
+    write(path, text[: i + len(MARK[0])] + tables + text[j:])
 
 
 def write(path, text):
@@ -323,11 +350,15 @@ def write(path, text):
 def check(out_dir):
     """Rebuilds the tables and summary from out_dir's archive; 1 on a difference."""
     with tempfile.TemporaryDirectory() as tmp:
-        main(os.path.join(out_dir, "runs.tar.gz"), tmp, figures=False)
-        bad = [f for f in ("tables.md", "summary.json")
+        with open(os.path.join(out_dir, "README.md")) as src, open(os.path.join(tmp, "README.md"), "w") as dst:
+            dst.write(src.read())
+        main(os.path.join(out_dir, "runs.tar.gz"), tmp, figures=False, echo=False)
+        bad = [f for f in ("tables.md", "summary.json", "README.md")
                if open(os.path.join(tmp, f)).read() != open(os.path.join(out_dir, f)).read()]
     for f in bad:
         print(f"{out_dir}/{f} does not rebuild from its runs.tar.gz", file=sys.stderr)
+    if not bad:
+        print(f"{out_dir}: tables.md, summary.json and the README's tables rebuild from runs.tar.gz")
     return 1 if bad else 0
 
 
