@@ -223,7 +223,10 @@ fn rebuilds(published: &Path, tag: &str) {
     for f in ["report.md", "README.md"] {
         let want = std::fs::read_to_string(published.join(f)).unwrap();
         let got = std::fs::read_to_string(dir.join(f)).unwrap();
-        assert!(got == want, "{name}/{f} does not rebuild from its runs.tar.gz");
+        assert!(
+            got == want,
+            "{name}/{f} does not rebuild from its runs.tar.gz"
+        );
     }
     // Every figure too, byte for byte (the episodes fly the runs' blobs).
     let mut figures = 0;
@@ -240,7 +243,12 @@ fn rebuilds(published: &Path, tag: &str) {
     }
     assert!(figures >= 10, "{name}/figures holds {figures} figures");
     let readme = std::fs::read_to_string(dir.join("README.md")).unwrap();
-    for table in ["final-policies", "table-ii", "ablations", "int8", "transfer"] {
+    let plan = std::fs::read_to_string(dir.join("experiment.toml")).unwrap();
+    let mut tables = vec!["final-policies", "table-ii", "int8", "transfer"];
+    if !plan.contains("ablations_on = \"\"") {
+        tables.push("ablations");
+    }
+    for table in tables {
         assert!(
             readme.contains(&format!("<!-- collect:{table} -->")),
             "{name}/README.md has no {table} table from the data"
