@@ -3,6 +3,9 @@
 //! bullet links to (its `README.md` or `report.md`, whose tables the
 //! collectors write from the runs and `tests/tests/study.rs` and
 //! `tests/tests/experiment.rs` rebuild), or in the linked file itself.
+//! Likewise each published evaluation's "What came out": every figure it
+//! quotes is in its own `report.md` (whose "Tests behind the text" holds
+//! the p-values) or in a folder the section links to.
 
 use std::path::Path;
 use swarmpilot_e2e::workspace_root;
@@ -96,6 +99,105 @@ fn the_readmes_results_are_quoted_from_the_results_folders() {
     assert!(checked >= 40, "only {checked} figures checked");
 }
 
+/// The p-values `text` quotes: the figure after `p = `, `p ≤ `, `p ≥ `,
+/// `p < ` or `p ` (`p = 0.66`, `(p 0.029)`).
+fn p_values(text: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for (i, _) in text.match_indices('p') {
+        if i > 0
+            && text[..i]
+                .chars()
+                .next_back()
+                .is_some_and(char::is_alphanumeric)
+        {
+            continue;
+        }
+        let rest = &text[i + 1..];
+        let rest = ["  = ", " = ", " ≤ ", " ≥ ", " < ", " "]
+            .iter()
+            .find_map(|sep| rest.strip_prefix(sep))
+            .unwrap_or("");
+        if let Some(n) = decimals(rest)
+            .first()
+            .filter(|n| rest.starts_with(n.as_str()))
+        {
+            out.push(n.clone());
+        }
+    }
+    out
+}
+
+/// The section of `page` under `heading` (`## …`), up to the next one.
+fn section<'a>(page: &'a str, heading: &str) -> Option<&'a str> {
+    let start = page.find(&format!("\n{heading}\n"))? + 1;
+    let rest = &page[start..];
+    Some(&rest[..rest[3..].find("\n## ").map_or(rest.len(), |e| e + 3)])
+}
+
+#[test]
+fn the_evaluations_claims_are_quoted_from_their_reports() {
+    let root = workspace_root();
+    for dir in ["results", "results/headline-8k"] {
+        let dir = root.join(dir);
+        let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
+        let claims = section(&page, "## What came out")
+            .unwrap_or_else(|| panic!("{}: no \"What came out\"", dir.display()));
+        // Its own report, and the folders the section links to.
+        let mut report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+        for link in claims
+            .split("](")
+            .skip(1)
+            .filter_map(|r| r.split(')').next())
+        {
+            if !link.contains("://") {
+                report.push_str(&sources(&dir, link));
+            }
+        }
+        let quoted = decimals(claims);
+        // A rounded p-value (`p = 0.66`) is the report's `0.660`.
+        let missing: Vec<&String> = quoted
+            .iter()
+            .filter(|n| !report.contains(n.as_str()) && !report.contains(&format!("{n}0")))
+            .collect();
+        assert!(
+            missing.is_empty(),
+            "{}/README.md quotes {missing:?}, which neither its report.md nor the folders \
+             it links to hold",
+            dir.display()
+        );
+        assert!(
+            quoted.len() >= 30,
+            "{}: only {} figures",
+            dir.display(),
+            quoted.len()
+        );
+        // A p-value must be one of the report's tests, to its digits.
+        let tests = section(&report, "## Tests behind the text").expect("a tests section");
+        let cells: Vec<&str> = tests.split('|').map(str::trim).collect();
+        let wrong: Vec<String> = p_values(claims)
+            .into_iter()
+            .filter(|n| {
+                let digits = n.len() - n.find('.').map_or(n.len(), |d| d + 1);
+                !cells.iter().any(|c| {
+                    let c = c.strip_prefix("< ").unwrap_or(c);
+                    c == n || round_to(c, digits) == *n
+                })
+            })
+            .collect();
+        assert!(
+            wrong.is_empty(),
+            "{}/README.md quotes the p-values {wrong:?}, which its report's tests do not give",
+            dir.display()
+        );
+    }
+}
+
+/// A decimal cell (`0.336`) rounded to `digits` decimals (`0.34`).
+fn round_to(cell: &str, digits: usize) -> String {
+    cell.parse::<f64>()
+        .map_or(String::new(), |v| format!("{v:.digits$}"))
+}
+
 #[test]
 fn decimals_are_found_and_versions_and_sizes_are_not() {
     assert_eq!(
@@ -106,4 +208,9 @@ fn decimals_are_found_and_versions_and_sizes_are_not() {
         results_links("see [a](results/x/README.md) and [b](docs/y.md)"),
         ["results/x/README.md"]
     );
+    assert_eq!(
+        p_values("(p = 0.66), p ≤ 0.004, up 0.5, (p 0.029), p < 0.001, gap 1.2"),
+        ["0.66", "0.004", "0.029", "0.001"]
+    );
+    assert_eq!(round_to("0.336", 2), "0.34");
 }

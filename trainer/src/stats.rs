@@ -72,6 +72,39 @@ pub fn welch_p(a: &[f64], b: &[f64]) -> f64 {
     }
 }
 
+/// One-sample t-test: the two-sided p-value of "the mean of `xs` is `mu`"
+/// (Student's t with n − 1 degrees of freedom). `NaN` for fewer than two
+/// values or zero variance.
+pub fn one_sample_p(xs: &[f64], mu: f64) -> f64 {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    let n = xs.len();
+    if n < 2 {
+        return f64::NAN;
+    }
+    let m = xs.iter().sum::<f64>() / n as f64;
+    let var = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
+    let se = (var / n as f64).sqrt();
+    if se.is_nan() || se <= 0.0 {
+        return f64::NAN;
+    }
+    match StudentsT::new(0.0, 1.0, (n - 1) as f64) {
+        Ok(d) => 2.0 * d.cdf(-((m - mu) / se).abs()),
+        Err(_) => f64::NAN,
+    }
+}
+
+/// A p-value as the reports print it: three decimals, "< 0.001" below
+/// that, "–" where the test is undefined.
+pub fn fmt_p(p: f64) -> String {
+    if !p.is_finite() {
+        "–".into()
+    } else if p < 0.001 {
+        "< 0.001".into()
+    } else {
+        format!("{p:.3}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -109,5 +142,19 @@ mod tests {
         assert!(welch_p(&a, &a) > 0.99);
         assert!(welch_p(&a[..1], &b).is_nan());
         assert!(welch_p(&[1.0, 1.0], &[1.0, 1.0]).is_nan());
+    }
+
+    #[test]
+    fn one_sample_matches_a_worked_example() {
+        // By hand: mean 5.0, s = 1.5811, se = 0.7071, t = (5 − 3)/0.7071
+        // = 2.8284 with 4 df; the two-sided tail of t(4) there is 0.04742.
+        let p = one_sample_p(&[3.0, 4.0, 5.0, 6.0, 7.0], 3.0);
+        assert!((p - 0.04742).abs() < 1e-4, "{p}");
+        assert!(one_sample_p(&[3.0, 4.0, 5.0, 6.0, 7.0], 5.0) > 0.999);
+        assert!(one_sample_p(&[1.0], 0.0).is_nan());
+        assert!(one_sample_p(&[2.0, 2.0], 0.0).is_nan());
+        assert_eq!(fmt_p(0.0004), "< 0.001");
+        assert_eq!(fmt_p(0.0456), "0.046");
+        assert_eq!(fmt_p(f64::NAN), "–");
     }
 }

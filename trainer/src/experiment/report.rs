@@ -10,7 +10,7 @@ use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
 use crate::plot::{self, Band, Bar, Comparison, Metric, Reference, RunSet, XAxis};
 use crate::run_dir::read_metrics;
-use crate::stats::MeanCi;
+use crate::stats::{fmt_p, one_sample_p, welch_p, MeanCi};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -93,10 +93,10 @@ fn fmt_seeds(x: (MeanCi, usize), prec: usize) -> String {
     fmt_ci(&x.0, x.1, prec)
 }
 
-/// Mean ± 95 % CI over seeds of one evaluation metric.
-fn over_seeds(runs: &[&Finished], scenario: &str, key: &str, int8: bool) -> (MeanCi, usize) {
-    let xs: Vec<f64> = runs
-        .iter()
+/// Each seed's mean of one evaluation metric (the float policy's on
+/// `scenario`, or its int8 blob's on its own scenario).
+fn seed_values(runs: &[&Finished], scenario: &str, key: &str, int8: bool) -> Vec<f64> {
+    runs.iter()
         .filter_map(|f| {
             let v = if int8 {
                 f.result.get("int8")
@@ -105,7 +105,12 @@ fn over_seeds(runs: &[&Finished], scenario: &str, key: &str, int8: bool) -> (Mea
             };
             eval_mean(v?, key)
         })
-        .collect();
+        .collect()
+}
+
+/// Mean ± 95 % CI over seeds of one evaluation metric.
+fn over_seeds(runs: &[&Finished], scenario: &str, key: &str, int8: bool) -> (MeanCi, usize) {
+    let xs = seed_values(runs, scenario, key, int8);
     (MeanCi::of(&xs), xs.len())
 }
 
@@ -206,6 +211,7 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
         ("ablations", ablations(&c)?),
         ("int8", int8_section(&c)),
         ("transfer", transfer_section(&c)),
+        ("tests", tests_section(&c)),
         ("runs", runs_section(&c)),
     ];
     let md: String = sections.iter().map(|(_, text)| text.as_str()).collect();
@@ -688,6 +694,160 @@ fn transfer_section(c: &Collected<'_>) -> String {
     }
     md.push('\n');
     md
+}
+
+/// The metrics the tests section compares methods on, with their names.
+const TESTED: [(&str, &str); 6] = [
+    ("mean_inspection_delay_s", "delay"),
+    ("coverage_rate", "coverage"),
+    ("episode_return", "return"),
+    ("collisions", "collisions"),
+    ("zone_violations", "zone entries"),
+    ("energy_j", "energy"),
+];
+
+/// The significance tests the hand-written pages quote: each method
+/// against the planners, every pair of methods on every final-policy
+/// metric, each ablation against all components, and each transferred
+/// policy against those trained on the target.
+fn tests_section(c: &Collected<'_>) -> String {
+    let exp = c.exp;
+    let delay = "mean_inspection_delay_s";
+    let mut md = String::new();
+    md.push_str(
+        "## Tests behind the text\n\n\
+         Every p-value is on the per-seed means (each seed's mean over the evaluation \
+         episodes): Welch's t-test between two sets of runs, or a one-sample t-test of a \
+         method's seed means against a planner's value (a planner flies the evaluation \
+         episodes once, so it has one value). \"–\": undefined (fewer than two seeds, or no \
+         spread in either sample).\n\n",
+    );
+    for sc in &exp.scenarios {
+        let methods: Vec<(&String, Vec<&Finished>)> = exp
+            .algos
+            .iter()
+            .map(|l| (l, c.of(sc, l)))
+            .filter(|(_, r)| !r.is_empty())
+            .collect();
+        if methods.is_empty() {
+            continue;
+        }
+        let (Some(lg), Some(g)) = (
+            c.ref_mean(sc, "local-greedy", delay),
+            c.ref_mean(sc, "greedy", delay),
+        ) else {
+            continue;
+        };
+        md.push_str(&format!(
+            "### {sc}\n\n\
+             | policy | runs | delay (s) | 95 % interval (s) | × greedy ({g:.2} s) | p vs local-greedy ({lg:.2} s) |\n\
+             |---|---|---|---|---|---|\n"
+        ));
+        for (label, runs) in &methods {
+            let xs = seed_values(runs, sc, delay, false);
+            let m = MeanCi::of(&xs);
+            md.push_str(&format!(
+                "| {label} | {} | {:.2} | {:.2}–{:.2} | {:.2} | {} |\n",
+                xs.len(),
+                m.mean,
+                m.mean - m.ci95,
+                m.mean + m.ci95,
+                m.mean / g,
+                fmt_p(one_sample_p(&xs, lg)),
+            ));
+        }
+        if methods.len() > 1 {
+            md.push_str("\n| comparison | Δ delay (s) |");
+            for (_, name) in TESTED {
+                md.push_str(&format!(" p {name} |"));
+            }
+            md.push_str("\n|---|---|");
+            for _ in TESTED {
+                md.push_str("---|");
+            }
+            md.push('\n');
+            for (i, (a, ra)) in methods.iter().enumerate() {
+                for (b, rb) in &methods[i + 1..] {
+                    md.push_str(&comparison_row(&format!("{a} − {b}"), sc, ra, rb));
+                }
+            }
+        }
+        md.push('\n');
+    }
+    let sc = &exp.ablations_on;
+    let all = c.of(sc, "mappo-llm");
+    if !sc.is_empty() && !all.is_empty() {
+        md.push_str(&format!(
+            "### Ablations on {sc}, each against all components\n\n| ablation | Δ delay (s) |"
+        ));
+        for (_, name) in TESTED {
+            md.push_str(&format!(" p {name} |"));
+        }
+        md.push_str("\n|---|---|");
+        for _ in TESTED {
+            md.push_str("---|");
+        }
+        md.push('\n');
+        let mut rows: Vec<(String, Vec<&Finished>)> = ABLATIONS
+            .iter()
+            .map(|x| (format!("--{x}"), c.of(sc, &format!("mappo-llm--{x}"))))
+            .collect();
+        rows.push(("mappo (all off)".into(), c.of(sc, "mappo")));
+        for (name, runs) in rows.iter().filter(|(_, r)| !r.is_empty()) {
+            md.push_str(&comparison_row(name, sc, runs, &all));
+        }
+        md.push('\n');
+    }
+    let src = &exp.transfer_from;
+    if !src.is_empty() && !exp.transfer_to.is_empty() {
+        md.push_str(&format!(
+            "### Transfer from {src}\n\n\
+             | target | policy | delay trained on {src} (s) | delay trained on the target (s) | p | p vs local-greedy |\n\
+             |---|---|---|---|---|---|\n"
+        ));
+        for tgt in &exp.transfer_to {
+            let lg = c.ref_mean(tgt, "local-greedy", delay).unwrap_or(f64::NAN);
+            for label in &exp.algos {
+                let moved = seed_values(&c.of(src, label), tgt, delay, false);
+                if moved.is_empty() {
+                    continue;
+                }
+                let native = seed_values(&c.of(tgt, label), tgt, delay, false);
+                let (nat, p) = if native.is_empty() {
+                    ("–".to_string(), "–".to_string())
+                } else {
+                    (
+                        format!("{:.2}", MeanCi::of(&native).mean),
+                        fmt_p(welch_p(&moved, &native)),
+                    )
+                };
+                md.push_str(&format!(
+                    "| {tgt} | {label} | {:.2} | {nat} | {p} | {} |\n",
+                    MeanCi::of(&moved).mean,
+                    fmt_p(one_sample_p(&moved, lg)),
+                ));
+            }
+        }
+        md.push('\n');
+    }
+    md
+}
+
+/// One row of a comparison table: `a`'s mean delay minus `b`'s, and
+/// Welch's p on each of [`TESTED`].
+fn comparison_row(name: &str, sc: &str, a: &[&Finished], b: &[&Finished]) -> String {
+    let da = MeanCi::of(&seed_values(a, sc, "mean_inspection_delay_s", false)).mean;
+    let db = MeanCi::of(&seed_values(b, sc, "mean_inspection_delay_s", false)).mean;
+    let mut row = format!("| {name} | {:+.2} |", da - db);
+    for (key, _) in TESTED {
+        let p = welch_p(
+            &seed_values(a, sc, key, false),
+            &seed_values(b, sc, key, false),
+        );
+        row.push_str(&format!(" {} |", fmt_p(p)));
+    }
+    row.push('\n');
+    row
 }
 
 /// Every run behind the numbers, and the runs not finished yet.

@@ -12,7 +12,7 @@ use crate::fsutil::write_atomic;
 use crate::metrics::IterationMetrics;
 use crate::plot::{self, Band, Comparison, Metric, Reference, RunSet, XAxis};
 use crate::run_dir::read_metrics;
-use crate::stats::{welch_p, MeanCi};
+use crate::stats::{fmt_p, welch_p, MeanCi};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -119,17 +119,6 @@ fn read_arm(root: &Path, spec: &StudySpec, i: usize) -> Result<ArmResult, TrainE
         r.seeds_done += 1;
     }
     Ok(r)
-}
-
-/// `p` for the report: three decimals, `< 0.001` below.
-fn fmt_p(p: f64) -> String {
-    if !p.is_finite() {
-        "–".into()
-    } else if p < 0.001 {
-        "< 0.001".into()
-    } else {
-        format!("{p:.3}")
-    }
 }
 
 /// The header and separator rows of a Markdown table: `first` columns,
