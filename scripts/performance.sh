@@ -10,7 +10,9 @@
 #   instruction counts, stack, flash; skipped with a note without
 #   qemu-system-arm).
 # Then a markdown table of what OUT.jsonl holds, on stdout
-# (results/performance.md quotes it). Run it on an idle machine: all but
+# (scripts/performance_table.py; results/performance.md holds it between
+# markers, and `performance_table.py --check results` in scripts/test.sh
+# rebuilds it and checks the page's figures against it). Run it on an idle machine: all but
 # the Cortex-M4's figures are wall-clock.
 #
 # Usage: scripts/performance.sh OUT.jsonl
@@ -88,33 +90,4 @@ else
   echo "scripts/performance.sh: no qemu-system-arm, so no Cortex-M4 figures" >&2
 fi
 
-python3 - "$out" <<'EOF'
-import json, sys
-rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-print("| measured (UTC) | commit | command | figure |")
-print("|---|---|---|---|")
-for r in rows:
-    b = r["report"]
-    kind = b.get("bench")
-    if kind == "env":
-        fig = f"{b['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s ({b['env_steps_per_s'] / 1e3:.0f} k env-steps/s)"
-    elif kind == "update":
-        fig = f"{b['us_per_sample']:.2f} µs per agent sample (best {b['best_us_per_sample']:.2f})"
-    elif kind == "train":
-        fig = f"{b['wall_s']:.2f} s wall (rollout {b['rollout_s']:.2f} s, update {b['update_s']:.2f} s), {b['iterations']} iterations"
-    elif kind == "python":
-        fig = f"{b['agent_steps_per_s'] / 1e6:.2f} M agent-steps/s from Python ({b['env_steps_per_s'] / 1e3:.0f} k env-steps/s)"
-    elif kind == "criterion" and b["uavs"] > 1:
-        fig = f"{b['median_ns'] / 1e3 / b['uavs']:.2f} µs per UAV ({b['median_ns'] / 1e3:.1f} µs for {b['uavs']}, median)"
-    elif kind == "criterion":
-        fig = f"{b['median_ns'] / 1e3:.2f} µs (median)"
-    elif kind == "cortex-m4":
-        fig = (f"{b['instructions_per_inference']} instructions per inference, {b['instructions_per_mac']} per MAC "
-               f"(every neighbour present: {b['worst_instructions_per_inference']}, {b['worst_instructions_per_mac']}); "
-               f"recurrent step {b['recurrent_instructions_per_step']}, {b['recurrent_instructions_per_mac']} per MAC; "
-               f"stack {b['stack_bytes']} B, flash {b['flash_bytes']} B, static RAM {b['ram_bytes']} B")
-    else:
-        fig = json.dumps(b)
-    dirty = " (dirty)" if r["dirty"] else ""
-    print(f"| {r['utc']} | `{r['commit'][:7]}`{dirty} | `{r['command']}` | {fig} |")
-EOF
+python3 scripts/performance_table.py "$out"

@@ -106,8 +106,9 @@ quick "$pysim/bin/pip" install --quiet --disable-pip-version-check ./python pyte
 (cd python && "../$pysim/bin/python" -m pytest -q tests)
 "$pysim/bin/python" -c "import swarmpilot; from pettingzoo.test import parallel_api_test; parallel_api_test(swarmpilot.parallel_env(scenario='3x8'), num_cycles=200)"
 
-step "the tables of results/safety/ and results/peer/ rebuild from the data beside them"
+step "the tables of results/safety/, results/performance.md and results/peer/ rebuild from the data beside them"
 python3 scripts/safety_tables.py --check results/safety
+python3 scripts/performance_table.py --check results
 "$pysim/bin/python" scripts/peer_report.py --check results/peer
 
 step "benches compile"
