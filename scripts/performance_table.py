@@ -18,6 +18,9 @@ import os
 import re
 import sys
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from safety_tables import between  # noqa: E402  (one definition of the markers)
+
 
 def read_jsonl(path):
     with open(path) as f:
@@ -54,15 +57,6 @@ def table(rows):
         dirty = " (dirty)" if r["dirty"] else ""
         lines.append(f"| {r['utc']} | `{r['commit'][:7]}`{dirty} | `{r['command']}` | {figure(r['report'])} |")
     return "\n".join(lines) + "\n"
-
-
-def between(text, name):
-    """The page's block between `<!-- collect:NAME -->` and its closing marker."""
-    start, end = f"<!-- collect:{name} -->\n", f"<!-- /collect:{name} -->"
-    i, j = text.find(start), text.find(end)
-    if i < 0 or j < i:
-        return None
-    return text[i + len(start) : j]
 
 
 def figures(text):

@@ -757,15 +757,8 @@ fn tests_section(c: &Collected<'_>) -> String {
             ));
         }
         if methods.len() > 1 {
-            md.push_str("\n| comparison | Δ delay (s) |");
-            for (_, name) in TESTED {
-                md.push_str(&format!(" p {name} |"));
-            }
-            md.push_str("\n|---|---|");
-            for _ in TESTED {
-                md.push_str("---|");
-            }
             md.push('\n');
+            md.push_str(&comparison_head("comparison"));
             for (i, (a, ra)) in methods.iter().enumerate() {
                 for (b, rb) in &methods[i + 1..] {
                     md.push_str(&comparison_row(&format!("{a} − {b}"), sc, ra, rb));
@@ -778,16 +771,9 @@ fn tests_section(c: &Collected<'_>) -> String {
     let all = c.of(sc, "mappo-llm");
     if !sc.is_empty() && !all.is_empty() {
         md.push_str(&format!(
-            "### Ablations on {sc}, each against all components\n\n| ablation | Δ delay (s) |"
+            "### Ablations on {sc}, each against all components\n\n"
         ));
-        for (_, name) in TESTED {
-            md.push_str(&format!(" p {name} |"));
-        }
-        md.push_str("\n|---|---|");
-        for _ in TESTED {
-            md.push_str("---|");
-        }
-        md.push('\n');
+        md.push_str(&comparison_head("ablation"));
         let mut rows: Vec<(String, Vec<&Finished>)> = ABLATIONS
             .iter()
             .map(|x| (format!("--{x}"), c.of(sc, &format!("mappo-llm--{x}"))))
@@ -830,6 +816,20 @@ fn tests_section(c: &Collected<'_>) -> String {
         }
         md.push('\n');
     }
+    md
+}
+
+/// The header of a comparison table whose rows are [`comparison_row`]s.
+fn comparison_head(first: &str) -> String {
+    let mut md = format!("| {first} | Δ delay (s) |");
+    for (_, name) in TESTED {
+        md.push_str(&format!(" p {name} |"));
+    }
+    md.push_str("\n|---|---|");
+    for _ in TESTED {
+        md.push_str("---|");
+    }
+    md.push('\n');
     md
 }
 
