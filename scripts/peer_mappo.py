@@ -10,7 +10,8 @@ targets, 10 epochs of one minibatch per iteration, Adam at 7e-4, γ 0.99, λ 0.9
 entropy 0.01, gradient norm 10.
 
 Nothing here is swarmpilot's trainer: only the env (``swarmpilot.BatchedEnv``, the
-same simulator, auto-reset, the same seeding) and the map from the Gaussian's sample
+same simulator, auto-reset, the same seeding, and the same observation: fault claims
+on, as ``swarmpilot train`` has them) and the map from the Gaussian's sample
 to the paper's action (``swarmpilot.velocity_action``, the runtime's velocity head:
 the sample is a velocity, heading atan2, speed tanh |u|), so both trainers act
 through the same parameterisation. The reward is the team reward of eq. (10), one
@@ -84,6 +85,10 @@ class Args:
     """width of both hidden layers"""
     norm_adv: bool = True
     """normalise advantages per minibatch"""
+    fault_claims: bool = True
+    """the observation our trainer's policies read (swarmpilot train's default):
+    faults a neighbour is closer to come last, masked -1 (local-greedy's split rule);
+    false: the paper's layout"""
     eval_episodes: int = 100
     """final evaluation episodes (the policy's mean action)"""
     eval_seed: int = 1_000_000
@@ -159,7 +164,7 @@ def evaluate(agent, args):
     """The policy's mean action on episodes 0..eval_episodes−1 of eval_seed."""
     env = swarmpilot.BatchedEnv(
         args.scenario, num_envs=args.eval_episodes, seed=args.eval_seed, autoreset=False,
-        action="paper",
+        action="paper", fault_claims=args.fault_claims,
     )
     obs = env.reset(args.eval_seed)
     metrics = {m: np.full(args.eval_episodes, np.nan) for m in swarmpilot.METRICS}
@@ -182,7 +187,8 @@ def main(args: Args):
     # The paper's actions: the policy's velocity head (swarmpilot.velocity_action)
     # writes (σ¹, σ²), as the trainer's does.
     env = swarmpilot.BatchedEnv(
-        args.scenario, num_envs=args.num_envs, seed=args.seed, threads=args.threads, action="paper"
+        args.scenario, num_envs=args.num_envs, seed=args.seed, threads=args.threads, action="paper",
+        fault_claims=args.fault_claims,
     )
     E, N, T = env.num_envs, env.num_agents, args.num_steps
     agent = Agent(env.obs_dim, env.state_dim, args.hidden)

@@ -18,13 +18,16 @@ rest of the package does not need it::
     )
     experiment.run()
 
-Each task is one built-in scenario flown through ``swarmpilot.parallel_env`` and
-TorchRL's ``PettingZooWrapper``: one group ``uav`` of every UAV, continuous actions
-(the velocity action ``[-1, 1]^2`` by default), the global state for centralised
-critics (MAPPO, MASAC, ...), and the episode metrics (coverage, delay, energy, ...)
-reported to BenchMARL's loggers. A task's config (the defaults below, overridable with
-``get_task(config={...})``) is ``scenario``, ``action`` (``velocity`` or ``paper``) and
-any scenario override, as ``parallel_env`` takes them.
+Each task is one built-in scenario flown through ``swarmpilot.torchrl.SwarmpilotEnv``,
+vectorised in Rust (``batch_size [n_envs_per_worker]``, as BenchMARL runs VMAS; the
+PettingZoo path through TorchRL's ``PettingZooWrapper`` steps one env at a time in
+Python): one group ``uav`` of every UAV, continuous actions (the velocity action
+``[-1, 1]^2`` by default), the global state for centralised critics (MAPPO, MASAC,
+...), and the episode metrics (coverage, delay, energy, ...) reported to BenchMARL's
+loggers. A task's config (the defaults below, overridable with
+``get_task(config={...})``) is ``scenario``, ``action`` (``velocity`` or ``paper``),
+``fault_claims`` (on: the observation our trainer's policies read) and any scenario
+override, as ``SwarmpilotEnv`` takes them.
 """
 
 from __future__ import annotations
@@ -36,23 +39,21 @@ from benchmarl.environments.common import Task, TaskClass
 from benchmarl.utils import DEVICE_TYPING
 from tensordict import TensorDictBase
 from torchrl.data import Composite
-from torchrl.envs import EnvBase, PettingZooWrapper
+from torchrl.envs import EnvBase
 
-from . import METRICS, parallel_env
+from . import METRICS
+from .torchrl import GROUP, SwarmpilotEnv
 
 __all__ = ["SwarmpilotClass", "SwarmpilotTask", "TASK_CONFIGS"]
 
 #: The default config of each task (BenchMARL reads tasks' defaults from its own
 #: YAML files; these live here instead, with the package).
 TASK_CONFIGS: Dict[str, Dict] = {
-    "INSPECT_3X8": {"scenario": "3x8", "action": "velocity"},
-    "INSPECT_5X12": {"scenario": "5x12", "action": "velocity"},
-    "INSPECT_8X20": {"scenario": "8x20", "action": "velocity"},
-    "INSPECT_16X40": {"scenario": "16x40", "action": "velocity"},
+    "INSPECT_3X8": {"scenario": "3x8", "action": "velocity", "fault_claims": True},
+    "INSPECT_5X12": {"scenario": "5x12", "action": "velocity", "fault_claims": True},
+    "INSPECT_8X20": {"scenario": "8x20", "action": "velocity", "fault_claims": True},
+    "INSPECT_16X40": {"scenario": "16x40", "action": "velocity", "fault_claims": True},
 }
-
-#: The one group every UAV belongs to (shared parameters, as our trainer has them).
-GROUP = "uav"
 
 
 class SwarmpilotClass(TaskClass):
@@ -73,16 +74,8 @@ class SwarmpilotClass(TaskClass):
         config = copy.deepcopy(self.config)
 
         def make() -> EnvBase:
-            # TorchRL writes every info key as a tensor: flat infos only.
-            env = parallel_env(seed=seed, nested_info=False, **config)
-            return PettingZooWrapper(
-                env=env,
-                return_state=True,
-                group_map={GROUP: list(env.possible_agents)},
-                categorical_actions=False,
-                seed=seed,
-                device=device,
-            )
+            # Vectorised: BenchMARL collects from it as from VMAS, no SerialEnv.
+            return SwarmpilotEnv(num_envs=num_envs, seed=seed, device=device, **config)
 
         return make
 
@@ -99,13 +92,14 @@ class SwarmpilotClass(TaskClass):
         return False
 
     def max_steps(self, env: EnvBase) -> int:
-        return int(env._env.max_steps)
+        return int(env.max_steps)
 
     def group_map(self, env: EnvBase) -> Dict[str, List[str]]:
         return env.group_map
 
     def _only(self, env: EnvBase, key: str) -> Composite:
-        spec = env.observation_spec.clone()
+        # Per env: BenchMARL's models take the specs without the env's batch.
+        spec = env.full_observation_spec_unbatched.clone()
         for group in self.group_map(env):
             group_spec = spec[group]
             for k in list(group_spec.keys()):
@@ -122,13 +116,13 @@ class SwarmpilotClass(TaskClass):
         return self._only(env, "info")
 
     def state_spec(self, env: EnvBase) -> Optional[Composite]:
-        return Composite({"state": env.observation_spec["state"].clone()})
+        return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
 
     def action_mask_spec(self, env: EnvBase) -> Optional[Composite]:
         return None
 
     def action_spec(self, env: EnvBase) -> Composite:
-        return env.full_action_spec
+        return env.full_action_spec_unbatched
 
     @staticmethod
     def log_info(batch: TensorDictBase) -> Dict[str, float]:
