@@ -36,6 +36,15 @@ METRICS = [
     ("episode_return", "return", 1),
 ]
 LEVELS = [0.5, 0.75, 0.9, 1.0]
+#: The trainers peer.sh runs: its directory, the report's names (table, short,
+#: curve) and the curve's colour. Ours evaluates with `swarmpilot eval` (eval.json),
+#: the others write result.json.
+TRAINERS = [
+    ("ours", "swarmpilot MAPPO (ours)", "ours", "swarmpilot MAPPO", "tab:blue"),
+    ("peer", "peer MAPPO (PyTorch)", "peer", "peer MAPPO (PyTorch)", "tab:orange"),
+    ("benchmarl-mappo", "BenchMARL MAPPO", "BenchMARL MAPPO", "BenchMARL MAPPO", "tab:green"),
+    ("benchmarl-ippo", "BenchMARL IPPO", "BenchMARL IPPO", "BenchMARL IPPO", "tab:red"),
+]
 
 
 def betainc(a, b, x):
@@ -183,7 +192,7 @@ def parse_jsonl(text):
 
 def load(runs, sc):
     out = {}
-    for who in ("ours", "peer"):
+    for who, *_ in TRAINERS:
         rs = []
         for s in runs.seeds(f"{who}/{sc}"):
             rd = f"{who}/{sc}/{s}"
@@ -253,13 +262,13 @@ def main(runs_path, out_dir, figures=True, echo=True):
         runs.read["host.txt"] = host.encode()
     for sc in ("3x8", "5x12"):
         data, refs = load(runs, sc)
-        if not data["ours"] and not data["peer"]:
+        if not any(data.values()):
             continue
         md.append(f"### {sc}\n")
         md.append("| trainer | seeds | env steps | train (s) | " + " | ".join(h for _, h, _ in METRICS) + " |")
         md.append("|---|---|---|---|" + "---|" * len(METRICS))
         rows = {}
-        for who, name in (("ours", "swarmpilot MAPPO (ours)"), ("peer", "peer MAPPO (PyTorch)")):
+        for who, name, *_ in TRAINERS:
             rs = data[who]
             if not rs:
                 continue
@@ -275,17 +284,27 @@ def main(runs_path, out_dir, figures=True, echo=True):
             if p in refs:
                 md.append(f"| *{p}* (planner) | – | – | – | " + " | ".join(f"{refs[p][k]:.{prec}f}" for k, _, prec in METRICS) + " |")
         md.append("")
-        if "ours" in rows and "peer" in rows:
-            p_d = welch_p(rows["ours"]["mean_inspection_delay_s"], rows["peer"]["mean_inspection_delay_s"])
-            p_r = welch_p(rows["ours"]["episode_return"], rows["peer"]["episode_return"])
-            md.append(f"Welch's p, ours against the peer: delay {p_d:.3f}, return {p_r:.3f}.\n")
-            summary[sc] = {"ours": rows["ours"], "peer": rows["peer"], "p_delay": p_d, "p_return": p_r, "references": refs}
+        if "ours" in rows and len(rows) > 1:
+            entry = {"ours": rows["ours"], "references": refs}
+            for who, _, short, *_ in TRAINERS[1:]:
+                if who not in rows:
+                    continue
+                p_d = welch_p(rows["ours"]["mean_inspection_delay_s"], rows[who]["mean_inspection_delay_s"])
+                p_r = welch_p(rows["ours"]["episode_return"], rows[who]["episode_return"])
+                against = "the peer" if who == "peer" else short
+                md.append(f"Welch's p, ours against {against}: delay {p_d:.3f}, return {p_r:.3f}.\n")
+                key = "" if who == "peer" else f"_{who}"
+                entry[who] = rows[who]
+                entry[f"p_delay{key}"], entry[f"p_return{key}"] = p_d, p_r
+            # The key order of the first report (ours, peer, its p, references).
+            order = ["ours", "peer", "p_delay", "p_return", "references"]
+            summary[sc] = {k: entry[k] for k in order if k in entry} | {k: v for k, v in entry.items() if k not in order}
         if "random" in refs and "greedy" in refs:
             rr, rg = refs["random"]["episode_return"], refs["greedy"]["episode_return"]
             md.append(f"Env steps until the training return (moving mean over 5 iterations) reaches L(p) = R_rand + p·(R_greedy − R_rand), R_rand = {rr:.1f}, R_greedy = {rg:.1f} (Table II's levels; mean ± 95 % CI over the seeds that reached it):\n")
             md.append("| trainer | " + " | ".join(f"L({p}) = {rr + p * (rg - rr):.1f}" for p in LEVELS) + " |")
             md.append("|---|" + "---|" * len(LEVELS))
-            for who, name in (("ours", "ours"), ("peer", "peer")):
+            for who, _, name, *_ in TRAINERS:
                 rs = data[who]
                 if not rs:
                     continue
@@ -306,8 +325,8 @@ def main(runs_path, out_dir, figures=True, echo=True):
             continue
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for ax, (key, title) in zip(axes, (("delay", "inspection delay (s)"), ("reward", "return"))):
-            curve(ax, data["ours"], key, "swarmpilot MAPPO", "tab:blue")
-            curve(ax, data["peer"], key, "peer MAPPO (PyTorch)", "tab:orange")
+            for who, _, _, label, colour in TRAINERS:
+                curve(ax, data[who], key, label, colour)
             rkey = "mean_inspection_delay_s" if key == "delay" else "episode_return"
             for p, ls in (("local-greedy", "--"), ("greedy", ":")):
                 if p in refs:
