@@ -120,6 +120,13 @@ def fmt(m, ci, n, prec):
     return f"{m:.{prec}f} ± {ci:.{prec}f}" if n > 1 and math.isfinite(ci) else f"{m:.{prec}f}"
 
 
+def fmt_p(p):
+    """A p-value as swarmpilot's reports print it: three decimals, "< 0.001" below."""
+    if not math.isfinite(p):
+        return "–"
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
+
+
 def read_jsonl(path):
     with open(path) as f:
         return [json.loads(line) for line in f if line.strip()]
@@ -292,7 +299,7 @@ def main(runs_path, out_dir, figures=True, echo=True):
                 p_d = welch_p(rows["ours"]["mean_inspection_delay_s"], rows[who]["mean_inspection_delay_s"])
                 p_r = welch_p(rows["ours"]["episode_return"], rows[who]["episode_return"])
                 against = "the peer" if who == "peer" else short
-                md.append(f"Welch's p, ours against {against}: delay {p_d:.3f}, return {p_r:.3f}.\n")
+                md.append(f"Welch's p, ours against {against}: delay {fmt_p(p_d)}, return {fmt_p(p_r)}.\n")
                 key = "" if who == "peer" else f"_{who}"
                 entry[who] = rows[who]
                 entry[f"p_delay{key}"], entry[f"p_return{key}"] = p_d, p_r
