@@ -14,10 +14,12 @@ steps per frame, which this CPU cannot afford at our budgets). Budget: exactly
 ``--total-env-steps`` frames (env steps), those of our run of the same seed.
 
 Writes OUT/metrics.jsonl (one line per batch: env_steps, episodes, and the batch's
-ended episodes' mean reward, coverage, delay, energy; wall_s) and OUT/result.json:
-the final policy's deterministic action on the evaluation episodes (episode 0 of
-ChaCha8(eval_seed), stream k, for k < eval_episodes: the episodes of ``swarmpilot
-eval --seed eval_seed``), in the layout of scripts/peer_mappo.py's.
+ended episodes' mean reward, coverage, delay, energy; wall_s), OUT/policy.pt (the
+policy's state dict) and OUT/result.json: the final policy on the evaluation
+episodes (episode 0 of ChaCha8(eval_seed), stream k, for k < eval_episodes: the
+episodes of ``swarmpilot eval --seed eval_seed``), in the layout of
+scripts/peer_mappo.py's: ``eval`` with its deterministic action (BenchMARL's own
+evaluation), ``eval_sampled`` with its actions sampled.
 
 Usage: python scripts/benchmarl_peer.py --algorithm mappo --scenario 3x8 --seed 0 \\
            --total-env-steps 704000 --out DIR
@@ -96,12 +98,15 @@ class Log(Callback):
             f.write(json.dumps(rec) + "\n")
 
 
-def evaluate(policy, scenario: str, episodes: int, seed: int) -> dict:
-    """The policy's deterministic action on episode 0 of every env's stream."""
+def evaluate(policy, scenario: str, episodes: int, seed: int, exploration=ExplorationType.DETERMINISTIC) -> dict:
+    """The policy on episode 0 of every env's stream: its deterministic action
+    (BenchMARL's own evaluation, `evaluation_deterministic_actions`), or with
+    ``ExplorationType.RANDOM`` its sampled one (torch seeded with `seed`)."""
+    torch.manual_seed(seed)
     env = SwarmpilotEnv(scenario, num_envs=episodes, seed=seed)
     metrics = {m: np.full(episodes, np.nan) for m in swarmpilot.METRICS}
     seen = np.zeros(episodes, bool)
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+    with set_exploration_type(exploration), torch.no_grad():
         td = env.reset()
         for _ in range(env.max_steps):
             td = env.step(policy(td))
@@ -171,7 +176,11 @@ def main(a) -> None:
         "eval_seed": a.eval_seed,
         "eval_episodes": a.eval_episodes,
         "eval": evaluate(experiment.policy, a.scenario, a.eval_episodes, a.eval_seed),
+        # The same policy with its actions sampled: BenchMARL's tanh-normal policies
+        # fly faster with their noise, which the deterministic action lacks.
+        "eval_sampled": evaluate(experiment.policy, a.scenario, a.eval_episodes, a.eval_seed, ExplorationType.RANDOM),
     }
+    torch.save(experiment.policy.state_dict(), os.path.join(a.out, "policy.pt"))
     tmp = os.path.join(a.out, "result.json.tmp")
     with open(tmp, "w") as f:
         json.dump(result, f, indent=1)

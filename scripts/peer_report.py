@@ -36,14 +36,18 @@ METRICS = [
     ("episode_return", "return", 1),
 ]
 LEVELS = [0.5, 0.75, 0.9, 1.0]
-#: The trainers peer.sh runs: its directory, the report's names (table, short,
-#: curve) and the curve's colour. Ours evaluates with `swarmpilot eval` (eval.json),
-#: the others write result.json.
+#: The rows of the report: an id, the directory peer.sh writes the runs to, the
+#: evaluation's key in their result.json (ours: `swarmpilot eval`'s eval.json), the
+#: table's, short and curve names (no curve: None) and the curve's colour.
 TRAINERS = [
-    ("ours", "swarmpilot MAPPO (ours)", "ours", "swarmpilot MAPPO", "tab:blue"),
-    ("peer", "peer MAPPO (PyTorch)", "peer", "peer MAPPO (PyTorch)", "tab:orange"),
-    ("benchmarl-mappo", "BenchMARL MAPPO", "BenchMARL MAPPO", "BenchMARL MAPPO", "tab:green"),
-    ("benchmarl-ippo", "BenchMARL IPPO", "BenchMARL IPPO", "BenchMARL IPPO", "tab:red"),
+    ("ours", "ours", None, "swarmpilot MAPPO (ours)", "ours", "swarmpilot MAPPO", "tab:blue"),
+    ("peer", "peer", "eval", "peer MAPPO (PyTorch)", "peer", "peer MAPPO (PyTorch)", "tab:orange"),
+    ("benchmarl-mappo", "benchmarl-mappo", "eval", "BenchMARL MAPPO", "BenchMARL MAPPO", "BenchMARL MAPPO", "tab:green"),
+    ("benchmarl-mappo-sampled", "benchmarl-mappo", "eval_sampled", "BenchMARL MAPPO, actions sampled",
+     "BenchMARL MAPPO, sampled", None, None),
+    ("benchmarl-ippo", "benchmarl-ippo", "eval", "BenchMARL IPPO", "BenchMARL IPPO", "BenchMARL IPPO", "tab:red"),
+    ("benchmarl-ippo-sampled", "benchmarl-ippo", "eval_sampled", "BenchMARL IPPO, actions sampled",
+     "BenchMARL IPPO, sampled", None, None),
 ]
 
 
@@ -199,15 +203,17 @@ def parse_jsonl(text):
 
 def load(runs, sc):
     out = {}
-    for who, *_ in TRAINERS:
+    for who, d, key, *_ in TRAINERS:
         rs = []
-        for s in runs.seeds(f"{who}/{sc}"):
-            rd = f"{who}/{sc}/{s}"
-            ev_text = runs.text(f"{rd}/eval.json" if who == "ours" else f"{rd}/result.json")
+        for s in runs.seeds(f"{d}/{sc}"):
+            rd = f"{d}/{sc}/{s}"
+            ev_text = runs.text(f"{rd}/eval.json" if key is None else f"{rd}/result.json")
             if ev_text is None:
                 continue
             ev = json.loads(ev_text)
-            ev = ev if who == "ours" else ev["eval"]
+            ev = ev if key is None else ev.get(key)
+            if ev is None:
+                continue
             ev = {k: ev[k]["mean"] for k, _, _ in METRICS}
             metrics = parse_jsonl(runs.text(f"{rd}/metrics.jsonl"))
             # Published with the rest: what trained it (binary, config, times).
@@ -275,7 +281,7 @@ def main(runs_path, out_dir, figures=True, echo=True):
         md.append("| trainer | seeds | env steps | train (s) | " + " | ".join(h for _, h, _ in METRICS) + " |")
         md.append("|---|---|---|---|" + "---|" * len(METRICS))
         rows = {}
-        for who, name, *_ in TRAINERS:
+        for who, _, _, name, *_ in TRAINERS:
             rs = data[who]
             if not rs:
                 continue
@@ -293,7 +299,7 @@ def main(runs_path, out_dir, figures=True, echo=True):
         md.append("")
         if "ours" in rows and len(rows) > 1:
             entry = {"ours": rows["ours"], "references": refs}
-            for who, _, short, *_ in TRAINERS[1:]:
+            for who, _, _, _, short, *_ in TRAINERS[1:]:
                 if who not in rows:
                     continue
                 p_d = welch_p(rows["ours"]["mean_inspection_delay_s"], rows[who]["mean_inspection_delay_s"])
@@ -311,9 +317,10 @@ def main(runs_path, out_dir, figures=True, echo=True):
             md.append(f"Env steps until the training return (moving mean over 5 iterations) reaches L(p) = R_rand + p·(R_greedy − R_rand), R_rand = {rr:.1f}, R_greedy = {rg:.1f} (Table II's levels; mean ± 95 % CI over the seeds that reached it):\n")
             md.append("| trainer | " + " | ".join(f"L({p}) = {rr + p * (rg - rr):.1f}" for p in LEVELS) + " |")
             md.append("|---|" + "---|" * len(LEVELS))
-            for who, _, name, *_ in TRAINERS:
+            # The training curve is one per run: the sampled rows have none of their own.
+            for who, _, _, _, name, label, _ in TRAINERS:
                 rs = data[who]
-                if not rs:
+                if not rs or label is None:
                     continue
                 cells = []
                 for p in LEVELS:
@@ -332,8 +339,9 @@ def main(runs_path, out_dir, figures=True, echo=True):
             continue
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for ax, (key, title) in zip(axes, (("delay", "inspection delay (s)"), ("reward", "return"))):
-            for who, _, _, label, colour in TRAINERS:
-                curve(ax, data[who], key, label, colour)
+            for who, _, _, _, _, label, colour in TRAINERS:
+                if label is not None:
+                    curve(ax, data[who], key, label, colour)
             rkey = "mean_inspection_delay_s" if key == "delay" else "episode_return"
             for p, ls in (("local-greedy", "--"), ("greedy", ":")):
                 if p in refs:
