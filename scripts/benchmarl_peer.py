@@ -123,6 +123,13 @@ def evaluate(policy, scenario: str, episodes: int, seed: int, exploration=Explor
 
 def main(a) -> None:
     os.makedirs(a.out, exist_ok=True)
+    # The code that runs: the checkout's commit, and whether it had changes, at the start.
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                    text=True, check=True).stdout.strip())
+    except (OSError, subprocess.CalledProcessError):
+        commit, dirty = None, None
     torch.set_num_threads(1)
     cfg = ExperimentConfig.get_from_yaml()
     cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
@@ -153,12 +160,6 @@ def main(a) -> None:
     )
     experiment.run()
     wall = time.perf_counter() - t0
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                                    text=True, check=True).stdout.strip())
-    except (OSError, subprocess.CalledProcessError):
-        commit, dirty = None, None
     import benchmarl
     import torchrl
 
