@@ -5,12 +5,15 @@ task (``swarmpilot.torchrl.SwarmpilotEnv``: our Rust simulator, 32 envs vectoris
 fault claims on, the velocity action, the same seeding as ``swarmpilot train``'s
 envs), with BenchMARL's own algorithm and model defaults (its YAML files: MAPPO's or
 IPPO's loss, a 256 × 256 tanh MLP for actor and critic, a tanh-normal policy,
-γ 0.99, λ 0.9, gradient clipping at 5). What this script sets is the data schedule
-of our trainer and of the CleanRL-style peer, so every trainer gets the same data
-per update: 2 560 frames per batch (32 envs × 80 steps), 5 passes over it in 8
-minibatches of 320 frames, and the learning rate 7e-4 that goes with so few steps
-(BenchMARL's 5e-5 goes with its 45 passes of 15 minibatches: 17× the optimizer
-steps per frame, which this CPU cannot afford at our budgets). Budget: exactly
+γ 0.99, λ 0.9, no entropy bonus, gradient clipping at 5). What this script sets is
+the data schedule of our trainer and of the CleanRL-style peer, so every trainer
+gets the same data per update: 2 560 frames per batch (32 envs × 80 steps), 5
+passes over it in 8 minibatches of 320 frames. BenchMARL's own schedule (45 passes
+of 15 minibatches over 6 000 frames: 7.2× the optimizer steps per frame) is more
+than this CPU can afford at our budgets. The learning rate keeps BenchMARL's step
+size per frame: its 5e-5 × 7.2 = 3.6e-4. (At 7e-4, on-policy MAPPO's rate, both
+scenarios' runs learned fast and then collapsed: 3×8 seed 0 fell from a return of
+55 at 260 k frames to −48 at 704 k.) Budget: exactly
 ``--total-env-steps`` frames (env steps), those of our run of the same seed.
 
 Writes OUT/metrics.jsonl (one line per batch: env_steps, episodes, and the batch's
@@ -50,7 +53,10 @@ from swarmpilot.torchrl import GROUP, SwarmpilotEnv
 ALGORITHMS = {"mappo": MappoConfig, "ippo": IppoConfig}
 TASKS = {"3x8": "INSPECT_3X8", "5x12": "INSPECT_5X12", "8x20": "INSPECT_8X20"}
 #: The data schedule of our trainer (TrainConfig::default()) and of peer_mappo.py.
-ENVS, STEPS, PASSES, MINIBATCHES, LR = 32, 80, 5, 8, 7e-4
+ENVS, STEPS, PASSES, MINIBATCHES = 32, 80, 5, 8
+#: BenchMARL's learning rate (5e-5) times its optimizer steps per frame over ours
+#: ((45 · 15 / 6000) / (5 · 8 / 2560) = 7.2): the same step size per frame.
+LR = 5e-5 * (45 * 15 / 6000) / (PASSES * MINIBATCHES / (ENVS * STEPS))
 
 
 def ended_means(info) -> dict:
