@@ -214,3 +214,64 @@ fn decimals_are_found_and_versions_and_sizes_are_not() {
     );
     assert_eq!(round_to("0.336", 2), "0.34");
 }
+
+/// The mean of a JSON array of numbers.
+fn mean_of(v: &serde_json::Value) -> f64 {
+    let xs: Vec<f64> = v
+        .as_array()
+        .expect("an array")
+        .iter()
+        .map(|x| x.as_f64().expect("a number"))
+        .collect();
+    xs.iter().sum::<f64>() / xs.len() as f64
+}
+
+/// The int8 table of `results/quality/approach/` (the blob's delay against
+/// the float policy's, pooled over the seeds) is the one its `int8/`
+/// evaluations give: every cell is recomputed from `int8/summary.json`'s
+/// per-seed delays, and the summary's own pooled gap agrees with them.
+#[test]
+fn the_int8_table_is_computed_from_its_evaluations() {
+    let dir = workspace_root().join("results/quality/approach");
+    let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
+    let data: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("int8/summary.json")).unwrap())
+            .unwrap();
+    let table = section(&page, "## The int8 blobs").expect("an int8 section");
+    let mut checked = 0;
+    for (row, suffix) in [("| MAPPO |", "claims"), ("| MAPPO-LLM |", "llm-claims")] {
+        let line = table
+            .lines()
+            .find(|l| l.starts_with(row))
+            .unwrap_or_else(|| panic!("no row {row}"));
+        let cells: Vec<&str> = line.split('|').map(str::trim).skip(2).collect();
+        for (scenario, cell) in ["3x8", "5x12", "8x20"].into_iter().zip(cells) {
+            let arm = &data[format!("{scenario}-{suffix}")];
+            let (int8, float) = (
+                mean_of(&arm["int8_delay_s"]),
+                mean_of(&arm["float_delay_s"]),
+            );
+            let gap = 100.0 * (int8 / float - 1.0);
+            let stored = arm["pooled_gap_pct"].as_f64().expect("a pooled gap");
+            assert!(
+                (gap - stored).abs() < 1e-6,
+                "{scenario}-{suffix}: the summary's pooled gap {stored} is not its delays' {gap}"
+            );
+            let sign = if gap < -0.005 {
+                "−"
+            } else if gap > 0.005 {
+                "+"
+            } else {
+                ""
+            };
+            let want = format!("{int8:.3} vs {float:.3} s ({sign}{:.2} %)", gap.abs());
+            assert_eq!(cell, want, "{row} {scenario}");
+            assert!(
+                gap.abs() < 2.0,
+                "{scenario}-{suffix}: {gap} % is outside 2 %"
+            );
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 6);
+}
