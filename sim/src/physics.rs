@@ -543,8 +543,8 @@ mod tests {
     fn reward_and_coverage() {
         let w = Reward::default();
         // 2 faults inspected this step, 4 of 8 left, 1 penalty:
-        // −3·4·1/8 + 10·2 − 1 = 17.5.
-        assert!((step_reward(&w, 4, 8, 1.0, 2, 1) - 17.5).abs() < 1e-5);
+        // −20·4·1/8 + 10·2 − 1 = 9.
+        assert!((step_reward(&w, 4, 8, 1.0, 2, 1) - 9.0).abs() < 1e-5);
         // The first reading's w1 = 0.1: −0.1·4·1/8 + 10·2 − 1 = 18.95.
         let first = Reward {
             w_delay: 0.1,

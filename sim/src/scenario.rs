@@ -210,9 +210,10 @@ impl Default for Inspection {
 #[serde(default, deny_unknown_fields)]
 pub struct Reward {
     /// `w1`, per second of pending inspection delay averaged over faults
-    /// (the paper gives no value): 3.0 (default since results/quality: it
-    /// cut learned policies' delay by 12–18 % against 0.1, the first
-    /// reading, which made a fault's bonus w2 dwarf the time taken).
+    /// (the paper gives no value): 20.0, since results/quality/reward (it
+    /// cut MAPPO's delay by 2–4 % against 3.0, the default from
+    /// results/quality, which had cut it by 12–18 % against 0.1, the first
+    /// reading, where a fault's bonus w2 dwarfed the time taken).
     pub w_delay: f32,
     /// `w2`, per fault newly inspected.
     pub w_coverage: f32,
@@ -223,7 +224,7 @@ pub struct Reward {
 impl Default for Reward {
     fn default() -> Self {
         Reward {
-            w_delay: 3.0,
+            w_delay: 20.0,
             w_coverage: 10.0,
             w_penalty: 1.0,
         }

@@ -45,13 +45,13 @@ fn hand_built_episode_coverage_delay_energy_reward() {
     );
     let p10 = propulsion_power(10.0, &sc.energy);
     assert!((m.energy_j - 5.0 * p10).abs() < 1e-2, "{m:?}");
-    // w1 = 3: −3·(2/2) ; −3·(1/2) + 10 ; −1.5 ; −1.5 ; +10.
-    let want = [-3.0, 8.5, -1.5, -1.5, 10.0];
+    // w1 = 20: −20·(2/2) ; −20·(1/2) + 10 ; −10 ; −10 ; +10.
+    let want = [-20.0, 0.0, -10.0, -10.0, 10.0];
     assert_eq!(rewards.len(), want.len());
     for (r, w) in rewards.iter().zip(want) {
         assert!((r - w).abs() < 1e-5, "{rewards:?}");
     }
-    assert!((m.episode_return - 12.5).abs() < 1e-4);
+    assert!((m.episode_return + 30.0).abs() < 1e-4);
     assert_eq!((m.collisions, m.zone_violations), (0, 0));
 }
 
@@ -128,8 +128,8 @@ fn collisions_are_counted_and_penalised() {
     env.place(0, &[[10.0, 10.0], [11.0, 10.0]], &[[90.0, 90.0]])
         .unwrap();
     let s = env.step(&[0.0, 0.0, 0.0, 0.0]).unwrap();
-    // −3·1 (delay) − 1 (one colliding pair).
-    assert!((s.rewards[0] + 4.0).abs() < 1e-6, "{}", s.rewards[0]);
+    // −20·1 (delay) − 1 (one colliding pair).
+    assert!((s.rewards[0] + 21.0).abs() < 1e-6, "{}", s.rewards[0]);
 }
 
 #[test]
@@ -143,8 +143,8 @@ fn zone_entry_is_blocked_and_penalised() {
     env.reset(0);
     env.place(0, &[[15.0, 50.0]], &[[90.0, 90.0]]).unwrap();
     let s = env.step(&[-1.0, 1.0]).unwrap();
-    // −3·1 (delay) − 1 (one blocked entry).
-    assert!((s.rewards[0] + 4.0).abs() < 1e-6, "{}", s.rewards[0]);
+    // −20·1 (delay) − 1 (one blocked entry).
+    assert!((s.rewards[0] + 21.0).abs() < 1e-6, "{}", s.rewards[0]);
     assert_eq!(
         env.view(0).uav_pos(0),
         [15.0, 50.0],
