@@ -46,31 +46,54 @@ fn eval_mean(v: &Value, key: &str) -> Option<f64> {
     v.get(key)?.get("mean")?.as_f64()
 }
 
+/// The scenario `name` as the experiment's runs trained on it: the
+/// `scenario.toml` of its first finished run, so that the planners (and
+/// the return levels they set) are those of the settings the runs had,
+/// whatever today's defaults are. A scenario no run trained on (a
+/// transfer target) is the preset with the reward the runs trained with;
+/// the preset as it is when no run recorded a scenario.
+fn trained_scenario(root: &Path, fin: &[Finished], name: &str) -> Result<Scenario, TrainError> {
+    let recorded = |f: &&Finished| root.join(&f.run.dir).join("scenario.toml").is_file();
+    let load = |f: &Finished| Scenario::from_file(&root.join(&f.run.dir).join("scenario.toml"));
+    if let Some(f) = fin
+        .iter()
+        .filter(|f| f.run.job.scenario == name)
+        .find(recorded)
+    {
+        return Ok(load(f)?);
+    }
+    let mut sc = Scenario::load(name)?;
+    if let Some(f) = fin.iter().find(recorded) {
+        sc.reward = load(f)?.reward;
+    }
+    Ok(sc)
+}
+
 /// The scripted references of a scenario: greedy, local-greedy (the
 /// decentralised planner on the runtime's observation), random and
-/// (≤ 3 × 8) the optimum, each evaluated on the runs' evaluation episodes.
-fn references(sc_name: &str, exp: &Experiment) -> Result<Vec<(String, Value)>, TrainError> {
-    let sc = Scenario::load(sc_name)?;
+/// (≤ 3 × 8) the optimum, each evaluated on the runs' evaluation episodes,
+/// on the scenario as the runs trained on it ([`trained_scenario`]).
+fn references(sc: &Scenario, exp: &Experiment) -> Result<Vec<(String, Value)>, TrainError> {
     let mut out = Vec::new();
     let mut g = GreedyPolicy::new();
     out.push((
         "greedy".to_string(),
-        eval_json(&sc, &mut g, exp.eval_episodes, exp.eval_seed)?,
+        eval_json(sc, &mut g, exp.eval_episodes, exp.eval_seed)?,
     ));
     let mut lg = LocalGreedyPolicy::new();
     out.push((
         "local-greedy".to_string(),
-        eval_json(&sc, &mut lg, exp.eval_episodes, exp.eval_seed)?,
+        eval_json(sc, &mut lg, exp.eval_episodes, exp.eval_seed)?,
     ));
     let mut r = RandomPolicy::new(exp.eval_seed);
     out.push((
         "random".to_string(),
-        eval_json(&sc, &mut r, exp.eval_episodes, exp.eval_seed)?,
+        eval_json(sc, &mut r, exp.eval_episodes, exp.eval_seed)?,
     ));
-    if let Ok(mut o) = OptimalPolicy::new(&sc) {
+    if let Ok(mut o) = OptimalPolicy::new(sc) {
         out.push((
             "optimal".to_string(),
-            eval_json(&sc, &mut o, exp.eval_episodes, exp.eval_seed)?,
+            eval_json(sc, &mut o, exp.eval_episodes, exp.eval_seed)?,
         ));
     }
     Ok(out)
@@ -191,7 +214,8 @@ pub fn collect(dir: &Path, progress: crate::progress::Reporter<'_>) -> Result<()
         }
     }
     for s in &all_sc {
-        refs.insert(s.clone(), references(s, &exp)?);
+        let sc = trained_scenario(runs.root(), &fin, s)?;
+        refs.insert(s.clone(), references(&sc, &exp)?);
     }
     let c = Collected {
         exp: &exp,

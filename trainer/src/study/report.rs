@@ -276,22 +276,33 @@ fn delay_breakdown(
 /// The scenario `name` as the study's runs trained on it: the
 /// `scenario.toml` of the first run of an arm without overrides (the
 /// planner references are evaluated on it, so a study rebuilds its report
-/// under the settings it ran with, whatever today's defaults); the
-/// preset when no run recorded one.
+/// under the settings it ran with, whatever today's defaults). When every
+/// arm on it overrides something, the preset with the reward of the first
+/// run that recorded one (the planners' return is then under that arm's
+/// weights, which the spec names, not under today's); the preset as it is
+/// when no run recorded a scenario.
 fn trained_scenario(root: &Path, spec: &StudySpec, name: &str) -> Result<Scenario, TrainError> {
-    for arm in spec
-        .arm
-        .iter()
-        .filter(|a| a.scenario == name && a.policy.is_none() && a.scenario_overrides.is_empty())
+    let recorded = |arm: &crate::study::Arm| {
+        (0..arm.seeds(spec))
+            .map(|seed| root.join(format!("runs/{}/seed{seed}/scenario.toml", arm.name)))
+            .find(|p| p.is_file())
+    };
+    let on_it = || {
+        spec.arm
+            .iter()
+            .filter(|a| a.scenario == name && a.policy.is_none())
+    };
+    if let Some(p) = on_it()
+        .filter(|a| a.scenario_overrides.is_empty())
+        .find_map(recorded)
     {
-        for seed in 0..arm.seeds(spec) {
-            let p = root.join(format!("runs/{}/seed{seed}/scenario.toml", arm.name));
-            if p.is_file() {
-                return Ok(Scenario::from_file(&p)?);
-            }
-        }
+        return Ok(Scenario::from_file(&p)?);
     }
-    Ok(Scenario::load(name)?)
+    let mut sc = Scenario::load(name)?;
+    if let Some(p) = on_it().find_map(recorded) {
+        sc.reward = Scenario::from_file(&p)?.reward;
+    }
+    Ok(sc)
 }
 
 /// One scenario's part of the report: the arms' table with the planners,
