@@ -137,7 +137,7 @@ fn section<'a>(page: &'a str, heading: &str) -> Option<&'a str> {
 #[test]
 fn the_evaluations_claims_are_quoted_from_their_reports() {
     let root = workspace_root();
-    for dir in ["results", "results/headline-8k"] {
+    for dir in ["results", "results/headline-w3", "results/headline-8k"] {
         let dir = root.join(dir);
         let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
         let claims = section(&page, "## What came out")
@@ -226,52 +226,70 @@ fn mean_of(v: &serde_json::Value) -> f64 {
     xs.iter().sum::<f64>() / xs.len() as f64
 }
 
-/// The int8 table of `results/quality/approach/` (the blob's delay against
-/// the float policy's, pooled over the seeds) is the one its `int8/`
-/// evaluations give: every cell is recomputed from `int8/summary.json`'s
-/// per-seed delays, and the summary's own pooled gap agrees with them.
-#[test]
-fn the_int8_table_is_computed_from_its_evaluations() {
-    let dir = workspace_root().join("results/quality/approach");
-    let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
-    let data: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("int8/summary.json")).unwrap())
-            .unwrap();
-    let table = section(&page, "## The int8 blobs").expect("an int8 section");
-    let mut checked = 0;
-    for (row, suffix) in [("| MAPPO |", "claims"), ("| MAPPO-LLM |", "llm-claims")] {
-        let line = table
-            .lines()
-            .find(|l| l.starts_with(row))
-            .unwrap_or_else(|| panic!("no row {row}"));
-        let cells: Vec<&str> = line.split('|').map(str::trim).skip(2).collect();
-        for (scenario, cell) in ["3x8", "5x12", "8x20"].into_iter().zip(cells) {
-            let arm = &data[format!("{scenario}-{suffix}")];
-            let (int8, float) = (
-                mean_of(&arm["int8_delay_s"]),
-                mean_of(&arm["float_delay_s"]),
-            );
-            let gap = 100.0 * (int8 / float - 1.0);
-            let stored = arm["pooled_gap_pct"].as_f64().expect("a pooled gap");
-            assert!(
-                (gap - stored).abs() < 1e-6,
-                "{scenario}-{suffix}: the summary's pooled gap {stored} is not its delays' {gap}"
-            );
-            let sign = if gap < -0.005 {
-                "−"
-            } else if gap > 0.005 {
-                "+"
+/// The arm of `folder`'s `int8/summary.json` behind a row and column of
+/// its README's int8 table.
+fn int8_arm(folder: &str, llm: bool, scenario: &str) -> String {
+    match (folder, llm) {
+        ("approach", false) => format!("{scenario}-claims"),
+        ("approach", true) => format!("{scenario}-llm-claims"),
+        (_, llm) => {
+            let arm = if llm { "llm-w1-20" } else { "w1-20" };
+            if scenario == "3x8" {
+                arm.to_string()
             } else {
-                ""
-            };
-            let want = format!("{int8:.3} vs {float:.3} s ({sign}{:.2} %)", gap.abs());
-            assert_eq!(cell, want, "{row} {scenario}");
-            assert!(
-                gap.abs() < 2.0,
-                "{scenario}-{suffix}: {gap} % is outside 2 %"
-            );
-            checked += 1;
+                format!("{scenario}-{arm}")
+            }
         }
     }
-    assert_eq!(checked, 6);
+}
+
+/// The int8 tables of `results/quality/approach/` and `…/reward/` (the
+/// blob's delay against the float policy's, pooled over the seeds) are
+/// the ones their `int8/` evaluations give: every cell is recomputed from
+/// `int8/summary.json`'s per-seed delays, and the summary's own pooled gap
+/// agrees with them.
+#[test]
+fn the_int8_tables_are_computed_from_their_evaluations() {
+    for folder in ["approach", "reward"] {
+        let dir = workspace_root().join("results/quality").join(folder);
+        let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
+        let data: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("int8/summary.json")).unwrap())
+                .unwrap();
+        let table = section(&page, "## The int8 blobs").expect("an int8 section");
+        let mut checked = 0;
+        for (row, llm) in [("| MAPPO |", false), ("| MAPPO-LLM |", true)] {
+            let line = table
+                .lines()
+                .find(|l| l.starts_with(row))
+                .unwrap_or_else(|| panic!("{folder}: no row {row}"));
+            let cells: Vec<&str> = line.split('|').map(str::trim).skip(2).collect();
+            for (scenario, cell) in ["3x8", "5x12", "8x20"].into_iter().zip(cells) {
+                let key = int8_arm(folder, llm, scenario);
+                let arm = &data[&key];
+                let (int8, float) = (
+                    mean_of(&arm["int8_delay_s"]),
+                    mean_of(&arm["float_delay_s"]),
+                );
+                let gap = 100.0 * (int8 / float - 1.0);
+                let stored = arm["pooled_gap_pct"].as_f64().expect("a pooled gap");
+                assert!(
+                    (gap - stored).abs() < 1e-6,
+                    "{folder} {key}: the summary's pooled gap {stored} is not its delays' {gap}"
+                );
+                let sign = if gap < -0.005 {
+                    "−"
+                } else if gap > 0.005 {
+                    "+"
+                } else {
+                    ""
+                };
+                let want = format!("{int8:.3} vs {float:.3} s ({sign}{:.2} %)", gap.abs());
+                assert_eq!(cell, want, "{folder} {row} {scenario}");
+                assert!(gap.abs() < 2.0, "{folder} {key}: {gap} % is outside 2 %");
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 6, "{folder}");
+    }
 }

@@ -202,10 +202,15 @@ fn bad_input_is_a_clear_error() {
 #[test]
 fn the_published_evaluations_rebuild_their_reports_and_readme_tables() {
     let results = swarmpilot_e2e::workspace_root().join("results");
-    // Today's evaluation at the root, the 8 000-episode one beside it.
-    for (k, published) in [results.clone(), results.join("headline-8k")]
-        .iter()
-        .enumerate()
+    // Today's evaluation at the root; the one at w1 = 3 and the
+    // 8 000-episode one beside it.
+    for (k, published) in [
+        results.clone(),
+        results.join("headline-w3"),
+        results.join("headline-8k"),
+    ]
+    .iter()
+    .enumerate()
     {
         rebuilds(published, &format!("published-experiment-{k}"));
     }
