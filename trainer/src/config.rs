@@ -219,6 +219,14 @@ pub struct OffPolicyConfig {
     pub batch_size: usize,
     /// Episodes in the buffer before the first update.
     pub learning_starts: u64,
+    /// Factor on the team reward in the TD targets of QMIX and MADDPG
+    /// (the Q-values they learn, and the `q_mean` they log, are in these
+    /// scaled units; the reward the metrics report is not scaled). The
+    /// reward's magnitude grows with w1 (eq. 10), and a critic whose
+    /// targets are larger needs larger output weights, which Adam's fixed
+    /// step reaches later: the `reward_scale` of DDPG/SAC practice.
+    /// 1 (no scaling) keeps every run before the field bit for bit.
+    pub reward_scale: f64,
 }
 
 impl Default for OffPolicyConfig {
@@ -227,6 +235,7 @@ impl Default for OffPolicyConfig {
             buffer_episodes: 1000,
             batch_size: 1024,
             learning_starts: 32,
+            reward_scale: 1.0,
         }
     }
 }
@@ -697,6 +706,12 @@ impl TrainConfig {
                 return Err(format!("config: {name} must be in 1..={max}, got {v}"));
             }
         }
+        if !(o.reward_scale.is_finite() && o.reward_scale > 0.0 && o.reward_scale <= 1000.0) {
+            return Err(format!(
+                "config: off_policy.reward_scale must be in (0, 1000], got {}",
+                o.reward_scale
+            ));
+        }
         let q = &self.qmix;
         pos(q.lr, "qmix.lr")?;
         for (v, name) in [
@@ -851,6 +866,20 @@ mod tests {
         assert!(e.contains("gamma"), "{e}");
         let e = TrainConfig::from_toml("envs = 0\n", "f").unwrap_err();
         assert!(e.contains("envs"), "{e}");
+        for bad in ["0.0", "-1.0", "nan", "inf", "1e6"] {
+            let e = TrainConfig::from_toml(&format!("[off_policy]\nreward_scale = {bad}\n"), "f")
+                .unwrap_err();
+            assert!(e.contains("off_policy.reward_scale"), "{bad}: {e}");
+        }
+        // A config written before the field (every stored run's) means no
+        // scaling, the behaviour it was trained with.
+        let mut t: toml::Table = toml::from_str(&c.to_toml()).unwrap();
+        t["off_policy"]
+            .as_table_mut()
+            .unwrap()
+            .remove("reward_scale");
+        let old = TrainConfig::from_stored_toml(&toml::to_string(&t).unwrap(), "old").unwrap();
+        assert_eq!(old.off_policy.reward_scale, 1.0);
         let mappo = TrainConfig {
             algo: Algo::Mappo,
             ..c

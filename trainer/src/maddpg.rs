@@ -236,6 +236,7 @@ impl MaddpgTrainer {
         let q_next = self.target.critic.forward(&mb.next_state, &a_next)?;
         let y = mb
             .reward
+            .affine(cfg.off_policy.reward_scale, 0.0)?
             .add(
                 &q_next
                     .mul(&mb.not_terminal)?

@@ -248,6 +248,7 @@ impl QmixTrainer {
         let q_tot_next = self.target.mixer.forward(&q_next, &mb.next_state)?;
         let y = mb
             .reward
+            .affine(cfg.off_policy.reward_scale, 0.0)?
             .add(
                 &q_tot_next
                     .mul(&mb.not_terminal)?
