@@ -221,10 +221,11 @@ pub struct OffPolicyConfig {
     pub learning_starts: u64,
     /// Factor on the team reward in the TD targets of QMIX and MADDPG
     /// (the Q-values they learn, and the `q_mean` they log, are in these
-    /// scaled units; the reward the metrics report is not scaled). The
-    /// reward's magnitude grows with w1 (eq. 10), and a critic whose
-    /// targets are larger needs larger output weights, which Adam's fixed
-    /// step reaches later: the `reward_scale` of DDPG/SAC practice.
+    /// scaled units; the reward the metrics report is not scaled): the
+    /// `reward_scale` of DDPG/SAC practice. The reward's magnitude grows
+    /// with w1 (eq. 10); on 3×8 at w1 = 20, 0.15 made MADDPG learn faster
+    /// (8 000 episodes: 24.84 against 31.11 s) and no better at 40 000
+    /// (25.15 against 26.80 s; `results/quality/maddpg-reward-scale/`).
     /// 1 (no scaling) keeps every run before the field bit for bit.
     pub reward_scale: f64,
 }
